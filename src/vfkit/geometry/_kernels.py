@@ -1,0 +1,150 @@
+"""Compiled closest-point kernels over a polyline indexed by scipy's cKDTree.
+
+The index is built by :class:`scipy.spatial.cKDTree` over sample points laid along every
+segment at a spacing of at most ``h``; its node structure is flattened into arrays
+(:func:`flatten_kdtree`) so that the branch-and-bound query runs compiled, in a few
+hundred nanoseconds, inside the 1 kHz control tick.
+
+Exactness: every point of a segment lies within ``h/2`` of one of that segment's samples,
+so a node whose bounding box is farther than ``best + h/2`` from the query cannot hold a
+sample of a segment closer than ``best``; pruning such nodes never loses the answer.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from scipy.spatial import cKDTree
+
+_STACK = 256
+
+
+def flatten_kdtree(tree: cKDTree) -> tuple[np.ndarray, ...]:
+    """Flatten a cKDTree into (lo, hi, start, end, left, right) node arrays (preorder)."""
+    data = tree.data[tree.indices]
+    lo_l, hi_l, st_l, en_l, le_l, ri_l = [], [], [], [], [], []
+
+    def visit(node) -> int:
+        i = len(st_l)
+        pts = data[node.start_idx : node.end_idx]
+        lo_l.append(pts.min(axis=0))
+        hi_l.append(pts.max(axis=0))
+        st_l.append(node.start_idx)
+        en_l.append(node.end_idx)
+        le_l.append(-1)
+        ri_l.append(-1)
+        if node.split_dim != -1:
+            le_l[i] = visit(node.lesser)
+            ri_l[i] = visit(node.greater)
+        return i
+
+    visit(tree.tree)
+    return (
+        np.asarray(lo_l, dtype=np.float64),
+        np.asarray(hi_l, dtype=np.float64),
+        np.asarray(st_l, dtype=np.int64),
+        np.asarray(en_l, dtype=np.int64),
+        np.asarray(le_l, dtype=np.int64),
+        np.asarray(ri_l, dtype=np.int64),
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def _seg_dist2(p, A, D, L2, k):
+    """Squared distance from p to segment k and its parameter t in [0, 1]."""
+    t = ((p[0] - A[k, 0]) * D[k, 0] + (p[1] - A[k, 1]) * D[k, 1] + (p[2] - A[k, 2]) * D[k, 2]) / L2[k]
+    if t < 0.0:
+        t = 0.0
+    elif t > 1.0:
+        t = 1.0
+    dx = A[k, 0] + t * D[k, 0] - p[0]
+    dy = A[k, 1] + t * D[k, 1] - p[1]
+    dz = A[k, 2] + t * D[k, 2] - p[2]
+    return dx * dx + dy * dy + dz * dz, t
+
+
+@nb.njit(cache=True, inline="always")
+def _box_dist2(p, lo, hi, i):
+    s = 0.0
+    for j in range(3):
+        if p[j] < lo[i, j]:
+            d = lo[i, j] - p[j]
+            s += d * d
+        elif p[j] > hi[i, j]:
+            d = p[j] - hi[i, j]
+            s += d * d
+    return s
+
+
+@nb.njit(cache=True)
+def closest_segment(p, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint):
+    """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²)."""
+    best_k = hint
+    best_d2, best_t = _seg_dist2(p, A, D, L2, hint)
+    stack = np.empty(_STACK, dtype=np.int64)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        i = stack[top]
+        bound = np.sqrt(best_d2) + half_h
+        if _box_dist2(p, lo, hi, i) > bound * bound:
+            continue
+        li = left[i]
+        if li < 0:
+            last = -1
+            for s in range(start[i], end[i]):
+                k = sample_seg[s]
+                if k == last:
+                    continue
+                last = k
+                d2, t = _seg_dist2(p, A, D, L2, k)
+                if d2 < best_d2:
+                    best_d2 = d2
+                    best_t = t
+                    best_k = k
+        else:
+            ri = right[i]
+            # push the farther child first so the nearer one is searched first
+            if _box_dist2(p, lo, hi, li) <= _box_dist2(p, lo, hi, ri):
+                stack[top] = ri
+                stack[top + 1] = li
+            else:
+                stack[top] = li
+                stack[top + 1] = ri
+            top += 2
+    return best_k, best_t, best_d2
+
+
+@nb.njit(cache=True)
+def closest_many(P, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, out_k, out_t, out_d2):
+    """Vectorised :func:`closest_segment` over P (N, 3); each query seeds from the previous."""
+    hint = 0
+    for n in range(P.shape[0]):
+        k, t, d2 = closest_segment(
+            P[n], A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint
+        )
+        out_k[n] = k
+        out_t[n] = t
+        out_d2[n] = d2
+        hint = k
+
+
+@nb.njit(cache=True)
+def winding_number(q2, V2):
+    """Winding number of closed polygon V2 (M, 2) (implicitly closed) about the point q2 (2,)."""
+    wn = 0
+    m = V2.shape[0]
+    for i in range(m):
+        x0 = V2[i, 0] - q2[0]
+        y0 = V2[i, 1] - q2[1]
+        j = i + 1 if i + 1 < m else 0
+        x1 = V2[j, 0] - q2[0]
+        y1 = V2[j, 1] - q2[1]
+        cross = x0 * y1 - x1 * y0
+        if y0 <= 0.0:
+            if y1 > 0.0 and cross > 0.0:
+                wn += 1
+        elif y1 <= 0.0 and cross < 0.0:
+            wn -= 1
+    return wn

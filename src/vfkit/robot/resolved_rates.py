@@ -1,0 +1,196 @@
+"""Resolved-rates inverse kinematics, seed Section II.2 (eqs. II.1-II.8).
+
+One step maps the pose error to a desired twist with the λ/ε speed ramp, through the
+singularity-robust inverse, to joint rates, and integrates them over Δt with joint-speed
+and joint-limit handling. The orientation error uses the matrix logarithm of
+R_e = R_d R_cᵀ (``pinocchio.log3``), which stays accurate at θ_e → 0 and θ_e → π where the
+axis formula of eq. II.3 divides by sin θ_e = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+import pinocchio as pin
+
+from vfkit._checks import as_matrix, as_vector, positive
+
+
+@dataclass(frozen=True)
+class RRParams:
+    """Resolved-rates settings (SI). Speeds ramp from *_min at ε to *_max at λ·ε."""
+
+    v_max: float = 0.25  # m/s, linear speed beyond η_p = λ ε_p
+    v_min: float = 0.002  # m/s, linear speed at δ_p = ε_p
+    w_max: float = 1.0  # rad/s, angular speed beyond η_ξ = λ ε_ξ
+    w_min: float = 0.01  # rad/s, angular speed at δ_ξ = ε_ξ
+    eps_p: float = 1e-4  # m, position tolerance ε_p
+    eps_xi: float = 1e-3  # rad, orientation tolerance ε_ξ
+    lam: float = 10.0  # λ > 1
+    rho: float = 1e-6  # damping ρ of the singularity-robust inverse (m²)
+
+    def __post_init__(self) -> None:
+        for name in ("v_max", "v_min", "w_max", "w_min", "eps_p", "eps_xi"):
+            positive(getattr(self, name), name)
+        positive(self.rho, "rho", allow_zero=True)
+        if not self.lam > 1.0:
+            raise ValueError(f"lam must be > 1 (eqs. II.5-II.6), got {self.lam}")
+        if self.v_min > self.v_max or self.w_min > self.w_max:
+            raise ValueError("v_min must be <= v_max and w_min <= w_max")
+
+    def packed(self) -> np.ndarray:
+        return np.array([self.v_max, self.v_min, self.w_max, self.w_min, self.eps_p,
+                         self.eps_xi, self.lam, self.rho])
+
+
+class RRStep(NamedTuple):
+    q: np.ndarray  # (n,) joint values after the step (rad)
+    qd: np.ndarray  # (n,) joint rates applied (rad/s)
+    delta_p: float  # position error before the step (m), eq. II.1
+    delta_xi: float  # orientation error before the step (rad), eq. II.4
+    at_limit: bool  # a joint was clamped to its limit
+
+
+class IKResult(NamedTuple):
+    q: np.ndarray  # (n,) joint values
+    converged: bool  # δ_p ≤ ε_p and δ_ξ ≤ ε_ξ
+    delta_p: float  # residual position error (m)
+    delta_xi: float  # residual orientation error (rad)
+    iterations: int
+
+
+def orientation_error(R_c: np.ndarray, R_d: np.ndarray) -> np.ndarray:
+    """Rotation vector θ_e m̂_e (3,) of R_e = R_d R_cᵀ.  # eqs. II.2-II.3"""
+    return pin.log3(R_d @ R_c.T)  # eq. II.2; log3 = eq. II.3 without the 1/sin θ singularity
+
+
+@nb.njit(cache=True, inline="always")
+def _ramp(delta, eps, lam, vmax, vmin, dt):
+    """Speed of eqs. II.5/II.6, zero inside ε, never overshooting in one Δt."""
+    if delta <= eps:
+        return 0.0
+    if delta / eps > lam:
+        s = vmax  # eq. II.5 first case
+    else:
+        s = (vmax - vmin) / (eps * (lam - 1.0)) * (delta - eps) + vmin  # eq. II.5 ramp
+    return min(s, delta / dt)
+
+
+@nb.njit(cache=True)
+def sr_inverse_apply(J, x, rho):
+    """q̇ = Jᵀ (J Jᵀ + ρ I)⁻¹ ẋ  for J (6, n), ẋ (6,).  # eq. II.7"""
+    A = J @ J.T
+    for i in range(A.shape[0]):
+        A[i, i] += rho
+    return J.T @ np.linalg.solve(A, x)  # eq. II.7
+
+
+@nb.njit(cache=True)
+def _integrate(q, qd, dt, q_min, q_max, qd_max, out_q, out_qd):
+    """q_i = q_{i−1} + q̇ Δt with uniform speed scaling and limit clamping.  # eq. II.8"""
+    scale = 1.0
+    for i in range(q.shape[0]):
+        r = abs(qd[i]) / qd_max[i]
+        if r > scale:
+            scale = r
+    hit = False
+    for i in range(q.shape[0]):
+        v = qd[i] / scale
+        qi = q[i] + v * dt  # eq. II.8
+        if qi > q_max[i]:
+            qi = q_max[i]
+            hit = True
+        elif qi < q_min[i]:
+            qi = q_min[i]
+            hit = True
+        out_qd[i] = (qi - q[i]) / dt
+        out_q[i] = qi
+    return hit
+
+
+@nb.njit(cache=True)
+def _pose_step(q, T_c, T_d, J, w_e, prm, dt, q_min, q_max, qd_max, out_q, out_qd):
+    dpx = T_d[0, 3] - T_c[0, 3]
+    dpy = T_d[1, 3] - T_c[1, 3]
+    dpz = T_d[2, 3] - T_c[2, 3]
+    dp = np.sqrt(dpx * dpx + dpy * dpy + dpz * dpz)  # eq. II.1
+    dxi = np.sqrt(w_e[0] * w_e[0] + w_e[1] * w_e[1] + w_e[2] * w_e[2])  # eq. II.4 (θ_e)
+    x = np.zeros(6)
+    v = _ramp(dp, prm[4], prm[6], prm[0], prm[1], dt)
+    if v > 0.0:
+        x[0] = v * dpx / dp  # eq. II.5, n̂ = (p_d − p_c)/|p_d − p_c|
+        x[1] = v * dpy / dp
+        x[2] = v * dpz / dp
+    w = _ramp(dxi, prm[5], prm[6], prm[2], prm[3], dt)
+    if w > 0.0:
+        x[3] = w * w_e[0] / dxi  # eq. II.6 along m̂_e
+        x[4] = w * w_e[1] / dxi
+        x[5] = w * w_e[2] / dxi
+    qd = sr_inverse_apply(J, x, prm[7])  # eq. II.7
+    hit = _integrate(q, qd, dt, q_min, q_max, qd_max, out_q, out_qd)  # eq. II.8
+    return dp, dxi, hit
+
+
+def rr_step(robot, q: np.ndarray, T_desired: np.ndarray, dt: float,
+            params: RRParams | None = None, _prm: np.ndarray | None = None) -> RRStep:
+    """One resolved-rates step from q (n,) towards the pose T_desired (4, 4) over dt (s)."""
+    prm = _prm if _prm is not None else (params or RRParams()).packed()
+    T_c, J = robot.fk_jacobian(q)
+    w_e = pin.log3(T_desired[:3, :3] @ T_c[:3, :3].T)  # eqs. II.2-II.3
+    out_q = np.empty(robot.n)
+    out_qd = np.empty(robot.n)
+    dp, dxi, hit = _pose_step(q, T_c, T_desired, J, w_e, prm, dt, robot.q_min, robot.q_max,
+                              robot.qd_max, out_q, out_qd)
+    return RRStep(out_q, out_qd, dp, dxi, hit)
+
+
+def twist_step(robot, q: np.ndarray, twist: np.ndarray, dt: float, rho: float = 1e-6
+               ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Joint values and rates after applying a desired twist (6,) for dt.  # eqs. II.7-II.8"""
+    _, J = robot.fk_jacobian(q)
+    qd = sr_inverse_apply(J, np.ascontiguousarray(twist, dtype=np.float64), rho)
+    out_q = np.empty(robot.n)
+    out_qd = np.empty(robot.n)
+    hit = _integrate(q, qd, dt, robot.q_min, robot.q_max, robot.qd_max, out_q, out_qd)
+    return out_q, out_qd, hit
+
+
+def solve_ik(robot, T_desired: object, q0: object, params: RRParams | None = None,
+             max_iter: int = 5000, dt: float = 0.01, stall_iter: int = 200) -> IKResult:
+    """Iterate :func:`rr_step` from q0 until δ_p ≤ ε_p and δ_ξ ≤ ε_ξ (Figure II.3).
+
+    Stops with ``converged=False`` after ``max_iter`` steps, or when the error has not
+    improved for ``stall_iter`` steps (an unreachable pose, a joint limit in the way).
+    """
+    T_d = as_matrix(T_desired, (4, 4), "T_desired")
+    if not np.allclose(T_d[:3, :3] @ T_d[:3, :3].T, np.eye(3), atol=1e-6):
+        raise ValueError("T_desired rotation part must be orthonormal")
+    q = as_vector(q0, robot.n, "q0").copy()
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+    positive(dt, "dt")
+    p = params or RRParams(v_max=1.0, w_max=3.0)
+    prm = p.packed()
+    best = np.inf
+    since = 0
+    T_d = np.ascontiguousarray(T_d)
+    for it in range(max_iter):
+        step = rr_step(robot, q, T_d, dt, _prm=prm)
+        if step.delta_p <= p.eps_p and step.delta_xi <= p.eps_xi:
+            return IKResult(q, True, step.delta_p, step.delta_xi, it)
+        score = step.delta_p / p.eps_p + step.delta_xi / p.eps_xi
+        if score < best * (1.0 - 1e-3):
+            best = score
+            since = 0
+        else:
+            since += 1
+            if since >= stall_iter:
+                return IKResult(q, False, step.delta_p, step.delta_xi, it)
+        q = step.q
+    T_c = robot.fk(q)
+    dp = float(np.linalg.norm(T_d[:3, 3] - T_c[:3, 3]))
+    dxi = float(np.linalg.norm(orientation_error(T_c[:3, :3], T_d[:3, :3])))
+    return IKResult(q, dp <= p.eps_p and dxi <= p.eps_xi, dp, dxi, max_iter)
