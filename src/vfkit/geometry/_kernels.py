@@ -76,19 +76,29 @@ def _box_dist2(p, lo, hi, i):
     return s
 
 
+def new_stack() -> tuple[np.ndarray, np.ndarray]:
+    """Scratch buffers for :func:`closest_segment` (node ids, squared box distances)."""
+    return np.empty(_STACK, dtype=np.int64), np.empty(_STACK, dtype=np.float64)
+
+
 @nb.njit(cache=True)
-def closest_segment(p, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint):
-    """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²)."""
+def closest_segment(p, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint,
+                    stack, sdist):
+    """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²).
+
+    ``hint`` is a segment to start from (the previous answer makes the search short);
+    ``stack``/``sdist`` are scratch buffers from :func:`new_stack`.
+    """
     best_k = hint
     best_d2, best_t = _seg_dist2(p, A, D, L2, hint)
-    stack = np.empty(_STACK, dtype=np.int64)
     stack[0] = 0
+    sdist[0] = _box_dist2(p, lo, hi, 0)
     top = 1
     while top > 0:
         top -= 1
         i = stack[top]
         bound = np.sqrt(best_d2) + half_h
-        if _box_dist2(p, lo, hi, i) > bound * bound:
+        if sdist[top] > bound * bound:
             continue
         li = left[i]
         if li < 0:
@@ -105,14 +115,28 @@ def closest_segment(p, A, D, L2, sample_seg, lo, hi, start, end, left, right, ha
                     best_k = k
         else:
             ri = right[i]
+            dl = _box_dist2(p, lo, hi, li)
+            dr = _box_dist2(p, lo, hi, ri)
+            b2 = bound * bound
             # push the farther child first so the nearer one is searched first
-            if _box_dist2(p, lo, hi, li) <= _box_dist2(p, lo, hi, ri):
-                stack[top] = ri
-                stack[top + 1] = li
+            if dl <= dr:
+                if dr <= b2:
+                    stack[top] = ri
+                    sdist[top] = dr
+                    top += 1
+                if dl <= b2:
+                    stack[top] = li
+                    sdist[top] = dl
+                    top += 1
             else:
-                stack[top] = li
-                stack[top + 1] = ri
-            top += 2
+                if dl <= b2:
+                    stack[top] = li
+                    sdist[top] = dl
+                    top += 1
+                if dr <= b2:
+                    stack[top] = ri
+                    sdist[top] = dr
+                    top += 1
     return best_k, best_t, best_d2
 
 
@@ -120,9 +144,11 @@ def closest_segment(p, A, D, L2, sample_seg, lo, hi, start, end, left, right, ha
 def closest_many(P, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, out_k, out_t, out_d2):
     """Vectorised :func:`closest_segment` over P (N, 3); each query seeds from the previous."""
     hint = 0
+    stack = np.empty(_STACK, dtype=np.int64)
+    sdist = np.empty(_STACK, dtype=np.float64)
     for n in range(P.shape[0]):
         k, t, d2 = closest_segment(
-            P[n], A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint
+            P[n], A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint, stack, sdist
         )
         out_k[n] = k
         out_t[n] = t

@@ -89,6 +89,7 @@ class Curve:
         self._VT = VT
         self.index = self._build_index(A, D, L)
         self._planar_views: dict[int, _PlanarView] = {}
+        self._stack = K.new_stack()
         for a in (self.points, self.segment_lengths, self.vertex_s):
             a.setflags(write=False)
 
@@ -101,7 +102,7 @@ class Curve:
         frac = _fractions(pieces)
         samples = A[seg] + frac[:, None] * D[seg]
         h_eff = float(np.max(L / pieces))
-        tree = cKDTree(samples, leafsize=8)
+        tree = cKDTree(samples, leafsize=16)
         lo, hi, start, end, left, right = K.flatten_kdtree(tree)
         return CurveIndex(
             np.ascontiguousarray(A),
@@ -123,7 +124,7 @@ class Curve:
         ix = self.index
         return K.closest_segment(
             p, ix.A, ix.D, ix.L2, ix.sample_seg, ix.lo, ix.hi, ix.start, ix.end, ix.left,
-            ix.right, ix.half_h, hint,
+            ix.right, ix.half_h, hint, *self._stack,
         )
 
     def tangent_at(self, k: int, t: float) -> np.ndarray:

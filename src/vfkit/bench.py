@@ -1,0 +1,180 @@
+"""``vfkit bench``: medians of the hot-path operations on this machine.
+
+Each measurement times batches of calls and reports the median batch time per call, so a
+noisy neighbour inflates a few batches, not the result. Fixture queries follow a tool
+trajectory (consecutive positions 0.02 mm apart, as at 1 kHz and 2 cm/s) within ±5 mm of
+the curve, which is how the control loop calls them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+#: key: (target, "max" or "min", unit, description)
+TARGETS: dict[str, tuple[float, str, str, str]] = {
+    "fk_jacobian_us": (5.0, "max", "µs", "robot.fk + robot.jacobian (PUMA 560)"),
+    "plane_filter_us": (10.0, "max", "µs", "PlaneFixture.filter"),
+    "curve_filter_us": (10.0, "max", "µs", "CurveFixture.filter, 1,000-point curve"),
+    "within_filter_us": (10.0, "max", "µs", "WithinCurveFixture.filter, 1,000-point contour"),
+    "curve_filter_100k_us": (20.0, "max", "µs", "CurveFixture.filter, 100,000-point curve"),
+    "rr_step_us": (15.0, "max", "µs", "one resolved-rates step"),
+    "vector_samples_per_s": (2e6, "min", "1/s", "CurveFixture.filter_many, 1,000 points"),
+}
+
+
+def _median_per_call(fn: Callable[[int], None], calls: int, batches: int = 15) -> float:
+    """Median over batches of (batch time / calls) in µs; fn(i) makes call i."""
+    fn(0)
+    out = []
+    for _ in range(batches):
+        t0 = time.perf_counter_ns()
+        for i in range(calls):
+            fn(i)
+        out.append((time.perf_counter_ns() - t0) / calls / 1e3)
+    return float(np.median(out))
+
+
+def _trajectory(radius: float, center: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """Tool positions circling the contour, ±5 mm radially and ±2 mm off the plane."""
+    rng = np.random.default_rng(seed)
+    s = np.arange(n) * 2e-5  # 0.02 mm per tick
+    th = s / radius
+    wob = 0.005 * np.sin(2 * np.pi * s / 0.05 + rng.uniform(0, 6.3))
+    r = radius + wob
+    z = 0.002 * np.sin(2 * np.pi * s / 0.07)
+    return center + np.column_stack([r * np.cos(th), r * np.sin(th), z])
+
+
+def _circle(n: int, radius: float = 0.05) -> np.ndarray:
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return np.column_stack([radius * np.cos(th), radius * np.sin(th), np.zeros(n)])
+
+
+def run(quick: bool = False, progress: Callable[[str], None] | None = None) -> dict:
+    """Measure every key of :data:`TARGETS` (plus context); returns a flat dict."""
+    from vfkit.fixtures import CurveFixture, PlaneFixture, WithinCurveFixture
+    from vfkit.geometry import Curve, Plane
+    from vfkit.robot import RRParams, puma560, rr_step
+
+    say = progress or (lambda _m: None)
+    calls = 2000 if quick else 20000
+    res: dict[str, float | str | dict] = {}
+    rng = np.random.default_rng(1)
+
+    say("robot kinematics")
+    robot = puma560()
+    Q = rng.uniform(-1, 1, size=(calls, 6))
+    res["fk_jacobian_us"] = _median_per_call(
+        lambda i: (robot.fk(Q[i]), robot.jacobian(Q[i])), calls)
+    res["fk_jacobian_fused_us"] = _median_per_call(lambda i: robot.fk_jacobian(Q[i]), calls)
+
+    say("fixtures")
+    plane = Plane([0.0, 0.0, 0.0], [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    c1k = Curve(_circle(1000), closed=True)
+    c100k = Curve(_circle(100_000), closed=True)
+    P = _trajectory(0.05, np.zeros(3), calls)
+    T = rng.normal(scale=0.02, size=(calls, 6))
+    fixtures = {
+        "plane_filter_us": PlaneFixture(plane),
+        "curve_filter_us": CurveFixture(plane, c1k),
+        "within_filter_us": WithinCurveFixture(plane, c1k),
+        "curve_filter_100k_us": CurveFixture(plane, c100k),
+    }
+    for key, fx in fixtures.items():
+        res[key] = _median_per_call(lambda i, f=fx: f.filter(P[i], T[i]), calls)
+    # the costliest place for a round contour: near its centre every boundary point is
+    # almost equally far, and the exact closest-point search must look at many of them
+    Pc = rng.normal(scale=0.002, size=(calls, 3)) * [1, 1, 0]
+    wc = WithinCurveFixture(plane, c1k)
+    res["within_filter_centre_us"] = _median_per_call(lambda i: wc.filter(Pc[i], T[i]), calls)
+
+    say("resolved rates")
+    q0 = np.array([0.0, 0.3, 0.2, 0.1, 0.4, 0.1])
+    Td = robot.fk(q0 + 0.05)
+    prm = RRParams().packed()
+    res["rr_step_us"] = _median_per_call(lambda i: rr_step(robot, q0, Td, 1e-3, _prm=prm), calls)
+
+    say("vectorised evaluation")
+    n = 20_000 if quick else 200_000
+    Pv = _trajectory(0.05, np.zeros(3), n)
+    Tv = rng.normal(scale=0.02, size=(n, 6))
+    rates = {}
+    for name, fx in (("plane", fixtures["plane_filter_us"]), ("curve", fixtures["curve_filter_us"]),
+                     ("within", fixtures["within_filter_us"])):
+        fx.filter_many(Pv[:100], Tv[:100])
+        best = []
+        for _ in range(3 if quick else 7):
+            t0 = time.perf_counter()
+            fx.filter_many(Pv, Tv)
+            best.append(n / (time.perf_counter() - t0))
+        rates[name] = float(np.median(best))
+    res["vector_samples_per_s"] = rates["curve"]
+    res["vector_samples_per_s_plane"] = rates["plane"]
+    res["vector_samples_per_s_within"] = rates["within"]
+
+    rtb = _rtb_reference(calls)
+    if rtb:
+        res.update(rtb)
+    res["machine"] = _machine()
+    return res
+
+
+def _rtb_reference(calls: int) -> dict:
+    """Robotics Toolbox for Python's DHRobot Puma560 fkine/jacob0, when installed."""
+    try:
+        import roboticstoolbox as rtb  # type: ignore[import-not-found]
+    except Exception:
+        return {}
+    p = rtb.models.DH.Puma560()
+    Q = np.random.default_rng(2).uniform(-1, 1, size=(calls, 6))
+    n = max(200, calls // 20)
+    return {
+        "rtb_fkine_us": _median_per_call(lambda i: p.fkine(Q[i]), n),
+        "rtb_jacob0_us": _median_per_call(lambda i: p.jacob0(Q[i]), n),
+    }
+
+
+def _machine() -> dict:
+    commit = "unknown"
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, check=True, cwd=os.path.dirname(__file__)).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    import numba
+    import pinocchio
+
+    return {
+        "commit": commit,
+        "python": platform.python_version(),
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "numpy": np.__version__,
+        "pinocchio": pinocchio.__version__,
+        "numba": numba.__version__,
+    }
+
+
+def report(res: dict) -> str:
+    """Human-readable table with targets and whether each is met."""
+    lines = [f"{'key':28} {'value':>12}  {'target':>12}  met  what"]
+    for key, (target, kind, unit, what) in TARGETS.items():
+        v = float(res[key])
+        ok = v <= target if kind == "max" else v >= target
+        sign = "≤" if kind == "max" else "≥"
+        val = f"{v:,.2f}" if v < 1e4 else f"{v:,.0f}"
+        tgt = f"{sign} {target:,.0f}" if target >= 100 else f"{sign} {target:g}"
+        lines.append(f"{key:28} {val:>12}  {tgt:>12}  {'yes' if ok else 'NO ':3}  {what} ({unit})")
+    extra = [k for k in res if k not in TARGETS and k != "machine"]
+    for k in extra:
+        lines.append(f"{k:28} {float(res[k]):>12,.2f}")
+    m = res.get("machine", {})
+    lines.append(f"machine: {json.dumps(m)}")
+    return "\n".join(lines)

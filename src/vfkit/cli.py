@@ -1,0 +1,84 @@
+"""The ``vfkit`` command: thin wrappers over the library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from vfkit.demo import main
+
+    main(out_dir=a.out, seconds=a.seconds)
+    return 0
+
+
+def _cmd_bench(a: argparse.Namespace) -> int:
+    from vfkit import bench
+
+    progress = None if a.json else (lambda m: print(f"… {m}", file=sys.stderr, flush=True))
+    res = bench.run(quick=a.quick, progress=progress)
+    if a.json:
+        print(json.dumps(res))
+    else:
+        print(bench.report(res))
+    return 0
+
+
+def _cmd_export(a: argparse.Namespace) -> int:
+    from vfkit.robot import puma560
+    from vfkit.robot.export import to_mjcf, to_urdf
+
+    text = to_urdf(puma560()) if a.format == "urdf" else to_mjcf(puma560())
+    if a.output:
+        Path(a.output).write_text(text)
+        print(f"wrote {a.output}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _cmd_scene(a: argparse.Namespace) -> int:
+    from vfkit.scene import load_scene
+
+    scene = load_scene(a.file)
+    for name, fx in scene.fixtures.items():
+        print(f"{name}: {type(fx).__name__}")
+    print(f"ok: {scene}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vfkit", description="virtual fixtures for the PUMA 560")
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="each fixture filtering a scripted operator's twists")
+    d.add_argument("--out", default="out", help="folder for the figure (default: out)")
+    d.add_argument("--seconds", type=float, default=5.0, help="length of each run (s)")
+    d.set_defaults(func=_cmd_demo)
+    b = sub.add_parser("bench", help="measure the hot-path speed targets")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    b.set_defaults(func=_cmd_bench)
+    e = sub.add_parser("export", help="write the PUMA 560 model as URDF or MJCF")
+    e.add_argument("--format", choices=("urdf", "mjcf"), required=True)
+    e.add_argument("-o", "--output", help="file to write (default: stdout)")
+    e.set_defaults(func=_cmd_export)
+    s = sub.add_parser("scene", help="validate a scene TOML file")
+    s.add_argument("file")
+    s.set_defaults(func=_cmd_scene)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ValueError as e:
+        print(f"vfkit: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

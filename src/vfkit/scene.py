@@ -1,0 +1,295 @@
+"""Declarative scenes: planes, curves and fixtures in a TOML file, validated with pydantic.
+
+Example::
+
+    [planes.table]
+    origin = [0.45, 0.0, 0.10]            # m
+    basis = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]   # the two spanning vectors x1, x2
+
+    [curves.ring]
+    circle = { center = [0.45, 0.0, 0.10], radius = 0.05, normal = [0.0, 0.0, 1.0], n = 400 }
+    closed = true
+
+    [fixtures.stay_inside]
+    type = "within"                       # plane | curve | within | within_unilateral | point | line
+    plane = "table"
+    curve = "ring"
+    kp_curve = 0.01
+    k_tau_schedule = [500.0, -0.002]      # Appendix B option
+
+A curve is given by exactly one of ``points`` (list of [x, y, z]), ``circle`` or ``csv``
+(a file of x,y,z rows, relative to the scene file).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from vfkit.fixtures import (
+    CurveFixture,
+    Fixture,
+    LineFixture,
+    PlaneFixture,
+    PointFixture,
+    UnilateralWithinCurveFixture,
+    WithinCurveFixture,
+)
+from vfkit.geometry import Curve, Plane
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+NonNeg = Annotated[float, Field(ge=0.0)]
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be used; the message lists every problem found."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PlaneSpec(_Model):
+    origin: Vec3
+    basis: Annotated[list[Vec3], Field(min_length=2, max_length=2)] | None = None
+    normal: Vec3 | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> PlaneSpec:
+        if (self.basis is None) == (self.normal is None):
+            raise ValueError("give exactly one of basis (two vectors) or normal")
+        return self
+
+    def build(self) -> Plane:
+        if self.basis is not None:
+            return Plane(self.origin, np.array(self.basis).T)
+        return Plane.from_point_normal(self.origin, self.normal)
+
+
+class CircleSpec(_Model):
+    center: Vec3
+    radius: Annotated[float, Field(gt=0.0)]
+    normal: Vec3 = [0.0, 0.0, 1.0]
+    n: Annotated[int, Field(ge=3)] = 400
+
+
+class CurveSpec(_Model):
+    points: list[Vec3] | None = None
+    circle: CircleSpec | None = None
+    csv: str | None = None
+    closed: bool | None = None
+    resample_spacing: Annotated[float, Field(gt=0.0)] | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> CurveSpec:
+        given = [x is not None for x in (self.points, self.circle, self.csv)]
+        if sum(given) != 1:
+            raise ValueError("give exactly one of points, circle or csv")
+        return self
+
+    def build(self, base: Path | None) -> Curve:
+        closed = self.closed
+        if self.circle is not None:
+            c = self.circle
+            frame = Plane.from_point_normal(c.center, c.normal)
+            th = np.linspace(0.0, 2 * np.pi, c.n, endpoint=False)
+            uv = c.radius * np.column_stack([np.cos(th), np.sin(th)])
+            pts = frame.point_at(uv)
+            closed = True if closed is None else closed
+        elif self.csv is not None:
+            path = Path(self.csv) if base is None else base / self.csv
+            try:
+                pts = np.loadtxt(path, delimiter=",", ndmin=2)
+            except OSError as e:
+                raise ValueError(f"cannot read curve csv {path}: {e}") from None
+        else:
+            pts = np.array(self.points)
+        curve = Curve(pts, closed=bool(closed))
+        if self.resample_spacing is not None:
+            curve = curve.resample(spacing=self.resample_spacing)
+        return curve
+
+
+class _Options(_Model):
+    activation_distance: float = math.inf
+    k_tau_schedule: Annotated[list[float], Field(min_length=2, max_length=2)] | None = None
+    pull_away_ratio: Annotated[float, Field(gt=0.0)] | None = None
+    force_stiffness: NonNeg = 0.0
+    R_master: Annotated[list[Vec3], Field(min_length=3, max_length=3)] | None = None
+    eps_plane: NonNeg = 1e-3
+
+    def options(self) -> dict[str, Any]:
+        return dict(
+            activation_distance=self.activation_distance,
+            k_tau_schedule=tuple(self.k_tau_schedule) if self.k_tau_schedule else None,
+            pull_away_ratio=self.pull_away_ratio,
+            force_stiffness=self.force_stiffness,
+            R_master=None if self.R_master is None else np.array(self.R_master),
+            eps_plane=self.eps_plane,
+        )
+
+
+class PlaneFixtureSpec(_Options):
+    type: Literal["plane"]
+    plane: str
+    ka: NonNeg = 1.0
+    k_tau: NonNeg = 0.1
+    kp_plane: NonNeg = 0.01
+
+
+class CurveFixtureSpec(_Options):
+    type: Literal["curve"]
+    plane: str
+    curve: str
+    ka: NonNeg = 1.0
+    k_tau: NonNeg = 0.1
+    kp_plane: NonNeg = 0.01
+    kp_curve: NonNeg = 0.01
+    eps_curve: NonNeg = 1e-3
+    plane_k_tau: NonNeg = 0.0
+
+
+class WithinFixtureSpec(_Options):
+    type: Literal["within", "within_unilateral"]
+    plane: str
+    curve: str
+    ka: NonNeg = 1.0
+    kp_plane: NonNeg = 0.01
+    kp_curve: NonNeg = 0.01
+    tanh_p: Annotated[float, Field(gt=0.0)] = 100.0
+    tanh_a: float | None = None
+    eps_curve: NonNeg = 1e-3
+    plane_k_tau: NonNeg = 0.0
+    curve_correction: Literal["always", "outside"] | None = None
+    planarity_tol: Annotated[float, Field(gt=0.0)] = 1e-3
+
+
+class PointFixtureSpec(_Model):
+    type: Literal["point"]
+    target: Vec3
+    ka: NonNeg = 1.0
+    k_tau: NonNeg = 0.1
+    kp: NonNeg = 0.01
+    eps: NonNeg = 1e-3
+
+
+class LineFixtureSpec(_Model):
+    type: Literal["line"]
+    point: Vec3
+    direction: Vec3
+    ka: NonNeg = 1.0
+    k_tau: NonNeg = 0.1
+    kp: NonNeg = 0.01
+    eps: NonNeg = 1e-3
+
+
+FixtureSpec = Annotated[
+    PlaneFixtureSpec | CurveFixtureSpec | WithinFixtureSpec | PointFixtureSpec | LineFixtureSpec,
+    Field(discriminator="type"),
+]
+
+
+class SceneSpec(_Model):
+    planes: dict[str, PlaneSpec] = {}
+    curves: dict[str, CurveSpec] = {}
+    fixtures: dict[str, FixtureSpec] = {}
+
+
+class Scene:
+    """Built scene: named planes, curves and fixtures."""
+
+    def __init__(self, planes: dict[str, Plane], curves: dict[str, Curve],
+                 fixtures: dict[str, Fixture], spec: SceneSpec) -> None:
+        self.planes = planes
+        self.curves = curves
+        self.fixtures = fixtures
+        self.spec = spec
+
+    def __repr__(self) -> str:
+        return (f"Scene(planes={list(self.planes)}, curves={list(self.curves)}, "
+                f"fixtures={list(self.fixtures)})")
+
+
+def _ref(kind: str, name: str, table: dict, where: str) -> Any:
+    if name not in table:
+        have = ", ".join(sorted(table)) or "none defined"
+        raise SceneError(f"{where}: unknown {kind} {name!r} (defined: {have})")
+    return table[name]
+
+
+def build_scene(data: dict[str, Any], base: Path | None = None, source: str = "scene") -> Scene:
+    """Validate a scene mapping (as parsed from TOML) and build its objects."""
+    try:
+        spec = SceneSpec.model_validate(data)
+    except ValidationError as e:
+        lines = [f"{source}: invalid scene"]
+        for err in e.errors():
+            loc = ".".join(str(x) for x in err["loc"])
+            lines.append(f"  {loc}: {err['msg']}")
+        raise SceneError("\n".join(lines)) from None
+    planes, curves, fixtures = {}, {}, {}
+    for name, ps in spec.planes.items():
+        try:
+            planes[name] = ps.build()
+        except ValueError as e:
+            raise SceneError(f"{source}: planes.{name}: {e}") from None
+    for name, cs in spec.curves.items():
+        try:
+            curves[name] = cs.build(base)
+        except ValueError as e:
+            raise SceneError(f"{source}: curves.{name}: {e}") from None
+    for name, fs in spec.fixtures.items():
+        where = f"{source}: fixtures.{name}"
+        try:
+            fixtures[name] = _build_fixture(fs, planes, curves, where)
+        except SceneError:
+            raise
+        except ValueError as e:
+            raise SceneError(f"{where}: {e}") from None
+    return Scene(planes, curves, fixtures, spec)
+
+
+def _build_fixture(fs, planes, curves, where) -> Fixture:
+    if isinstance(fs, PointFixtureSpec):
+        return PointFixture(fs.target, ka=fs.ka, k_tau=fs.k_tau, kp=fs.kp, eps=fs.eps)
+    if isinstance(fs, LineFixtureSpec):
+        return LineFixture(fs.point, fs.direction, ka=fs.ka, k_tau=fs.k_tau, kp=fs.kp, eps=fs.eps)
+    plane = _ref("plane", fs.plane, planes, where)
+    opts = fs.options()
+    if isinstance(fs, PlaneFixtureSpec):
+        return PlaneFixture(plane, ka=fs.ka, k_tau=fs.k_tau, kp_plane=fs.kp_plane, **opts)
+    curve = _ref("curve", fs.curve, curves, where)
+    if isinstance(fs, CurveFixtureSpec):
+        return CurveFixture(plane, curve, ka=fs.ka, k_tau=fs.k_tau, kp_plane=fs.kp_plane,
+                            kp_curve=fs.kp_curve, eps_curve=fs.eps_curve,
+                            plane_k_tau=fs.plane_k_tau, **opts)
+    cls = UnilateralWithinCurveFixture if fs.type == "within_unilateral" else WithinCurveFixture
+    if fs.curve_correction is not None:
+        opts["curve_correction"] = fs.curve_correction
+    return cls(plane, curve, ka=fs.ka, kp_plane=fs.kp_plane, kp_curve=fs.kp_curve,
+               tanh_p=fs.tanh_p, tanh_a=fs.tanh_a, eps_curve=fs.eps_curve,
+               plane_k_tau=fs.plane_k_tau, planarity_tol=fs.planarity_tol, **opts)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and build a scene TOML file; SceneError (a ValueError) says what is wrong."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise SceneError(f"cannot read scene file {p}: {e.strerror}") from None
+    return loads_scene(text, base=p.parent, source=str(p))
+
+
+def loads_scene(text: str, base: Path | None = None, source: str = "scene") -> Scene:
+    """Build a scene from TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{source}: not valid TOML: {e}") from None
+    return build_scene(data, base=base, source=source)
