@@ -72,7 +72,8 @@ def run(quick: bool = False, progress: Callable[[str], None] | None = None) -> d
     robot = puma560()
     Q = rng.uniform(-1, 1, size=(calls, 6))
     res["fk_jacobian_us"] = _median_per_call(
-        lambda i: (robot.fk(Q[i]), robot.jacobian(Q[i])), calls)
+        lambda i: (robot.fk(Q[i]), robot.jacobian(Q[i])), calls
+    )
     res["fk_jacobian_fused_us"] = _median_per_call(lambda i: robot.fk_jacobian(Q[i]), calls)
 
     say("fixtures")
@@ -106,8 +107,11 @@ def run(quick: bool = False, progress: Callable[[str], None] | None = None) -> d
     Pv = _trajectory(0.05, np.zeros(3), n)
     Tv = rng.normal(scale=0.02, size=(n, 6))
     rates = {}
-    for name, fx in (("plane", fixtures["plane_filter_us"]), ("curve", fixtures["curve_filter_us"]),
-                     ("within", fixtures["within_filter_us"])):
+    for name, fx in (
+        ("plane", fixtures["plane_filter_us"]),
+        ("curve", fixtures["curve_filter_us"]),
+        ("within", fixtures["within_filter_us"]),
+    ):
         fx.filter_many(Pv[:100], Tv[:100])
         best = []
         for _ in range(3 if quick else 7):
@@ -144,8 +148,13 @@ def _rtb_reference(calls: int) -> dict:
 def _machine() -> dict:
     commit = "unknown"
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, check=True, cwd=os.path.dirname(__file__)).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=os.path.dirname(__file__),
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         pass
     import numba

@@ -44,8 +44,15 @@ class Operator:
         return center + r * np.array([np.cos(w * t), np.sin(w * t), 0.0])
 
 
-def run_task(fixture: Fixture | None, task: str, scene: Scene, seconds: float = 5.0,
-             dt: float = 1e-3, seed: int = 0, operator: Operator | None = None) -> dict:
+def run_task(
+    fixture: Fixture | None,
+    task: str,
+    scene: Scene,
+    seconds: float = 5.0,
+    dt: float = 1e-3,
+    seed: int = 0,
+    operator: Operator | None = None,
+) -> dict:
     """Run one scripted session; returns deviation statistics (mm) and the tool trace."""
     op = operator or Operator()
     rng = np.random.default_rng(seed)
@@ -55,8 +62,12 @@ def run_task(fixture: Fixture | None, task: str, scene: Scene, seconds: float = 
     center = curve.points.mean(axis=0)
     radius = float(np.mean(np.linalg.norm(curve.points - center, axis=1)))
     T0 = robot.fk(np.zeros(6))
-    res = robot.ik(np.vstack([np.column_stack([T0[:3, :3], op.reference(task, 0.0, center,
-                   radius)]), [0, 0, 0, 1]]), np.zeros(6))
+    res = robot.ik(
+        np.vstack(
+            [np.column_stack([T0[:3, :3], op.reference(task, 0.0, center, radius)]), [0, 0, 0, 1]]
+        ),
+        np.zeros(6),
+    )
     q = res.q
     n = int(round(seconds / dt))
     trace = np.empty((n, 3))
@@ -78,8 +89,11 @@ def run_task(fixture: Fixture | None, task: str, scene: Scene, seconds: float = 
     dev_curve = dev_curve * 1e3
     outside = np.array([-min(0.0, curve.signed_distance_in_plane(x, plane)) for x in trace]) * 1e3
     return dict(
-        task=task, vf=fixture is not None, trace=trace,
-        mean_dev_plane_mm=float(dev_plane.mean()), max_dev_plane_mm=float(dev_plane.max()),
+        task=task,
+        vf=fixture is not None,
+        trace=trace,
+        mean_dev_plane_mm=float(dev_plane.mean()),
+        max_dev_plane_mm=float(dev_plane.max()),
         rms_dev_plane_mm=float(np.sqrt(np.mean(dev_plane**2))),
         mean_dev_curve_mm=float(dev_curve.mean()),
         mean_outside_mm=float(outside.mean()),
@@ -90,15 +104,19 @@ def main(out_dir: str | Path = "out", seconds: float = 5.0) -> list[dict]:
     """Run the three tasks with and without fixtures; print a table and save a figure."""
     scene = seed_scene()
     rows = []
-    print(f"{'task':8} {'VF':4} {'plane mean':>11} {'plane max':>10} {'curve mean':>11} "
-          f"{'outside':>8}   (mm)")
+    print(
+        f"{'task':8} {'VF':4} {'plane mean':>11} {'plane max':>10} {'curve mean':>11} "
+        f"{'outside':>8}   (mm)"
+    )
     for task in TASKS:
         for vf in (False, True):
             r = run_task(scene.fixtures[task] if vf else None, task, scene, seconds=seconds)
             rows.append(r)
-            print(f"{task:8} {'on' if vf else 'off':4} {r['mean_dev_plane_mm']:11.3f} "
-                  f"{r['max_dev_plane_mm']:10.3f} {r['mean_dev_curve_mm']:11.3f} "
-                  f"{r['mean_outside_mm']:8.3f}")
+            print(
+                f"{task:8} {'on' if vf else 'off':4} {r['mean_dev_plane_mm']:11.3f} "
+                f"{r['max_dev_plane_mm']:10.3f} {r['mean_dev_curve_mm']:11.3f} "
+                f"{r['mean_outside_mm']:8.3f}"
+            )
     path = _figure(rows, scene, Path(out_dir))
     print(f"figure: {path}")
     return rows

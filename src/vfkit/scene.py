@@ -11,7 +11,7 @@ Example::
     closed = true
 
     [fixtures.stay_inside]
-    type = "within"                       # plane | curve | within | within_unilateral | point | line
+    type = "within"      # plane | curve | within | within_unilateral | point | line
     plane = "table"
     curve = "ring"
     kp_curve = 0.01
@@ -203,16 +203,23 @@ class SceneSpec(_Model):
 class Scene:
     """Built scene: named planes, curves and fixtures."""
 
-    def __init__(self, planes: dict[str, Plane], curves: dict[str, Curve],
-                 fixtures: dict[str, Fixture], spec: SceneSpec) -> None:
+    def __init__(
+        self,
+        planes: dict[str, Plane],
+        curves: dict[str, Curve],
+        fixtures: dict[str, Fixture],
+        spec: SceneSpec,
+    ) -> None:
         self.planes = planes
         self.curves = curves
         self.fixtures = fixtures
         self.spec = spec
 
     def __repr__(self) -> str:
-        return (f"Scene(planes={list(self.planes)}, curves={list(self.curves)}, "
-                f"fixtures={list(self.fixtures)})")
+        return (
+            f"Scene(planes={list(self.planes)}, curves={list(self.curves)}, "
+            f"fixtures={list(self.fixtures)})"
+        )
 
 
 def _ref(kind: str, name: str, table: dict, where: str) -> Any:
@@ -265,15 +272,33 @@ def _build_fixture(fs, planes, curves, where) -> Fixture:
         return PlaneFixture(plane, ka=fs.ka, k_tau=fs.k_tau, kp_plane=fs.kp_plane, **opts)
     curve = _ref("curve", fs.curve, curves, where)
     if isinstance(fs, CurveFixtureSpec):
-        return CurveFixture(plane, curve, ka=fs.ka, k_tau=fs.k_tau, kp_plane=fs.kp_plane,
-                            kp_curve=fs.kp_curve, eps_curve=fs.eps_curve,
-                            plane_k_tau=fs.plane_k_tau, **opts)
+        return CurveFixture(
+            plane,
+            curve,
+            ka=fs.ka,
+            k_tau=fs.k_tau,
+            kp_plane=fs.kp_plane,
+            kp_curve=fs.kp_curve,
+            eps_curve=fs.eps_curve,
+            plane_k_tau=fs.plane_k_tau,
+            **opts,
+        )
     cls = UnilateralWithinCurveFixture if fs.type == "within_unilateral" else WithinCurveFixture
     if fs.curve_correction is not None:
         opts["curve_correction"] = fs.curve_correction
-    return cls(plane, curve, ka=fs.ka, kp_plane=fs.kp_plane, kp_curve=fs.kp_curve,
-               tanh_p=fs.tanh_p, tanh_a=fs.tanh_a, eps_curve=fs.eps_curve,
-               plane_k_tau=fs.plane_k_tau, planarity_tol=fs.planarity_tol, **opts)
+    return cls(
+        plane,
+        curve,
+        ka=fs.ka,
+        kp_plane=fs.kp_plane,
+        kp_curve=fs.kp_curve,
+        tanh_p=fs.tanh_p,
+        tanh_a=fs.tanh_a,
+        eps_curve=fs.eps_curve,
+        plane_k_tau=fs.plane_k_tau,
+        planarity_tol=fs.planarity_tol,
+        **opts,
+    )
 
 
 def load_scene(path: str | Path) -> Scene:

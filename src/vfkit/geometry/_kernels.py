@@ -52,7 +52,9 @@ def flatten_kdtree(tree: cKDTree) -> tuple[np.ndarray, ...]:
 @nb.njit(cache=True, inline="always")
 def _seg_dist2(p, A, D, L2, k):
     """Squared distance from p to segment k and its parameter t in [0, 1]."""
-    t = ((p[0] - A[k, 0]) * D[k, 0] + (p[1] - A[k, 1]) * D[k, 1] + (p[2] - A[k, 2]) * D[k, 2]) / L2[k]
+    t = ((p[0] - A[k, 0]) * D[k, 0] + (p[1] - A[k, 1]) * D[k, 1] + (p[2] - A[k, 2]) * D[k, 2]) / L2[
+        k
+    ]
     if t < 0.0:
         t = 0.0
     elif t > 1.0:
@@ -82,8 +84,9 @@ def new_stack() -> tuple[np.ndarray, np.ndarray]:
 
 
 @nb.njit(cache=True)
-def closest_segment(p, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint,
-                    stack, sdist):
+def closest_segment(
+    p, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint, stack, sdist
+):
     """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²).
 
     ``hint`` is a segment to start from (the previous answer makes the search short);
@@ -141,7 +144,9 @@ def closest_segment(p, A, D, L2, sample_seg, lo, hi, start, end, left, right, ha
 
 
 @nb.njit(cache=True)
-def closest_many(P, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, out_k, out_t, out_d2):
+def closest_many(
+    P, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, out_k, out_t, out_d2
+):
     """Vectorised :func:`closest_segment` over P (N, 3); each query seeds from the previous."""
     hint = 0
     stack = np.empty(_STACK, dtype=np.int64)

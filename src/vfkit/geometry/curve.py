@@ -123,8 +123,20 @@ class Curve:
         """Compiled closest-segment query: (segment k, t, squared distance). No validation."""
         ix = self.index
         return K.closest_segment(
-            p, ix.A, ix.D, ix.L2, ix.sample_seg, ix.lo, ix.hi, ix.start, ix.end, ix.left,
-            ix.right, ix.half_h, hint, *self._stack,
+            p,
+            ix.A,
+            ix.D,
+            ix.L2,
+            ix.sample_seg,
+            ix.lo,
+            ix.hi,
+            ix.start,
+            ix.end,
+            ix.left,
+            ix.right,
+            ix.half_h,
+            hint,
+            *self._stack,
         )
 
     def tangent_at(self, k: int, t: float) -> np.ndarray:
@@ -142,8 +154,12 @@ class Curve:
         ix = self.index
         c = ix.A[k] + t * ix.D[k]
         return ClosestPoint(
-            c, float(np.sqrt(d2)), self.tangent_at(k, t),
-            float(self.vertex_s[k] + t * self.segment_lengths[k]), int(k), float(t),
+            c,
+            float(np.sqrt(d2)),
+            self.tangent_at(k, t),
+            float(self.vertex_s[k] + t * self.segment_lengths[k]),
+            int(k),
+            float(t),
         )
 
     def closest_points(self, P: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -155,8 +171,21 @@ class Curve:
         d2 = np.empty(n)
         ix = self.index
         K.closest_many(
-            Q, ix.A, ix.D, ix.L2, ix.sample_seg, ix.lo, ix.hi, ix.start, ix.end, ix.left,
-            ix.right, ix.half_h, k, t, d2,
+            Q,
+            ix.A,
+            ix.D,
+            ix.L2,
+            ix.sample_seg,
+            ix.lo,
+            ix.hi,
+            ix.start,
+            ix.end,
+            ix.left,
+            ix.right,
+            ix.half_h,
+            k,
+            t,
+            d2,
         )
         pts = ix.A[k] + t[:, None] * ix.D[k]
         s = self.vertex_s[k] + t * self.segment_lengths[k]
@@ -180,7 +209,10 @@ class Curve:
             raise ValueError("give exactly one of spacing (m) or n (number of points)")
         if spacing is not None:
             positive(spacing, "spacing")
-            n = max(3 if self.closed else 2, int(round(self.length / spacing)) + (0 if self.closed else 1))
+            n = max(
+                3 if self.closed else 2,
+                int(round(self.length / spacing)) + (0 if self.closed else 1),
+            )
         assert n is not None
         if n < (3 if self.closed else 2):
             raise ValueError(f"n must be at least {3 if self.closed else 2}, got {n}")

@@ -59,7 +59,9 @@ def oblique_projector(X: object, Phi: object) -> np.ndarray:
     try:
         L = np.linalg.cholesky(F)
     except np.linalg.LinAlgError:
-        raise ValueError("Phi must be symmetric positive definite; it is not positive definite") from None
+        raise ValueError(
+            "Phi must be symmetric positive definite; it is not positive definite"
+        ) from None
     Fi = np.linalg.inv(L).T @ np.linalg.inv(L)  # Φ⁻¹ = L⁻ᵀ L⁻¹
     return A @ np.linalg.solve(A.T @ Fi @ A, A.T @ Fi)  # eq. II.21
 

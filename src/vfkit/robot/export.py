@@ -28,7 +28,7 @@ def _inertia_parts(arm: SerialArm, jid: int) -> tuple[float, np.ndarray, np.ndar
 def to_urdf(arm: SerialArm) -> str:
     """URDF of the arm: link0 (base), link1..n on revolute joints, and the tool frame."""
     m = arm.model
-    out = [f'<?xml version="1.0"?>', f'<robot name="{arm.name}">', '  <link name="link0"/>']
+    out = ['<?xml version="1.0"?>', f'<robot name="{arm.name}">', '  <link name="link0"/>']
     for i, link in enumerate(arm.links, start=1):
         mass, com, I = _inertia_parts(arm, i)
         out.append(f'  <link name="link{i}">')
@@ -63,7 +63,8 @@ def to_urdf(arm: SerialArm) -> str:
         f'  <joint name="{name}_fixed" type="fixed">',
         f'    <parent link="link{arm.n}"/>',
         f'    <child link="{name}"/>',
-        f'    <origin xyz="{_fmt(F.placement.translation)}" rpy="{_fmt(_rpy(F.placement.rotation))}"/>',
+        f'    <origin xyz="{_fmt(F.placement.translation)}" '
+        f'rpy="{_fmt(_rpy(F.placement.rotation))}"/>',
         "  </joint>",
         "</robot>",
     ]
@@ -96,7 +97,7 @@ def to_mjcf(arm: SerialArm, timestep: float = 1e-3) -> str:
             f'{indent}<body name="link{i}" pos="{_fmt(M.translation)}" '
             f'quat="{q.w:.10g} {q.x:.10g} {q.y:.10g} {q.z:.10g}">',
             f'{indent}  <inertial pos="{_fmt(com)}" mass="{mass:.10g}" fullinertia="'
-            f'{I[0, 0]:.10g} {I[1, 1]:.10g} {I[2, 2]:.10g} {I[0, 1]:.10g} {I[0, 2]:.10g} '
+            f"{I[0, 0]:.10g} {I[1, 1]:.10g} {I[2, 2]:.10g} {I[0, 1]:.10g} {I[0, 2]:.10g} "
             f'{I[1, 2]:.10g}"/>',
             f'{indent}  <joint name="joint{i}" type="hinge" axis="0 0 1" '
             f'range="{link.q_min:.10g} {link.q_max:.10g}" damping="{link.viscous:.10g}" '
@@ -117,7 +118,8 @@ def to_mjcf(arm: SerialArm, timestep: float = 1e-3) -> str:
     for i, link in enumerate(arm.links, start=1):
         lim = link.tau_max if np.isfinite(link.tau_max) else 1e6
         lines.append(
-            f'    <motor name="motor{i}" joint="joint{i}" gear="1" ctrlrange="{-lim:.10g} {lim:.10g}"/>'
+            f'    <motor name="motor{i}" joint="joint{i}" gear="1" '
+            f'ctrlrange="{-lim:.10g} {lim:.10g}"/>'
         )
     lines += ["  </actuator>", "</mujoco>"]
     return "\n".join(lines) + "\n"

@@ -33,8 +33,14 @@ class SerialArm:
     workspace (one per control loop, as in Pinocchio's ``algorithm(model, data, ...)``).
     """
 
-    def __init__(self, links: Sequence[DHLink], name: str = "arm", base: object | None = None,
-                 tool: object | None = None, gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> None:
+    def __init__(
+        self,
+        links: Sequence[DHLink],
+        name: str = "arm",
+        base: object | None = None,
+        tool: object | None = None,
+        gravity: Sequence[float] = (0.0, 0.0, -9.81),
+    ) -> None:
         if len(links) < 1:
             raise ValueError("a serial arm needs at least one DH link")
         self.links = tuple(links)
@@ -49,10 +55,14 @@ class SerialArm:
         for i, link in enumerate(self.links, start=1):
             M = placement * pin.SE3(pin.utils.rotate("z", link.offset), np.zeros(3))
             jid = model.addJoint(
-                parent, pin.JointModelRZ(), M, f"joint{i}",
+                parent,
+                pin.JointModelRZ(),
+                M,
+                f"joint{i}",
                 max_effort=np.array([link.tau_max if np.isfinite(link.tau_max) else 1e6]),
                 max_velocity=np.array([link.qd_max if np.isfinite(link.qd_max) else 1e6]),
-                min_config=np.array([link.q_min]), max_config=np.array([link.q_max]),
+                min_config=np.array([link.q_min]),
+                max_config=np.array([link.q_max]),
             )
             C = pin.SE3(link.constant)
             Y = pin.Inertia(link.mass, np.asarray(link.com, float), np.asarray(link.inertia, float))
@@ -60,8 +70,9 @@ class SerialArm:
             model.addFrame(pin.Frame(f"dh{i}", jid, 0, C, pin.FrameType.OP_FRAME))
             placement = C
             parent = jid
-        tool_frame = pin.Frame(f"frame{self.n}", parent, 0, placement * pin.SE3(self.tool),
-                               pin.FrameType.OP_FRAME)
+        tool_frame = pin.Frame(
+            f"frame{self.n}", parent, 0, placement * pin.SE3(self.tool), pin.FrameType.OP_FRAME
+        )
         self.tool_frame_id = model.addFrame(tool_frame)
         model.armature[:] = [lk.armature for lk in self.links]
         model.gravity = pin.Motion(np.array([*gravity, 0.0, 0.0, 0.0]))
@@ -97,8 +108,10 @@ class SerialArm:
         """World poses (4, 4) of DH frames 1..n (for drawing and checks)."""
         qa = _q(q, self.n)
         pin.framesForwardKinematics(self.model, self.data, qa)
-        return [self.data.oMf[self.model.getFrameId(f"dh{i}")].homogeneous.copy()
-                for i in range(1, self.n + 1)]
+        return [
+            self.data.oMf[self.model.getFrameId(f"dh{i}")].homogeneous.copy()
+            for i in range(1, self.n + 1)
+        ]
 
     # -------------------------------------------------------------------- dynamics
     def inverse_dynamics(self, q: object, qd: object, qdd: object) -> np.ndarray:

@@ -40,8 +40,13 @@ class QuinticTrajectory:
         return tuple(np.array(x) for x in zip(*out, strict=True))  # type: ignore[return-value]
 
 
-def quintic_duration(q0: object, q1: object, qd_max: object, qdd_max: object | None = None,
-                     min_duration: float = 1e-3) -> float:
+def quintic_duration(
+    q0: object,
+    q1: object,
+    qd_max: object,
+    qdd_max: object | None = None,
+    min_duration: float = 1e-3,
+) -> float:
     """Shortest duration (s) keeping every joint within its speed (and acceleration) limit."""
     a = as_vector(q0, np.size(q0), "q0")
     b = as_vector(q1, a.size, "q1")
@@ -58,9 +63,13 @@ def quintic_duration(q0: object, q1: object, qd_max: object, qdd_max: object | N
     return max(T, min_duration)
 
 
-def plan_joint_move(q0: object, q1: object, duration: float | None = None,
-                    qd_max: object | None = None, qdd_max: object | None = None
-                    ) -> QuinticTrajectory:
+def plan_joint_move(
+    q0: object,
+    q1: object,
+    duration: float | None = None,
+    qd_max: object | None = None,
+    qdd_max: object | None = None,
+) -> QuinticTrajectory:
     """Quintic from q0 to q1; without ``duration`` it is chosen from the joint speed limits."""
     if duration is None:
         if qd_max is None:

@@ -50,19 +50,84 @@ SEED_DH = (
 #: Jm (kg m², motor), G (gear ratio), B (N m s/rad, motor), Tc (+, −) (N m, motor),
 #: q limits (deg).
 LITERATURE = (
-    dict(d=0.0, a=0.0, alpha=np.pi / 2, m=0.0, r=(0, 0, 0), I=(0, 0.35, 0), Jm=200e-6,
-         G=-62.6111, B=1.48e-3, Tc=(0.395, -0.435), qlim=(-160, 160)),
-    dict(d=0.0, a=0.4318, alpha=0.0, m=17.4, r=(-0.3638, 0.006, 0.2275), I=(0.13, 0.524, 0.539),
-         Jm=200e-6, G=107.815, B=0.817e-3, Tc=(0.126, -0.071), qlim=(-45, 225)),
-    dict(d=0.15005, a=0.0203, alpha=-np.pi / 2, m=4.8, r=(-0.0203, -0.0141, 0.070),
-         I=(0.066, 0.086, 0.0125), Jm=200e-6, G=-53.7063, B=1.38e-3, Tc=(0.132, -0.105),
-         qlim=(-225, 45)),
-    dict(d=0.4318, a=0.0, alpha=np.pi / 2, m=0.82, r=(0, 0.019, 0), I=(1.8e-3, 1.3e-3, 1.8e-3),
-         Jm=33e-6, G=76.0364, B=71.2e-6, Tc=(11.2e-3, -16.9e-3), qlim=(-110, 170)),
-    dict(d=0.0, a=0.0, alpha=-np.pi / 2, m=0.34, r=(0, 0, 0), I=(0.3e-3, 0.4e-3, 0.3e-3),
-         Jm=33e-6, G=71.923, B=82.6e-6, Tc=(9.26e-3, -14.5e-3), qlim=(-100, 100)),
-    dict(d=0.0, a=0.0, alpha=0.0, m=0.09, r=(0, 0, 0.032), I=(0.15e-3, 0.15e-3, 0.04e-3),
-         Jm=33e-6, G=76.686, B=36.7e-6, Tc=(3.96e-3, -10.5e-3), qlim=(-266, 266)),
+    dict(
+        d=0.0,
+        a=0.0,
+        alpha=np.pi / 2,
+        m=0.0,
+        r=(0, 0, 0),
+        I=(0, 0.35, 0),
+        Jm=200e-6,
+        G=-62.6111,
+        B=1.48e-3,
+        Tc=(0.395, -0.435),
+        qlim=(-160, 160),
+    ),
+    dict(
+        d=0.0,
+        a=0.4318,
+        alpha=0.0,
+        m=17.4,
+        r=(-0.3638, 0.006, 0.2275),
+        I=(0.13, 0.524, 0.539),
+        Jm=200e-6,
+        G=107.815,
+        B=0.817e-3,
+        Tc=(0.126, -0.071),
+        qlim=(-45, 225),
+    ),
+    dict(
+        d=0.15005,
+        a=0.0203,
+        alpha=-np.pi / 2,
+        m=4.8,
+        r=(-0.0203, -0.0141, 0.070),
+        I=(0.066, 0.086, 0.0125),
+        Jm=200e-6,
+        G=-53.7063,
+        B=1.38e-3,
+        Tc=(0.132, -0.105),
+        qlim=(-225, 45),
+    ),
+    dict(
+        d=0.4318,
+        a=0.0,
+        alpha=np.pi / 2,
+        m=0.82,
+        r=(0, 0.019, 0),
+        I=(1.8e-3, 1.3e-3, 1.8e-3),
+        Jm=33e-6,
+        G=76.0364,
+        B=71.2e-6,
+        Tc=(11.2e-3, -16.9e-3),
+        qlim=(-110, 170),
+    ),
+    dict(
+        d=0.0,
+        a=0.0,
+        alpha=-np.pi / 2,
+        m=0.34,
+        r=(0, 0, 0),
+        I=(0.3e-3, 0.4e-3, 0.3e-3),
+        Jm=33e-6,
+        G=71.923,
+        B=82.6e-6,
+        Tc=(9.26e-3, -14.5e-3),
+        qlim=(-100, 100),
+    ),
+    dict(
+        d=0.0,
+        a=0.0,
+        alpha=0.0,
+        m=0.09,
+        r=(0, 0, 0.032),
+        I=(0.15e-3, 0.15e-3, 0.04e-3),
+        Jm=33e-6,
+        G=76.686,
+        B=36.7e-6,
+        Tc=(3.96e-3, -10.5e-3),
+        qlim=(-266, 266),
+    ),
 )
 
 #: Peak joint torques (N m), Armstrong, Khatib & Burdick (1986), Table 7.
@@ -87,8 +152,15 @@ def _plain_links(table) -> list[DHLink]:
     return [DHLink(d=d, a=a, alpha=al) for d, a, al in table]
 
 
-def register_frames(src: list[DHLink], dst: list[DHLink], B: np.ndarray, samples: int = 16,
-                    tol: float = 1e-9, seed: int = 0, prefer=None) -> FrameMap:
+def register_frames(
+    src: list[DHLink],
+    dst: list[DHLink],
+    B: np.ndarray,
+    samples: int = 16,
+    tol: float = 1e-9,
+    seed: int = 0,
+    prefer=None,
+) -> FrameMap:
     """Find joint maps and constant link transforms between two DH tables of one arm.
 
     Beam search over σ_k ∈ {±1}, δ_k ∈ {0, ±π/2, π}, keeping every prefix for which each
@@ -110,14 +182,19 @@ def register_frames(src: list[DHLink], dst: list[DHLink], B: np.ndarray, samples
                 for off in (0.0, np.pi / 2, np.pi, -np.pi / 2):
                     sg = np.array([*signs, sgn])
                     of = np.array([*offsets, off])
-                    Cm = np.array([
-                        np.linalg.solve(B @ dh_chain(src[: k + 1], sg * q[: k + 1] + of)[-1], Fd[k])
-                        for q, Fd in zip(Q, dst_frames, strict=True)
-                    ])
+                    Cm = np.array(
+                        [
+                            np.linalg.solve(
+                                B @ dh_chain(src[: k + 1], sg * q[: k + 1] + of)[-1], Fd[k]
+                            )
+                            for q, Fd in zip(Q, dst_frames, strict=True)
+                        ]
+                    )
                     spread = float(np.max(np.abs(Cm - Cm[0])))
                     if spread <= tol:
-                        grown.append(((*signs, sgn), (*offsets, off), (*Cs, Cm[0]),
-                                      max(worst, spread)))
+                        grown.append(
+                            ((*signs, sgn), (*offsets, off), (*Cs, Cm[0]), max(worst, spread))
+                        )
         if not grown:
             raise ValueError(f"the two DH tables do not describe the same arm (link {k + 1})")
         beam = grown
@@ -164,9 +241,22 @@ def seed_frame_map() -> FrameMap:
     Among the equivalent maps, the one that keeps the seed's q = 0 (tool pointing down
     over the table, Table III.1's zero pose) inside the arm's joint ranges is chosen.
     """
-    return register_frames(_literature_links(True), _plain_links(SEED_DH),
-                           dh_transform(0.0, SHOULDER_HEIGHT, 0.0, 0.0),
-                           prefer=_zero_outside_limits)
+    return register_frames(
+        _literature_links(True),
+        _plain_links(SEED_DH),
+        dh_transform(0.0, SHOULDER_HEIGHT, 0.0, 0.0),
+        prefer=_zero_outside_limits,
+    )
+
+
+def _physical(k: int, I: np.ndarray, d: float, a: float, alpha: float) -> np.ndarray:
+    """The two corrections of the module docstring, in the frame of link k's DH row."""
+    if k == 0:
+        # a link turning about a fixed axis feels only its moment about that axis (the
+        # table gives just that one): add half of it about the two perpendicular axes
+        axis = dh_transform(0.0, d, a, alpha)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        I = I + 0.5 * float(axis @ I @ axis) * (np.eye(3) - np.outer(axis, axis))
+    return physical_inertia(I)
 
 
 def puma560_links() -> list[DHLink]:
@@ -177,24 +267,29 @@ def puma560_links() -> list[DHLink]:
         C = fmap.C[k]
         R, t = C[:3, :3], C[:3, 3]
         com = R.T @ (np.asarray(p["r"], float) - t)  # C⁻¹ · com_lit
-        I = R.T @ np.diag(p["I"]) @ R
-        if k == 0:
-            # a link turning about a fixed axis feels only its moment about that axis (the
-            # table gives just that one): add half of it about the two perpendicular axes
-            axis = dh_transform(0.0, d, a, al)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-            I = I + 0.5 * float(axis @ I @ axis) * (np.eye(3) - np.outer(axis, axis))
-        I = physical_inertia(I)
+        I = _physical(k, R.T @ np.diag(p["I"]) @ R, d, a, al)
         sgn, off = fmap.sign[k], fmap.offset[k]
         lo, hi = _map_limits(p["qlim"], sgn, off)
         G = p["G"]
         tc_pos, tc_neg = p["Tc"][0] * abs(G), p["Tc"][1] * abs(G)
         coulomb = (tc_pos, tc_neg) if sgn > 0 else (-tc_neg, -tc_pos)
-        links.append(DHLink(
-            d=d, a=a, alpha=al, q_min=float(lo), q_max=float(hi), mass=p["m"],
-            com=tuple(float(x) for x in com), inertia=tuple(tuple(float(x) for x in r) for r in I),
-            armature=p["Jm"] * G * G, viscous=p["B"] * G * G, coulomb=coulomb,
-            tau_max=TAU_MAX[k], qd_max=MOTOR_SPEED_MAX[k] / abs(G),
-        ))
+        links.append(
+            DHLink(
+                d=d,
+                a=a,
+                alpha=al,
+                q_min=float(lo),
+                q_max=float(hi),
+                mass=p["m"],
+                com=tuple(float(x) for x in com),
+                inertia=tuple(tuple(float(x) for x in r) for r in I),
+                armature=p["Jm"] * G * G,
+                viscous=p["B"] * G * G,
+                coulomb=coulomb,
+                tau_max=TAU_MAX[k],
+                qd_max=MOTOR_SPEED_MAX[k] / abs(G),
+            )
+        )
     return links
 
 
@@ -203,14 +298,26 @@ def puma560(tool: object | None = None) -> SerialArm:
     return SerialArm(puma560_links(), name="puma560", tool=tool)
 
 
-def literature_puma560() -> SerialArm:
+def literature_puma560(physical: bool = True) -> SerialArm:
     """The literature model in its own (Paul) frames with the seed's lengths, base lifted by
-    Table III.1's d1: the reference the mapping is checked against."""
+    Table III.1's d1: the reference the mapping is checked against. ``physical`` applies
+    the same two inertia corrections as :func:`puma560` (in these frames)."""
     links = []
-    for base, p in zip(_literature_links(True), LITERATURE, strict=True):
+    for k, (base, p) in enumerate(zip(_literature_links(True), LITERATURE, strict=True)):
         G = p["G"]
-        links.append(base.with_(mass=p["m"], com=tuple(float(x) for x in p["r"]),
-                                inertia=tuple(tuple(r) for r in np.diag(p["I"]).tolist()),
-                                armature=p["Jm"] * G * G, q_min=-2 * np.pi, q_max=2 * np.pi))
-    return SerialArm(links, name="puma560_literature",
-                     base=dh_transform(0.0, SHOULDER_HEIGHT, 0.0, 0.0))
+        I = np.diag(p["I"]).astype(float)
+        if physical:
+            I = _physical(k, I, base.d, base.a, base.alpha)
+        links.append(
+            base.with_(
+                mass=p["m"],
+                com=tuple(float(x) for x in p["r"]),
+                inertia=tuple(tuple(float(x) for x in r) for r in I),
+                armature=p["Jm"] * G * G,
+                q_min=-2 * np.pi,
+                q_max=2 * np.pi,
+            )
+        )
+    return SerialArm(
+        links, name="puma560_literature", base=dh_transform(0.0, SHOULDER_HEIGHT, 0.0, 0.0)
+    )

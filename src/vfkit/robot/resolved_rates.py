@@ -42,8 +42,18 @@ class RRParams:
             raise ValueError("v_min must be <= v_max and w_min <= w_max")
 
     def packed(self) -> np.ndarray:
-        return np.array([self.v_max, self.v_min, self.w_max, self.w_min, self.eps_p,
-                         self.eps_xi, self.lam, self.rho])
+        return np.array(
+            [
+                self.v_max,
+                self.v_min,
+                self.w_max,
+                self.w_min,
+                self.eps_p,
+                self.eps_xi,
+                self.lam,
+                self.rho,
+            ]
+        )
 
 
 class RRStep(NamedTuple):
@@ -129,26 +139,67 @@ def _pose_step(q, T_c, T_d, J, w_e, prm, dt, q_min, q_max, qd_max, out_q, out_qd
         x[3] = w * w_e[0] / dxi  # eq. II.6 along m̂_e
         x[4] = w * w_e[1] / dxi
         x[5] = w * w_e[2] / dxi
-    qd = sr_inverse_apply(J, x, prm[7])  # eq. II.7
+    qd = _limited_rates(q, J, x, prm[7], dt, q_min, q_max)  # eq. II.7
     hit = _integrate(q, qd, dt, q_min, q_max, qd_max, out_q, out_qd)  # eq. II.8
     return dp, dxi, hit
 
 
-def rr_step(robot, q: np.ndarray, T_desired: np.ndarray, dt: float,
-            params: RRParams | None = None, _prm: np.ndarray | None = None) -> RRStep:
+@nb.njit(cache=True)
+def _limited_rates(q, J, x, rho, dt, q_min, q_max):
+    """Eq. II.7 with joint limits: a joint that would cross its limit in Δt is given the rate
+    that lands it on the limit, and the other joints are re-solved for the rest of ẋ."""
+    n = q.shape[0]
+    Jm = J.copy()
+    xr = x.copy()
+    fixed = np.zeros(n, dtype=np.bool_)
+    fixed_rate = np.zeros(n)
+    qd = sr_inverse_apply(Jm, xr, rho)  # eq. II.7
+    for _ in range(n):
+        changed = False
+        for i in range(n):
+            if fixed[i]:
+                continue
+            nxt = q[i] + qd[i] * dt
+            lim = q_max[i] if nxt > q_max[i] else (q_min[i] if nxt < q_min[i] else np.nan)
+            if not np.isnan(lim):
+                fixed[i] = True
+                fixed_rate[i] = (lim - q[i]) / dt
+                for r in range(6):
+                    xr[r] -= Jm[r, i] * fixed_rate[i]
+                    Jm[r, i] = 0.0
+                changed = True
+        if not changed:
+            break
+        qd = sr_inverse_apply(Jm, xr, max(rho, 1e-9))
+    for i in range(n):
+        if fixed[i]:
+            qd[i] = fixed_rate[i]
+    return qd
+
+
+def rr_step(
+    robot,
+    q: np.ndarray,
+    T_desired: np.ndarray,
+    dt: float,
+    params: RRParams | None = None,
+    _prm: np.ndarray | None = None,
+) -> RRStep:
     """One resolved-rates step from q (n,) towards the pose T_desired (4, 4) over dt (s)."""
     prm = _prm if _prm is not None else (params or RRParams()).packed()
     T_c, J = robot.fk_jacobian(q)
     w_e = pin.log3(T_desired[:3, :3] @ T_c[:3, :3].T)  # eqs. II.2-II.3
     out_q = np.empty(robot.n)
     out_qd = np.empty(robot.n)
-    dp, dxi, hit = _pose_step(q, T_c, T_desired, J, w_e, prm, dt, robot.q_min, robot.q_max,
-                              robot.qd_max, out_q, out_qd)
+    dp, dxi, hit = _pose_step(
+        q, T_c, T_desired, J, w_e, prm, dt, robot.q_min, robot.q_max, robot.qd_max, out_q, out_qd
+    )
     return RRStep(out_q, out_qd, dp, dxi, hit)
 
 
-def twist_step(robot, q: np.ndarray, twist: np.ndarray, dt: float, rho: float = 1e-6
-               ) -> tuple[np.ndarray, np.ndarray, bool]:
+def twist_step(
+    robot, q: np.ndarray, twist: np.ndarray, dt: float, rho: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """Joint values and rates after applying a desired twist (6,) for dt.  # eqs. II.7-II.8"""
     _, J = robot.fk_jacobian(q)
     qd = sr_inverse_apply(J, np.ascontiguousarray(twist, dtype=np.float64), rho)
@@ -158,8 +209,15 @@ def twist_step(robot, q: np.ndarray, twist: np.ndarray, dt: float, rho: float = 
     return out_q, out_qd, hit
 
 
-def solve_ik(robot, T_desired: object, q0: object, params: RRParams | None = None,
-             max_iter: int = 5000, dt: float = 0.01, stall_iter: int = 200) -> IKResult:
+def solve_ik(
+    robot,
+    T_desired: object,
+    q0: object,
+    params: RRParams | None = None,
+    max_iter: int = 5000,
+    dt: float = 0.01,
+    stall_iter: int = 200,
+) -> IKResult:
     """Iterate :func:`rr_step` from q0 until δ_p ≤ ε_p and δ_ξ ≤ ε_ξ (Figure II.3).
 
     Stops with ``converged=False`` after ``max_iter`` steps, or when the error has not

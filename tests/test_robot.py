@@ -1,0 +1,274 @@
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from vfkit.robot import (
+    DHLink,
+    RRParams,
+    SerialArm,
+    dh_chain,
+    literature_puma560,
+    orientation_error,
+    plan_joint_move,
+    puma560,
+    quintic_duration,
+    rr_step,
+    twist_step,
+)
+from vfkit.robot.export import to_mjcf, to_urdf
+from vfkit.robot.puma import SEED_DH, seed_frame_map
+from vfkit.robot.resolved_rates import _ramp, sr_inverse_apply
+
+ROBOT = puma560()
+joints = arrays(np.float64, 6, elements=st.floats(-3, 3, allow_nan=False))
+
+
+def in_limits(q, margin=0.2):
+    return np.clip(q, ROBOT.q_min + margin, ROBOT.q_max - margin)
+
+
+# ------------------------------------------------------------------ kinematics
+
+
+def test_table_iii1_is_the_kinematic_model():
+    for link, (d, a, al) in zip(ROBOT.links, SEED_DH, strict=True):
+        assert (link.d, link.a, link.alpha) == (d, a, al)
+    # q = 0: frame 6 over the table, flange pointing down (0.6718 − 0.4331 − 0.0558 m high)
+    T = ROBOT.fk(np.zeros(6))
+    assert np.allclose(T[:3, 3], [0.4318 - 0.0203, -0.1501, 0.6718 - 0.4331 - 0.0558])
+    assert np.allclose(T[:3, 2], [0, 0, -1])
+
+
+@given(joints)
+def test_pinocchio_fk_equals_dh_product_eq_III2(q):
+    assert np.allclose(ROBOT.fk(q), dh_chain(ROBOT.links, q)[-1], atol=1e-12)
+
+
+@given(joints)
+def test_jacobian_matches_finite_differences(q):
+    J = ROBOT.jacobian(q)
+    T = ROBOT.fk(q)
+    h = 1e-7
+    for i in range(6):
+        dq = np.zeros(6)
+        dq[i] = h
+        T2 = ROBOT.fk(q + dq)
+        v = (T2[:3, 3] - T[:3, 3]) / h
+        w = pin.log3(T2[:3, :3] @ T[:3, :3].T) / h
+        assert np.allclose(J[:3, i], v, atol=1e-5)
+        assert np.allclose(J[3:, i], w, atol=1e-5)
+    T3, J3 = ROBOT.fk_jacobian(q)
+    assert np.allclose(T3, T) and np.allclose(J3, J)
+
+
+def test_bad_joint_vector_is_refused():
+    with pytest.raises(ValueError, match=r"q must have shape \(6,\)"):
+        ROBOT.fk(np.zeros(5))
+
+
+def test_any_dh_table_builds_an_arm():
+    arm = SerialArm([DHLink(d=0.1, a=0.5, alpha=0.0), DHLink(d=0.0, a=0.3, alpha=0.0, offset=0.2)])
+    q = np.array([0.3, -0.4])
+    assert np.allclose(arm.fk(q), dh_chain(arm.links, q)[-1])
+    assert arm.jacobian(q).shape == (6, 2)
+
+
+# ------------------------------------------------------------------ dynamics and mapping
+
+
+def test_literature_frames_map_onto_the_seed_frames_exactly():
+    fmap = seed_frame_map()
+    assert fmap.residual < 1e-12
+    assert ROBOT.within_limits(np.zeros(6))
+
+
+@given(joints, joints, joints)
+def test_mapped_dynamics_equal_the_literature_model(q, qd, qdd):
+    """Same arm, two frame conventions: torques agree exactly under the joint map."""
+    fmap = seed_frame_map()
+    lit = literature_puma560()
+    ql = fmap.sign * q + fmap.offset
+    tau_seed = ROBOT.inverse_dynamics(q, qd, qdd)
+    tau_lit = lit.inverse_dynamics(ql, fmap.sign * qd, fmap.sign * qdd)
+    assert np.allclose(tau_seed, fmap.sign * tau_lit, atol=1e-9)
+    assert np.allclose(
+        ROBOT.mass_matrix(q), np.outer(fmap.sign, fmap.sign) * lit.mass_matrix(ql), atol=1e-12
+    )
+
+
+def test_inertia_corrections_are_the_documented_ones():
+    raw = literature_puma560(physical=False)
+    assert np.diag(raw.links[2].inertia)[2] == pytest.approx(0.0125)
+    assert np.diag(ROBOT.links[2].inertia) == pytest.approx([0.066, 0.086, 0.020])
+    assert np.diag(ROBOT.links[0].inertia) == pytest.approx([0.175, 0.35, 0.175])
+
+
+@given(joints, joints, joints)
+def test_inverse_dynamics_is_mass_matrix_plus_bias(q, qd, qdd):
+    M = ROBOT.mass_matrix(q)
+    assert np.allclose(M, M.T)
+    assert np.linalg.eigvalsh(M).min() > 0
+    tau = ROBOT.inverse_dynamics(q, qd, qdd)
+    assert np.allclose(tau, M @ qdd + ROBOT.nonlinear_effects(q, qd), atol=1e-9)
+
+
+def test_puma_parameters_carry_literature_values():
+    links = ROBOT.links
+    assert [lk.mass for lk in links] == [0.0, 17.4, 4.8, 0.82, 0.34, 0.09]
+    assert [lk.tau_max for lk in links] == [97.6, 186.4, 89.4, 24.2, 20.1, 21.3]
+    assert links[0].armature == pytest.approx(200e-6 * 62.6111**2)
+    assert links[1].q_min == pytest.approx(np.radians(-45)) and links[1].q_max == pytest.approx(
+        np.radians(225)
+    )
+    assert ROBOT.friction(np.array([1.0, -1, 0, 0, 0, 0]))[0] == pytest.approx(
+        1.48e-3 * 62.6111**2 + 0.395 * 62.6111
+    )
+
+
+def test_urdf_export_round_trips_through_pinocchio(tmp_path, rng):
+    path = tmp_path / "puma.urdf"
+    path.write_text(to_urdf(ROBOT))
+    m = pin.buildModelFromUrdf(str(path))
+    d = m.createData()
+    fid = m.getFrameId("frame6")
+    for q in rng.uniform(-2, 2, size=(5, 6)):
+        pin.framesForwardKinematics(m, d, q)
+        assert np.allclose(d.oMf[fid].homogeneous, ROBOT.fk(q), atol=1e-8)
+        assert np.allclose(pin.computeGeneralizedGravity(m, d, q), ROBOT.gravity(q), atol=1e-8)
+        M = pin.crba(m, d, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        assert np.allclose(M + np.diag(ROBOT.model.armature), ROBOT.mass_matrix(q), atol=1e-8)
+
+
+def test_mjcf_export_loads_in_mujoco_with_the_same_dynamics(rng):
+    mujoco = pytest.importorskip("mujoco")
+    model = mujoco.MjModel.from_xml_string(to_mjcf(ROBOT))
+    data = mujoco.MjData(model)
+    site = model.site("frame6").id
+    assert model.opt.timestep == pytest.approx(1e-3)
+    assert np.allclose(model.actuator_ctrlrange[:, 1], ROBOT.tau_max)
+    for q in rng.uniform(-2, 2, size=(5, 6)):
+        data.qpos[:] = q
+        data.qvel[:] = 0
+        mujoco.mj_forward(model, data)
+        T = ROBOT.fk(q)
+        assert np.allclose(data.site_xpos[site], T[:3, 3], atol=1e-9)
+        assert np.allclose(data.site_xmat[site].reshape(3, 3), T[:3, :3], atol=1e-9)
+        M = np.zeros((6, 6))
+        mujoco.mj_fullM(model, data, M)
+        assert np.allclose(M, ROBOT.mass_matrix(q), atol=1e-7)
+        assert np.allclose(data.qfrc_bias, ROBOT.gravity(q), atol=1e-9)
+
+
+# ------------------------------------------------------------------ resolved rates
+
+
+@given(
+    arrays(np.float64, 3, elements=st.floats(-1, 1, allow_nan=False)),
+    st.floats(0, np.pi, allow_nan=False),
+)
+def test_orientation_error_is_robust_near_zero_and_pi(axis, angle):
+    n = np.linalg.norm(axis)
+    if n < 1e-3:
+        axis, n = np.array([0.0, 0.0, 1.0]), 1.0
+    for theta in (angle, 1e-9, np.pi - 1e-9, np.pi):
+        R = pin.exp3(axis / n * theta)
+        w = orientation_error(np.eye(3), R)
+        assert np.all(np.isfinite(w))
+        assert np.linalg.norm(w) == pytest.approx(theta, abs=1e-6)
+        assert np.allclose(pin.exp3(w), R, atol=1e-6)
+
+
+def test_speed_ramp_eqs_II5_II6():
+    vmax, vmin, eps, lam, dt = 0.2, 0.01, 1e-3, 5.0, 1e-3
+    assert _ramp(0.5 * eps, eps, lam, vmax, vmin, dt) == 0.0
+    assert _ramp(eps * 1.000001, eps, lam, vmax, vmin, dt) == pytest.approx(vmin, rel=1e-4)
+    assert _ramp(lam * eps, eps, lam, vmax, vmin, dt) == pytest.approx(vmax)
+    assert _ramp(3 * eps, eps, lam, vmax, vmin, dt) == pytest.approx(vmin + (vmax - vmin) * 0.5)
+    assert _ramp(1.0, eps, lam, vmax, vmin, dt) == vmax
+    assert _ramp(2e-3, eps, lam, vmax, vmin, 0.5) == pytest.approx(2e-3 / 0.5)  # no overshoot
+
+
+def test_sr_inverse_is_the_inverse_away_from_singularity(rng):
+    J = ROBOT.jacobian(np.array([0.1, 0.4, 0.5, 0.3, 0.6, 0.2]))
+    x = rng.normal(size=6)
+    assert np.allclose(sr_inverse_apply(J, x, 0.0), np.linalg.solve(J, x))
+    q_sing = np.zeros(6)  # q5 = 0: wrist singular
+    Js = ROBOT.jacobian(q_sing)
+    assert np.all(np.isfinite(sr_inverse_apply(Js, x, 1e-6)))
+
+
+def test_ik_converges_to_reachable_poses(rng):
+    for _ in range(25):
+        q_goal = in_limits(rng.uniform(-1.5, 1.5, 6))
+        q_goal[4] = np.sign(q_goal[4] or 1.0) * max(abs(q_goal[4]), 0.3)  # away from q5 = 0
+        q0 = in_limits(q_goal + rng.uniform(-0.4, 0.4, 6), margin=0.05)
+        res = ROBOT.ik(ROBOT.fk(q_goal), q0)
+        assert res.converged, res
+        T = ROBOT.fk(res.q)
+        assert np.linalg.norm(T[:3, 3] - ROBOT.fk(q_goal)[:3, 3]) <= 1e-4
+        assert np.linalg.norm(orientation_error(T[:3, :3], ROBOT.fk(q_goal)[:3, :3])) <= 1e-3
+        assert ROBOT.within_limits(res.q)
+
+
+def test_ik_ends_without_converging_on_unreachable_pose():
+    T = np.eye(4)
+    T[:3, 3] = [3.0, 0.0, 0.5]
+    res = ROBOT.ik(T, np.zeros(6), max_iter=3000)
+    assert not res.converged
+    assert res.iterations <= 3000
+    assert res.delta_p > 1.5
+
+
+def test_rr_step_respects_joint_limits_and_speed_limits():
+    q = ROBOT.q_max - 1e-4
+    q[4] = 0.5
+    T = ROBOT.fk(np.array([0.0, 0.3, 0.3, 0.0, 0.5, 0.0]))
+    step = rr_step(ROBOT, q, T, 0.05, RRParams(v_max=5.0, w_max=20.0))
+    assert np.all(step.q <= ROBOT.q_max) and np.all(step.q >= ROBOT.q_min)
+    assert np.all(np.abs(step.qd) <= ROBOT.qd_max * (1 + 1e-9))
+    q2, qd2, _ = twist_step(
+        ROBOT, np.array([0.0, 0.3, 0.3, 0.0, 0.5, 0.0]), np.array([0.01, 0, 0, 0, 0, 0]), 1e-3
+    )
+    J = ROBOT.jacobian(np.array([0.0, 0.3, 0.3, 0.0, 0.5, 0.0]))
+    assert np.allclose(J @ qd2, [0.01, 0, 0, 0, 0, 0], atol=1e-6)
+
+
+def test_rr_params_are_validated():
+    with pytest.raises(ValueError, match="lam must be > 1"):
+        RRParams(lam=1.0)
+    with pytest.raises(ValueError, match="v_min must be <= v_max"):
+        RRParams(v_min=1.0, v_max=0.5)
+
+
+# ------------------------------------------------------------------ quintic planner
+
+
+def test_quintic_boundary_conditions_and_derivatives(rng):
+    q0, q1 = rng.normal(size=6), rng.normal(size=6)
+    tr = plan_joint_move(q0, q1, duration=2.0)
+    for t, q_exp in ((0.0, q0), (2.0, q1)):
+        q, qd, qdd = tr(t)
+        assert np.allclose(q, q_exp) and np.allclose(qd, 0) and np.allclose(qdd, 0)
+    h = 1e-6
+    for t in (0.3, 1.0, 1.7):
+        q, qd, qdd = tr(t)
+        assert np.allclose((tr(t + h)[0] - tr(t - h)[0]) / (2 * h), qd, atol=1e-6)
+        assert np.allclose((tr(t + h)[1] - tr(t - h)[1]) / (2 * h), qdd, atol=1e-5)
+    assert np.allclose(tr(1.0)[0], 0.5 * (q0 + q1))
+
+
+def test_quintic_duration_from_speed_limits():
+    q0, q1 = np.zeros(6), np.array([1.0, 0.5, 0, 0, 0, 2.0])
+    tr = plan_joint_move(q0, q1, qd_max=ROBOT.qd_max)
+    t = np.linspace(0, tr.duration, 2001)
+    _, qd, _ = tr.sample(t)
+    peak = np.abs(qd).max(axis=0)
+    assert np.all(peak <= ROBOT.qd_max * (1 + 1e-6))
+    assert np.any(np.isclose(peak, ROBOT.qd_max, rtol=1e-3))  # the slowest joint is at its limit
+    assert quintic_duration(q0, q1, 1.0, qdd_max=0.1) > quintic_duration(q0, q1, 1.0)
+    with pytest.raises(ValueError, match="duration"):
+        plan_joint_move(q0, q1)

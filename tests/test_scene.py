@@ -1,0 +1,104 @@
+import numpy as np
+import pytest
+
+from vfkit.demo import seed_scene
+from vfkit.fixtures import (
+    CurveFixture,
+    PlaneFixture,
+    UnilateralWithinCurveFixture,
+    WithinCurveFixture,
+)
+from vfkit.scene import SceneError, load_scene, loads_scene
+
+GOOD = """
+[planes.table]
+origin = [0.0, 0.0, 0.1]
+normal = [0.0, 0.0, 1.0]
+
+[curves.sq]
+points = [[0, 0, 0.1], [0.1, 0, 0.1], [0.1, 0.1, 0.1], [0, 0.1, 0.1]]
+closed = true
+
+[fixtures.hard]
+type = "plane"
+plane = "table"
+k_tau = 0.0
+k_tau_schedule = [500.0, -0.002]
+pull_away_ratio = 2.0
+activation_distance = 0.01
+force_stiffness = 300.0
+
+[fixtures.fence]
+type = "within_unilateral"
+plane = "table"
+curve = "sq"
+tanh_a = 0.004
+"""
+
+
+def test_packaged_seed_scene_builds_table_iv1_fixtures():
+    s = seed_scene()
+    assert isinstance(s.fixtures["plane"], PlaneFixture)
+    assert isinstance(s.fixtures["curve"], CurveFixture)
+    w = s.fixtures["within"]
+    assert isinstance(w, WithinCurveFixture)
+    assert w.tanh_a == pytest.approx(0.005, rel=1e-3)
+
+
+def test_scene_sets_every_gain_and_option():
+    s = loads_scene(GOOD)
+    hard = s.fixtures["hard"]
+    assert hard.k_tau == 0.0 and hard.k_tau_schedule == (500.0, -0.002)
+    assert hard.pull_away_ratio == 2.0 and hard.activation_distance == 0.01
+    assert hard.force_stiffness == 300.0
+    fence = s.fixtures["fence"]
+    assert isinstance(fence, UnilateralWithinCurveFixture) and fence.tanh_a == 0.004
+    assert fence.curve_correction == "outside"
+    out = hard.filter([0.05, 0.05, 0.105], [0, 0, -0.1, 0, 0, 0])
+    assert out.twist[2] == pytest.approx(-0.01)  # hard plane: only the correction
+
+
+def test_csv_curves_are_read_relative_to_the_scene(tmp_path):
+    np.savetxt(tmp_path / "c.csv", [[0, 0, 0], [1, 0, 0], [1, 1, 0]], delimiter=",")
+    (tmp_path / "s.toml").write_text('[curves.c]\ncsv = "c.csv"\n')
+    s = load_scene(tmp_path / "s.toml")
+    assert len(s.curves["c"]) == 3 and not s.curves["c"].closed
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[fixtures.a]\ntype = 'plane'\nplane = 'nope'\n", "unknown plane 'nope'"),
+        ("[planes.p]\norigin = [0, 0]\nnormal = [0, 0, 1]\n", "planes.p.origin"),
+        ("[planes.p]\norigin = [0, 0, 0]\n", "exactly one of basis"),
+        ("[planes.p]\norigin = [0, 0, 0]\nbasis = [[1, 0, 0], [2, 0, 0]]\n", "degenerate"),
+        ("[curves.c]\npoints = [[0, 0, 0]]\n", "at least 2 distinct points"),
+        ("[curves.c]\n", "exactly one of points, circle or csv"),
+        (
+            "[planes.p]\norigin = [0, 0, 0]\nnormal = [0, 0, 1]\n[fixtures.a]\ntype = 'plane'\n"
+            "plane = 'p'\nk_tau = -1\n",
+            "fixtures.a.plane.k_tau",
+        ),
+        (
+            "[planes.p]\norigin = [0, 0, 0]\nnormal = [0, 0, 1]\n[fixtures.a]\ntype = 'plane'\n"
+            "plane = 'p'\nktau = 1\n",
+            "ktau",
+        ),
+        ("[fixtures.a]\ntype = 'spring'\n", "fixtures.a"),
+        (
+            "[planes.p]\norigin = [0, 0, 0]\nnormal = [0, 0, 1]\n[curves.c]\npoints = [[0, 0, 0], "
+            "[1, 1, 0], [1, 0, 0], [0, 1, 0]]\nclosed = true\n[fixtures.a]\ntype = 'within'\n"
+            "plane = 'p'\ncurve = 'c'\n",
+            "self-intersects",
+        ),
+        ("this is = = not toml", "not valid TOML"),
+    ],
+)
+def test_bad_scenes_say_what_is_wrong(text, message):
+    with pytest.raises(SceneError, match=message):
+        loads_scene(text)
+
+
+def test_missing_file_is_a_clear_error(tmp_path):
+    with pytest.raises(SceneError, match="cannot read scene file"):
+        load_scene(tmp_path / "missing.toml")
