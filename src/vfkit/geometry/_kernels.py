@@ -21,32 +21,48 @@ _STACK = 256
 
 def flatten_kdtree(tree: cKDTree) -> tuple[np.ndarray, ...]:
     """Flatten a cKDTree into (lo, hi, start, end, left, right) node arrays (preorder)."""
-    data = tree.data[tree.indices]
-    lo_l, hi_l, st_l, en_l, le_l, ri_l = [], [], [], [], [], []
-
-    def visit(node) -> int:
+    st_l, en_l, le_l, ri_l = [], [], [], []
+    todo = [(tree.tree, -1, 0)]  # (node, parent index, 0 = left child / 1 = right child)
+    while todo:
+        node, parent, side = todo.pop()
         i = len(st_l)
-        pts = data[node.start_idx : node.end_idx]
-        lo_l.append(pts.min(axis=0))
-        hi_l.append(pts.max(axis=0))
         st_l.append(node.start_idx)
         en_l.append(node.end_idx)
         le_l.append(-1)
         ri_l.append(-1)
+        if parent >= 0:
+            (le_l if side == 0 else ri_l)[parent] = i
         if node.split_dim != -1:
-            le_l[i] = visit(node.lesser)
-            ri_l[i] = visit(node.greater)
-        return i
+            todo.append((node.greater, i, 1))
+            todo.append((node.lesser, i, 0))
+    start = np.asarray(st_l, dtype=np.int64)
+    end = np.asarray(en_l, dtype=np.int64)
+    left = np.asarray(le_l, dtype=np.int64)
+    right = np.asarray(ri_l, dtype=np.int64)
+    lo, hi = _node_boxes(np.ascontiguousarray(tree.data[tree.indices]), start, end, left, right)
+    return lo, hi, start, end, left, right
 
-    visit(tree.tree)
-    return (
-        np.asarray(lo_l, dtype=np.float64),
-        np.asarray(hi_l, dtype=np.float64),
-        np.asarray(st_l, dtype=np.int64),
-        np.asarray(en_l, dtype=np.int64),
-        np.asarray(le_l, dtype=np.int64),
-        np.asarray(ri_l, dtype=np.int64),
-    )
+
+@nb.njit(cache=True)
+def _node_boxes(data, start, end, left, right):
+    """Bounding boxes of every node: leaves from their points, parents from their children."""
+    m = start.shape[0]
+    lo = np.empty((m, 3))
+    hi = np.empty((m, 3))
+    for i in range(m - 1, -1, -1):  # preorder: children come after their parent
+        if left[i] < 0:
+            for j in range(3):
+                lo[i, j] = np.inf
+                hi[i, j] = -np.inf
+            for s in range(start[i], end[i]):
+                for j in range(3):
+                    lo[i, j] = min(lo[i, j], data[s, j])
+                    hi[i, j] = max(hi[i, j], data[s, j])
+        else:
+            for j in range(3):
+                lo[i, j] = min(lo[left[i], j], lo[right[i], j])
+                hi[i, j] = max(hi[left[i], j], hi[right[i], j])
+    return lo, hi
 
 
 @nb.njit(cache=True, inline="always")

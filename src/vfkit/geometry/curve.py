@@ -276,7 +276,7 @@ class _PlanarView:
                 f"contour is not planar within {tol:g} m of the plane: point {worst} is "
                 f"{off[worst]:.4g} m away"
             )
-        from shapely.geometry import LinearRing
+        from shapely.geometry import LinearRing, Polygon
 
         # orthonormal in-plane frame for a metric 2-D polygon
         e1 = plane.basis[:, 0] / np.linalg.norm(plane.basis[:, 0])
@@ -301,9 +301,12 @@ class _PlanarView:
         ov /= np.linalg.norm(ov, axis=1)[:, None]
         self.out_seg = np.ascontiguousarray(on)
         self.out_vert = np.ascontiguousarray(ov)
-        self.centroid = curve.points.mean(axis=0)
-        rim = self.flat.points - plane.closest_point(self.centroid)
-        self.mean_radius = float(np.mean(np.linalg.norm(rim, axis=1)))
+        c2 = np.asarray(Polygon(xy).centroid.coords[0])  # area centroid in the plane
+        self.centroid = plane.origin + self._e @ c2
+        mid = 0.5 * (self.flat.points + np.roll(self.flat.points, -1, axis=0))
+        w = self.flat.segment_lengths
+        # mean distance of the contour from its centroid, weighted by arc length
+        self.mean_radius = float(np.sum(w * np.linalg.norm(mid - self.centroid, axis=1)) / w.sum())
 
     def winding(self, p: np.ndarray) -> int:
         q = (p - self.plane.origin) @ self._e
