@@ -100,14 +100,14 @@ def new_stack() -> tuple[np.ndarray, np.ndarray]:
 
 
 @nb.njit(cache=True)
-def closest_segment(
-    p, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint, stack, sdist
-):
+def closest_segment(p, ix, hint, stack, sdist):
     """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²).
 
-    ``hint`` is a segment to start from (the previous answer makes the search short);
-    ``stack``/``sdist`` are scratch buffers from :func:`new_stack`.
+    ``ix`` is a :class:`vfkit.geometry.curve.CurveIndex` as a tuple; ``hint`` is a segment
+    to start from (the previous answer makes the search short); ``stack``/``sdist`` are
+    scratch buffers from :func:`new_stack`.
     """
+    A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h = ix
     best_k = hint
     best_d2, best_t = _seg_dist2(p, A, D, L2, hint)
     stack[0] = 0
@@ -160,17 +160,13 @@ def closest_segment(
 
 
 @nb.njit(cache=True)
-def closest_many(
-    P, A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, out_k, out_t, out_d2
-):
+def closest_many(P, ix, out_k, out_t, out_d2):
     """Vectorised :func:`closest_segment` over P (N, 3); each query seeds from the previous."""
     hint = 0
     stack = np.empty(_STACK, dtype=np.int64)
     sdist = np.empty(_STACK, dtype=np.float64)
     for n in range(P.shape[0]):
-        k, t, d2 = closest_segment(
-            P[n], A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h, hint, stack, sdist
-        )
+        k, t, d2 = closest_segment(P[n], ix, hint, stack, sdist)
         out_k[n] = k
         out_t[n] = t
         out_d2[n] = d2
