@@ -94,20 +94,65 @@ def _box_dist2(p, lo, hi, i):
     return s
 
 
+def pack_index(A, D, L2, U, VT, lo, hi, half_h, sample_seg, start, end, left, right):
+    """Pack a polyline index into one float and one int array (cheap to pass to kernels).
+
+    F = [A (M,3), D (M,3), L2 (M), U (M,3), VT (V,3), lo (K,3), hi (K,3), half_h],
+    Iv = [M, V, K, S, sample_seg (S), start (K), end (K), left (K), right (K)].
+    """
+    M, V, K, S = A.shape[0], VT.shape[0], lo.shape[0], sample_seg.shape[0]
+    F = np.concatenate([np.ravel(x) for x in (A, D, L2, U, VT, lo, hi)] + [[half_h]])
+    Iv = np.concatenate([[M, V, K, S], sample_seg, start, end, left, right]).astype(np.int64)
+    return np.ascontiguousarray(F), np.ascontiguousarray(Iv)
+
+
+@nb.njit(cache=True, inline="always")
+def unpack_index(F, Iv):
+    """Views (A, D, L2, U, VT, lo, hi, half_h, sample_seg, start, end, left, right)."""
+    M, V, K, S = Iv[0], Iv[1], Iv[2], Iv[3]
+    o = 0
+    A = F[o : o + 3 * M].reshape((M, 3))
+    o += 3 * M
+    D = F[o : o + 3 * M].reshape((M, 3))
+    o += 3 * M
+    L2 = F[o : o + M]
+    o += M
+    U = F[o : o + 3 * M].reshape((M, 3))
+    o += 3 * M
+    VT = F[o : o + 3 * V].reshape((V, 3))
+    o += 3 * V
+    lo = F[o : o + 3 * K].reshape((K, 3))
+    o += 3 * K
+    hi = F[o : o + 3 * K].reshape((K, 3))
+    o += 3 * K
+    half_h = F[o]
+    j = 4
+    sample_seg = Iv[j : j + S]
+    j += S
+    start = Iv[j : j + K]
+    j += K
+    end = Iv[j : j + K]
+    j += K
+    left = Iv[j : j + K]
+    j += K
+    right = Iv[j : j + K]
+    return A, D, L2, U, VT, lo, hi, half_h, sample_seg, start, end, left, right
+
+
 def new_stack() -> tuple[np.ndarray, np.ndarray]:
     """Scratch buffers for :func:`closest_segment` (node ids, squared box distances)."""
     return np.empty(_STACK, dtype=np.int64), np.empty(_STACK, dtype=np.float64)
 
 
 @nb.njit(cache=True)
-def closest_segment(p, ix, hint, stack, sdist):
+def closest_segment(p, F, Iv, hint, stack, sdist):
     """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²).
 
-    ``ix`` is a :class:`vfkit.geometry.curve.CurveIndex` as a tuple; ``hint`` is a segment
-    to start from (the previous answer makes the search short); ``stack``/``sdist`` are
-    scratch buffers from :func:`new_stack`.
+    ``F``/``Iv`` come from :func:`pack_index`; ``hint`` is a segment to start from (the
+    previous answer makes the search short); ``stack``/``sdist`` are scratch buffers from
+    :func:`new_stack`.
     """
-    A, D, L2, sample_seg, lo, hi, start, end, left, right, half_h = ix
+    A, D, L2, _, _, lo, hi, half_h, sample_seg, start, end, left, right = unpack_index(F, Iv)
     best_k = hint
     best_d2, best_t = _seg_dist2(p, A, D, L2, hint)
     stack[0] = 0
@@ -160,13 +205,13 @@ def closest_segment(p, ix, hint, stack, sdist):
 
 
 @nb.njit(cache=True)
-def closest_many(P, ix, out_k, out_t, out_d2):
+def closest_many(P, F, Iv, out_k, out_t, out_d2):
     """Vectorised :func:`closest_segment` over P (N, 3); each query seeds from the previous."""
     hint = 0
     stack = np.empty(_STACK, dtype=np.int64)
     sdist = np.empty(_STACK, dtype=np.float64)
     for n in range(P.shape[0]):
-        k, t, d2 = closest_segment(P[n], ix, hint, stack, sdist)
+        k, t, d2 = closest_segment(P[n], F, Iv, hint, stack, sdist)
         out_k[n] = k
         out_t[n] = t
         out_d2[n] = d2

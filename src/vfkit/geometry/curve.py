@@ -88,7 +88,22 @@ class Curve:
         VT /= np.linalg.norm(VT, axis=1)[:, None]
         self._VT = VT
         self.index = self._build_index(A, D, L)
-        self._ix = tuple(self.index)
+        ix = self.index
+        self._F, self._I = K.pack_index(
+            ix.A,
+            ix.D,
+            ix.L2,
+            U,
+            VT,
+            ix.lo,
+            ix.hi,
+            ix.half_h,
+            ix.sample_seg,
+            ix.start,
+            ix.end,
+            ix.left,
+            ix.right,
+        )
         self._planar_views: dict[int, _PlanarView] = {}
         self._stack = K.new_stack()
         for a in (self.points, self.segment_lengths, self.vertex_s):
@@ -122,7 +137,7 @@ class Curve:
     # ------------------------------------------------------------------ queries
     def query(self, p: np.ndarray, hint: int = 0) -> tuple[int, float, float]:
         """Compiled closest-segment query: (segment k, t, squared distance). No validation."""
-        return K.closest_segment(p, self._ix, hint, *self._stack)
+        return K.closest_segment(p, self._F, self._I, hint, *self._stack)
 
     def tangent_at(self, k: int, t: float) -> np.ndarray:
         """Unit tangent (3,) at parameter t of segment k (vertex bisector at t = 0 or 1)."""
@@ -155,7 +170,7 @@ class Curve:
         t = np.empty(n)
         d2 = np.empty(n)
         ix = self.index
-        K.closest_many(Q, self._ix, k, t, d2)
+        K.closest_many(Q, self._F, self._I, k, t, d2)
         pts = ix.A[k] + t[:, None] * ix.D[k]
         s = self.vertex_s[k] + t * self.segment_lengths[k]
         return pts, np.sqrt(d2), s

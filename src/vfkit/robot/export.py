@@ -71,12 +71,20 @@ def to_urdf(arm: SerialArm) -> str:
     return "\n".join(out) + "\n"
 
 
-def to_mjcf(arm: SerialArm, timestep: float = 1e-3) -> str:
+def to_mjcf(
+    arm: SerialArm,
+    timestep: float = 1e-3,
+    flange_xml: str = "",
+    world_xml: str = "",
+    extra_xml: str = "",
+) -> str:
     """MJCF of the arm: nested bodies with hinge joints, torque motors and a tool site.
 
     Joint damping, Coulomb friction (``frictionloss``, the mean of |τ+| and |τ−|) and motor
     armature come from the DH links; motors are limited to ±tau_max. The site
-    ``"{tool frame}"`` marks the operational point.
+    ``"{tool frame}"`` marks the operational point. ``flange_xml`` goes inside a body
+    ``"flange"`` at that frame (tools, sensor sites), ``world_xml`` into the worldbody
+    (phantoms, lights), ``extra_xml`` before ``</mujoco>`` (sensors, contact settings).
     """
     m = arm.model
     lines = [
@@ -110,9 +118,18 @@ def to_mjcf(arm: SerialArm, timestep: float = 1e-3) -> str:
         f'{indent}<site name="{F.name}" pos="{_fmt(F.placement.translation)}" '
         f'quat="{fq.w:.10g} {fq.x:.10g} {fq.y:.10g} {fq.z:.10g}" size="0.005"/>'
     )
+    if flange_xml:
+        lines.append(
+            f'{indent}<body name="flange" pos="{_fmt(F.placement.translation)}" '
+            f'quat="{fq.w:.10g} {fq.x:.10g} {fq.y:.10g} {fq.z:.10g}">'
+        )
+        lines.append(flange_xml)
+        lines.append(f"{indent}</body>")
     for _ in arm.links:
         indent = indent[:-2]
         lines.append(f"{indent}</body>")
+    if world_xml:
+        lines.append(world_xml)
     lines.append("  </worldbody>")
     lines.append("  <actuator>")
     for i, link in enumerate(arm.links, start=1):
@@ -121,5 +138,8 @@ def to_mjcf(arm: SerialArm, timestep: float = 1e-3) -> str:
             f'    <motor name="motor{i}" joint="joint{i}" gear="1" '
             f'ctrlrange="{-lim:.10g} {lim:.10g}"/>'
         )
-    lines += ["  </actuator>", "</mujoco>"]
+    lines.append("  </actuator>")
+    if extra_xml:
+        lines.append(extra_xml)
+    lines.append("</mujoco>")
     return "\n".join(lines) + "\n"

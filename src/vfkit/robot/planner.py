@@ -12,32 +12,71 @@ PEAK_ACC = 10.0 / np.sqrt(3.0)
 
 
 class QuinticTrajectory:
-    """Rest-to-rest quintic q(t) = q0 + Δq (10 s³ − 15 s⁴ + 6 s⁵), s = t/T, from q0 to q1 (n,).
+    """Fifth-order polynomial per joint from (q0, v0, a0) at t = 0 to (q1, 0, 0) at t = T.
 
-    Zero velocity and acceleration at both ends. Before t = 0 it holds q0, after T it holds q1.
+    With v0 = a0 = 0 (the default) this is the rest-to-rest quintic
+    q(t) = q0 + Δq (10 s³ − 15 s⁴ + 6 s⁵), s = t/T. Before t = 0 it holds q0, after T it
+    holds q1.
     """
 
-    def __init__(self, q0: object, q1: object, duration: float) -> None:
+    def __init__(
+        self,
+        q0: object,
+        q1: object,
+        duration: float,
+        v0: object | None = None,
+        a0: object | None = None,
+    ) -> None:
         self.q0 = as_vector(q0, np.size(q0), "q0")
-        self.q1 = as_vector(q1, self.q0.size, "q1")
-        self.duration = positive(duration, "duration")
+        n = self.q0.size
+        self.q1 = as_vector(q1, n, "q1")
+        self.duration = T = positive(duration, "duration")
+        v = np.zeros(n) if v0 is None else as_vector(v0, n, "v0")
+        a = np.zeros(n) if a0 is None else as_vector(a0, n, "a0")
         self.dq = self.q1 - self.q0
+        # q(t) = Σ c_k t^k with c0..c2 from the start state, c3..c5 from the end state
+        h = self.dq
+        self._c = np.array(
+            [
+                self.q0,
+                v,
+                a / 2,
+                (20 * h - (12 * v) * T - (3 * a) * T**2) / (2 * T**3),
+                (-30 * h + (16 * v) * T + (3 * a) * T**2) / (2 * T**4),
+                (12 * h - (6 * v) * T - a * T**2) / (2 * T**5),
+            ]
+        )
+        self._v0, self._a0 = v, a
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (rad), velocity (rad/s), acceleration (rad/s²) at time t (s)."""
-        T = self.duration
-        s = min(max(t / T, 0.0), 1.0)
-        pos = 10 * s**3 - 15 * s**4 + 6 * s**5
-        vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
-        acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2
-        if t <= 0.0 or t >= T:
-            vel = acc = 0.0
-        return self.q0 + self.dq * pos, self.dq * vel, self.dq * acc
+        if t <= 0.0:
+            return self.q0.copy(), self._v0.copy(), self._a0.copy()
+        if t >= self.duration:
+            z = np.zeros_like(self.q0)
+            return self.q1.copy(), z, z.copy()
+        c = self._c
+        pos = c[0] + t * (c[1] + t * (c[2] + t * (c[3] + t * (c[4] + t * c[5]))))
+        vel = c[1] + t * (2 * c[2] + t * (3 * c[3] + t * (4 * c[4] + t * 5 * c[5])))
+        acc = 2 * c[2] + t * (6 * c[3] + t * (12 * c[4] + t * 20 * c[5]))
+        return pos, vel, acc
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorised evaluation over times t (N,): arrays of shape (N, n)."""
         out = [self(float(ti)) for ti in np.asarray(t, dtype=float)]
         return tuple(np.array(x) for x in zip(*out, strict=True))  # type: ignore[return-value]
+
+
+def stopping_trajectory(
+    q0: object, v0: object, a_max: object, min_duration: float = 0.05
+) -> QuinticTrajectory:
+    """Smooth stop from (q0, v0) to rest: a quintic ending at q0 + v0·T/2 (the distance a
+    constant deceleration over T covers), with T = max(2|v0|/a_max) from the limits."""
+    q = as_vector(q0, np.size(q0), "q0")
+    v = as_vector(v0, q.size, "v0")
+    amax = np.broadcast_to(np.asarray(a_max, float), q.shape)
+    T = max(min_duration, float(np.max(2.0 * np.abs(v) / amax)))
+    return QuinticTrajectory(q, q + v * T / 2, T, v0=v)
 
 
 def quintic_duration(

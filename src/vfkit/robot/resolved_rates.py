@@ -91,11 +91,55 @@ def _ramp(delta, eps, lam, vmax, vmin, dt):
 
 @nb.njit(cache=True)
 def sr_inverse_apply(J, x, rho):
-    """q̇ = Jᵀ (J Jᵀ + ρ I)⁻¹ ẋ  for J (6, n), ẋ (6,).  # eq. II.7"""
-    A = J @ J.T
-    for i in range(A.shape[0]):
-        A[i, i] += rho
-    return J.T @ np.linalg.solve(A, x)  # eq. II.7
+    """q̇ = Jᵀ (J Jᵀ + ρ I)⁻¹ ẋ  for J (m, n), ẋ (m,).  # eq. II.7
+
+    J Jᵀ + ρ I is symmetric positive (semi)definite: it is solved by a Cholesky
+    factorisation, with ρ raised to 1e-12 · trace(J Jᵀ) at least so that an exactly
+    singular J (ρ = 0) still gives finite rates instead of an exception in the loop.
+    """
+    m, n = J.shape
+    A = np.empty((m, m))
+    tr = 0.0
+    for i in range(m):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(n):
+                acc += J[i, k] * J[j, k]
+            A[i, j] = acc
+        tr += A[i, i]
+    r = max(rho, 1e-12 * tr + 1e-300)
+    # Cholesky A + r I = L Lᵀ (lower triangle of A, in place)
+    for i in range(m):
+        A[i, i] += r
+    for j in range(m):
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        d = np.sqrt(d if d > 0.0 else 1e-300)
+        A[j, j] = d
+        for i in range(j + 1, m):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= A[i, k] * A[j, k]
+            A[i, j] = acc / d
+    y = np.empty(m)
+    for i in range(m):  # L y = x
+        acc = x[i]
+        for k in range(i):
+            acc -= A[i, k] * y[k]
+        y[i] = acc / A[i, i]
+    for i in range(m - 1, -1, -1):  # Lᵀ z = y
+        acc = y[i]
+        for k in range(i + 1, m):
+            acc -= A[k, i] * y[k]
+        y[i] = acc / A[i, i]
+    qd = np.zeros(n)
+    for k in range(n):  # q̇ = Jᵀ z
+        acc = 0.0
+        for i in range(m):
+            acc += J[i, k] * y[i]
+        qd[k] = acc
+    return qd  # eq. II.7
 
 
 @nb.njit(cache=True)

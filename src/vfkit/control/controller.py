@@ -1,0 +1,383 @@
+"""The PUMA controller: trajectory planner subsystems + PD/inverse dynamics (Figure III.2).
+
+One :meth:`Controller.tick` per control period reads the plant's sensors and returns joint
+torques. The trajectory planner has the seed's three subsystems (Figure III.5):
+
+- Initialisation: joint values from the absolute potentiometers (averaged), which fixes
+  the offset of the incremental encoders;
+- Joint Space: quintic moves, holds, and smooth stops;
+- Task Space: commanded twist (master and/or hybrid admittance) → virtual fixture →
+  resolved rates (eqs. II.7-II.8) → q_d, q̇_d.
+
+Requests (enable motors, change mode, enable a fixture, ...) go through
+:class:`vfkit.control.modes.ModeMachine`; a refused request returns its reason and changes
+nothing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from pydantic import BaseModel, ConfigDict, Field
+
+from vfkit.control._kernels import (
+    motors_ramps_pd,
+    relative_rotation,
+    task_rates,
+    update_state,
+)
+from vfkit.control.admittance import HybridAdmittance
+from vfkit.control.computed_torque import perturbed_arm, scale_and_saturate
+from vfkit.control.modes import Decision, Mode, ModeMachine
+from vfkit.fixtures import Fixture
+from vfkit.robot import SerialArm
+from vfkit.robot.planner import QuinticTrajectory, quintic_duration, stopping_trajectory
+from vfkit.sim.plant import Sensors
+
+Six = tuple[float, float, float, float, float, float]
+
+
+class ControllerConfig(BaseModel):
+    """Controller settings (SI). Defaults: ω = 25 rad/s, ζ = 1 on every joint."""
+
+    model_config = ConfigDict(extra="forbid")
+    dt: float = Field(1e-3, gt=0.0)
+    kp: Six = (625.0,) * 6  # 1/s²
+    kd: Six = (50.0,) * 6  # 1/s
+    velocity_filter: float = Field(0.004, ge=0.0)  # s, first-order time constant
+    init_time: float = Field(0.05, gt=0.0)  # s of potentiometer averaging
+    soft_start: float = Field(0.3, gt=0.0)  # s, motor torque ramp on enable
+    gain_ramp: float = Field(0.5, gt=0.0)  # s, PD gains back in after gravity comp
+    gain_fade: float = Field(0.1, gt=0.0)  # s, PD gains out entering gravity comp
+    catch_up_tol: float = Field(0.01, gt=0.0)  # rad, |q_d − q| to leave gravity comp
+    catch_up_speed: float = Field(0.05, gt=0.0)  # rad/s, |q̇| to leave gravity comp
+    qdd_max: Six = (4.0, 4.0, 4.0, 10.0, 10.0, 10.0)  # rad/s², joint moves and stops
+    orientation_gain: float = Field(2.0, ge=0.0)  # 1/s, holds the commanded orientation
+    rho: float = Field(1e-6, ge=0.0)  # damping of the SR inverse, eq. II.7
+    admittance_gain: float = Field(0.004, ge=0.0)  # m/s per N
+    admittance_deadband: float = Field(0.5, ge=0.0)  # N
+    tool_mass: float = Field(0.05, ge=0.0)  # kg, for the F/T weight compensation
+    model_error: float = Field(0.0, ge=0.0, lt=1.0)  # ± fraction on link masses/inertias
+    model_seed: int = 0
+
+
+class Controller:
+    """Trajectory planner + computed-torque controller for a serial arm (see module doc)."""
+
+    def __init__(
+        self,
+        arm: SerialArm,
+        config: ControllerConfig | None = None,
+        fixtures: dict[str, Fixture] | None = None,
+    ) -> None:
+        self.cfg = c = config or ControllerConfig()
+        self.arm = perturbed_arm(arm, c.model_error, c.model_seed) if c.model_error else arm
+        n = self.n = arm.n
+        self.fixtures = dict(fixtures or {})
+        self.modes = ModeMachine(n)
+        self.kp = np.array(c.kp[:n], dtype=float)
+        self.kd = np.array(c.kd[:n], dtype=float)
+        self.tau_max = self.arm.tau_max.copy()
+        self.qdd_max = np.array(c.qdd_max[:n], dtype=float)
+        self.admittance = HybridAdmittance(
+            c.admittance_gain,
+            deadband=c.admittance_deadband,
+            tool_mass=c.tool_mass,
+            tool_com=float(arm.tool[2, 3]) / 2,
+            gravity=tuple(arm.model.gravity.linear),
+        )
+        # state (all preallocated: the tick allocates as little as possible)
+        self.t = 0.0
+        self.q = np.zeros(n)
+        self.qd = np.zeros(n)
+        self.q_d = np.zeros(n)
+        self.qd_d = np.zeros(n)
+        self.qdd_d = np.zeros(n)
+        self.tau = np.zeros(n)
+        self.offset = np.zeros(n)
+        self.brakes = np.ones(n, dtype=bool)
+        self.gain_scale = 1.0
+        self._gain_target = 1.0
+        self._gain_rate = 0.0
+        self.motor_scale = np.zeros(n)
+        self._motor_target = np.zeros(n)
+        self._a = np.zeros(n)
+        self._have_prev = False
+        self._init_sum = np.zeros(n)
+        self._init_count = 0
+        self._traj: QuinticTrajectory | None = None
+        self._traj_t0 = 0.0
+        self._R_ref = np.eye(3)
+        self.T = np.eye(4)  # tool pose of the last task-space tick
+        self._tw = np.zeros(6)
+        self._tw_adm = np.zeros(6)
+        self._tw_d = np.zeros(6)
+        self._diag = np.zeros(4)
+        self.force_feedback = np.zeros(3)
+        self.last_ft = np.zeros(6)
+        self.saturated = False
+        self._soft_step = c.dt / c.soft_start
+        self._model, self._data = self.arm.model, self.arm.data
+        self._Re = np.empty((3, 3))
+        self._limits = (self.arm.q_min, self.arm.q_max, self.arm.qd_max)
+
+    # ---------------------------------------------------------------- requests
+    def _do(self, d: Decision, **kw) -> Decision:
+        for e in d.effects:
+            getattr(self, f"_fx_{e}")(**kw)
+        return d
+
+    def initialise(self) -> Decision:
+        """Start reading the potentiometers; joint space follows after ``init_time``."""
+        return self._do(self.modes.initialise())
+
+    def enable_motors(self, mask: object | None = None) -> Decision:
+        """Enable motors (all by default): q_d ← q, brakes off, torque ramps in."""
+        m = self._mask(mask)
+        new = m & ~self.modes.motors
+        return self._do(self.modes.enable_motors(m), mask=new)
+
+    def disable_motors(self, mask: object | None = None) -> Decision:
+        """Disable motors (all by default): zero torque, brakes on, planner to joint space."""
+        m = self._mask(mask)
+        off = m & self.modes.motors
+        return self._do(self.modes.disable_motors(m), mask=off)
+
+    def joint_mode(self) -> Decision:
+        return self._do(self.modes.joint_mode())
+
+    def task_mode(self) -> Decision:
+        return self._do(self.modes.task_mode())
+
+    def gravity_on(self) -> Decision:
+        return self._do(self.modes.gravity_on())
+
+    def gravity_off(self) -> Decision:
+        return self._do(self.modes.gravity_off())
+
+    def fixture_on(self, name: str) -> Decision:
+        return self.modes.fixture_on(name, list(self.fixtures))
+
+    def fixture_off(self) -> Decision:
+        return self.modes.fixture_off()
+
+    def admittance_on(self) -> Decision:
+        d = self.modes.admittance_on()
+        self.admittance.enabled = self.modes.admittance
+        return d
+
+    def admittance_off(self) -> Decision:
+        d = self.modes.admittance_off()
+        self.admittance.enabled = False
+        return d
+
+    def move_joints(self, q_target: object, duration: float | None = None) -> Decision:
+        """Quintic joint-space move from the current q_d; duration from the speed limits."""
+        q1 = np.asarray(q_target, dtype=float)
+        if q1.shape != (self.n,) or not np.all(np.isfinite(q1)):
+            return Decision(False, f"q_target must be {self.n} finite joint values")
+        ok = self.arm.within_limits(q1)
+        return self._do(self.modes.move_joints(ok), q1=q1, duration=duration)
+
+    @property
+    def mode(self) -> Mode:
+        return self.modes.mode
+
+    def _mask(self, mask: object | None) -> np.ndarray:
+        if mask is None:
+            return np.ones(self.n, dtype=bool)
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != (self.n,):
+            raise ValueError(f"motor mask must have {self.n} booleans, got shape {m.shape}")
+        return m
+
+    # ------------------------------------------------------------------ effects
+    def _fx_init(self, **_):
+        self._init_sum[:] = 0.0
+        self._init_count = 0
+
+    def _fx_sync_qd(self, mask, **_):
+        self.q_d[mask] = self.q[mask]
+        self.qd_d[mask] = 0.0
+        self.qdd_d[mask] = 0.0
+
+    def _fx_soft_start(self, mask, **_):
+        self.brakes[mask] = False
+        self._motor_target[mask] = 1.0
+
+    def _fx_motors_off(self, mask, **_):
+        self.motor_scale[mask] = 0.0
+        self._motor_target[mask] = 0.0
+        self.brakes[mask] = True
+        self._fx_stop()
+
+    def _fx_stop(self, **_):
+        self.admittance.enabled = False
+        en = self.modes.motors
+        v = np.where(en, self.qd_d, 0.0)
+        if np.any(np.abs(v) > 1e-9):
+            self._start(stopping_trajectory(self.q_d, v, self.qdd_max))
+        else:
+            self._traj = None
+            self.modes.moving = False
+            self.qd_d[:] = 0.0
+            self.qdd_d[:] = 0.0
+
+    def _fx_task_start(self, **_):
+        self._traj = None
+        self.qd_d[:] = 0.0
+        self.qdd_d[:] = 0.0
+        T = self.arm.fk(self.q_d)
+        self._R_ref = T[:3, :3].copy()
+
+    def _fx_follow(self, **_):
+        self._traj = None
+        self.admittance.enabled = False
+
+    def _fx_fade_gains(self, **_):
+        self._ramp_gains(0.0, self.cfg.gain_fade)
+
+    def _fx_catch_up(self, **_):
+        pass  # the tick watches |q_d − q| and |q̇|, then ramps the gains back in
+
+    def _fx_move(self, q1, duration, **_):
+        if duration is None:
+            duration = quintic_duration(self.q_d, q1, self.arm.qd_max, self.qdd_max, 0.05)
+        self._start(QuinticTrajectory(self.q_d, q1, duration))
+
+    def _start(self, traj: QuinticTrajectory) -> None:
+        self._traj = traj
+        self._traj_t0 = self.t
+        self.modes.moving = True
+
+    def _ramp_gains(self, target: float, duration: float) -> None:
+        self._gain_target = target
+        self._gain_rate = abs(target - self.gain_scale) / duration * self.cfg.dt
+
+    # --------------------------------------------------------------------- tick
+    def tick(self, s: Sensors, master_twist: np.ndarray | None = None) -> np.ndarray:
+        """Joint torques (n,) N m for this period from the sensors and the master's twist.
+
+        The returned array is the controller's buffer: copy it to keep it.
+        """
+        c = self.cfg
+        self.t = s.t
+        modes = self.modes
+        if modes.initialising:
+            self._initialisation(s)
+        update_state(
+            s.encoders, self.offset, self.q, self.qd, c.dt, c.velocity_filter, self._have_prev
+        )
+        self._have_prev = modes.mode is not Mode.INIT
+        mode = modes.mode
+        if mode is Mode.INIT:
+            self.tau[:] = 0.0
+            return self.tau
+        self._planner(s, master_twist, mode)
+        if self.gain_scale != self._gain_target:
+            self._step_gains()
+        motors_ramps_pd(
+            modes.motors,
+            self.q,
+            self.qd,
+            self.q_d,
+            self.qd_d,
+            self.qdd_d,
+            self.motor_scale,
+            self._motor_target,
+            modes.ready,
+            self._soft_step,
+            self.kp,
+            self.kd,
+            self.gain_scale,
+            self._a,
+        )
+        self.tau[:] = pin.rnea(self._model, self._data, self.q, self.qd, self._a)
+        self.saturated = scale_and_saturate(self.tau, self.motor_scale, self.tau_max)
+        return self.tau
+
+    def _initialisation(self, s: Sensors) -> None:
+        """Initialisation subsystem: average potentiometers − encoders for ``init_time``."""
+        self._init_sum += s.potentiometers - s.encoders
+        self._init_count += 1
+        if self._init_count * self.cfg.dt >= self.cfg.init_time:
+            self.offset[:] = self._init_sum / self._init_count
+            self.modes.initialised()
+            self.q[:] = self.offset + s.encoders
+            self.q_d[:] = self.q
+            self.qd[:] = 0.0
+
+    def _planner(self, s: Sensors, master_twist: np.ndarray | None, mode: Mode) -> None:
+        if mode is Mode.TASK:
+            self._task_space(s, master_twist)
+            return
+        if mode in (Mode.GRAVITY, Mode.RECOVER):
+            self.q_d[:] = self.q
+            self.qd_d[:] = 0.0
+            self.qdd_d[:] = 0.0
+            if mode is Mode.RECOVER and self._gain_target < 1.0:
+                caught = np.max(np.abs(self.q_d - self.q)) < self.cfg.catch_up_tol
+                if caught and np.max(np.abs(self.qd)) < self.cfg.catch_up_speed:
+                    self._ramp_gains(1.0, self.cfg.gain_ramp)
+            elif mode is Mode.RECOVER and self.gain_scale >= 1.0:
+                self.modes.recovered()
+            return
+        if self._traj is not None:  # joint space
+            tr = self._traj
+            te = self.t - self._traj_t0
+            self.q_d[:], self.qd_d[:], self.qdd_d[:] = tr(te)
+            if te >= tr.duration:
+                self._traj = None
+                self.modes.moving = False
+        else:
+            self.qd_d[:] = 0.0
+            self.qdd_d[:] = 0.0
+
+    def _task_space(self, s: Sensors, master_twist: np.ndarray | None) -> None:
+        c = self.cfg
+        T, J = self.arm.fk_jacobian(self.q)
+        self.T = T
+        tw = self._tw
+        if master_twist is None:
+            tw[:] = 0.0
+        else:
+            tw[:] = master_twist
+        if self.admittance.enabled:
+            tw += self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
+        name = self.modes.fixture
+        if name is not None:
+            self.fixtures[name].filter_into(
+                T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag
+            )
+            tw_d = self._tw_d
+        else:
+            self.force_feedback[:] = 0.0
+            tw_d = tw
+        # orientation: integrate the commanded angular velocity and close the loop on it
+        if tw_d[3] or tw_d[4] or tw_d[5]:
+            if not np.isnan(tw_d[3:]).any():
+                self._R_ref = pin.exp3(tw_d[3:] * c.dt) @ self._R_ref
+        relative_rotation(self._R_ref, T, self._Re)  # eq. II.2
+        w_fb = pin.log3(self._Re)  # eq. II.3 without its 1/sin θ singularity
+        q_min, q_max, qd_max = self._limits
+        task_rates(
+            J,
+            tw_d,
+            w_fb,
+            c.orientation_gain,
+            c.rho,
+            c.dt,
+            self.q_d,
+            self.qd_d,
+            self.qdd_d,
+            q_min,
+            q_max,
+            qd_max,
+        )  # eqs. II.7-II.8
+
+    def _step_gains(self) -> None:
+        step = self._gain_rate
+        if self.gain_scale < self._gain_target:
+            self.gain_scale = min(self._gain_target, self.gain_scale + step)
+        else:
+            self.gain_scale = max(self._gain_target, self.gain_scale - step)

@@ -1,0 +1,263 @@
+"""The simulated PUMA 560: a MuJoCo plant built from the same model as ``vfkit.robot``.
+
+The plant is torque driven (motors saturate at the literature's peak torques), has joint
+damping and Coulomb friction, spring-applied brakes on joints whose motor is disabled, and
+a stylus tool on a wrist force/torque sensor. A controller reads it only through
+:meth:`PumaPlant.read` — quantised incremental encoders, noisy absolute potentiometers and
+the F/T sensor — never through the simulator's state; :meth:`truth` is for scoring and tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numba as nb
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from vfkit.robot import SerialArm, puma560
+from vfkit.robot.export import to_mjcf
+from vfkit.robot.puma import LITERATURE
+
+
+class PlanePhantom(BaseModel):
+    """A flat rigid surface (a table or tissue phantom) the tool can touch."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["plane"] = "plane"
+    center: tuple[float, float, float]
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    size: float = Field(0.3, gt=0.0)  # half-width (m)
+
+
+class BoxPhantom(BaseModel):
+    """A rigid box the tool can touch."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["box"] = "box"
+    center: tuple[float, float, float]
+    half_size: tuple[float, float, float]
+
+
+class MeshPhantom(BaseModel):
+    """A rigid triangle mesh (vertices in m, faces as vertex indices)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["mesh"] = "mesh"
+    vertices: list[tuple[float, float, float]]
+    faces: list[tuple[int, int, int]]
+
+
+class PlantConfig(BaseModel):
+    """Simulation settings (SI units)."""
+
+    model_config = ConfigDict(extra="forbid")
+    timestep: float = Field(1e-3, gt=0.0, le=0.01)
+    tool_length: float = Field(0.10, ge=0.0)  # flange to stylus tip (m)
+    tool_mass: float = Field(0.05, gt=0.0)  # kg
+    tool_radius: float = Field(0.003, gt=0.0)  # tip sphere radius (m)
+    encoder_counts: int = Field(1000, ge=1)  # counts per motor revolution (quadrature)
+    pot_noise: float = Field(2e-3, ge=0.0)  # potentiometer noise σ (rad)
+    ft_noise: float = Field(0.05, ge=0.0)  # F/T force noise σ (N); torque noise σ/10 (N m)
+    brake_torque: tuple[float, ...] = (150.0, 250.0, 120.0, 30.0, 30.0, 30.0)  # N m
+    phantom: PlanePhantom | BoxPhantom | MeshPhantom | None = None
+    seed: int = 0
+
+
+@dataclass
+class Sensors:
+    """What the controller may read, one tick (all SI; encoder angles are incremental)."""
+
+    t: float  # s
+    encoders: np.ndarray  # (6,) rad, quantised, relative to the pose at power-on
+    potentiometers: np.ndarray  # (6,) rad, absolute, noisy
+    ft: np.ndarray  # (6,) [f; m] in the sensor frame (N, N m), tool weight included
+
+
+class PumaPlant:
+    """MuJoCo PUMA 560 with a stylus tool, sensors and an optional phantom surface."""
+
+    def __init__(
+        self,
+        config: PlantConfig | None = None,
+        arm: SerialArm | None = None,
+        q0: np.ndarray | None = None,
+    ) -> None:
+        self.config = cfg = config or PlantConfig()
+        self.arm = arm or puma560()
+        self.model = mujoco.MjModel.from_xml_string(self._xml())
+        self.data = mujoco.MjData(self.model)
+        self.n = self.model.nu
+        self._rng = np.random.default_rng(cfg.seed)
+        self._tool = self.model.body("tool").id
+        self._tip = self.model.site("tip").id
+        self._ft_f = self.model.sensor("ft_force").adr[0]
+        self._ft_m = self.model.sensor("ft_torque").adr[0]
+        self._friction = self.model.dof_frictionloss.copy()
+        self._brake = np.asarray(cfg.brake_torque, dtype=float)
+        if self._brake.shape != (self.n,):
+            raise ValueError(f"brake_torque needs {self.n} values, got {self._brake.size}")
+        G = np.array([abs(p["G"]) for p in LITERATURE])[: self.n]
+        self.counts_per_rad = cfg.encoder_counts * G / (2 * np.pi)  # motor-side encoders
+        self.brakes = np.ones(self.n, dtype=bool)
+        self._apply_brakes()
+        q_start = np.zeros(self.n) if q0 is None else np.asarray(q0, dtype=float)
+        self.data.qpos[:] = q_start
+        mujoco.mj_forward(self.model, self.data)
+        self._q_power_on = q_start.copy()
+        self._noise_block = 1024
+        self._noise_i = self._noise_block
+        self._enc = np.empty(self.n)
+        self._pot = np.empty(self.n)
+        self._ft = np.empty(6)
+
+    # ----------------------------------------------------------------- model
+    def _xml(self) -> str:
+        c = self.config
+        L, r = c.tool_length, c.tool_radius
+        # tool body on the flange: the force/torque sensor measures what it transmits
+        I = 0.5 * c.tool_mass * (L * L / 3 + r * r) + 1e-8
+        flange = (
+            f'<body name="tool"><inertial pos="0 0 {L / 2:.6g}" mass="{c.tool_mass:.6g}" '
+            f'diaginertia="{I:.6g} {I:.6g} {c.tool_mass * r * r / 2 + 1e-8:.6g}"/>'
+            f'<site name="ft" pos="0 0 0" size="0.004"/>'
+            f'<geom name="stylus" type="capsule" fromto="0 0 0 0 0 {max(L - r, 1e-4):.6g}" '
+            f'size="{r * 0.6:.6g}" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1"/>'
+            f'<geom name="tip" type="sphere" pos="0 0 {L:.6g}" size="{r:.6g}" '
+            f'contype="1" conaffinity="2" friction="0.3 0.005 0.0001" rgba="0.9 0.2 0.2 1"/>'
+            f'<site name="tip" pos="0 0 {L:.6g}" size="0.002"/></body>'
+        )
+        world, asset = self._phantom_xml()
+        extra = asset + (
+            "<sensor>"
+            '<force name="ft_force" site="ft"/><torque name="ft_torque" site="ft"/>'
+            "</sensor>"
+        )
+        return to_mjcf(
+            self.arm, timestep=c.timestep, flange_xml=flange, world_xml=world, extra_xml=extra
+        )
+
+    def _phantom_xml(self) -> tuple[str, str]:
+        ph = self.config.phantom
+        if ph is None:
+            return "", ""
+        common = 'contype="2" conaffinity="1" solref="0.002 1" rgba="0.85 0.6 0.55 1"'
+        if isinstance(ph, PlanePhantom):
+            n = np.asarray(ph.normal, float)
+            n /= np.linalg.norm(n)
+            q = np.empty(4)
+            mujoco.mju_quatZ2Vec(q, n)
+            return (
+                f'<geom name="phantom" type="plane" pos="{_f(ph.center)}" quat="{_f(q)}" '
+                f'size="{ph.size:.6g} {ph.size:.6g} 0.01" {common}/>'
+            ), ""
+        if isinstance(ph, BoxPhantom):
+            return (
+                f'<geom name="phantom" type="box" pos="{_f(ph.center)}" '
+                f'size="{_f(ph.half_size)}" {common}/>'
+            ), ""
+        asset = (
+            f'<asset><mesh name="phantom_mesh" vertex="{_f(np.ravel(ph.vertices))}" '
+            f'face="{" ".join(str(i) for i in np.ravel(ph.faces))}"/></asset>'
+        )
+        return f'<geom name="phantom" type="mesh" mesh="phantom_mesh" {common}/>', asset
+
+    # ------------------------------------------------------------- stepping
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    def step(self, tau: np.ndarray) -> None:
+        """Apply joint torques (6,) N m (saturated at ±tau_max) for one timestep."""
+        self.data.ctrl[:] = tau
+        mujoco.mj_step(self.model, self.data)
+
+    def set_brakes(self, engaged: np.ndarray) -> None:
+        """Engage (True) or release each joint's brake; the controller ties them to motors."""
+        self.brakes[:] = engaged
+        self._apply_brakes()
+
+    def _apply_brakes(self) -> None:
+        self.model.dof_frictionloss[:] = np.where(self.brakes, self._brake, self._friction)
+
+    def push(self, force: np.ndarray, torque: np.ndarray | None = None) -> None:
+        """Apply an external force (3,) N (and torque, N m) at the tool tip, world frame,
+        until changed: a hand pushing the tool."""
+        f = np.asarray(force, dtype=float)
+        m = np.zeros(3) if torque is None else np.asarray(torque, dtype=float)
+        # xfrc_applied acts at the body's centre of mass: move the tip force there
+        lever = self.data.site_xpos[self._tip] - self.data.xipos[self._tool]
+        self.data.xfrc_applied[self._tool, :3] = f
+        self.data.xfrc_applied[self._tool, 3:] = m + np.cross(lever, f)
+        self._push = (f, m)
+
+    # ---------------------------------------------------------------- sensors
+    def read(self) -> Sensors:
+        """Sensor readings of this tick (the only input a controller gets).
+
+        The arrays are the plant's buffers, overwritten by the next call: copy to keep.
+        """
+        d = self.data
+        if self._noise_i >= self._noise_block:  # noise drawn in blocks: cheap per tick
+            cfg = self.config
+            m = self._noise_block
+            self._pot_noise = self._rng.normal(scale=cfg.pot_noise, size=(m, self.n))
+            sig = np.array([cfg.ft_noise] * 3 + [cfg.ft_noise / 10] * 3)
+            self._ft_noise = self._rng.normal(size=(m, 6)) * sig
+            self._noise_i = 0
+        i = self._noise_i
+        self._noise_i += 1
+        q = d.qpos[: self.n]
+        _read_sensors(
+            q,
+            self._q_power_on,
+            self.counts_per_rad,
+            self._pot_noise[i],
+            d.sensordata,
+            self._ft_f,
+            self._ft_m,
+            self._ft_noise[i],
+            self._enc,
+            self._pot,
+            self._ft,
+        )
+        return Sensors(float(d.time), self._enc, self._pot, self._ft)
+
+    def tip(self) -> np.ndarray:
+        """True tool-tip position (3,) m (what a person or a tracker sees)."""
+        return self.data.site_xpos[self._tip].copy()
+
+    def truth(self) -> dict[str, np.ndarray]:
+        """Ground truth for scoring and tests: q, q̇, tool-tip position and rotation."""
+        d = self.data
+        return dict(
+            q=d.qpos[: self.n].copy(),
+            qd=d.qvel[: self.n].copy(),
+            tip=d.site_xpos[self._tip].copy(),
+            R_tip=d.site_xmat[self._tip].reshape(3, 3).copy(),
+        )
+
+    def contact_force(self) -> float:
+        """Normal force (N) between the tool tip and the phantom, 0 without contact."""
+        total = 0.0
+        f6 = np.zeros(6)
+        for i in range(self.data.ncon):
+            mujoco.mj_contactForce(self.model, self.data, i, f6)
+            total += abs(f6[0])
+        return total
+
+
+@nb.njit(cache=True)
+def _read_sensors(q, q0, cpr, pot_noise, sensordata, adr_f, adr_m, ft_noise, enc, pot, ft):
+    for i in range(q.shape[0]):
+        enc[i] = np.round((q[i] - q0[i]) * cpr[i]) / cpr[i]  # quantised incremental encoder
+        pot[i] = q[i] + pot_noise[i]  # noisy absolute potentiometer
+    for j in range(3):
+        ft[j] = sensordata[adr_f + j] + ft_noise[j]
+        ft[3 + j] = sensordata[adr_m + j] + ft_noise[3 + j]
+
+
+def _f(v) -> str:
+    return " ".join(f"{float(x):.9g}" for x in np.ravel(v))
