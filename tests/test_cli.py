@@ -44,7 +44,9 @@ def test_bench_json_has_every_target_key():
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     for key in TARGETS:
-        assert key in res and np.isfinite(res[key]) and res[key] > 0
+        assert key in res and np.isfinite(res[key]) and res[key] >= 0
+    assert res["control_tick_us"] > 0 and res["closed_loop_tick_us"] > res["control_tick_us"]
+    assert 900 < res["paced_period_us_p50"] < 1100
     assert "commit" in res["machine"]
 
 

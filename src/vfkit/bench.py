@@ -26,6 +26,10 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
     "curve_filter_100k_us": (20.0, "max", "µs", "CurveFixture.filter, 100,000-point curve"),
     "rr_step_us": (15.0, "max", "µs", "one resolved-rates step"),
     "vector_samples_per_s": (2e6, "min", "1/s", "CurveFixture.filter_many, 1,000 points"),
+    "control_tick_us": (15.0, "max", "µs", "controller tick in task space, curve fixture on"),
+    "closed_loop_tick_us": (30.0, "max", "µs", "control tick + sensor read + MuJoCo step"),
+    "paced_period_us_p99": (1050.0, "max", "µs", "paced 1 kHz loop: period p99"),
+    "paced_missed": (0.0, "max", "", "paced 1 kHz loop: missed deadlines"),
 }
 
 
@@ -123,11 +127,57 @@ def run(quick: bool = False, progress: Callable[[str], None] | None = None) -> d
     res["vector_samples_per_s_plane"] = rates["plane"]
     res["vector_samples_per_s_within"] = rates["within"]
 
+    say("closed loop")
+    res.update(_closed_loop(seconds=2.0 if quick else 10.0))
+    say(f"paced 1 kHz loop ({5 if quick else 60} s)")
+    res.update(_paced(seconds=5.0 if quick else 60.0))
+
     rtb = _rtb_reference(calls)
     if rtb:
         res.update(rtb)
     res["machine"] = _machine()
     return res
+
+
+def _station(paced: bool):
+    """A station in task space with the curve fixture on and a constant master twist."""
+    from vfkit.control import Controller
+    from vfkit.demo import seed_scene
+    from vfkit.sim import PlantConfig, PumaPlant
+    from vfkit.station import Q_START, LoopRunner, station_arm
+    from vfkit.station.session import _prepare
+
+    scene = seed_scene()
+    plant = PumaPlant(PlantConfig(), q0=Q_START)
+    ctrl = Controller(station_arm(), fixtures=scene.fixtures)
+    _prepare(plant, ctrl, ctrl.arm.fk(Q_START)[:3, 3] + [0.05, 0.0, 0.0])
+    ctrl.fixture_on("curve")
+    twist = np.array([0.0, 0.01, -0.002, 0.0, 0.0, 0.0])
+    return LoopRunner(plant, ctrl, source=lambda t, c: twist, paced=paced)
+
+
+def _closed_loop(seconds: float) -> dict:
+    """Medians of the controller tick and of the whole tick (read + control + step)."""
+    stats = _station(paced=False).run(seconds)
+    return {
+        "control_tick_us": float(np.median(stats.control_us)),
+        "closed_loop_tick_us": float(np.median(stats.tick_us)),
+        "closed_loop_realtime_factor": stats.realtime_factor,
+    }
+
+
+def _paced(seconds: float) -> dict:
+    """Period statistics of the loop paced to 1 kHz on the wall clock."""
+    stats = _station(paced=True).run(seconds)
+    per = stats.period_us
+    return {
+        "paced_period_us_p50": float(np.percentile(per, 50)),
+        "paced_period_us_p99": float(np.percentile(per, 99)),
+        "paced_period_us_max": float(per.max()),
+        "paced_missed": float(stats.missed),
+        "paced_late": float(stats.late),
+        "paced_seconds": seconds,
+    }
 
 
 def _rtb_reference(calls: int) -> dict:

@@ -50,6 +50,35 @@ def _cmd_scene(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(a: argparse.Namespace) -> int:
+    from vfkit.scene import load_scene
+    from vfkit.station import run_task
+
+    scene = load_scene(a.scene) if a.scene else None
+    kw = {}
+    if scene is not None:
+        kw = dict(controller_config=scene.controller, plant_config=scene.plant)
+    if not a.json:
+        print(f"… {a.task} task, fixtures {a.vf}, {a.seconds:g} s simulated", file=sys.stderr)
+    res = run_task(a.task, a.vf == "on", a.seconds, seed=a.seed, scene=scene, paced=a.paced, **kw)
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    for k, v in res.items():
+        print(f"{k:22} {v:.4f}" if isinstance(v, float) else f"{k:22} {v}")
+    return 0
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vfkit", description="virtual fixtures for the PUMA 560")
     sub = p.add_subparsers(dest="command", required=True)
@@ -61,6 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.set_defaults(func=_cmd_bench)
+    r = sub.add_parser("run", help="headless task-space session on the simulated PUMA 560")
+    r.add_argument("--task", choices=("plane", "curve", "within"), required=True)
+    r.add_argument("--vf", choices=("on", "off"), default="on")
+    r.add_argument("--seconds", type=_positive, default=10.0, help="simulated time (s)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--scene", help="scene TOML (planes.table, curves.circle, fixtures.TASK)")
+    r.add_argument("--paced", action="store_true", help="pace the loop to the wall clock")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(func=_cmd_run)
     e = sub.add_parser("export", help="write the PUMA 560 model as URDF or MJCF")
     e.add_argument("--format", choices=("urdf", "mjcf"), required=True)
     e.add_argument("-o", "--output", help="file to write (default: stdout)")

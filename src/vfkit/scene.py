@@ -31,6 +31,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from vfkit.control.controller import ControllerConfig
 from vfkit.fixtures import (
     CurveFixture,
     Fixture,
@@ -41,6 +42,7 @@ from vfkit.fixtures import (
     WithinCurveFixture,
 )
 from vfkit.geometry import Curve, Plane
+from vfkit.sim.plant import PlantConfig
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 NonNeg = Annotated[float, Field(ge=0.0)]
@@ -198,6 +200,8 @@ class SceneSpec(_Model):
     planes: dict[str, PlaneSpec] = {}
     curves: dict[str, CurveSpec] = {}
     fixtures: dict[str, FixtureSpec] = {}
+    controller: ControllerConfig | None = None  # station controller gains and limits
+    plant: PlantConfig | None = None  # simulated plant settings
 
 
 class Scene:
@@ -214,6 +218,8 @@ class Scene:
         self.curves = curves
         self.fixtures = fixtures
         self.spec = spec
+        self.controller = spec.controller
+        self.plant = spec.plant
 
     def __repr__(self) -> str:
         return (

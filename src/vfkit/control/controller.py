@@ -20,12 +20,7 @@ import numpy as np
 import pinocchio as pin
 from pydantic import BaseModel, ConfigDict, Field
 
-from vfkit.control._kernels import (
-    motors_ramps_pd,
-    relative_rotation,
-    task_rates,
-    update_state,
-)
+from vfkit.control._kernels import motors_ramps_pd, relative_rotation, task_finish, update_state
 from vfkit.control.admittance import HybridAdmittance
 from vfkit.control.computed_torque import perturbed_arm, scale_and_saturate
 from vfkit.control.modes import Decision, Mode, ModeMachine
@@ -75,8 +70,11 @@ class Controller:
         n = self.n = arm.n
         self.fixtures = dict(fixtures or {})
         self.modes = ModeMachine(n)
-        self.kp = np.array(c.kp[:n], dtype=float)
-        self.kd = np.array(c.kd[:n], dtype=float)
+        # packed arrays for the compiled tick (attributes below are views into them)
+        self._K = np.vstack(
+            [c.kp[:n], c.kd[:n], self.arm.q_min, self.arm.q_max, self.arm.qd_max]
+        ).astype(float)
+        self.kp, self.kd = self._K[0], self._K[1]
         self.tau_max = self.arm.tau_max.copy()
         self.qdd_max = np.array(c.qdd_max[:n], dtype=float)
         self.admittance = HybridAdmittance(
@@ -88,19 +86,16 @@ class Controller:
         )
         # state (all preallocated: the tick allocates as little as possible)
         self.t = 0.0
-        self.q = np.zeros(n)
-        self.qd = np.zeros(n)
-        self.q_d = np.zeros(n)
-        self.qd_d = np.zeros(n)
-        self.qdd_d = np.zeros(n)
+        self._X = np.zeros((5, n))
+        self.q, self.qd, self.q_d, self.qd_d, self.qdd_d = self._X  # rad, rad/s, rad/s²
         self.tau = np.zeros(n)
         self.offset = np.zeros(n)
         self.brakes = np.ones(n, dtype=bool)
-        self.gain_scale = 1.0
+        self.brakes_changed = 0  # incremented whenever ``brakes`` changes
         self._gain_target = 1.0
         self._gain_rate = 0.0
-        self.motor_scale = np.zeros(n)
-        self._motor_target = np.zeros(n)
+        self._Ms = np.zeros((2, n))
+        self.motor_scale, self._motor_target = self._Ms
         self._a = np.zeros(n)
         self._have_prev = False
         self._init_sum = np.zeros(n)
@@ -116,10 +111,11 @@ class Controller:
         self.force_feedback = np.zeros(3)
         self.last_ft = np.zeros(6)
         self.saturated = False
-        self._soft_step = c.dt / c.soft_start
+        self._prm = np.array(
+            [c.dt, c.dt / c.soft_start, 1.0, c.orientation_gain, c.rho, c.velocity_filter]
+        )
         self._model, self._data = self.arm.model, self.arm.data
         self._Re = np.empty((3, 3))
-        self._limits = (self.arm.q_min, self.arm.q_max, self.arm.qd_max)
 
     # ---------------------------------------------------------------- requests
     def _do(self, d: Decision, **kw) -> Decision:
@@ -159,6 +155,7 @@ class Controller:
         return self.modes.fixture_on(name, list(self.fixtures))
 
     def fixture_off(self) -> Decision:
+        self.force_feedback[:] = 0.0
         return self.modes.fixture_off()
 
     def admittance_on(self) -> Decision:
@@ -203,16 +200,19 @@ class Controller:
 
     def _fx_soft_start(self, mask, **_):
         self.brakes[mask] = False
+        self.brakes_changed += 1
         self._motor_target[mask] = 1.0
 
     def _fx_motors_off(self, mask, **_):
         self.motor_scale[mask] = 0.0
         self._motor_target[mask] = 0.0
         self.brakes[mask] = True
+        self.brakes_changed += 1
         self._fx_stop()
 
     def _fx_stop(self, **_):
         self.admittance.enabled = False
+        self.force_feedback[:] = 0.0
         en = self.modes.motors
         v = np.where(en, self.qd_d, 0.0)
         if np.any(np.abs(v) > 1e-9):
@@ -253,6 +253,17 @@ class Controller:
     def _ramp_gains(self, target: float, duration: float) -> None:
         self._gain_target = target
         self._gain_rate = abs(target - self.gain_scale) / duration * self.cfg.dt
+        if self._gain_rate == 0.0:
+            self.gain_scale = target
+
+    @property
+    def gain_scale(self) -> float:
+        """Scale s of the PD gains: 1 normally, 0 in gravity compensation, ramps between."""
+        return float(self._prm[2])
+
+    @gain_scale.setter
+    def gain_scale(self, v: float) -> None:
+        self._prm[2] = v
 
     # --------------------------------------------------------------------- tick
     def tick(self, s: Sensors, master_twist: np.ndarray | None = None) -> np.ndarray:
@@ -260,38 +271,24 @@ class Controller:
 
         The returned array is the controller's buffer: copy it to keep it.
         """
-        c = self.cfg
-        self.t = s.t
         modes = self.modes
         if modes.initialising:
             self._initialisation(s)
-        update_state(
-            s.encoders, self.offset, self.q, self.qd, c.dt, c.velocity_filter, self._have_prev
-        )
-        self._have_prev = modes.mode is not Mode.INIT
+        prm = self._prm
+        update_state(s.encoders, self.offset, self._X, prm[0], prm[5], self._have_prev)
         mode = modes.mode
-        if mode is Mode.INIT:
+        self._have_prev = mode is not Mode.INIT
+        self.t = s.t
+        if self._gain_rate and self._prm[2] != self._gain_target:
+            self._step_gains()
+        if mode is Mode.TASK:
+            self._task_space(s, master_twist)  # ends with the motor ramps and PD law
+        elif mode is Mode.INIT:
             self.tau[:] = 0.0
             return self.tau
-        self._planner(s, master_twist, mode)
-        if self.gain_scale != self._gain_target:
-            self._step_gains()
-        motors_ramps_pd(
-            modes.motors,
-            self.q,
-            self.qd,
-            self.q_d,
-            self.qd_d,
-            self.qdd_d,
-            self.motor_scale,
-            self._motor_target,
-            modes.ready,
-            self._soft_step,
-            self.kp,
-            self.kd,
-            self.gain_scale,
-            self._a,
-        )
+        else:
+            self._joint_space(mode)
+            motors_ramps_pd(self._X, self._K, self._Ms, modes.flags, prm, self._a)
         self.tau[:] = pin.rnea(self._model, self._data, self.q, self.qd, self._a)
         self.saturated = scale_and_saturate(self.tau, self.motor_scale, self.tau_max)
         return self.tau
@@ -307,10 +304,8 @@ class Controller:
             self.q_d[:] = self.q
             self.qd[:] = 0.0
 
-    def _planner(self, s: Sensors, master_twist: np.ndarray | None, mode: Mode) -> None:
-        if mode is Mode.TASK:
-            self._task_space(s, master_twist)
-            return
+    def _joint_space(self, mode: Mode) -> None:
+        """Joint Space subsystem (moves, holds, stops) and the gravity-compensation follow."""
         if mode in (Mode.GRAVITY, Mode.RECOVER):
             self.q_d[:] = self.q
             self.qd_d[:] = 0.0
@@ -334,7 +329,7 @@ class Controller:
             self.qdd_d[:] = 0.0
 
     def _task_space(self, s: Sensors, master_twist: np.ndarray | None) -> None:
-        c = self.cfg
+        """Task Space subsystem: twist → fixture → resolved rates (Figure III.6)."""
         T, J = self.arm.fk_jacobian(self.q)
         self.T = T
         tw = self._tw
@@ -351,29 +346,16 @@ class Controller:
             )
             tw_d = self._tw_d
         else:
-            self.force_feedback[:] = 0.0
             tw_d = tw
         # orientation: integrate the commanded angular velocity and close the loop on it
         if tw_d[3] or tw_d[4] or tw_d[5]:
             if not np.isnan(tw_d[3:]).any():
-                self._R_ref = pin.exp3(tw_d[3:] * c.dt) @ self._R_ref
+                self._R_ref = pin.exp3(tw_d[3:] * self._prm[0]) @ self._R_ref
         relative_rotation(self._R_ref, T, self._Re)  # eq. II.2
         w_fb = pin.log3(self._Re)  # eq. II.3 without its 1/sin θ singularity
-        q_min, q_max, qd_max = self._limits
-        task_rates(
-            J,
-            tw_d,
-            w_fb,
-            c.orientation_gain,
-            c.rho,
-            c.dt,
-            self.q_d,
-            self.qd_d,
-            self.qdd_d,
-            q_min,
-            q_max,
-            qd_max,
-        )  # eqs. II.7-II.8
+        task_finish(
+            J, tw_d, w_fb, self._X, self._K, self._Ms, self.modes.flags, self._prm, self._a
+        )  # eqs. II.7-II.8, motor ramps, PD law
 
     def _step_gains(self) -> None:
         step = self._gain_rate

@@ -49,8 +49,9 @@ class ModeMachine:
         self.n = n
         self.mode = Mode.INIT
         self.initialising = False
-        self.motors = np.zeros(n, dtype=bool)  # enabled
-        self.ready = np.zeros(n, dtype=bool)  # enabled and soft start finished
+        self.flags = np.zeros((2, n), dtype=bool)  # packed for the compiled tick
+        self.motors = self.flags[0]  # enabled
+        self.ready = self.flags[1]  # enabled and soft start finished
         self.moving = False  # a joint-space move or stop is in progress
         self.fixture: str | None = None
         self.admittance = False

@@ -31,7 +31,8 @@ class LoopStats:
     tick_us: np.ndarray  # control + plant compute time per tick
     control_us: np.ndarray  # controller tick alone
     period_us: np.ndarray  # start-to-start intervals (paced runs)
-    missed: int  # ticks that started more than one period late
+    missed: int  # ticks that started more than one period after their deadline
+    late: int  # ticks that started more than 10 % of a period after their deadline
     paced: bool
 
     @property
@@ -50,9 +51,11 @@ class LoopStats:
             "control_us_p50": pct(self.control_us, 50),
             "control_us_p99": pct(self.control_us, 99),
             "missed_deadlines": self.missed,
+            "late_ticks": self.late,
         }
         if self.paced:
-            jitter = np.abs(self.period_us - 1e6 / max(self.ticks, 1) * self.sim_seconds)
+            nominal = 1e6 * self.sim_seconds / max(self.ticks, 1)
+            jitter = np.abs(self.period_us - nominal)
             out.update(
                 period_us_p50=pct(self.period_us, 50),
                 period_us_p99=pct(self.period_us, 99),
@@ -110,7 +113,10 @@ class LoopRunner:
         starts = np.empty(n, dtype=np.int64)
         period_ns = int(round(self.period * 1e9))
         missed = 0
+        late = 0
+        late_ns = period_ns // 10
         brakes = plant.brakes.copy()
+        seen = -1  # apply the controller's brake state on the first tick
         events = [e for e in self.events if not e.done]
         clock = time.perf_counter_ns
         t_wall0 = clock()
@@ -121,7 +127,10 @@ class LoopRunner:
                 now = clock()
                 if now > deadline + period_ns:
                     missed += 1
+                    late += 1
                     deadline = now  # re-anchor: count the miss, do not try to catch up
+                elif now > deadline + late_ns:
+                    late += 1
                 else:
                     rest = deadline - now
                     if rest > 300_000:
@@ -140,7 +149,8 @@ class LoopRunner:
             t1 = clock()
             tau = ctrl.tick(s, twist)
             t2 = clock()
-            if not np.array_equal(brakes, ctrl.brakes):
+            if ctrl.brakes_changed != seen:
+                seen = ctrl.brakes_changed
                 brakes[:] = ctrl.brakes
                 plant.set_brakes(brakes)
             plant.step(tau)
@@ -152,5 +162,13 @@ class LoopRunner:
         wall = (clock() - t_wall0) * 1e-9
         periods = np.diff(starts) / 1e3 if self.paced and n > 1 else np.empty(0)
         return LoopStats(
-            n, n * self.period, wall, tick_ns / 1e3, ctrl_ns / 1e3, periods, missed, self.paced
+            n,
+            n * self.period,
+            wall,
+            tick_ns / 1e3,
+            ctrl_ns / 1e3,
+            periods,
+            missed,
+            late,
+            self.paced,
         )
