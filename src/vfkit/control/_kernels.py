@@ -7,10 +7,15 @@ import numpy as np
 
 from vfkit.robot.resolved_rates import _integrate, sr_inverse_apply
 
-# Packed controller state X (5, n): rows q, q̇, q_d, q̇_d, q̈_d (rad, rad/s, rad/s²).
-# K (4, n): K_P, K_D, joint lower limit, upper limit; plus q̇_max in row 4 -> K is (5, n).
-# Ms (2, n): motor torque scale and its target. flags (2, n) bool: enabled, ready.
-# prm (6,): dt, soft-start step, PD gain scale s, orientation gain, SR damping ρ, q̇_d filter.
+# Packed controller state X (6, n): rows q, q̇, q_d, q̇_d, q̈_d, ∫e dt (rad, rad/s, rad/s², rad s).
+# K (9, n): K_P, K_D, q_min, q_max, q̇_max, K_I, viscous, Coulomb +, Coulomb − (joint side).
+# Ms (3, n): motor torque scale, its target, and 1 while an enabled joint's q_d still
+#   slews to the measured q (its soft start begins once they agree). flags (2, n) bool:
+#   enabled, ready.
+# prm (11,): dt, soft-start step, gain scale s, orientation gain, SR damping ρ, velocity
+#   filter time constant, integral limit, friction compensation fraction, its speed scale,
+#   task-space linear and angular acceleration limits (m/s², rad/s²).
+X_ROWS, K_ROWS, PRM_SIZE = 6, 9, 11
 
 
 @nb.njit(cache=True)
@@ -28,16 +33,26 @@ def update_state(enc, offset, X, dt, tau_f, have_prev):
 
 @nb.njit(cache=True)
 def motors_ramps_pd(X, K, Ms, flags, prm, a):
-    """Disabled joints follow the measured q; motor torque scales ramp towards their
-    targets by the soft-start step; ``ready`` marks enabled joints at full torque; then the
-    PD acceleration a = q̈_d + s (K_P e + K_D ė) of the computed-torque law."""
+    """Disabled (and pending) joints slew q_d to the measured q at ≤ q̇_max Δt per tick (q_d
+    never jumps); a pending joint whose q_d has arrived starts its soft start; motor torque
+    scales ramp towards their targets; ``ready`` marks enabled joints at full torque; then the
+    acceleration a = s (q̈_d + K_P e + K_D ė + K_I ∫e) of the computed-torque law; the
+    integral runs only on ready joints at full gain, is clamped (anti-windup), frozen while
+    the gains ramp and cleared once they are zero."""
     step = prm[1]
     s_pd = prm[2]
+    dt = prm[0]
+    lim = prm[6]
     for i in range(X.shape[1]):
-        if not flags[0, i]:
-            X[2, i] = X[0, i]
+        if not flags[0, i] or Ms[2, i] != 0.0:
+            lim_v = K[4, i] * dt
+            gap = X[0, i] - X[2, i]
+            X[2, i] += min(lim_v, max(-lim_v, gap))
             X[3, i] = 0.0
             X[4, i] = 0.0
+            if flags[0, i] and abs(X[0, i] - X[2, i]) < 1e-9:
+                Ms[2, i] = 0.0
+                Ms[1, i] = 1.0
         s = Ms[0, i]
         if s < Ms[1, i]:
             s = min(Ms[1, i], s + step)
@@ -45,7 +60,29 @@ def motors_ramps_pd(X, K, Ms, flags, prm, a):
             s = max(Ms[1, i], s - step)
         Ms[0, i] = s
         flags[1, i] = flags[0, i] and s >= 1.0
-        a[i] = X[4, i] + s_pd * (K[0, i] * (X[2, i] - X[0, i]) + K[1, i] * (X[3, i] - X[1, i]))
+        e = X[2, i] - X[0, i]
+        if flags[1, i] and s_pd >= 1.0:
+            v = X[5, i] + e * dt
+            X[5, i] = min(lim, max(-lim, v))
+        elif s_pd == 0.0 or not flags[0, i]:
+            X[5, i] = 0.0  # gains fully faded out, or motor off: start afresh
+        # else (gains fading in or out): the integral is frozen and fades with s
+        a[i] = s_pd * (X[4, i] + K[0, i] * e + K[1, i] * (X[3, i] - X[1, i]) + K[5, i] * X[5, i])
+
+
+@nb.njit(cache=True)
+def friction_feedforward(X, K, prm, tau):
+    """τ += c (B q̇_d + τ_C(q̇_d)) with a smooth sign tanh(q̇_d / v_s): compensates the model's
+    joint friction along the desired motion (c = prm[7], v_s = prm[8])."""
+    c = prm[7]
+    if c == 0.0:
+        return
+    vs = prm[8]
+    for i in range(X.shape[1]):
+        v = X[3, i]
+        sg = np.tanh(v / vs)
+        coul = K[7, i] * sg if sg > 0.0 else -K[8, i] * sg
+        tau[i] += c * (K[6, i] * v + coul)
 
 
 @nb.njit(cache=True)
@@ -57,17 +94,24 @@ def relative_rotation(R_ref, T, out):
 
 
 @nb.njit(cache=True)
-def task_finish(J, tw_d, w_fb, X, K, Ms, flags, prm, a):
-    """Task space: resolved rates for the filtered twist plus the orientation feedback, in
-    place on q_d, q̇_d (eqs. II.7-II.8; a NaN twist commands no motion), then the motor
-    ramps and PD acceleration of :func:`motors_ramps_pd`."""
+def task_finish(J, tw_d, tw_prev, w_fb, X, K, Ms, flags, prm, a):
+    """Task space: the filtered twist, slew-limited from the previous tick's ``tw_prev``
+    (task-space acceleration limits: no velocity steps when a mode or fixture changes), plus
+    the orientation feedback, through resolved rates in place on q_d, q̇_d (eqs. II.7-II.8;
+    a NaN twist commands no motion); then the motor ramps and PD acceleration of
+    :func:`motors_ramps_pd`."""
     x = np.empty(6)
     bad = False
     for i in range(6):
         if np.isnan(tw_d[i]):
             bad = True
+    dt = prm[0]
     for i in range(6):
-        x[i] = 0.0 if bad else tw_d[i]
+        lim = (prm[9] if i < 3 else prm[10]) * dt
+        target = 0.0 if bad else tw_d[i]
+        v = tw_prev[i] + min(lim, max(-lim, target - tw_prev[i]))
+        tw_prev[i] = v
+        x[i] = v
     for i in range(3):
         x[3 + i] += prm[3] * w_fb[i]
     qd = sr_inverse_apply(J, x, prm[4])  # eq. II.7

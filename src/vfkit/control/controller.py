@@ -20,7 +20,16 @@ import numpy as np
 import pinocchio as pin
 from pydantic import BaseModel, ConfigDict, Field
 
-from vfkit.control._kernels import motors_ramps_pd, relative_rotation, task_finish, update_state
+from vfkit.control._kernels import (
+    K_ROWS,
+    PRM_SIZE,
+    X_ROWS,
+    friction_feedforward,
+    motors_ramps_pd,
+    relative_rotation,
+    task_finish,
+    update_state,
+)
 from vfkit.control.admittance import HybridAdmittance
 from vfkit.control.computed_torque import perturbed_arm, scale_and_saturate
 from vfkit.control.modes import Decision, Mode, ModeMachine
@@ -33,13 +42,19 @@ Six = tuple[float, float, float, float, float, float]
 
 
 class ControllerConfig(BaseModel):
-    """Controller settings (SI). Defaults: ω = 25 rad/s, ζ = 1 on every joint."""
+    """Controller settings (SI). Defaults: PID with a triple pole at 20 rad/s per joint."""
 
     model_config = ConfigDict(extra="forbid")
     dt: float = Field(1e-3, gt=0.0)
-    kp: Six = (625.0,) * 6  # 1/s²
-    kd: Six = (50.0,) * 6  # 1/s
-    velocity_filter: float = Field(0.004, ge=0.0)  # s, first-order time constant
+    kp: Six = (1200.0,) * 6  # 1/s²   (triple pole at ω = 20 rad/s: 3ω²)
+    kd: Six = (60.0,) * 6  # 1/s    (3ω)
+    ki: Six = (8000.0,) * 6  # 1/s³  (ω³)
+    integral_limit: float = Field(0.01, ge=0.0)  # rad s, anti-windup clamp of ∫e dt
+    friction_compensation: float = Field(1.0, ge=0.0, le=1.0)  # fraction of model friction
+    friction_speed: float = Field(0.05, gt=0.0)  # rad/s, smoothing of the Coulomb sign
+    task_accel: float = Field(1.0, gt=0.0)  # m/s², slew limit of the task-space twist
+    task_angular_accel: float = Field(10.0, gt=0.0)  # rad/s²
+    velocity_filter: float = Field(0.01, ge=0.0)  # s, first-order time constant
     init_time: float = Field(0.05, gt=0.0)  # s of potentiometer averaging
     soft_start: float = Field(0.3, gt=0.0)  # s, motor torque ramp on enable
     gain_ramp: float = Field(0.5, gt=0.0)  # s, PD gains back in after gravity comp
@@ -71,8 +86,19 @@ class Controller:
         self.fixtures = dict(fixtures or {})
         self.modes = ModeMachine(n)
         # packed arrays for the compiled tick (attributes below are views into them)
+        coul = self.arm.coulomb
         self._K = np.vstack(
-            [c.kp[:n], c.kd[:n], self.arm.q_min, self.arm.q_max, self.arm.qd_max]
+            [
+                c.kp[:n],
+                c.kd[:n],
+                self.arm.q_min,
+                self.arm.q_max,
+                self.arm.qd_max,
+                c.ki[:n],
+                self.arm.viscous,
+                coul[:, 0],
+                coul[:, 1],
+            ]
         ).astype(float)
         self.kp, self.kd = self._K[0], self._K[1]
         self.tau_max = self.arm.tau_max.copy()
@@ -86,16 +112,17 @@ class Controller:
         )
         # state (all preallocated: the tick allocates as little as possible)
         self.t = 0.0
-        self._X = np.zeros((5, n))
-        self.q, self.qd, self.q_d, self.qd_d, self.qdd_d = self._X  # rad, rad/s, rad/s²
+        self._X = np.zeros((6, n))
+        self.q, self.qd, self.q_d, self.qd_d, self.qdd_d, self.e_int = self._X
         self.tau = np.zeros(n)
         self.offset = np.zeros(n)
         self.brakes = np.ones(n, dtype=bool)
         self.brakes_changed = 0  # incremented whenever ``brakes`` changes
         self._gain_target = 1.0
         self._gain_rate = 0.0
-        self._Ms = np.zeros((2, n))
-        self.motor_scale, self._motor_target = self._Ms
+        self._Ms = np.zeros((3, n))
+        self.motor_scale, self._motor_target, self._syncing = self._Ms
+        self._pending = False
         self._a = np.zeros(n)
         self._have_prev = False
         self._init_sum = np.zeros(n)
@@ -112,10 +139,26 @@ class Controller:
         self.last_ft = np.zeros(6)
         self.saturated = False
         self._prm = np.array(
-            [c.dt, c.dt / c.soft_start, 1.0, c.orientation_gain, c.rho, c.velocity_filter]
+            [
+                c.dt,
+                c.dt / c.soft_start,
+                1.0,
+                c.orientation_gain,
+                c.rho,
+                c.velocity_filter,
+                c.integral_limit,
+                c.friction_compensation,
+                c.friction_speed,
+                c.task_accel,
+                c.task_angular_accel,
+            ]
         )
+        self._tw_prev = np.zeros(6)  # slew-limited task-space twist of the last tick
         self._model, self._data = self.arm.model, self.arm.data
         self._Re = np.empty((3, 3))
+        # the compiled kernels index these layouts without bounds checks
+        assert self._K.shape == (K_ROWS, n) and self._X.shape == (X_ROWS, n)
+        assert self._prm.shape == (PRM_SIZE,)
 
     # ---------------------------------------------------------------- requests
     def _do(self, d: Decision, **kw) -> Decision:
@@ -194,18 +237,16 @@ class Controller:
         self._init_count = 0
 
     def _fx_sync_qd(self, mask, **_):
-        self.q_d[mask] = self.q[mask]
-        self.qd_d[mask] = 0.0
-        self.qdd_d[mask] = 0.0
-
-    def _fx_soft_start(self, mask, **_):
-        self.brakes[mask] = False
-        self.brakes_changed += 1
+        # q_d slews to the measured q first (no jump); the tick then releases the brake
+        # and the soft start ramps the torque in
+        self._syncing[mask] = 1.0
+        self._pending = True
         self._motor_target[mask] = 1.0
 
     def _fx_motors_off(self, mask, **_):
         self.motor_scale[mask] = 0.0
         self._motor_target[mask] = 0.0
+        self._syncing[mask] = 0.0
         self.brakes[mask] = True
         self.brakes_changed += 1
         self._fx_stop()
@@ -215,8 +256,9 @@ class Controller:
         self.force_feedback[:] = 0.0
         en = self.modes.motors
         v = np.where(en, self.qd_d, 0.0)
-        if np.any(np.abs(v) > 1e-9):
-            self._start(stopping_trajectory(self.q_d, v, self.qdd_max))
+        acc = np.where(en, self.qdd_d, 0.0)
+        if np.any(np.abs(v) > 1e-9) or np.any(np.abs(acc) > 1e-9):
+            self._start(stopping_trajectory(self.q_d, v, self.qdd_max, a0=acc))
         else:
             self._traj = None
             self.modes.moving = False
@@ -227,12 +269,8 @@ class Controller:
         self._traj = None
         self.qd_d[:] = 0.0
         self.qdd_d[:] = 0.0
-        T = self.arm.fk(self.q_d)
-        self._R_ref = T[:3, :3].copy()
-
-    def _fx_follow(self, **_):
-        self._traj = None
-        self.admittance.enabled = False
+        self._tw_prev[:] = 0.0
+        self._R_ref = self.arm.fk(self.q)[:3, :3].copy()  # hold the measured orientation
 
     def _fx_fade_gains(self, **_):
         self._ramp_gains(0.0, self.cfg.gain_fade)
@@ -289,9 +327,20 @@ class Controller:
         else:
             self._joint_space(mode)
             motors_ramps_pd(self._X, self._K, self._Ms, modes.flags, prm, self._a)
+        if self._pending:
+            self._release_brakes()
         self.tau[:] = pin.rnea(self._model, self._data, self.q, self.qd, self._a)
+        friction_feedforward(self._X, self._K, prm, self.tau)
         self.saturated = scale_and_saturate(self.tau, self.motor_scale, self.tau_max)
         return self.tau
+
+    def _release_brakes(self) -> None:
+        """Release the brakes of enabled joints whose q_d has reached q (soft start on)."""
+        go = self.modes.motors & (self._syncing == 0.0) & self.brakes
+        if go.any():
+            self.brakes[go] = False
+            self.brakes_changed += 1
+        self._pending = bool(np.any(self._syncing))
 
     def _initialisation(self, s: Sensors) -> None:
         """Initialisation subsystem: average potentiometers − encoders for ``init_time``."""
@@ -306,27 +355,28 @@ class Controller:
 
     def _joint_space(self, mode: Mode) -> None:
         """Joint Space subsystem (moves, holds, stops) and the gravity-compensation follow."""
-        if mode in (Mode.GRAVITY, Mode.RECOVER):
-            self.q_d[:] = self.q
-            self.qd_d[:] = 0.0
-            self.qdd_d[:] = 0.0
-            if mode is Mode.RECOVER and self._gain_target < 1.0:
-                caught = np.max(np.abs(self.q_d - self.q)) < self.cfg.catch_up_tol
-                if caught and np.max(np.abs(self.qd)) < self.cfg.catch_up_speed:
-                    self._ramp_gains(1.0, self.cfg.gain_ramp)
-            elif mode is Mode.RECOVER and self.gain_scale >= 1.0:
-                self.modes.recovered()
-            return
-        if self._traj is not None:  # joint space
+        if self._traj is not None:  # a move or a smooth stop (also into gravity comp)
             tr = self._traj
             te = self.t - self._traj_t0
             self.q_d[:], self.qd_d[:], self.qdd_d[:] = tr(te)
             if te >= tr.duration:
                 self._traj = None
                 self.modes.moving = False
-        else:
-            self.qd_d[:] = 0.0
-            self.qdd_d[:] = 0.0
+            return
+        self.qd_d[:] = 0.0
+        self.qdd_d[:] = 0.0
+        if mode in (Mode.GRAVITY, Mode.RECOVER):
+            # once the PD gains are out, the joint-space planner follows the arm (moved by
+            # hand), slewing at q̇_max; while they fade out or back in, q_d holds
+            if self._prm[2] == 0.0:
+                step = self.arm.qd_max * self._prm[0]
+                self.q_d += np.clip(self.q - self.q_d, -step, step)
+            if mode is Mode.RECOVER and self._gain_target < 1.0:
+                caught = np.max(np.abs(self.q_d - self.q)) < self.cfg.catch_up_tol
+                if caught and np.max(np.abs(self.qd)) < self.cfg.catch_up_speed:
+                    self._ramp_gains(1.0, self.cfg.gain_ramp)
+            elif mode is Mode.RECOVER and self.gain_scale >= 1.0:
+                self.modes.recovered()
 
     def _task_space(self, s: Sensors, master_twist: np.ndarray | None) -> None:
         """Task Space subsystem: twist → fixture → resolved rates (Figure III.6)."""
@@ -354,7 +404,16 @@ class Controller:
         relative_rotation(self._R_ref, T, self._Re)  # eq. II.2
         w_fb = pin.log3(self._Re)  # eq. II.3 without its 1/sin θ singularity
         task_finish(
-            J, tw_d, w_fb, self._X, self._K, self._Ms, self.modes.flags, self._prm, self._a
+            J,
+            tw_d,
+            self._tw_prev,
+            w_fb,
+            self._X,
+            self._K,
+            self._Ms,
+            self.modes.flags,
+            self._prm,
+            self._a,
         )  # eqs. II.7-II.8, motor ramps, PD law
 
     def _step_gains(self) -> None:

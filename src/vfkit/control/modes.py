@@ -4,8 +4,8 @@ A pure state machine: each request is checked against the current mode and readi
 either refused with a reason (nothing changes) or accepted with the *effects* the
 controller must carry out (resetting q_d, stopping, ramping gains, ...). Rules:
 
-- motors can be enabled only after initialisation; q_d is set to the measured q first and
-  the motor torque ramps in (soft start);
+- motors can be enabled only after initialisation; q_d is brought to the measured q first
+  (slewed, so it never jumps), then the brake releases and the torque ramps in (soft start);
 - disabling any motor (always allowed) engages its brake and switches the planner to
   joint space; a disabled joint's q_d follows its measured q;
 - entering gravity compensation switches the planner to joint space and fades the PD gains
@@ -72,7 +72,7 @@ class ModeMachine:
         if not new.any():
             return Decision(True)
         self.motors |= new
-        return Decision(True, effects=("sync_qd", "soft_start"))
+        return Decision(True, effects=("sync_qd",))
 
     def disable_motors(self, mask: np.ndarray) -> Decision:
         off = mask & self.motors
@@ -122,8 +122,7 @@ class ModeMachine:
         self.mode = Mode.GRAVITY
         self.fixture = None
         self.admittance = False
-        self.moving = False
-        return Decision(True, effects=("follow", "fade_gains"))
+        return Decision(True, effects=("stop", "fade_gains"))
 
     def gravity_off(self) -> Decision:
         if self.mode is not Mode.GRAVITY:

@@ -68,15 +68,23 @@ class QuinticTrajectory:
 
 
 def stopping_trajectory(
-    q0: object, v0: object, a_max: object, min_duration: float = 0.05
+    q0: object, v0: object, a_max: object, a0: object | None = None, min_duration: float = 0.05
 ) -> QuinticTrajectory:
-    """Smooth stop from (q0, v0) to rest: a quintic ending at q0 + v0·T/2 (the distance a
-    constant deceleration over T covers), with T = max(2|v0|/a_max) from the limits."""
+    """Smooth stop from (q0, v0, a0) to rest: a quintic ending at q0 + v0·T/2 (the distance
+    a constant deceleration over T covers), T grown until its peak acceleration is within
+    a_max (at least 2|v0|/a_max). Position, velocity and acceleration stay continuous."""
     q = as_vector(q0, np.size(q0), "q0")
     v = as_vector(v0, q.size, "v0")
+    a = np.zeros(q.size) if a0 is None else as_vector(a0, q.size, "a0")
     amax = np.broadcast_to(np.asarray(a_max, float), q.shape)
     T = max(min_duration, float(np.max(2.0 * np.abs(v) / amax)))
-    return QuinticTrajectory(q, q + v * T / 2, T, v0=v)
+    for _ in range(20):
+        tr = QuinticTrajectory(q, q + v * T / 2, T, v0=v, a0=a)
+        peak = np.abs(tr.sample(np.linspace(0.0, T, 41))[2]).max(axis=0)
+        if np.all(peak <= np.maximum(amax, np.abs(a)) * 1.0001):
+            break
+        T *= 1.3
+    return tr
 
 
 def quintic_duration(

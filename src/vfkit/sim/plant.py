@@ -1,7 +1,8 @@
 """The simulated PUMA 560: a MuJoCo plant built from the same model as ``vfkit.robot``.
 
 The plant is torque driven (motors saturate at the literature's peak torques), has joint
-damping and Coulomb friction, spring-applied brakes on joints whose motor is disabled, and
+damping and Coulomb friction, brakes on joints whose motor is disabled (a stiff lock that
+slips above the brake torque), and
 a stylus tool on a wrist force/torque sensor. A controller reads it only through
 :meth:`PumaPlant.read` — quantised incremental encoders, noisy absolute potentiometers and
 the F/T sensor — never through the simulator's state; :meth:`truth` is for scoring and tests.
@@ -95,16 +96,21 @@ class PumaPlant:
         self._tip = self.model.site("tip").id
         self._ft_f = self.model.sensor("ft_force").adr[0]
         self._ft_m = self.model.sensor("ft_torque").adr[0]
-        self._friction = self.model.dof_frictionloss.copy()
         self._brake = np.asarray(cfg.brake_torque, dtype=float)
         if self._brake.shape != (self.n,):
             raise ValueError(f"brake_torque needs {self.n} values, got {self._brake.size}")
         G = np.array([abs(p["G"]) for p in LITERATURE])[: self.n]
         self.counts_per_rad = cfg.encoder_counts * G / (2 * np.pi)  # motor-side encoders
         self.brakes = np.ones(self.n, dtype=bool)
-        self._apply_brakes()
+        self._any_brake = True
+        # brake lock: ~50 Hz on the reflected motor inertia, well damped, slips at the limit
+        inertia = self.model.dof_armature[: self.n] + 1e-3
+        w = 2 * np.pi * 50.0
+        self._brake_k = w * w * inertia
+        self._brake_d = 2 * 0.8 * w * inertia
         q_start = np.zeros(self.n) if q0 is None else np.asarray(q0, dtype=float)
         self.data.qpos[:] = q_start
+        self._lock = q_start.copy()
         mujoco.mj_forward(self.model, self.data)
         self._q_power_on = q_start.copy()
         self._noise_block = 1024
@@ -171,16 +177,30 @@ class PumaPlant:
 
     def step(self, tau: np.ndarray) -> None:
         """Apply joint torques (6,) N m (saturated at ±tau_max) for one timestep."""
-        self.data.ctrl[:] = tau
-        mujoco.mj_step(self.model, self.data)
+        d = self.data
+        d.ctrl[:] = tau
+        if self._any_brake:
+            _brake_torque(
+                d.qpos,
+                d.qvel,
+                self.brakes,
+                self._lock,
+                self._brake_k,
+                self._brake_d,
+                self._brake,
+                d.qfrc_applied,
+            )
+        mujoco.mj_step(self.model, d)
 
     def set_brakes(self, engaged: np.ndarray) -> None:
-        """Engage (True) or release each joint's brake; the controller ties them to motors."""
-        self.brakes[:] = engaged
-        self._apply_brakes()
+        """Engage (True) or release each joint's brake; the controller ties them to motors.
 
-    def _apply_brakes(self) -> None:
-        self.model.dof_frictionloss[:] = np.where(self.brakes, self._brake, self._friction)
+        An engaging brake locks the joint where it is."""
+        new = np.asarray(engaged, dtype=bool) & ~self.brakes
+        self._lock[new] = self.data.qpos[: self.n][new]
+        self.brakes[:] = engaged
+        self.data.qfrc_applied[: self.n][~self.brakes] = 0.0
+        self._any_brake = bool(self.brakes.any())
 
     def push(self, force: np.ndarray, torque: np.ndarray | None = None) -> None:
         """Apply an external force (3,) N (and torque, N m) at the tool tip, world frame,
@@ -247,6 +267,21 @@ class PumaPlant:
             mujoco.mj_contactForce(self.model, self.data, i, f6)
             total += abs(f6[0])
         return total
+
+
+@nb.njit(cache=True)
+def _brake_torque(q, qd, on, lock, k, d, limit, out):
+    """Torque of the engaged brakes: a stiff damped lock, saturating (slipping) at ``limit``."""
+    for i in range(on.shape[0]):
+        if on[i]:
+            t = -k[i] * (q[i] - lock[i]) - d[i] * qd[i]
+            if t > limit[i]:
+                t = limit[i]
+                lock[i] = q[i] + limit[i] / k[i]  # slipping drags the lock along
+            elif t < -limit[i]:
+                t = -limit[i]
+                lock[i] = q[i] - limit[i] / k[i]
+            out[i] = t
 
 
 @nb.njit(cache=True)

@@ -1,0 +1,241 @@
+"""Station core: plant, controller, modes, admittance, loop runner (seed Chapter III)."""
+
+import time
+
+import numpy as np
+import pytest
+
+from vfkit.control import Controller, ControllerConfig, Mode
+from vfkit.demo import seed_scene
+from vfkit.fixtures import PlaneFixture
+from vfkit.geometry import Plane
+from vfkit.sim import BoxPhantom, PlanePhantom, PlantConfig, PumaPlant
+from vfkit.station import Q_START, LoopRunner, station_arm
+from vfkit.station.session import _prepare
+
+
+def station(fixtures=None, config=None, plant_config=None, q0=Q_START):
+    plant = PumaPlant(plant_config or PlantConfig(), q0=q0)
+    ctrl = Controller(station_arm(), config, fixtures=fixtures)
+    return plant, ctrl, LoopRunner(plant, ctrl)
+
+
+def start(ctrl, runner, settle=0.5):
+    assert ctrl.initialise().ok
+    runner.run(0.1)
+    assert ctrl.mode is Mode.JOINT
+    assert ctrl.enable_motors().ok
+    runner.run(settle)
+    assert ctrl.modes.ready.all()
+
+
+# ------------------------------------------------------------------ plant and sensors
+
+
+def test_initialisation_from_potentiometers_and_quantised_encoders():
+    plant, ctrl, runner = station()
+    s = plant.read()
+    assert np.all(s.encoders == 0)  # incremental: zero at power-on
+    step = 1 / plant.counts_per_rad
+    assert np.allclose(np.round(s.encoders / step) * step, s.encoders)
+    assert np.std(s.potentiometers - Q_START) > 1e-4  # noisy absolute readings
+    start(ctrl, runner)
+    # 50 potentiometer samples of σ = 2 mrad: the offset is known to ~0.3 mrad
+    assert np.max(np.abs(ctrl.q - plant.truth()["q"])) < 1.5e-3
+
+
+def test_disabled_motors_are_braked_and_enabled_motors_start_softly():
+    plant, ctrl, runner = station()
+    runner.run(0.5)  # motors off, brakes on: the arm stays put under gravity
+    assert np.max(np.abs(plant.truth()["q"] - Q_START)) < 3e-4  # brake compliance only
+    ctrl.initialise()
+    runner.run(0.1)
+    assert ctrl.enable_motors().ok
+    runner.run(0.05)
+    assert 0 < ctrl.motor_scale[1] < 1  # ramping in
+    runner.run(0.5)
+    assert np.all(ctrl.motor_scale == 1.0)
+
+
+def test_phantom_surface_stops_the_tool():
+    tip = station_arm().fk(Q_START)[:3, 3]
+    pc = PlantConfig(phantom=PlanePhantom(center=(tip[0], tip[1], tip[2] - 0.01)))
+    plant, ctrl, runner = station(plant_config=pc)
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok
+    runner.source = lambda t, c: np.array([0, 0, -0.02, 0, 0, 0.0])  # push down 2 cm/s
+    runner.run(1.5)
+    z = plant.tip()[2]
+    assert z > tip[2] - 0.01 - 0.002  # sits on the surface (tip radius 3 mm, soft contact)
+    assert plant.contact_force() > 1.0
+    box = PumaPlant(PlantConfig(phantom=BoxPhantom(center=(0.5, 0, 0.1), half_size=(0.1, 0.1, 0.05))))
+    assert box.model.geom("phantom").type == 6  # mjGEOM_BOX
+
+
+# ------------------------------------------------------------------ control
+
+
+def test_computed_torque_tracks_a_quintic_joint_trajectory():
+    plant, ctrl, runner = station()
+    start(ctrl, runner)
+    target = Q_START + np.array([0.4, -0.3, 0.3, 0.5, -0.4, 0.6])
+    err = []
+    runner.on_tick = lambda t, p, c: err.append(np.abs(p.truth()["q"] - c.q_d))
+    assert ctrl.move_joints(target, duration=2.0).ok
+    runner.run(3.0)
+    err = np.array(err)
+    assert err.max() < 0.01  # rad: stated bound on tracking error during the move
+    # 1 s after the end: within 3 mrad (joint friction, potentiometer initialisation error)
+    assert np.max(np.abs(plant.truth()["q"] - target)) < 3e-3
+
+
+def test_tracking_survives_a_twenty_percent_model_error():
+    cfg = ControllerConfig(model_error=0.2, model_seed=3)
+    plant, ctrl, runner = station(config=cfg)
+    start(ctrl, runner)
+    target = Q_START + np.array([0.3, -0.2, 0.2, 0.0, 0.2, 0.0])
+    err = []
+    runner.on_tick = lambda t, p, c: err.append(np.abs(p.truth()["q"] - c.q_d))
+    assert ctrl.move_joints(target, duration=1.5).ok
+    runner.run(2.0)
+    assert np.max(err) < 0.03
+
+
+def test_gravity_compensation_holds_the_arm_where_it_was_left():
+    plant, ctrl, runner = station()
+    start(ctrl, runner)
+    assert ctrl.gravity_on().ok
+    runner.run(0.2)
+    assert ctrl.gain_scale == 0.0
+    plant.push([0.0, 15.0, 0.0])  # a hand moves the arm sideways
+    runner.run(0.4)
+    plant.push([0.0, 0.0, 0.0])
+    runner.run(0.3)
+    q_left = plant.truth()["q"].copy()
+    assert np.max(np.abs(q_left - Q_START)) > 0.01  # it did move
+    runner.run(2.0)
+    drift = np.max(np.abs(plant.truth()["q"] - q_left))
+    assert drift < 2e-3  # rad over 2 s: stated drift bound
+    assert ctrl.gravity_off().ok
+    runner.run(1.0)
+    assert ctrl.mode is Mode.JOINT and ctrl.gain_scale == 1.0
+
+
+def test_hard_plane_fixture_keeps_the_tool_on_the_plane_under_random_input(rng):
+    arm = station_arm()
+    tip = arm.fk(Q_START)[:3, 3]
+    plane = Plane.from_point_normal(tip, [0, 0, 1])
+    fx = {"hard": PlaneFixture(plane, k_tau=0.0, kp_plane=0.01)}
+    plant, ctrl, runner = station(fixtures=fx)
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok and ctrl.fixture_on("hard").ok
+    # random master motion, a new direction every 0.1 s, 3 cm/s per axis (also into the plane)
+    twists = rng.normal(scale=0.03, size=(40, 6)) * [1, 1, 1, 0, 0, 0]
+    t0 = plant.t
+    runner.source = lambda t, c: twists[int((t - t0) / 0.1) % 40]
+    dist = []
+    runner.on_tick = lambda t, p, c: dist.append(plane.signed_distance(p.tip()))
+    runner.run(3.0)
+    assert np.max(np.abs(dist)) < 1e-3  # m: stated bound (encoder, tracking, deadband)
+    moved = np.linalg.norm(plane.closest_point(plant.tip()) - tip)
+    assert moved > 0.005  # the in-plane motion was admitted
+
+
+def test_admittance_motion_follows_the_applied_force():
+    plant, ctrl, runner = station()
+    start(ctrl, runner)
+    assert ctrl.admittance_on().ok is False  # only in task space
+    assert ctrl.task_mode().ok and ctrl.admittance_on().ok
+    runner.run(0.2)
+    p0 = plant.tip()
+    f = np.array([6.0, -4.0, 2.0])
+    plant.push(f)
+    runner.run(1.0)
+    plant.push(np.zeros(3))
+    d = plant.tip() - p0
+    cos = d @ f / np.linalg.norm(d) / np.linalg.norm(f)
+    assert np.linalg.norm(d) > 0.01 and cos > 0.95
+
+
+def test_fixtures_filter_the_admittance_velocity():
+    arm = station_arm()
+    tip = arm.fk(Q_START)[:3, 3]
+    plane = Plane.from_point_normal(tip, [0, 0, 1])
+    plant, ctrl, runner = station(fixtures={"p": PlaneFixture(plane, k_tau=0.0)})
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok and ctrl.admittance_on().ok and ctrl.fixture_on("p").ok
+    plant.push([5.0, 0.0, -8.0])  # pushing into the plane and along it
+    runner.run(1.0)
+    assert abs(plane.signed_distance(plant.tip())) < 1e-3
+    assert plant.tip()[0] - tip[0] > 0.01
+
+
+# ------------------------------------------------------------------ requests and modes
+
+
+def test_illegal_requests_are_refused_with_a_reason_and_change_nothing():
+    plant, ctrl, runner = station(fixtures=seed_scene().fixtures)
+    d = ctrl.enable_motors()
+    assert not d.ok and "not initialised" in d.reason and not ctrl.modes.motors.any()
+    start(ctrl, runner)
+    d = ctrl.fixture_on("plane")
+    assert not d.ok and "only in task space" in d.reason and ctrl.modes.fixture is None
+    assert ctrl.task_mode().ok
+    d = ctrl.fixture_on("nope")
+    assert not d.ok and "no fixture named 'nope'" in d.reason
+    assert ctrl.gravity_on().ok and ctrl.mode is Mode.GRAVITY
+    d = ctrl.task_mode()
+    assert not d.ok and "from gravity" in d.reason and ctrl.mode is Mode.GRAVITY
+    d = ctrl.joint_mode()
+    assert not d.ok and "leave it first" in d.reason
+    d = ctrl.move_joints(np.full(6, 10.0))
+    assert not d.ok
+    with pytest.raises(ValueError, match="6 booleans"):
+        ctrl.disable_motors([True, False])
+
+
+def test_disabling_a_motor_leaves_task_space_and_q_d_follows():
+    plant, ctrl, runner = station(fixtures=seed_scene().fixtures)
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok and ctrl.fixture_on("plane").ok
+    runner.source = lambda t, c: np.array([0.02, 0, 0, 0, 0, 0])
+    runner.run(0.3)
+    assert ctrl.disable_motors([False, False, True, False, False, False]).ok
+    assert ctrl.mode is Mode.JOINT and ctrl.modes.fixture is None
+    runner.run(0.5)
+    assert ctrl.q_d[2] == ctrl.q[2] and plant.brakes[2]
+    assert not ctrl.task_mode().ok
+    assert ctrl.enable_motors().ok
+    runner.run(0.5)
+    assert ctrl.task_mode().ok
+
+
+# ------------------------------------------------------------------ loop runner
+
+
+def test_paced_loop_counts_missed_deadlines():
+    plant, ctrl, runner = station()
+    runner.paced = True
+    slow = {"n": 0}
+
+    def hiccup(t, p, c):
+        slow["n"] += 1
+        if slow["n"] % 50 == 0:
+            time.sleep(0.004)  # a 4 ms stall every 50 ticks
+
+    runner.on_tick = hiccup
+    stats = runner.run(0.5)
+    assert stats.missed >= 8  # every stall is counted, none absorbed
+    assert stats.period_us.max() > 3000
+
+
+def test_loop_rate_must_match_the_plant():
+    plant, ctrl, _ = station()
+    with pytest.raises(ValueError, match="does not match"):
+        LoopRunner(plant, ctrl, rate=500.0)
+
+
+def test_prepare_rejects_unreachable_start():
+    plant, ctrl, _ = station()
+    with pytest.raises(ValueError, match="not reachable"):
+        _prepare(plant, ctrl, np.array([3.0, 0.0, 0.0]))
