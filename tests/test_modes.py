@@ -125,6 +125,5 @@ class Transitions(RuleBasedStateMachine):
             assert self.ctrl.mode is Mode.TASK
 
 
-Transitions.TestCase.settings = settings(max_examples=150, stateful_step_count=30,
-                                         deadline=None)
+Transitions.TestCase.settings = settings(max_examples=150, stateful_step_count=30, deadline=None)
 test_mode_transitions_are_smooth = Transitions.TestCase

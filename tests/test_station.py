@@ -68,7 +68,9 @@ def test_phantom_surface_stops_the_tool():
     z = plant.tip()[2]
     assert z > tip[2] - 0.01 - 0.002  # sits on the surface (tip radius 3 mm, soft contact)
     assert plant.contact_force() > 1.0
-    box = PumaPlant(PlantConfig(phantom=BoxPhantom(center=(0.5, 0, 0.1), half_size=(0.1, 0.1, 0.05))))
+    box = PumaPlant(
+        PlantConfig(phantom=BoxPhantom(center=(0.5, 0, 0.1), half_size=(0.1, 0.1, 0.05)))
+    )
     assert box.model.geom("phantom").type == 6  # mjGEOM_BOX
 
 
