@@ -7,7 +7,8 @@ import numpy as np
 
 from vfkit.bench import TARGETS
 from vfkit.cli import main
-from vfkit.demo import run_task, seed_scene
+from vfkit.scene import packaged_scene
+from vfkit.station import run_task
 
 
 def vfkit(*args, cwd=None):
@@ -28,15 +29,17 @@ def test_demo_runs_and_writes_a_figure(tmp_path):
     assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_fixtures_reduce_deviation_in_the_demo_tasks():
-    scene = seed_scene()
-    for task in ("plane", "curve", "within"):
-        off = run_task(None, task, scene, seconds=2.0)
-        on = run_task(scene.fixtures[task], task, scene, seconds=2.0)
-        assert on["mean_dev_plane_mm"] < 0.5 * off["mean_dev_plane_mm"], task
-    curve_off = run_task(None, "curve", scene, seconds=2.0)
-    curve_on = run_task(scene.fixtures["curve"], "curve", scene, seconds=2.0)
-    assert curve_on["mean_dev_curve_mm"] < curve_off["mean_dev_curve_mm"]
+def test_fixtures_reduce_deviation_in_the_seed_tasks():
+    scene = packaged_scene()
+    res = {
+        (t, vf): run_task(t, vf, 3.0, scene=scene)
+        for t in ("plane", "curve", "within")
+        for vf in (False, True)
+    }
+    for t in ("plane", "curve", "within"):
+        assert res[t, True]["mean_dev_plane_mm"] < 0.5 * res[t, False]["mean_dev_plane_mm"], t
+        assert res[t, True]["weighted_dev_mm"] < res[t, False]["weighted_dev_mm"], t
+    assert res["curve", True]["mean_dev_curve_mm"] < 0.5 * res["curve", False]["mean_dev_curve_mm"]
 
 
 def test_bench_json_has_every_target_key():
@@ -69,3 +72,39 @@ def test_scene_command_reports_errors_with_exit_code_2(tmp_path, capsys):
     )
     assert main(["scene", str(good)]) == 0
     assert "PlaneFixture" in capsys.readouterr().out
+
+
+def test_run_prints_the_metrics_as_json(tmp_path):
+    r = vfkit("run", "--task", "curve", "--vf", "on", "--seconds", "1", "--seed", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    for key in (
+        "mean_dev_plane_mm",
+        "rms_dev_plane_mm",
+        "max_dev_plane_mm",
+        "mean_dev_curve_mm",
+        "rms_dev_curve_mm",
+        "realtime_factor",
+        "tick_us_p50",
+        "tick_us_p99",
+    ):
+        assert np.isfinite(res[key])
+    assert res["task"] == "curve" and res["vf"] is True and res["realtime_factor"] > 1
+    scene = tmp_path / "hard.toml"
+    text = seed_scene_text().replace(
+        '[fixtures.plane]\ntype = "plane"\nplane = "table"\nka = 1.0\nk_tau = 0.1',
+        '[fixtures.plane]\ntype = "plane"\nplane = "table"\nka = 1.0\nk_tau = 0.0',
+    )
+    assert "k_tau = 0.0" in text
+    scene.write_text(text)
+    r = vfkit("run", "--task", "plane", "--seconds", "1", "--scene", str(scene), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["max_dev_plane_mm"] < 1.5
+    bad = vfkit("run", "--task", "plane", "--seconds", "0")
+    assert bad.returncode == 2 and "must be > 0" in bad.stderr
+
+
+def seed_scene_text():
+    from importlib import resources
+
+    return resources.files("vfkit").joinpath("scenes/seed_tasks.toml").read_text()

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
 from vfkit.control import Controller, Mode
-from vfkit.demo import seed_scene
+from vfkit.scene import packaged_scene as seed_scene
 from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station import Q_START, LoopRunner, station_arm
 

@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from vfkit.demo import seed_scene
 from vfkit.fixtures import (
     CurveFixture,
     PlaneFixture,
@@ -9,6 +8,7 @@ from vfkit.fixtures import (
     WithinCurveFixture,
 )
 from vfkit.scene import SceneError, load_scene, loads_scene
+from vfkit.scene import packaged_scene as seed_scene
 
 GOOD = """
 [planes.table]
@@ -102,3 +102,12 @@ def test_bad_scenes_say_what_is_wrong(text, message):
 def test_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(SceneError, match="cannot read scene file"):
         load_scene(tmp_path / "missing.toml")
+
+
+def test_scene_can_set_controller_and_plant_settings():
+    s = loads_scene("[controller]\nkp = [900, 900, 900, 900, 900, 900]\n[plant]\npot_noise = 0.0\n")
+    assert s.controller.kp[0] == 900 and s.plant.pot_noise == 0.0
+    with pytest.raises(SceneError, match="controller.velocity_filter"):
+        loads_scene("[controller]\nvelocity_filter = -1\n")
+    with pytest.raises(SceneError, match="plant.timestep"):
+        loads_scene("[plant]\ntimestep = 0.5\n")

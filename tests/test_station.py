@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from vfkit.control import Controller, ControllerConfig, Mode
-from vfkit.demo import seed_scene
 from vfkit.fixtures import PlaneFixture
 from vfkit.geometry import Plane
+from vfkit.scene import packaged_scene as seed_scene
 from vfkit.sim import BoxPhantom, PlanePhantom, PlantConfig, PumaPlant
 from vfkit.station import Q_START, LoopRunner, station_arm
 from vfkit.station.session import _prepare
@@ -241,3 +241,42 @@ def test_prepare_rejects_unreachable_start():
     plant, ctrl, _ = station()
     with pytest.raises(ValueError, match="not reachable"):
         _prepare(plant, ctrl, np.array([3.0, 0.0, 0.0]))
+
+
+def test_mesh_phantom_and_torque_saturation():
+    tip = station_arm().fk(Q_START)[:3, 3]
+    z = tip[2] - 0.005
+    verts = [
+        (tip[0] - 0.2, tip[1] - 0.2, z),
+        (tip[0] + 0.2, tip[1] - 0.2, z),
+        (tip[0] + 0.2, tip[1] + 0.2, z),
+        (tip[0] - 0.2, tip[1] + 0.2, z),
+        (tip[0], tip[1], z - 0.05),
+    ]
+    faces = [(0, 1, 2), (0, 2, 3), (0, 4, 1), (1, 4, 2), (2, 4, 3), (3, 4, 0)]
+    from vfkit.sim import MeshPhantom
+
+    pc = PlantConfig(phantom=MeshPhantom(vertices=verts, faces=faces))
+    plant, ctrl, runner = station(plant_config=pc)
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok
+    runner.source = lambda t, c: np.array([0, 0, -0.02, 0, 0, 0.0])
+    runner.run(1.0)
+    assert plant.tip()[2] > z - 0.002 and plant.contact_force() > 0.5
+    # a 1 m joint-space step in 0.05 s asks for far more torque than the motors have
+    assert ctrl.joint_mode().ok
+    runner.run(0.3)
+    peak = []
+    runner.on_tick = lambda t, p, c: peak.append((np.abs(c.tau) / c.tau_max).max())
+    assert ctrl.move_joints(Q_START + [0.0, 0.0, 0.0, 1.0, 0.0, 1.0], duration=0.05).ok
+    runner.run(0.3)
+    assert max(peak) == pytest.approx(1.0)  # saturated at, never beyond, τ_max
+
+
+def test_controller_config_is_validated():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="model_error"):
+        ControllerConfig(model_error=1.5)
+    with pytest.raises(ValidationError, match="kp"):
+        ControllerConfig(kp=(1.0, 2.0))

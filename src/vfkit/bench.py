@@ -142,7 +142,7 @@ def run(quick: bool = False, progress: Callable[[str], None] | None = None) -> d
 def _station(paced: bool):
     """A station in task space with the curve fixture on and a constant master twist."""
     from vfkit.control import Controller
-    from vfkit.demo import seed_scene
+    from vfkit.scene import packaged_scene as seed_scene
     from vfkit.sim import PlantConfig, PumaPlant
     from vfkit.station import Q_START, LoopRunner, station_arm
     from vfkit.station.session import _prepare

@@ -307,6 +307,16 @@ def _build_fixture(fs, planes, curves, where) -> Fixture:
     )
 
 
+def packaged_scene(name: str = "seed_tasks") -> Scene:
+    """A scene shipped with vfkit (``seed_tasks``: the seed's three tasks, Table IV.1)."""
+    from importlib import resources
+
+    f = resources.files("vfkit").joinpath(f"scenes/{name}.toml")
+    if not f.is_file():
+        raise SceneError(f"no packaged scene named {name!r}")
+    return loads_scene(f.read_text(), source=f"{name}.toml")
+
+
 def load_scene(path: str | Path) -> Scene:
     """Read and build a scene TOML file; SceneError (a ValueError) says what is wrong."""
     p = Path(path)

@@ -71,18 +71,32 @@ def motors_ramps_pd(X, K, Ms, flags, prm, a):
 
 
 @nb.njit(cache=True)
-def friction_feedforward(X, K, prm, tau):
-    """τ += c (B q̇_d + τ_C(q̇_d)) with a smooth sign tanh(q̇_d / v_s): compensates the model's
-    joint friction along the desired motion (c = prm[7], v_s = prm[8])."""
+def finish_torque(X, K, prm, scale, tau_max, tau):
+    """Friction feedforward, motor scales and saturation, in place on τ; True if saturated.
+
+    τ += c (B q̇_d + τ_C(q̇_d)) with a smooth sign tanh(q̇_d / v_s) compensates the model's
+    joint friction along the desired motion (c = prm[7], v_s = prm[8]); then
+    τ_i ← clip(scale_i τ_i, ±τ_max,i).
+    """
     c = prm[7]
-    if c == 0.0:
-        return
     vs = prm[8]
+    sat = False
     for i in range(X.shape[1]):
-        v = X[3, i]
-        sg = np.tanh(v / vs)
-        coul = K[7, i] * sg if sg > 0.0 else -K[8, i] * sg
-        tau[i] += c * (K[6, i] * v + coul)
+        t = tau[i]
+        if c != 0.0:
+            v = X[3, i]
+            sg = np.tanh(v / vs)
+            coul = K[7, i] * sg if sg > 0.0 else -K[8, i] * sg
+            t += c * (K[6, i] * v + coul)
+        t *= scale[i]
+        if t > tau_max[i]:
+            t = tau_max[i]
+            sat = True
+        elif t < -tau_max[i]:
+            t = -tau_max[i]
+            sat = True
+        tau[i] = t
+    return sat
 
 
 @nb.njit(cache=True)

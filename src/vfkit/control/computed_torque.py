@@ -3,39 +3,16 @@
 τ = M(q) (q̈_d + s·(K_P e + K_D ė)) + C(q, q̇) q̇ + g(q), with e = q_d − q, ė = q̇_d − q̇,
 evaluated as one recursive Newton-Euler pass (Pinocchio ``rnea``) of the controller's own
 model. ``s`` scales the PD gains: 0 gives gravity compensation (III.3), ramps between 0 and
-1 keep mode changes smooth. Motor enable scales and torque saturation are applied after.
+1 keep mode changes smooth. Motor enable scales and torque saturation are applied after
+(the controller's tick runs this law in compiled form, see ``vfkit.control._kernels``).
 """
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 import pinocchio as pin
 
 from vfkit.robot import DHLink, SerialArm
-
-
-@nb.njit(cache=True)
-def pd_acceleration(qdd_d, q_d, q, qd_d, qd, kp, kd, s, out):
-    """out = q̈_d + s (K_P (q_d − q) + K_D (q̇_d − q̇)), all (n,)."""
-    for i in range(q.shape[0]):
-        out[i] = qdd_d[i] + s * (kp[i] * (q_d[i] - q[i]) + kd[i] * (qd_d[i] - qd[i]))
-
-
-@nb.njit(cache=True)
-def scale_and_saturate(tau, motor_scale, tau_max):
-    """τ_i ← clip(scale_i τ_i, ±τ_max,i) in place; returns True if any joint saturated."""
-    sat = False
-    for i in range(tau.shape[0]):
-        v = tau[i] * motor_scale[i]
-        if v > tau_max[i]:
-            v = tau_max[i]
-            sat = True
-        elif v < -tau_max[i]:
-            v = -tau_max[i]
-            sat = True
-        tau[i] = v
-    return sat
 
 
 def computed_torque(arm: SerialArm, q: np.ndarray, qd: np.ndarray, a: np.ndarray) -> np.ndarray:

@@ -24,14 +24,14 @@ from vfkit.control._kernels import (
     K_ROWS,
     PRM_SIZE,
     X_ROWS,
-    friction_feedforward,
+    finish_torque,
     motors_ramps_pd,
     relative_rotation,
     task_finish,
     update_state,
 )
 from vfkit.control.admittance import HybridAdmittance
-from vfkit.control.computed_torque import perturbed_arm, scale_and_saturate
+from vfkit.control.computed_torque import perturbed_arm
 from vfkit.control.modes import Decision, Mode, ModeMachine
 from vfkit.fixtures import Fixture
 from vfkit.robot import SerialArm
@@ -330,8 +330,9 @@ class Controller:
         if self._pending:
             self._release_brakes()
         self.tau[:] = pin.rnea(self._model, self._data, self.q, self.qd, self._a)
-        friction_feedforward(self._X, self._K, prm, self.tau)
-        self.saturated = scale_and_saturate(self.tau, self.motor_scale, self.tau_max)
+        self.saturated = finish_torque(
+            self._X, self._K, prm, self.motor_scale, self.tau_max, self.tau
+        )
         return self.tau
 
     def _release_brakes(self) -> None:
@@ -380,15 +381,17 @@ class Controller:
 
     def _task_space(self, s: Sensors, master_twist: np.ndarray | None) -> None:
         """Task Space subsystem: twist → fixture → resolved rates (Figure III.6)."""
+        if master_twist is not None and type(master_twist) is not np.ndarray:
+            master_twist = np.asarray(master_twist, dtype=np.float64)
         T, J = self.arm.fk_jacobian(self.q)
         self.T = T
         tw = self._tw
-        if master_twist is None:
-            tw[:] = 0.0
+        if self.admittance.enabled or master_twist is None:
+            tw[:] = 0.0 if master_twist is None else master_twist
+            if self.admittance.enabled:
+                tw += self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
         else:
-            tw[:] = master_twist
-        if self.admittance.enabled:
-            tw += self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
+            tw = master_twist  # read only: the filter writes into its own buffers
         name = self.modes.fixture
         if name is not None:
             self.fixtures[name].filter_into(

@@ -12,6 +12,6 @@ TOOL_LENGTH = 0.10
 Q_START = np.array([0.0, 0.7, -0.2, 0.0, 0.5, 0.0])
 
 
-def station_arm() -> SerialArm:
+def station_arm(tool_length: float = TOOL_LENGTH) -> SerialArm:
     """The PUMA 560 with its operational point at the stylus tip (the controller's model)."""
-    return puma560(tool=dh_transform(0.0, TOOL_LENGTH, 0.0, 0.0))
+    return puma560(tool=dh_transform(0.0, tool_length, 0.0, 0.0))

@@ -45,13 +45,13 @@ class ScriptedOperator:
 
     def reference(self, t: float) -> np.ndarray:
         """Where the operator wants the tool at time t (s) from the start of the task:
-        round the circle (curve), inside it near the rim (within), in and out over the
+        round the circle (curve), along the rim and a little past it (within), in and out over the
         plane (plane). ``reference(0)`` is where the task starts."""
         w = self.speed / self.radius
         if self.task == "curve":
             k = 1.0
         elif self.task == "within":
-            k = 0.85 + 0.1 * np.cos(0.7 * t)
+            k = 0.97 + 0.06 * np.sin(0.7 * t)  # pushes up to 1.5 mm past the rim
         else:
             k = 0.75 + 0.25 * np.cos(0.3 * t)
         r = self.radius * k

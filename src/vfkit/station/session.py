@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from vfkit.control import Controller, ControllerConfig, Mode
-from vfkit.scene import Scene
+from vfkit.scene import Scene, packaged_scene
 from vfkit.sim import PlantConfig, PumaPlant
-from vfkit.station.config import Q_START, TOOL_LENGTH, station_arm
+from vfkit.station.config import Q_START, station_arm
 from vfkit.station.loop import LoopRunner
 from vfkit.station.operator import ScriptedOperator
 
@@ -57,25 +57,28 @@ def run_task(
     paced: bool = False,
     controller_config: ControllerConfig | None = None,
     plant_config: PlantConfig | None = None,
+    keep_track: bool = False,
 ) -> dict:
-    """Run one scripted session; returns deviation metrics (mm) and loop timing."""
-    from vfkit.demo import seed_scene
+    """Run one scripted session; returns deviation metrics (mm) and loop timing.
 
+    The scene needs a plane ``table``, a curve ``circle`` and (with ``vf``) a fixture named
+    like the task. ``seed`` drives the sensor noise and the operator's tremor.
+    ``keep_track`` adds ``"track"``: the tool-tip positions (N, 3) m, one per tick.
+    """
     if task not in TASKS:
         raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
-    scene = scene or seed_scene()
-    for need in ("table",):
-        if need not in scene.planes:
-            raise ValueError(f"the scene needs a plane named {need!r}")
+    scene = scene or packaged_scene()
+    if "table" not in scene.planes:
+        raise ValueError("the scene needs a plane named 'table'")
     if "circle" not in scene.curves:
         raise ValueError("the scene needs a curve named 'circle'")
     if vf and task not in scene.fixtures:
         raise ValueError(f"the scene has no fixture named {task!r}")
     plane, curve = scene.planes["table"], scene.curves["circle"]
-    pc = plant_config or PlantConfig(seed=seed, tool_length=TOOL_LENGTH)
+    pc = (plant_config or PlantConfig()).model_copy(update={"seed": seed})
     plant = PumaPlant(pc, q0=Q_START)
-    ctrl = Controller(station_arm(), controller_config, fixtures=scene.fixtures)
-    op = ScriptedOperator(task, plane, curve, seed=seed)
+    ctrl = Controller(station_arm(pc.tool_length), controller_config, fixtures=scene.fixtures)
+    op = ScriptedOperator(task, plane, curve, seed=seed, dt=pc.timestep)
     _prepare(plant, ctrl, op.reference(0.0))
     if vf:
         d = ctrl.fixture_on(task)
@@ -87,7 +90,7 @@ def run_task(
 
     def record(t, pl, c):
         if k[0] < n:
-            track[k[0]] = pl.data.site_xpos[pl._tip]
+            track[k[0]] = pl.tip()
             k[0] += 1
 
     op.t0 = plant.t
@@ -95,7 +98,7 @@ def run_task(
         plant, ctrl, source=lambda t, c: op.twist(t, plant.tip()), paced=paced, on_tick=record
     )
     stats = runner.run(seconds)
-    return {
+    out = {
         **score(task, track[: k[0]], scene),
         **stats.summary(),
         "task": task,
@@ -103,6 +106,9 @@ def run_task(
         "seconds": seconds,
         "seed": seed,
     }
+    if keep_track:
+        out["track"] = track[: k[0]]
+    return out
 
 
 def score(task: str, track: np.ndarray, scene: Scene) -> dict[str, float]:
