@@ -5,7 +5,7 @@ import sys
 import mujoco
 import numpy as np
 
-from vfkit.bench import TARGETS
+from vfkit.bench import REPORTED, TARGETS
 from vfkit.cli import main
 from vfkit.scene import packaged_scene
 from vfkit.station import run_task
@@ -46,7 +46,7 @@ def test_bench_json_has_every_target_key():
     r = vfkit("bench", "--quick", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
-    for key in TARGETS:
+    for key in [*TARGETS, *REPORTED]:
         assert key in res and np.isfinite(res[key]) and res[key] >= 0
     assert res["control_tick_us"] > 0 and res["closed_loop_tick_us"] > res["control_tick_us"]
     assert 900 < res["paced_period_us_p50"] < 1100

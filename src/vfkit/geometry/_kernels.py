@@ -144,7 +144,7 @@ def new_stack() -> tuple[np.ndarray, np.ndarray]:
     return np.empty(_STACK, dtype=np.int64), np.empty(_STACK, dtype=np.float64)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def closest_segment(p, F, Iv, hint, stack, sdist):
     """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²).
 
