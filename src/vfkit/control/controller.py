@@ -123,6 +123,9 @@ class Controller:
         self._Ms = np.zeros((3, n))
         self.motor_scale, self._motor_target, self._syncing = self._Ms
         self._pending = False
+        self._gains_moving = False
+        self._filter_name: str | None = None
+        self._filter = None
         self._a = np.zeros(n)
         self._have_prev = False
         self._init_sum = np.zeros(n)
@@ -293,6 +296,7 @@ class Controller:
         self._gain_rate = abs(target - self.gain_scale) / duration * self.cfg.dt
         if self._gain_rate == 0.0:
             self.gain_scale = target
+        self._gains_moving = self.gain_scale != self._gain_target
 
     @property
     def gain_scale(self) -> float:
@@ -317,7 +321,7 @@ class Controller:
         mode = modes.mode
         self._have_prev = mode is not Mode.INIT
         self.t = s.t
-        if self._gain_rate and self._prm[2] != self._gain_target:
+        if self._gains_moving:
             self._step_gains()
         if mode is Mode.TASK:
             self._task_space(s, master_twist)  # ends with the motor ramps and PD law
@@ -394,9 +398,10 @@ class Controller:
             tw = master_twist  # read only: the filter writes into its own buffers
         name = self.modes.fixture
         if name is not None:
-            self.fixtures[name].filter_into(
-                T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag
-            )
+            if name is not self._filter_name:  # bind the active fixture's loop entry once
+                self._filter_name = name
+                self._filter = self.fixtures[name].filter_into
+            self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
             tw_d = self._tw_d
         else:
             tw_d = tw
@@ -425,3 +430,4 @@ class Controller:
             self.gain_scale = min(self._gain_target, self.gain_scale + step)
         else:
             self.gain_scale = max(self._gain_target, self.gain_scale - step)
+        self._gains_moving = self.gain_scale != self._gain_target
