@@ -11,7 +11,7 @@ from vfkit.geometry import Plane
 from vfkit.scene import packaged_scene as seed_scene
 from vfkit.sim import BoxPhantom, PlanePhantom, PlantConfig, PumaPlant
 from vfkit.station import Q_START, LoopRunner, station_arm
-from vfkit.station.session import _prepare
+from vfkit.station.session import start_task_space
 
 
 def station(fixtures=None, config=None, plant_config=None, q0=Q_START):
@@ -240,7 +240,7 @@ def test_loop_rate_must_match_the_plant():
 def test_prepare_rejects_unreachable_start():
     plant, ctrl, _ = station()
     with pytest.raises(ValueError, match="not reachable"):
-        _prepare(plant, ctrl, np.array([3.0, 0.0, 0.0]))
+        start_task_space(plant, ctrl, np.array([3.0, 0.0, 0.0]))
 
 
 def test_mesh_phantom_and_torque_saturation():

@@ -151,12 +151,12 @@ def _station(paced: bool):
     from vfkit.scene import packaged_scene as seed_scene
     from vfkit.sim import PlantConfig, PumaPlant
     from vfkit.station import Q_START, LoopRunner, station_arm
-    from vfkit.station.session import _prepare
+    from vfkit.station.session import start_task_space
 
     scene = seed_scene()
     plant = PumaPlant(PlantConfig(), q0=Q_START)
     ctrl = Controller(station_arm(), fixtures=scene.fixtures)
-    _prepare(plant, ctrl, ctrl.arm.fk(Q_START)[:3, 3] + [0.05, 0.0, 0.0])
+    start_task_space(plant, ctrl, ctrl.arm.fk(Q_START)[:3, 3] + [0.05, 0.0, 0.0])
     ctrl.fixture_on("curve")
     twist = np.array([0.0, 0.01, -0.002, 0.0, 0.0, 0.0])
     return LoopRunner(plant, ctrl, source=lambda t, c: twist, paced=paced)

@@ -133,13 +133,12 @@ class Controller:
         self._traj: QuinticTrajectory | None = None
         self._traj_t0 = 0.0
         self._R_ref = np.eye(3)
-        self.T = np.eye(4)  # tool pose of the last task-space tick
+        self.T = np.eye(4)  # tool pose (4, 4) from the measured joints, last task-space tick
         self._tw = np.zeros(6)
         self._tw_adm = np.zeros(6)
         self._tw_d = np.zeros(6)
         self._diag = np.zeros(4)
         self.force_feedback = np.zeros(3)
-        self.last_ft = np.zeros(6)
         self.saturated = False
         self._prm = np.array(
             [

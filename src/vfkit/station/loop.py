@@ -75,7 +75,7 @@ class Event:
 
 
 class LoopRunner:
-    """Ticks ``plant`` and ``controller`` at ``rate`` Hz; ``record`` keeps the tool-tip track."""
+    """Ticks ``plant`` and ``controller`` at ``rate`` Hz; ``on_tick`` sees every tick."""
 
     def __init__(
         self,
@@ -84,7 +84,6 @@ class LoopRunner:
         source: TwistSource | None = None,
         rate: float = 1000.0,
         paced: bool = False,
-        record: bool = True,
         on_tick: Callable[[float, PumaPlant, Controller], None] | None = None,
     ) -> None:
         if abs(1.0 / rate - plant.config.timestep) > 1e-12:
@@ -96,7 +95,6 @@ class LoopRunner:
         self.source = source
         self.period = 1.0 / rate
         self.paced = paced
-        self.record = record
         self.on_tick = on_tick
         self.events: list[Event] = []
 

@@ -19,15 +19,20 @@ from vfkit.station.operator import ScriptedOperator
 TASKS = ("plane", "curve", "within")
 
 
-def _prepare(plant: PumaPlant, ctrl: Controller, target: np.ndarray, budget: float = 6.0) -> None:
-    """Initialise, enable, move to ``target`` (tool down) and enter task space."""
+def start_task_space(
+    plant: PumaPlant, ctrl: Controller, target: np.ndarray, budget: float = 6.0
+) -> None:
+    """Bring a fresh station to task space: initialise from the potentiometers, enable the
+    motors, move in joint space to ``target`` (3,) m with the tool pointing down, settle,
+    and switch to task space. Raises ValueError for an unreachable target and RuntimeError
+    if the controller refuses a step or does not settle within ``budget`` s."""
     arm = ctrl.arm
     T = arm.fk(Q_START)
     T[:3, 3] = target
     ik = arm.ik(T, Q_START)
     if not ik.converged:
         raise ValueError(f"task start point {target.tolist()} is not reachable with the tool down")
-    runner = LoopRunner(plant, ctrl, record=False)
+    runner = LoopRunner(plant, ctrl)
     steps = [ctrl.initialise, ctrl.enable_motors, lambda: ctrl.move_joints(ik.q)]
     t = 0.0
     for step in steps:
@@ -79,7 +84,7 @@ def run_task(
     plant = PumaPlant(pc, q0=Q_START)
     ctrl = Controller(station_arm(pc.tool_length), controller_config, fixtures=scene.fixtures)
     op = ScriptedOperator(task, plane, curve, seed=seed, dt=pc.timestep)
-    _prepare(plant, ctrl, op.reference(0.0))
+    start_task_space(plant, ctrl, op.reference(0.0))
     if vf:
         d = ctrl.fixture_on(task)
         if not d.ok:
