@@ -243,7 +243,6 @@ class Controller:
         # and the soft start ramps the torque in
         self._syncing[mask] = 1.0
         self._pending = True
-        self._motor_target[mask] = 1.0
 
     def _fx_motors_off(self, mask, **_):
         self.motor_scale[mask] = 0.0

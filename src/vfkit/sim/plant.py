@@ -118,6 +118,7 @@ class PumaPlant:
         self._enc = np.empty(self.n)
         self._pot = np.empty(self.n)
         self._ft = np.empty(6)
+        self._push: tuple[np.ndarray, np.ndarray] | None = None
 
     # ----------------------------------------------------------------- model
     def _xml(self) -> str:
@@ -179,6 +180,8 @@ class PumaPlant:
         """Apply joint torques (6,) N m (saturated at ±tau_max) for one timestep."""
         d = self.data
         d.ctrl[:] = tau
+        if self._push is not None:
+            self._apply_push()
         if self._any_brake:
             _brake_torque(
                 d.qpos,
@@ -205,13 +208,21 @@ class PumaPlant:
     def push(self, force: np.ndarray, torque: np.ndarray | None = None) -> None:
         """Apply an external force (3,) N (and torque, N m) at the tool tip, world frame,
         until changed: a hand pushing the tool."""
-        f = np.asarray(force, dtype=float)
-        m = np.zeros(3) if torque is None else np.asarray(torque, dtype=float)
-        # xfrc_applied acts at the body's centre of mass: move the tip force there
+        f = np.array(force, dtype=float).reshape(3)
+        m = np.zeros(3) if torque is None else np.array(torque, dtype=float).reshape(3)
+        self._push = None if not (f.any() or m.any()) else (f, m)
+        self._apply_push()
+
+    def _apply_push(self) -> None:
+        # xfrc_applied acts at the body's centre of mass: move the tip force there (again
+        # every step, as the tool moves)
+        if self._push is None:
+            self.data.xfrc_applied[self._tool] = 0.0
+            return
+        f, m = self._push
         lever = self.data.site_xpos[self._tip] - self.data.xipos[self._tool]
         self.data.xfrc_applied[self._tool, :3] = f
         self.data.xfrc_applied[self._tool, 3:] = m + np.cross(lever, f)
-        self._push = (f, m)
 
     # ---------------------------------------------------------------- sensors
     def read(self) -> Sensors:
