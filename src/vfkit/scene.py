@@ -273,38 +273,16 @@ def _build_fixture(fs, planes, curves, where) -> Fixture:
     if isinstance(fs, LineFixtureSpec):
         return LineFixture(fs.point, fs.direction, ka=fs.ka, k_tau=fs.k_tau, kp=fs.kp, eps=fs.eps)
     plane = _ref("plane", fs.plane, planes, where)
-    opts = fs.options()
+    # gains and law settings go to the constructor by name; options via _Options.options()
+    kw = fs.model_dump(exclude={"type", "plane", "curve", *_Options.model_fields})
+    kw.update(fs.options())
     if isinstance(fs, PlaneFixtureSpec):
-        return PlaneFixture(plane, ka=fs.ka, k_tau=fs.k_tau, kp_plane=fs.kp_plane, **opts)
+        return PlaneFixture(plane, **kw)
     curve = _ref("curve", fs.curve, curves, where)
     if isinstance(fs, CurveFixtureSpec):
-        return CurveFixture(
-            plane,
-            curve,
-            ka=fs.ka,
-            k_tau=fs.k_tau,
-            kp_plane=fs.kp_plane,
-            kp_curve=fs.kp_curve,
-            eps_curve=fs.eps_curve,
-            plane_k_tau=fs.plane_k_tau,
-            **opts,
-        )
+        return CurveFixture(plane, curve, **kw)
     cls = UnilateralWithinCurveFixture if fs.type == "within_unilateral" else WithinCurveFixture
-    if fs.curve_correction is not None:
-        opts["curve_correction"] = fs.curve_correction
-    return cls(
-        plane,
-        curve,
-        ka=fs.ka,
-        kp_plane=fs.kp_plane,
-        kp_curve=fs.kp_curve,
-        tanh_p=fs.tanh_p,
-        tanh_a=fs.tanh_a,
-        eps_curve=fs.eps_curve,
-        plane_k_tau=fs.plane_k_tau,
-        planarity_tol=fs.planarity_tol,
-        **opts,
-    )
+    return cls(plane, curve, **kw)
 
 
 def packaged_scene(name: str = "seed_tasks") -> Scene:

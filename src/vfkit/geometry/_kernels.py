@@ -182,25 +182,19 @@ def closest_segment(p, F, Iv, hint, stack, sdist):
             dl = _box_dist2(p, lo, hi, li)
             dr = _box_dist2(p, lo, hi, ri)
             b2 = bound * bound
-            # push the farther child first so the nearer one is searched first
             if dl <= dr:
-                if dr <= b2:
-                    stack[top] = ri
-                    sdist[top] = dr
-                    top += 1
-                if dl <= b2:
-                    stack[top] = li
-                    sdist[top] = dl
-                    top += 1
+                near, dn, far, df = li, dl, ri, dr
             else:
-                if dl <= b2:
-                    stack[top] = li
-                    sdist[top] = dl
-                    top += 1
-                if dr <= b2:
-                    stack[top] = ri
-                    sdist[top] = dr
-                    top += 1
+                near, dn, far, df = ri, dr, li, dl
+            # push the farther child first so the nearer one is searched first
+            if df <= b2:
+                stack[top] = far
+                sdist[top] = df
+                top += 1
+            if dn <= b2:
+                stack[top] = near
+                sdist[top] = dn
+                top += 1
     return best_k, best_t, best_d2
 
 
