@@ -276,6 +276,8 @@ def test_mesh_phantom_and_torque_saturation():
 def test_controller_config_is_validated():
     from pydantic import ValidationError
 
+    with pytest.raises(ValidationError, match="non-zero"):
+        PlanePhantom(center=(0, 0, 0), normal=(0, 0, 0))
     with pytest.raises(ValidationError, match="model_error"):
         ControllerConfig(model_error=1.5)
     with pytest.raises(ValidationError, match="kp"):

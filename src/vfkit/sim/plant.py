@@ -16,7 +16,7 @@ from typing import Literal
 import mujoco
 import numba as nb
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from vfkit.robot import SerialArm, puma560
 from vfkit.robot.export import to_mjcf
@@ -31,6 +31,13 @@ class PlanePhantom(BaseModel):
     center: tuple[float, float, float]
     normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
     size: float = Field(0.3, gt=0.0)  # half-width (m)
+
+    @field_validator("normal")
+    @classmethod
+    def _nonzero(cls, v):
+        if not np.linalg.norm(v) > 0:
+            raise ValueError("normal must be a non-zero vector")
+        return v
 
 
 class BoxPhantom(BaseModel):
