@@ -34,9 +34,8 @@ from vfkit.control.admittance import HybridAdmittance
 from vfkit.control.computed_torque import perturbed_arm
 from vfkit.control.modes import Decision, Mode, ModeMachine
 from vfkit.fixtures import Fixture
-from vfkit.robot import SerialArm
+from vfkit.robot import Sensors, SerialArm
 from vfkit.robot.planner import QuinticTrajectory, quintic_duration, stopping_trajectory
-from vfkit.sim.plant import Sensors
 
 Six = tuple[float, float, float, float, float, float]
 

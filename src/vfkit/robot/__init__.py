@@ -1,6 +1,7 @@
 """Robot models: DH tables → Pinocchio, the PUMA 560 preset, resolved rates, planning."""
 
 from vfkit.robot.dh import DHLink, dh_chain, dh_transform
+from vfkit.robot.interface import Sensors
 from vfkit.robot.model import SerialArm
 from vfkit.robot.planner import QuinticTrajectory, plan_joint_move, quintic_duration
 from vfkit.robot.puma import literature_puma560, puma560
@@ -21,6 +22,7 @@ __all__ = [
     "RRParams",
     "RRStep",
     "SerialArm",
+    "Sensors",
     "dh_chain",
     "dh_transform",
     "literature_puma560",

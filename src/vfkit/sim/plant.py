@@ -10,7 +10,6 @@ the F/T sensor — never through the simulator's state; :meth:`truth` is for sco
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Literal
 
 import mujoco
@@ -18,7 +17,7 @@ import numba as nb
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from vfkit.robot import SerialArm, puma560
+from vfkit.robot import Sensors, SerialArm, puma560
 from vfkit.robot.export import to_mjcf
 from vfkit.robot.puma import LITERATURE
 
@@ -72,16 +71,6 @@ class PlantConfig(BaseModel):
     brake_torque: tuple[float, ...] = (150.0, 250.0, 120.0, 30.0, 30.0, 30.0)  # N m
     phantom: PlanePhantom | BoxPhantom | MeshPhantom | None = None
     seed: int = 0
-
-
-@dataclass
-class Sensors:
-    """What the controller may read, one tick (all SI; encoder angles are incremental)."""
-
-    t: float  # s
-    encoders: np.ndarray  # (6,) rad, quantised, relative to the pose at power-on
-    potentiometers: np.ndarray  # (6,) rad, absolute, noisy
-    ft: np.ndarray  # (6,) [f; m] in the sensor frame (N, N m), tool weight included
 
 
 class PumaPlant:
