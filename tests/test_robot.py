@@ -272,3 +272,24 @@ def test_quintic_duration_from_speed_limits():
     assert quintic_duration(q0, q1, 1.0, qdd_max=0.1) > quintic_duration(q0, q1, 1.0)
     with pytest.raises(ValueError, match="duration"):
         plan_joint_move(q0, q1)
+
+
+@given(arrays(np.float64, 3, elements=st.floats(-1, 1, allow_nan=False)),
+       st.floats(0, np.pi, allow_nan=False), joints)
+def test_compiled_orientation_error_matches_log3(axis, angle, q):
+    from vfkit.control._kernels import rotation_error as compiled
+
+    n = np.linalg.norm(axis)
+    if n < 1e-3:
+        axis, n = np.array([1.0, 0.0, 0.0]), 1.0
+    T = ROBOT.fk(q)
+    for theta in (angle, 0.0, 1e-7, 1e-4, np.pi - 2e-3, np.pi - 1e-6, np.pi):
+        R_ref = pin.exp3(axis / n * theta) @ T[:3, :3]
+        w = np.empty(3)
+        compiled(R_ref, T, w)
+        ref = pin.log3(R_ref @ T[:3, :3].T)
+        if theta > np.pi - 1e-5:  # at π the axis sign is arbitrary: compare rotations
+            assert np.allclose(pin.exp3(w), pin.exp3(ref), atol=1e-5)
+            assert np.linalg.norm(w) == pytest.approx(np.linalg.norm(ref), abs=1e-5)
+        else:
+            assert np.allclose(w, ref, atol=1e-7)

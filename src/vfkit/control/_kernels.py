@@ -100,18 +100,59 @@ def finish_torque(X, K, prm, scale, tau_max, tau):
 
 
 @nb.njit(cache=True)
-def relative_rotation(R_ref, T, out):
-    """out = R_ref · R_cᵀ with R_c the rotation block of T (4, 4).  # eq. II.2"""
+def rotation_error(R_ref, T, w):
+    """w = θ_e m̂_e of R_e = R_ref · R_cᵀ, R_c the rotation block of T (4, 4).  # eqs. II.2-II.3
+
+    Eq. II.3 divides by sin θ_e; here θ/(2 sin θ) uses its series near θ = 0, and near
+    θ = π the axis comes from the diagonal of R_e (sign from the off-diagonal terms), so
+    the result is accurate over [0, π] (tests compare it with ``pinocchio.log3``).
+    """
+    R = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
-            out[i, j] = R_ref[i, 0] * T[j, 0] + R_ref[i, 1] * T[j, 1] + R_ref[i, 2] * T[j, 2]
+            R[i, j] = R_ref[i, 0] * T[j, 0] + R_ref[i, 1] * T[j, 1] + R_ref[i, 2] * T[j, 2]
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    c = min(1.0, max(-1.0, c))
+    th = np.arccos(c)  # eq. II.3, angle
+    vx = R[2, 1] - R[1, 2]
+    vy = R[0, 2] - R[2, 0]
+    vz = R[1, 0] - R[0, 1]
+    if th < 1e-4:
+        k = 0.5 * (1.0 + th * th / 6.0)  # θ / (2 sin θ) → 1/2
+        w[0], w[1], w[2] = k * vx, k * vy, k * vz
+    elif th < np.pi - 1e-3:
+        k = th / (2.0 * np.sin(th))  # eq. II.3, axis scaled by the angle
+        w[0], w[1], w[2] = k * vx, k * vy, k * vz
+    else:  # near π: m_i² = (R_ii − cos θ) / (1 − cos θ); signs from R + Rᵀ and the vee
+        d = 1.0 - c
+        mx = np.sqrt(max(0.0, (R[0, 0] - c) / d))
+        my = np.sqrt(max(0.0, (R[1, 1] - c) / d))
+        mz = np.sqrt(max(0.0, (R[2, 2] - c) / d))
+        if mx >= my and mx >= mz:
+            my = np.copysign(my, R[0, 1] + R[1, 0])
+            mz = np.copysign(mz, R[0, 2] + R[2, 0])
+            if vx < 0.0:
+                mx, my, mz = -mx, -my, -mz
+        elif my >= mz:
+            mx = np.copysign(mx, R[0, 1] + R[1, 0])
+            mz = np.copysign(mz, R[1, 2] + R[2, 1])
+            if vy < 0.0:
+                mx, my, mz = -mx, -my, -mz
+        else:
+            mx = np.copysign(mx, R[0, 2] + R[2, 0])
+            my = np.copysign(my, R[1, 2] + R[2, 1])
+            if vz < 0.0:
+                mx, my, mz = -mx, -my, -mz
+        n = np.sqrt(mx * mx + my * my + mz * mz)
+        w[0], w[1], w[2] = th * mx / n, th * my / n, th * mz / n
 
 
 @nb.njit(cache=True)
-def task_finish(J, tw_d, tw_prev, w_fb, X, K, Ms, flags, prm, a):
+def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a):
     """Task space: the filtered twist, slew-limited from the previous tick's ``tw_prev``
     (task-space acceleration limits: no velocity steps when a mode or fixture changes), plus
-    the orientation feedback, through resolved rates in place on q_d, q̇_d (eqs. II.7-II.8;
+    the orientation feedback k_o · log(R_ref R_cᵀ) (eqs. II.2-II.3, R_c from the tool pose
+    T), through resolved rates in place on q_d, q̇_d (eqs. II.7-II.8;
     a NaN twist commands no motion); then the motor ramps and PD acceleration of
     :func:`motors_ramps_pd`."""
     x = np.empty(6)
@@ -126,6 +167,8 @@ def task_finish(J, tw_d, tw_prev, w_fb, X, K, Ms, flags, prm, a):
         v = tw_prev[i] + min(lim, max(-lim, target - tw_prev[i]))
         tw_prev[i] = v
         x[i] = v
+    w_fb = np.empty(3)
+    rotation_error(R_ref, T, w_fb)  # eqs. II.2-II.3
     for i in range(3):
         x[3 + i] += prm[3] * w_fb[i]
     qd = sr_inverse_apply(J, x, prm[4])  # eq. II.7

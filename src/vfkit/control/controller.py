@@ -26,7 +26,6 @@ from vfkit.control._kernels import (
     X_ROWS,
     finish_torque,
     motors_ramps_pd,
-    relative_rotation,
     task_finish,
     update_state,
 )
@@ -156,7 +155,6 @@ class Controller:
         )
         self._tw_prev = np.zeros(6)  # slew-limited task-space twist of the last tick
         self._model, self._data = self.arm.model, self.arm.data
-        self._Re = np.empty((3, 3))
         # the compiled kernels index these layouts without bounds checks
         assert self._K.shape == (K_ROWS, n) and self._X.shape == (X_ROWS, n)
         assert self._prm.shape == (PRM_SIZE,)
@@ -406,13 +404,12 @@ class Controller:
         if tw_d[3] or tw_d[4] or tw_d[5]:
             if not np.isnan(tw_d[3:]).any():
                 self._R_ref = pin.exp3(tw_d[3:] * self._prm[0]) @ self._R_ref
-        relative_rotation(self._R_ref, T, self._Re)  # eq. II.2
-        w_fb = pin.log3(self._Re)  # eq. II.3 without its 1/sin θ singularity
         task_finish(
             J,
+            T,
             tw_d,
             self._tw_prev,
-            w_fb,
+            self._R_ref,
             self._X,
             self._K,
             self._Ms,
