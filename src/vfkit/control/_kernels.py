@@ -36,7 +36,8 @@ def motors_ramps_pd(X, K, Ms, flags, prm, a):
     """Disabled (and pending) joints slew q_d to the measured q at ≤ q̇_max Δt per tick (q_d
     never jumps); a pending joint whose q_d has arrived starts its soft start; motor torque
     scales ramp towards their targets; ``ready`` marks enabled joints at full torque; then the
-    acceleration a = s (q̈_d + K_P e + K_D ė + K_I ∫e) of the computed-torque law; the
+    acceleration a = m s (q̈_d + K_P e + K_D ė + K_I ∫e) of the computed-torque law (m the
+    joint's motor scale, s the gain scale); the
     integral runs only on ready joints at full gain, is clamped (anti-windup), frozen while
     the gains ramp and cleared once they are zero."""
     step = prm[1]
@@ -66,8 +67,12 @@ def motors_ramps_pd(X, K, Ms, flags, prm, a):
             X[5, i] = min(lim, max(-lim, v))
         elif s_pd == 0.0 or not flags[0, i]:
             X[5, i] = 0.0  # gains fully faded out, or motor off: start afresh
-        # else (gains fading in or out): the integral is frozen and fades with s
-        a[i] = s_pd * (X[4, i] + K[0, i] * e + K[1, i] * (X[3, i] - X[1, i]) + K[5, i] * X[5, i])
+        # else (gains fading in or out): the integral is frozen, its term fades with s_pd
+        # scaled by the joint's motor scale: a joint whose motor is off (or still ramping
+        # in) commands no (less) acceleration, which would otherwise couple into the other
+        # joints' torques through M(q)
+        pid = X[4, i] + K[0, i] * e + K[1, i] * (X[3, i] - X[1, i]) + K[5, i] * X[5, i]
+        a[i] = s * s_pd * pid
 
 
 @nb.njit(cache=True)

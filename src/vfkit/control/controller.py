@@ -34,7 +34,12 @@ from vfkit.control.computed_torque import perturbed_arm
 from vfkit.control.modes import Decision, Mode, ModeMachine
 from vfkit.fixtures import Fixture
 from vfkit.robot import Sensors, SerialArm
-from vfkit.robot.planner import QuinticTrajectory, quintic_duration, stopping_trajectory
+from vfkit.robot.planner import (
+    QuinticTrajectory,
+    quintic_duration,
+    stopping_trajectory,
+    within_limits_from,
+)
 
 Six = tuple[float, float, float, float, float, float]
 
@@ -130,6 +135,7 @@ class Controller:
         self._init_count = 0
         self._traj: QuinticTrajectory | None = None
         self._traj_t0 = 0.0
+        self._traj_mask = np.zeros(n, dtype=bool)
         self._R_ref = np.eye(3)
         self.T = np.eye(4)  # tool pose (4, 4) from the measured joints, last task-space tick
         self._tw = np.zeros(6)
@@ -279,11 +285,25 @@ class Controller:
     def _fx_move(self, q1, duration, **_):
         if duration is None:
             duration = quintic_duration(self.q_d, q1, self.arm.qd_max, self.qdd_max, 0.05)
-        self._start(QuinticTrajectory(self.q_d, q1, duration))
+        if self._traj is None:
+            self._start(QuinticTrajectory(self.q_d, q1, duration))
+        else:  # retargeting during a motion: start from the current velocity/acceleration
+            self._start(
+                within_limits_from(
+                    self.q_d.copy(),
+                    q1,
+                    duration,
+                    self.qd_d.copy(),
+                    self.qdd_d.copy(),
+                    self.arm.qd_max,
+                    self.qdd_max,
+                )
+            )
 
     def _start(self, traj: QuinticTrajectory) -> None:
         self._traj = traj
         self._traj_t0 = self.t
+        self._traj_mask = self.modes.motors & (self._syncing == 0.0)
         self.modes.moving = True
 
     def _ramp_gains(self, target: float, duration: float) -> None:
@@ -358,7 +378,11 @@ class Controller:
         if self._traj is not None:  # a move or a smooth stop (also into gravity comp)
             tr = self._traj
             te = self.t - self._traj_t0
-            self.q_d[:], self.qd_d[:], self.qdd_d[:] = tr(te)
+            q, v, a = tr(te)
+            # only joints whose motor ran when the trajectory started and still runs follow
+            # it; the others follow their measured q (tick kernel) or hold where they synced
+            live = self._traj_mask & self.modes.motors & (self._syncing == 0.0)
+            self.q_d[live], self.qd_d[live], self.qdd_d[live] = q[live], v[live], a[live]
             if te >= tr.duration:
                 self._traj = None
                 self.modes.moving = False

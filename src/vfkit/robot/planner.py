@@ -67,6 +67,32 @@ class QuinticTrajectory:
         return tuple(np.array(x) for x in zip(*out, strict=True))  # type: ignore[return-value]
 
 
+def within_limits_from(
+    q0: np.ndarray,
+    q1: np.ndarray,
+    duration: float,
+    v0: np.ndarray,
+    a0: np.ndarray,
+    qd_max: object,
+    qdd_max: object,
+) -> QuinticTrajectory:
+    """Quintic from the state (q0, v0, a0) to rest at q1, its duration grown from ``duration``
+    (×1.3 steps) until the peak speed and acceleration are within the limits (or, for a start
+    already beyond them, no higher than at the start)."""
+    vmax = np.maximum(np.broadcast_to(np.asarray(qd_max, float), q0.shape), np.abs(v0))
+    amax = np.maximum(np.broadcast_to(np.asarray(qdd_max, float), q0.shape), np.abs(a0))
+    T = duration
+    for _ in range(30):
+        tr = QuinticTrajectory(q0, q1, T, v0=v0, a0=a0)
+        _, v, a = tr.sample(np.linspace(0.0, T, 41))
+        if np.all(np.abs(v).max(axis=0) <= vmax * 1.0001) and np.all(
+            np.abs(a).max(axis=0) <= amax * 1.0001
+        ):
+            break
+        T *= 1.3
+    return tr
+
+
 def stopping_trajectory(
     q0: object, v0: object, a_max: object, a0: object | None = None, min_duration: float = 0.05
 ) -> QuinticTrajectory:

@@ -69,6 +69,7 @@ class PlantConfig(BaseModel):
     pot_noise: float = Field(2e-3, ge=0.0)  # potentiometer noise σ (rad)
     ft_noise: float = Field(0.05, ge=0.0)  # F/T force noise σ (N); torque noise σ/10 (N m)
     brake_torque: tuple[float, ...] = (150.0, 250.0, 120.0, 30.0, 30.0, 30.0)  # N m
+    brake_engage_time: float = Field(0.03, gt=0.0)  # s for an engaging brake to reach full torque
     phantom: PlanePhantom | BoxPhantom | MeshPhantom | None = None
     seed: int = 0
 
@@ -107,6 +108,7 @@ class PumaPlant:
         q_start = np.zeros(self.n) if q0 is None else np.asarray(q0, dtype=float)
         self.data.qpos[:] = q_start
         self._lock = q_start.copy()
+        self._engage = np.ones(self.n)  # brakes start fully engaged (arm power off)
         mujoco.mj_forward(self.model, self.data)
         self._q_power_on = q_start.copy()
         self._noise_block = 1024
@@ -187,6 +189,8 @@ class PumaPlant:
                 self._brake_k,
                 self._brake_d,
                 self._brake,
+                self._engage,
+                self.config.timestep / self.config.brake_engage_time,
                 d.qfrc_applied,
             )
         mujoco.mj_step(self.model, d)
@@ -197,6 +201,7 @@ class PumaPlant:
         An engaging brake locks the joint where it is."""
         new = np.asarray(engaged, dtype=bool) & ~self.brakes
         self._lock[new] = self.data.qpos[: self.n][new]
+        self._engage[new] = 0.0
         self.brakes[:] = engaged
         self.data.qfrc_applied[: self.n][~self.brakes] = 0.0
         self._any_brake = bool(self.brakes.any())
@@ -277,17 +282,21 @@ class PumaPlant:
 
 
 @nb.njit(cache=True)
-def _brake_torque(q, qd, on, lock, k, d, limit, out):
-    """Torque of the engaged brakes: a stiff damped lock, saturating (slipping) at ``limit``."""
+def _brake_torque(q, qd, on, lock, k, d, limit, engage, step, out):
+    """Torque of the engaged brakes: a stiff damped lock, saturating (slipping) at the brake
+    torque, which builds up over the engagement time (``engage`` 0 → 1 by ``step``)."""
     for i in range(on.shape[0]):
         if on[i]:
+            e = min(1.0, engage[i] + step)
+            engage[i] = e
+            lim = limit[i] * e
             t = -k[i] * (q[i] - lock[i]) - d[i] * qd[i]
-            if t > limit[i]:
-                t = limit[i]
-                lock[i] = q[i] + limit[i] / k[i]  # slipping drags the lock along
-            elif t < -limit[i]:
-                t = -limit[i]
-                lock[i] = q[i] - limit[i] / k[i]
+            if t > lim:
+                t = lim
+                lock[i] = q[i] + lim / k[i]  # slipping drags the lock along
+            elif t < -lim:
+                t = -lim
+                lock[i] = q[i] - lim / k[i]
             out[i] = t
 
 
