@@ -293,3 +293,9 @@ def test_compiled_orientation_error_matches_log3(axis, angle, q):
             assert np.linalg.norm(w) == pytest.approx(np.linalg.norm(ref), abs=1e-5)
         else:
             assert np.allclose(w, ref, atol=1e-7)
+
+
+def test_frames_are_the_dh_frames(rng):
+    q = rng.uniform(-1, 1, 6)
+    for F, D in zip(ROBOT.frames(q), dh_chain(ROBOT.links, q), strict=True):
+        assert np.allclose(F, D, atol=1e-12)

@@ -279,9 +279,6 @@ class Controller:
     def _fx_fade_gains(self, **_):
         self._ramp_gains(0.0, self.cfg.gain_fade)
 
-    def _fx_catch_up(self, **_):
-        pass  # the tick watches |q_d − q| and |q̇|, then ramps the gains back in
-
     def _fx_move(self, q1, duration, **_):
         if duration is None:
             duration = quintic_duration(self.q_d, q1, self.arm.qd_max, self.qdd_max, 0.05)

@@ -128,7 +128,7 @@ class ModeMachine:
         if self.mode is not Mode.GRAVITY:
             return _no("not in gravity compensation")
         self.mode = Mode.RECOVER
-        return Decision(True, effects=("catch_up",))
+        return Decision(True)  # the tick waits for q_d to catch up, then ramps the gains in
 
     def fixture_on(self, name: str, available: list[str]) -> Decision:
         if self.mode is not Mode.TASK:

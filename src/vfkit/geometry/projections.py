@@ -64,8 +64,3 @@ def oblique_projector(X: object, Phi: object) -> np.ndarray:
         ) from None
     Fi = np.linalg.inv(L).T @ np.linalg.inv(L)  # Φ⁻¹ = L⁻ᵀ L⁻¹
     return A @ np.linalg.solve(A.T @ Fi @ A, A.T @ Fi)  # eq. II.21
-
-
-def is_projector(P: np.ndarray, atol: float = 1e-9) -> bool:
-    """True if P is idempotent (Theorem 1)."""
-    return bool(np.allclose(P @ P, P, atol=atol))
