@@ -274,8 +274,11 @@ def test_quintic_duration_from_speed_limits():
         plan_joint_move(q0, q1)
 
 
-@given(arrays(np.float64, 3, elements=st.floats(-1, 1, allow_nan=False)),
-       st.floats(0, np.pi, allow_nan=False), joints)
+@given(
+    arrays(np.float64, 3, elements=st.floats(-1, 1, allow_nan=False)),
+    st.floats(0, np.pi, allow_nan=False),
+    joints,
+)
 def test_compiled_orientation_error_matches_log3(axis, angle, q):
     from vfkit.control._kernels import rotation_error as compiled
 
