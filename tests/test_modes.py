@@ -1,12 +1,13 @@
-"""Safe mode transitions (seed III.3) as properties of the closed loop.
+"""Safe mode transitions (seed III.3) as properties of the closed loop, on the true state.
 
-Any sequence of requests, made while the arm moves, must keep the commanded joint positions
-continuous and the torque of every enabled motor free of jumps: per 1 ms tick
-
-- |Δq_d,i| ≤ max(q̇_max,i Δt, |Δq_i|) (a planner step, or following the measured joint), and
-- |Δτ_i| ≤ TAU_STEP_BOUND · τ_max,i for joints whose motor stays enabled over the tick,
-
-and a disabled motor's torque is exactly zero.
+Any sequence of requests, hand pushes and master twists (smooth, towards singularities and
+joint limits, adversarial), made while the arm moves, must keep every per-tick figure of
+:class:`vfkit.station.soak.Watch` within :data:`vfkit.station.soak.BOUNDS` — NaN-aware: a
+non-finite state or torque is itself a violation. Per 1 ms tick, on the simulator's state:
+the true tool tip's speed (no jumps), the torque step of every enabled motor that drives
+its joint, |τ| ≤ τ_max, zero torque on joints whose torque gate is closed, no q_d jump,
+true joint overshoot past a limit (≤ 1 mrad with the gains in, a few mrad in gravity
+compensation), and true joint speed.
 """
 
 import numpy as np
@@ -14,54 +15,45 @@ from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
-from vfkit.control import Controller, Mode
+from vfkit.control import Mode
 from vfkit.scene import packaged_scene as seed_scene
-from vfkit.sim import PlantConfig, PumaPlant
-from vfkit.station import Q_START, LoopRunner, station_arm
+from vfkit.station import Q_START, station_arm
+from vfkit.station.safety import station
+from vfkit.station.soak import ADVERSARIAL, Watch, violations
 
-#: Largest torque change per tick of an enabled motor, as a fraction of its peak torque.
-TAU_STEP_BOUND = 0.04
 SCENE = seed_scene()
+ARM = station_arm()
+STARTS = {
+    "start": Q_START,
+    # wrist near its q5 = 0 singularity, joint 6 close to its upper limit
+    "wrist": Q_START + np.array([0.0, 0.0, 0.0, 0.0, -0.45, ARM.q_max[5] - 0.25]),
+    # elbow nearly straight (close to the reach boundary)
+    "elbow": Q_START + np.array([0.0, -0.3, 1.2, 0.0, 0.0, 0.0]),
+}
 
 
 class Transitions(RuleBasedStateMachine):
-    @initialize()
-    def power_on(self):
-        self.plant = PumaPlant(PlantConfig(), q0=Q_START)
-        self.ctrl = Controller(station_arm(), fixtures=SCENE.fixtures)
-        self.runner = LoopRunner(self.plant, self.ctrl, source=self._source)
-        self.runner.on_tick = self._check
-        self.prev = None
-        self.worst_tau = 0.0
-        self.violations: list[str] = []
-        self.cut = np.zeros(6, dtype=bool)  # disabled since the last tick (torque → 0 there)
+    @initialize(start=st.sampled_from(sorted(STARTS)), in_task_space=st.booleans())
+    def power_on(self, start, in_task_space):
+        self.plant, self.ctrl, self.runner = station(q0=STARTS[start], fixtures=SCENE.fixtures)
+        self.watch = Watch(self.plant, self.ctrl)
+        self.runner.on_tick = self.watch
+        self.runner.source = self._source
+        self.kind = "smooth"
+        self.twist = np.zeros(6)
         self.w = np.array([0.03, -0.02, 0.01])
         self.ctrl.initialise()
         self.runner.run(0.06)
+        if in_task_space:  # half the sequences start where the arm is driven by twists
+            self.ctrl.enable_motors()
+            self.runner.run(0.6)
+            assert self.ctrl.task_mode().ok
 
     def _source(self, t, c):
-        # a smooth master motion (m/s), always running: requests come during motion
-        v = self.w * np.array([np.sin(3 * t), np.cos(2 * t), np.sin(t)])
-        return np.concatenate([v, [0.0, 0.0, 0.2 * np.sin(t)]])
-
-    def _check(self, t, plant, c):
-        now = (c.q_d.copy(), c.q.copy(), c.tau.copy(), c.modes.motors.copy())
-        if self.prev is not None:
-            qd0, q0, tau0, en0 = self.prev
-            qd1, q1, tau1, en1 = now
-            step = np.maximum(c.arm.qd_max * 1e-3, np.abs(q1 - q0)) * 1.01 + 1e-9
-            if np.any(np.abs(qd1 - qd0) > step):
-                self.violations.append(f"q_d jump {np.abs(qd1 - qd0).max():.3g} at {t:.3f}")
-            both = en0 & en1 & ~self.cut
-            jump = np.abs(tau1 - tau0)[both] / c.tau_max[both]
-            if jump.size:
-                self.worst_tau = max(self.worst_tau, float(jump.max()))
-                if jump.max() > TAU_STEP_BOUND:
-                    self.violations.append(f"torque jump {jump.max():.3g} τ_max at {t:.3f}")
-            if np.any(tau1[~en1] != 0.0):
-                self.violations.append("disabled motor with torque")
-        self.prev = now
-        self.cut[:] = False
+        if self.kind == "smooth":  # a smooth master motion (m/s): requests come during motion
+            v = self.w * np.array([np.sin(3 * t), np.cos(2 * t), np.sin(t)])
+            return np.concatenate([v, [0.0, 0.0, 0.2 * np.sin(t)]])
+        return self.twist
 
     @rule(mask=st.lists(st.booleans(), min_size=6, max_size=6))
     def enable(self, mask):
@@ -71,7 +63,6 @@ class Transitions(RuleBasedStateMachine):
     def disable_one(self, joint):
         m = np.zeros(6, dtype=bool)
         m[joint] = True
-        self.cut |= m & self.ctrl.modes.motors
         self.ctrl.disable_motors(m)
 
     @rule()
@@ -108,26 +99,84 @@ class Transitions(RuleBasedStateMachine):
 
     @rule(d=st.lists(st.floats(-0.3, 0.3), min_size=6, max_size=6))
     def move(self, d):
-        self.ctrl.move_joints(Q_START + np.array(d))
+        self.ctrl.move_joints(np.clip(Q_START + np.array(d), ARM.q_min, ARM.q_max))
 
-    @rule(ms=st.integers(1, 400))
+    @rule(joint=st.integers(0, 5), upper=st.booleans())
+    def move_to_limit(self, joint, upper):
+        target = self.ctrl.q_d.copy()
+        target[joint] = ARM.q_max[joint] if upper else ARM.q_min[joint]
+        self.ctrl.move_joints(target)
+
+    @rule(f=st.lists(st.floats(-20.0, 20.0), min_size=3, max_size=3))
+    def push(self, f):
+        self.plant.push(np.array(f))
+
+    @rule()
+    def release(self):
+        self.plant.push(np.zeros(3))
+
+    @rule(
+        v=st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3),
+        w=st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3),
+    )
+    def legal_twist(self, v, w):
+        self.kind, self.twist = "fixed", np.array([*v, *w])
+
+    @rule(upper=st.booleans(), ms=st.sampled_from([50, 300, 800]))
+    def spin_joint6(self, upper, ms):
+        # about joint 6's axis at the saturation rate (1 rad/s), for a while: into a limit
+        axis = ARM.jacobian(self.ctrl.q)[3:, 5]
+        self.kind, self.twist = "fixed", np.concatenate([np.zeros(3), (1 if upper else -1) * axis])
+        self.runner.run(ms * 1e-3)
+
+    @rule(ms=st.sampled_from([50, 500, 1500]))
+    def outward(self, ms):
+        # along the arm, away from the base, for a while: straightens the elbow
+        p = ARM.fk(self.ctrl.q)[:3, 3]
+        d = np.array([p[0], p[1], 0.0]) / np.hypot(p[0], p[1])
+        self.kind, self.twist = "fixed", np.concatenate([0.05 * d, np.zeros(3)])
+        self.runner.run(ms * 1e-3)
+
+    @rule(i=st.integers(0, len(ADVERSARIAL) - 1))
+    def bad_twist(self, i):
+        self.kind, self.twist = "fixed", ADVERSARIAL[i]
+
+    @rule()
+    def smooth_twist(self):
+        self.kind = "smooth"
+
+    @rule()
+    def estop(self):
+        self.ctrl.estop()
+
+    @rule()
+    def acknowledge(self):
+        self.ctrl.acknowledge()
+
+    @rule(ms=st.sampled_from([1, 3, 10, 30, 100, 300, 600]))
     def run(self, ms):
         self.runner.run(ms * 1e-3)
 
     @invariant()
-    def no_jumps(self):
-        if hasattr(self, "violations"):
-            assert not self.violations, self.violations[:3]
+    def within_bounds(self):
+        if hasattr(self, "watch"):
+            bad = violations(self.watch.report())
+            assert not bad, (bad, self.watch.where)
 
     @invariant()
     def fixtures_only_in_task_space(self):
         if hasattr(self, "ctrl") and self.ctrl.modes.fixture is not None:
             assert self.ctrl.mode is Mode.TASK
 
+    @invariant()
+    def a_fault_disables_every_motor(self):
+        if hasattr(self, "ctrl") and self.ctrl.fault is not None:
+            assert not self.ctrl.modes.motors.any()
 
-# derandomized: CI runs the same 150 request sequences every time (no flaky new finds);
-# the largest jump seen over 300 random sequences during development was 0.028 τ_max
+
+# derandomized: CI runs the same request sequences every time (no flaky new finds); the
+# random search over more sequences is `vfkit soak` (see docs/benchmarks.md)
 Transitions.TestCase.settings = settings(
-    max_examples=150, stateful_step_count=30, deadline=None, derandomize=True
+    max_examples=300, stateful_step_count=40, deadline=None, derandomize=True
 )
-test_mode_transitions_are_smooth = Transitions.TestCase
+test_mode_transitions_are_safe = Transitions.TestCase

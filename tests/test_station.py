@@ -2,6 +2,7 @@
 
 import time
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -282,3 +283,12 @@ def test_controller_config_is_validated():
         ControllerConfig(model_error=1.5)
     with pytest.raises(ValidationError, match="kp"):
         ControllerConfig(kp=(1.0, 2.0))
+
+
+def test_plant_reports_mujoco_warnings(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its warnings to ./MUJOCO_LOG.TXT
+    plant = PumaPlant(PlantConfig(), q0=Q_START)
+    assert plant.warnings() == {}
+    plant.step(np.full(6, np.nan))
+    assert "mjWARN_BADCTRL" in plant.warnings()
+    plant.data.warning[int(mujoco.mjtWarning.mjWARN_BADCTRL)].number = 0  # handled here

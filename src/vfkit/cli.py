@@ -60,12 +60,28 @@ def _cmd_run(a: argparse.Namespace) -> int:
         kw = dict(controller_config=scene.controller, plant_config=scene.plant)
     if not a.json:
         print(f"… {a.task} task, fixtures {a.vf}, {a.seconds:g} s simulated", file=sys.stderr)
-    res = run_task(a.task, a.vf == "on", a.seconds, seed=a.seed, scene=scene, paced=a.paced, **kw)
+    res = run_task(
+        a.task,
+        a.vf == "on",
+        a.seconds,
+        seed=a.seed,
+        scene=scene,
+        paced=a.paced,
+        deadline=a.deadline,
+        deadline_misses=a.deadline_misses,
+        **kw,
+    )
     if a.json:
         print(json.dumps(res))
-        return 0
-    for k, v in res.items():
-        print(f"{k:22} {v:.4f}" if isinstance(v, float) else f"{k:22} {v}")
+    else:
+        for k, v in res.items():
+            print(f"{k:22} {v:.4f}" if isinstance(v, float) else f"{k:22} {v}")
+    if res["fault"] is not None:
+        print(f"vfkit: fault: {res['fault']}", file=sys.stderr)
+        return 3
+    if res["mujoco_warnings"]:
+        print(f"vfkit: simulator warnings: {res['mujoco_warnings']}", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -76,6 +92,16 @@ def _positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not v > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
     return v
 
 
@@ -98,6 +124,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scene", help="scene TOML (planes.table, curves.circle, fixtures.TASK)")
     r.add_argument("--paced", action="store_true", help="pace the loop to the wall clock")
     r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.add_argument(
+        "--deadline",
+        choices=("count", "hold"),
+        default="count",
+        help="on missed deadlines: count them (default) or hold the slave and fault",
+    )
+    r.add_argument(
+        "--deadline-misses",
+        type=_count,
+        default=3,
+        metavar="K",
+        help="consecutive misses that trip the hold policy (default 3)",
+    )
     r.set_defaults(func=_cmd_run)
     e = sub.add_parser("export", help="write the PUMA 560 model as URDF or MJCF")
     e.add_argument("--format", choices=("urdf", "mjcf"), required=True)

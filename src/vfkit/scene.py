@@ -203,6 +203,17 @@ class SceneSpec(_Model):
     controller: ControllerConfig | None = None  # station controller gains and limits
     plant: PlantConfig | None = None  # simulated plant settings
 
+    @model_validator(mode="after")
+    def _same_period(self) -> SceneSpec:
+        dt = self.controller.dt if self.controller is not None else ControllerConfig().dt
+        ts = self.plant.timestep if self.plant is not None else PlantConfig().timestep
+        if abs(dt - ts) > 1e-12:
+            raise ValueError(
+                f"controller.dt = {dt} s must equal plant.timestep = {ts} s (one control "
+                "tick per simulation step)"
+            )
+        return self
+
 
 class Scene:
     """Built scene: named planes, curves and fixtures."""
@@ -243,7 +254,8 @@ def build_scene(data: dict[str, Any], base: Path | None = None, source: str = "s
         lines = [f"{source}: invalid scene"]
         for err in e.errors():
             loc = ".".join(str(x) for x in err["loc"])
-            lines.append(f"  {loc}: {err['msg']}")
+            msg = err["msg"].removeprefix("Value error, ")
+            lines.append(f"  {loc}: {msg}" if loc else f"  {msg}")
         raise SceneError("\n".join(lines)) from None
     planes, curves, fixtures = {}, {}, {}
     for name, ps in spec.planes.items():

@@ -1,107 +1,248 @@
-"""Compiled per-tick array work of the controller (keeps the 1 kHz tick in microseconds)."""
+"""Compiled per-tick array work of the controller (keeps the 1 kHz tick in microseconds).
+
+Array layouts and scalar indices are named in :mod:`vfkit.control._layout`.
+"""
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
 
-from vfkit.robot.resolved_rates import _integrate, sr_inverse_apply
-
-# Packed controller state X (6, n): rows q, q̇, q_d, q̇_d, q̈_d, ∫e dt (rad, rad/s, rad/s², rad s).
-# K (9, n): K_P, K_D, q_min, q_max, q̇_max, K_I, viscous, Coulomb +, Coulomb − (joint side).
-# Ms (3, n): motor torque scale, its target, and 1 while an enabled joint's q_d still
-#   slews to the measured q (its soft start begins once they agree). flags (2, n) bool:
-#   enabled, ready.
-# prm (11,): dt, soft-start step, gain scale s, orientation gain, SR damping ρ, velocity
-#   filter time constant, integral limit, friction compensation fraction, its speed scale,
-#   task-space linear and angular acceleration limits (m/s², rad/s²).
-X_ROWS, K_ROWS, PRM_SIZE = 6, 9, 11
+from vfkit.control._layout import (
+    F_BRAKE,
+    F_ENABLED,
+    F_READY,
+    K_COUL_NEG,
+    K_COUL_POS,
+    K_KD,
+    K_KI,
+    K_KP,
+    K_LIM_D,
+    K_LIM_K,
+    K_QDDMAX,
+    K_QDMAX,
+    K_QMAX,
+    K_QMIN,
+    K_TAU_MAX,
+    K_VISC,
+    M_GATE,
+    M_HOLD,
+    M_SCALE,
+    M_SYNC,
+    M_TARGET,
+    P_AFILTER,
+    P_DAMP_MAX,
+    P_DT,
+    P_EFILTER,
+    P_FRIC,
+    P_FRIC_ERR,
+    P_FRIC_SPEED,
+    P_GAIN,
+    P_GATE_STEP,
+    P_IDEAD,
+    P_ILIM,
+    P_LIM_BAND,
+    P_ORIENT_ERR_MAX,
+    P_ORIENT_GAIN,
+    P_RHO,
+    P_SIGMA_EPS,
+    P_SOFT_STEP,
+    P_TASK_ACC,
+    P_TASK_WACC,
+    P_TORQUE_FAULT,
+    P_VFILTER,
+    TAU_NONFINITE,
+    TAU_OK,
+    TAU_OUT_OF_RANGE,
+    TAU_SATURATED,
+    X_EFILT,
+    X_EINT,
+    X_Q,
+    X_QD,
+    X_QDDREF,
+    X_QDREF,
+    X_QREF,
+)
 
 
 @nb.njit(cache=True)
-def update_state(enc, offset, X, dt, tau_f, have_prev):
+def update_state(enc, offset, X, prm, have_prev):
     """q ← offset + encoders; q̇ ← first-order low-pass of the encoder difference."""
-    a = dt / (tau_f + dt)
+    dt = prm[P_DT]
+    a = dt / (prm[P_VFILTER] + dt)
     for i in range(X.shape[1]):
         qn = offset[i] + enc[i]
         if have_prev:
-            v = X[1, i] + a * ((qn - X[0, i]) / dt - X[1, i])
+            v = X[X_QD, i] + a * ((qn - X[X_Q, i]) / dt - X[X_QD, i])
             # flush what decays below 1e-12 rad/s: subnormal numbers slow every later step
-            X[1, i] = v if abs(v) > 1e-12 else 0.0
-        X[0, i] = qn
+            X[X_QD, i] = v if abs(v) > 1e-12 else 0.0
+        X[X_Q, i] = qn
 
 
 @nb.njit(cache=True)
 def motors_ramps_pd(X, K, Ms, flags, prm, a):
-    """Disabled (and pending) joints slew q_d to the measured q at ≤ q̇_max Δt per tick (q_d
-    never jumps); a pending joint whose q_d has arrived starts its soft start; motor torque
-    scales ramp towards their targets; ``ready`` marks enabled joints at full torque; then the
-    acceleration a = m s (q̈_d + K_P e + K_D ė + K_I ∫e) of the computed-torque law (m the
-    joint's motor scale, s the gain scale); the
-    integral runs only on ready joints at full gain, is clamped (anti-windup), frozen while
-    the gains ramp and cleared once they are zero."""
-    step = prm[1]
-    s_pd = prm[2]
-    dt = prm[0]
-    lim = prm[6]
+    """Per joint: motor state, torque gate and the commanded acceleration ``a`` (n,).
+
+    - A disabled (or still syncing) joint's q_d slews to the measured q at ≤ q̇_max Δt per
+      tick (q_d never jumps); a syncing joint whose q_d has arrived starts its soft start.
+    - The soft-start scale m ramps towards its target; ``ready`` marks enabled joints at m = 1.
+    - Torque gate: 1 while the brake is released (the motor carries the joint: gravity and
+      inverse-dynamics feed-forward act from the first tick); after a brake command it stays
+      1 for the brake hold time (the brake engages under a held joint), then ramps to 0.
+    - a = q̈_d + m s (K_P e + K_D ė + K_I ∫e) on joints the motor drives (0 elsewhere): the
+      soft start and the gain scale s act on the feedback only. The integral runs on ready
+      joints at full gain outside the deadband |e| ≤ prm[P_IDEAD], is clamped (anti-windup),
+      frozen while the gains ramp and cleared once they are zero or the motor is off.
+    """
+    step = prm[P_SOFT_STEP]
+    s_pd = prm[P_GAIN]
+    dt = prm[P_DT]
+    lim = prm[P_ILIM]
+    dead = prm[P_IDEAD]
+    kf = dt / (prm[P_EFILTER] + dt)
     for i in range(X.shape[1]):
-        if not flags[0, i] or Ms[2, i] != 0.0:
-            lim_v = K[4, i] * dt
-            gap = X[0, i] - X[2, i]
-            X[2, i] += min(lim_v, max(-lim_v, gap))
-            X[3, i] = 0.0
-            X[4, i] = 0.0
-            if flags[0, i] and abs(X[0, i] - X[2, i]) < 1e-9:
-                Ms[2, i] = 0.0
-                Ms[1, i] = 1.0
-        s = Ms[0, i]
-        if s < Ms[1, i]:
-            s = min(Ms[1, i], s + step)
-        elif s > Ms[1, i]:
-            s = max(Ms[1, i], s - step)
-        Ms[0, i] = s
-        flags[1, i] = flags[0, i] and s >= 1.0
-        e = X[2, i] - X[0, i]
-        if flags[1, i] and s_pd >= 1.0:
-            v = X[5, i] + e * dt
-            X[5, i] = min(lim, max(-lim, v))
-        elif s_pd == 0.0 or not flags[0, i]:
-            X[5, i] = 0.0  # gains fully faded out, or motor off: start afresh
-        # else (gains fading in or out): the integral is frozen, its term fades with s_pd
-        # scaled by the joint's motor scale: a joint whose motor is off (or still ramping
-        # in) commands no (less) acceleration, which would otherwise couple into the other
-        # joints' torques through M(q)
-        pid = X[4, i] + K[0, i] * e + K[1, i] * (X[3, i] - X[1, i]) + K[5, i] * X[5, i]
-        a[i] = s * s_pd * pid
+        en = flags[F_ENABLED, i]
+        if not en or Ms[M_SYNC, i] != 0.0:
+            lim_v = K[K_QDMAX, i] * dt
+            gap = X[X_Q, i] - X[X_QREF, i]
+            X[X_QREF, i] += min(lim_v, max(-lim_v, gap))
+            X[X_QDREF, i] = 0.0
+            X[X_QDDREF, i] = 0.0
+            if en and abs(X[X_Q, i] - X[X_QREF, i]) < 1e-9:
+                Ms[M_SYNC, i] = 0.0
+                Ms[M_TARGET, i] = 1.0
+        m = Ms[M_SCALE, i]
+        if m < Ms[M_TARGET, i]:
+            m = min(Ms[M_TARGET, i], m + step)
+        elif m > Ms[M_TARGET, i]:
+            m = max(Ms[M_TARGET, i], m - step)
+        Ms[M_SCALE, i] = m
+        flags[F_READY, i] = en and m >= 1.0
+        driven = not flags[F_BRAKE, i]
+        if driven:
+            Ms[M_GATE, i] = 1.0
+            Ms[M_HOLD, i] = 0.0
+        elif Ms[M_HOLD, i] > 0.0:
+            Ms[M_HOLD, i] = max(0.0, Ms[M_HOLD, i] - dt)
+        else:
+            Ms[M_GATE, i] = max(0.0, Ms[M_GATE, i] - prm[P_GATE_STEP])
+        e = X[X_QREF, i] - X[X_Q, i]
+        X[X_EFILT, i] += kf * (e - X[X_EFILT, i])
+        if flags[F_READY, i] and s_pd >= 1.0:
+            if abs(e) > dead:
+                v = X[X_EINT, i] + e * dt
+                X[X_EINT, i] = min(lim, max(-lim, v))
+        elif s_pd == 0.0 or not en:
+            X[X_EINT, i] = 0.0  # gains fully faded out, or motor off: start afresh
+        # else (gains fading in or out): the integral is frozen, its term fades with s
+        if en and driven:
+            pid = (
+                K[K_KP, i] * e
+                + K[K_KD, i] * (X[X_QDREF, i] - X[X_QD, i])
+                + K[K_KI, i] * X[X_EINT, i]
+            )
+            a[i] = X[X_QDDREF, i] + m * s_pd * pid
+        else:
+            a[i] = 0.0  # braked or coasting to a stop: no commanded acceleration
+
+
+@nb.njit(cache=True, inline="always")
+def _brake_speed(d, a, dt):
+    """Largest speed (≥ 0) from which a per-tick deceleration a stops within distance d."""
+    if d <= 0.0:
+        return 0.0
+    h = 0.5 * a * dt
+    return -h + np.sqrt(h * h + 2.0 * a * d)
 
 
 @nb.njit(cache=True)
-def finish_torque(X, K, prm, scale, tau_max, tau):
-    """Friction feedforward, motor scales and saturation, in place on τ; True if saturated.
+def finish_torque(X, K, Ms, flags, prm, tau):
+    """Friction feed-forward, soft limits, torque gate, guard and saturation, in place on τ.
 
-    τ += c (B q̇_d + τ_C(q̇_d)) with a smooth sign tanh(q̇_d / v_s) compensates the model's
-    joint friction along the desired motion (c = prm[7], v_s = prm[8]); then
-    τ_i ← clip(scale_i τ_i, ±τ_max,i).
+    τ (from the inverse dynamics) += c (B q̇_d + τ_C) on driven joints, the Coulomb term
+    τ_C with the smooth sign tanh((q̇_d + λ e_f) / v_s): along the desired motion, and near
+    zero speed towards the low-passed position error e_f (of e = q_d − q, over
+    prm[P_EFILTER] s), so that a hold does not stick and slip (λ = prm[P_FRIC_ERR]); as
+    the PD gains fade out (gravity compensation, weight 1 − s), soft limits act: a damper
+    on the speed towards a limit in excess of the speed that stops (at q̈_max) at a band
+    inside it, and a spring past the band; then τ_i ← gate_i τ_i. Returns TAU_NONFINITE or
+    TAU_OUT_OF_RANGE (|τ_i| above prm[P_TORQUE_FAULT] τ_max,i), else saturates at ±τ_max
+    and returns TAU_SATURATED or TAU_OK.
     """
-    c = prm[7]
-    vs = prm[8]
-    sat = False
-    for i in range(X.shape[1]):
+    c = prm[P_FRIC]
+    vs = prm[P_FRIC_SPEED]
+    lam = prm[P_FRIC_ERR]
+    dt = prm[P_DT]
+    w_lim = 1.0 - prm[P_GAIN]
+    band = prm[P_LIM_BAND]
+    n = X.shape[1]
+    for i in range(n):
         t = tau[i]
-        if c != 0.0:
-            v = X[3, i]
-            sg = np.tanh(v / vs)
-            coul = K[7, i] * sg if sg > 0.0 else -K[8, i] * sg
-            t += c * (K[6, i] * v + coul)
-        t *= scale[i]
-        if t > tau_max[i]:
-            t = tau_max[i]
-            sat = True
-        elif t < -tau_max[i]:
-            t = -tau_max[i]
-            sat = True
-        tau[i] = t
-    return sat
+        if flags[F_ENABLED, i] and not flags[F_BRAKE, i]:
+            if c != 0.0:
+                v = X[X_QDREF, i]
+                sg = np.tanh((v + lam * X[X_EFILT, i]) / vs)
+                coul = K[K_COUL_POS, i] * sg if sg > 0.0 else -K[K_COUL_NEG, i] * sg
+                t += c * (K[K_VISC, i] * v + coul)
+            if w_lim > 0.0:
+                # soft limits: brake motion towards a limit beyond the speed that stops at
+                # the limit band with q̈_max, and a spring past the band
+                q = X[X_Q, i]
+                qd = X[X_QD, i]
+                acc = K[K_QDDMAX, i]
+                d_hi = K[K_QMAX, i] - band - q
+                d_lo = q - K[K_QMIN, i] - band
+                v_hi = _brake_speed(d_hi, acc, dt)
+                v_lo = -_brake_speed(d_lo, acc, dt)
+                f = 0.0
+                if qd > v_hi:
+                    f += K[K_LIM_D, i] * (qd - v_hi)
+                elif qd < v_lo:
+                    f += K[K_LIM_D, i] * (qd - v_lo)
+                if d_hi < 0.0:
+                    f -= K[K_LIM_K, i] * d_hi
+                elif d_lo < 0.0:
+                    f += K[K_LIM_K, i] * d_lo
+                t -= w_lim * f
+        tau[i] = t * Ms[M_GATE, i]
+    fault = prm[P_TORQUE_FAULT]
+    for i in range(n):
+        if not np.isfinite(tau[i]):
+            return TAU_NONFINITE
+        if abs(tau[i]) > fault * K[K_TAU_MAX, i]:
+            return TAU_OUT_OF_RANGE
+    code = TAU_OK
+    for i in range(n):
+        tm = K[K_TAU_MAX, i]
+        if tau[i] > tm:
+            tau[i] = tm
+            code = TAU_SATURATED
+        elif tau[i] < -tm:
+            tau[i] = -tm
+            code = TAU_SATURATED
+    return code
+
+
+@nb.njit(cache=True)
+def screen_twist(tw, v_sat, w_sat, v_rej, w_rej, out):
+    """Screen a commanded twist (6,) into ``out``: 1 if a component is not finite, 2 if
+    |v| > v_rej or |ω| > w_rej (``out`` zero: the slave holds), else 0 with |v| ≤ v_sat and
+    |ω| ≤ w_sat by scaling each part (its direction kept)."""
+    for i in range(6):
+        if not np.isfinite(tw[i]):
+            out[:] = 0.0
+            return 1
+    v = np.sqrt(tw[0] * tw[0] + tw[1] * tw[1] + tw[2] * tw[2])
+    w = np.sqrt(tw[3] * tw[3] + tw[4] * tw[4] + tw[5] * tw[5])
+    if v > v_rej or w > w_rej:
+        out[:] = 0.0
+        return 2
+    kv = v_sat / v if v > v_sat else 1.0
+    kw = w_sat / w if w > w_sat else 1.0
+    for i in range(3):
+        out[i] = kv * tw[i]
+        out[3 + i] = kw * tw[3 + i]
+    return 0
 
 
 @nb.njit(cache=True)
@@ -153,32 +294,147 @@ def rotation_error(R_ref, T, w):
 
 
 @nb.njit(cache=True)
-def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a):
-    """Task space: the filtered twist, slew-limited from the previous tick's ``tw_prev``
-    (task-space acceleration limits: no velocity steps when a mode or fixture changes), plus
-    the orientation feedback k_o · log(R_ref R_cᵀ) (eqs. II.2-II.3, R_c from the tool pose
-    T), through resolved rates in place on q_d, q̇_d (eqs. II.7-II.8;
-    a NaN twist commands no motion); then the motor ramps and PD acceleration of
-    :func:`motors_ramps_pd`."""
-    x = np.empty(6)
+def exp_rotation(wx, wy, wz, R_in, R_out):
+    """R_out = exp([w]×) · R_in (Rodrigues' formula, series near θ = 0); R_out may be R_in."""
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 < 1e-12:
+        A = 1.0 - th2 / 6.0
+        B = 0.5 - th2 / 24.0
+    else:
+        th = np.sqrt(th2)
+        A = np.sin(th) / th
+        B = (1.0 - np.cos(th)) / th2
+    E = np.empty((3, 3))
+    E[0, 0] = 1.0 - B * (wy * wy + wz * wz)
+    E[1, 1] = 1.0 - B * (wx * wx + wz * wz)
+    E[2, 2] = 1.0 - B * (wx * wx + wy * wy)
+    E[0, 1] = -A * wz + B * wx * wy
+    E[1, 0] = A * wz + B * wx * wy
+    E[0, 2] = A * wy + B * wx * wz
+    E[2, 0] = -A * wy + B * wx * wz
+    E[1, 2] = -A * wx + B * wy * wz
+    E[2, 1] = A * wx + B * wy * wz
+    tmp = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            tmp[i, j] = E[i, 0] * R_in[0, j] + E[i, 1] * R_in[1, j] + E[i, 2] * R_in[2, j]
+    R_out[:, :] = tmp
+
+
+@nb.njit(cache=True)
+def sr_inverse_damped(J, x, rho, eps, lam_max, out):
+    """Singularity-robust inverse q̇ = Σ_i σ_i / (σ_i² + λ_i²) v_i u_iᵀ ẋ of J = U Σ Vᵀ.
+
+    λ_i² = ρ + λ_max² (1 − (σ_i/ε)²) for σ_i < ε, else ρ: the damping grows only along the
+    singular directions that approach a singularity (selective damping, Maciejewski & Klein
+    1988; the ε/λ_max schedule of Chiaverini 1997). Far from singularities λ_i² = ρ and this
+    is exactly Jᵀ (J Jᵀ + ρ I)⁻¹ ẋ.  # eq. II.7
+    Returns the smallest singular value σ_min.
+    """
+    U, S, Vt = np.linalg.svd(J)
+    m = S.shape[0]
+    n = J.shape[1]
+    for k in range(n):
+        out[k] = 0.0
+    for i in range(m):
+        s = S[i]
+        lam2 = rho
+        if s < eps:
+            r = s / eps
+            lam2 += lam_max * lam_max * (1.0 - r * r)
+        ux = 0.0
+        for r_ in range(J.shape[0]):
+            ux += U[r_, i] * x[r_]
+        g = s / (s * s + lam2) * ux if s * s + lam2 > 0.0 else 0.0
+        for k in range(n):
+            out[k] += g * Vt[i, k]
+    return S[m - 1]
+
+
+@nb.njit(cache=True)
+def shape_rates(qd_new, X, K, dt, tau_a):
+    """Joint rates of the task-space planner, then q_d ← q_d + q̇_d Δt.  # eq. II.8
+
+    In order: uniform scaling so |q̇_i| ≤ q̇_max,i (the direction of the motion is kept);
+    uniform scaling of the change from the last tick's q̇_d so |Δq̇_i| ≤ q̈_max,i Δt; per
+    joint, braking before a limit (|q̇_i| ≤ the speed that stops at the limit with
+    deceleration q̈_max,i); then the step, clamped into the limits. Writes X's q_d, q̇_d and
+    q̈_d (the rate change over Δt, bounded by the scaling, low-passed with time constant
+    ``tau_a``: the acceleration feed-forward);
+    returns True if a limit bound the rate.
+    """
+    n = X.shape[1]
+    r = 1.0
+    for i in range(n):
+        r = max(r, abs(qd_new[i]) / K[K_QDMAX, i])
+    r2 = 1.0
+    for i in range(n):
+        r2 = max(r2, abs(qd_new[i] / r - X[X_QDREF, i]) / (K[K_QDDMAX, i] * dt))
+    hit = False
+    ka = dt / (tau_a + dt)
+    for i in range(n):
+        prev = X[X_QDREF, i]
+        v = prev + (qd_new[i] / r - prev) / r2
+        a = K[K_QDDMAX, i]
+        q = X[X_QREF, i]
+        v_hi = _brake_speed(K[K_QMAX, i] - q, a, dt)
+        v_lo = -_brake_speed(q - K[K_QMIN, i], a, dt)
+        if v > v_hi:
+            v = v_hi
+            hit = True
+        elif v < v_lo:
+            v = v_lo
+            hit = True
+        qn = min(K[K_QMAX, i], max(K[K_QMIN, i], q + v * dt))  # eq. II.8
+        v = (qn - q) / dt
+        # acceleration feed-forward: the (bounded) rate change, low-passed over tau_a
+        X[X_QDDREF, i] += ka * ((v - prev) / dt - X[X_QDDREF, i])
+        X[X_QDREF, i] = v
+        X[X_QREF, i] = qn
+    return hit
+
+
+@nb.njit(cache=True)
+def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag):
+    """Task space after the fixture: the filtered twist ``tw_d`` (6,), slew-limited from the
+    previous tick's ``tw_prev`` (task-space acceleration limits: no velocity steps when a
+    mode or fixture changes; a non-finite twist commands a stop); the reference orientation
+    R_ref integrated with the slewed angular velocity and kept within prm[P_ORIENT_ERR_MAX]
+    of the measured one (it never runs away when the arm cannot follow); the twist plus the
+    orientation feedback k_o log(R_ref R_cᵀ) (eqs. II.2-II.3) through the singularity-robust
+    inverse (eq. II.7) and the joint rate, acceleration and limit shaping (eq. II.8); then
+    the motor ramps and PID acceleration of :func:`motors_ramps_pd`.
+
+    diag (3,) receives σ_min, 1.0 if a joint limit bound the rates (else 0), and the
+    orientation error fed back (rad).
+    """
+    dt = prm[P_DT]
     bad = False
     for i in range(6):
-        if np.isnan(tw_d[i]):
+        if not np.isfinite(tw_d[i]):
             bad = True
-    dt = prm[0]
+    x = np.empty(6)
     for i in range(6):
-        lim = (prm[9] if i < 3 else prm[10]) * dt
+        lim = (prm[P_TASK_ACC] if i < 3 else prm[P_TASK_WACC]) * dt
         target = 0.0 if bad else tw_d[i]
         v = tw_prev[i] + min(lim, max(-lim, target - tw_prev[i]))
         tw_prev[i] = v
         x[i] = v
+    exp_rotation(x[3] * dt, x[4] * dt, x[5] * dt, R_ref, R_ref)
     w_fb = np.empty(3)
     rotation_error(R_ref, T, w_fb)  # eqs. II.2-II.3
+    e = np.sqrt(w_fb[0] * w_fb[0] + w_fb[1] * w_fb[1] + w_fb[2] * w_fb[2])
+    emax = prm[P_ORIENT_ERR_MAX]
+    if e > emax:
+        k = emax / e
+        for i in range(3):
+            w_fb[i] *= k
+        exp_rotation(w_fb[0], w_fb[1], w_fb[2], T[:3, :3], R_ref)
+        e = emax
     for i in range(3):
-        x[3 + i] += prm[3] * w_fb[i]
-    qd = sr_inverse_apply(J, x, prm[4])  # eq. II.7
-    q_d = X[2]
-    _integrate(q_d, qd, prm[0], K[2], K[3], K[4], q_d, X[3])  # eq. II.8
-    for i in range(X.shape[1]):
-        X[4, i] = 0.0
+        x[3 + i] += prm[P_ORIENT_GAIN] * w_fb[i]
+    qd = np.empty(X.shape[1])
+    diag[0] = sr_inverse_damped(J, x, prm[P_RHO], prm[P_SIGMA_EPS], prm[P_DAMP_MAX], qd)
+    diag[1] = 1.0 if shape_rates(qd, X, K, dt, prm[P_AFILTER]) else 0.0
+    diag[2] = e
     motors_ramps_pd(X, K, Ms, flags, prm, a)

@@ -21,19 +21,38 @@ def computed_torque(arm: SerialArm, q: np.ndarray, qd: np.ndarray, a: np.ndarray
 
 
 def perturbed_arm(arm: SerialArm, fraction: float, seed: int = 0) -> SerialArm:
-    """Copy of ``arm`` with each link's mass and inertia scaled by 1 + u, u ~ U(−f, f).
+    """Copy of ``arm`` whose dynamic parameters are off by up to ``fraction`` (0.1 = ±10 %).
 
-    For robustness studies: the controller's model differs from the plant by ``fraction``
-    (0.1 = up to ±10 %); centres of mass and kinematics are unchanged.
+    For robustness studies, each link independently (u ~ U(−f, f) drawn per quantity):
+    mass and inertia × (1 + u), the centre of mass moved by f · max(|com|, 0.05 m) in a
+    random direction, armature × (1 + u), viscous and both Coulomb friction values × (1 + u).
+    Kinematics (and so the task geometry) are unchanged.
     """
     if not 0.0 <= fraction < 1.0:
         raise ValueError(f"model error fraction must be in [0, 1), got {fraction}")
     rng = np.random.default_rng(seed)
     links: list[DHLink] = []
+
+    def k() -> float:
+        return 1.0 + rng.uniform(-fraction, fraction)
+
     for lk in arm.links:
-        k = 1.0 + rng.uniform(-fraction, fraction)
-        I = tuple(tuple(k * x for x in row) for row in lk.inertia)
-        links.append(lk.with_(mass=lk.mass * k, inertia=I))
+        km = k()
+        I = tuple(tuple(km * x for x in row) for row in lk.inertia)
+        com = np.asarray(lk.com, float)
+        d = rng.normal(size=3)
+        d *= fraction * max(float(np.linalg.norm(com)), 0.05) / np.linalg.norm(d)
+        kc = k()
+        links.append(
+            lk.with_(
+                mass=lk.mass * km,
+                inertia=I,
+                com=tuple(float(x) for x in com + d),
+                armature=lk.armature * k(),
+                viscous=lk.viscous * k(),
+                coulomb=(lk.coulomb[0] * kc, lk.coulomb[1] * kc),
+            )
+        )
     return SerialArm(
         links,
         name=f"{arm.name}_perturbed",

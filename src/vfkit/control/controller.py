@@ -16,16 +16,17 @@ nothing.
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import numpy as np
 import pinocchio as pin
 from pydantic import BaseModel, ConfigDict, Field
 
+from vfkit.control import _layout as L
 from vfkit.control._kernels import (
-    K_ROWS,
-    PRM_SIZE,
-    X_ROWS,
     finish_torque,
     motors_ramps_pd,
+    screen_twist,
     task_finish,
     update_state,
 )
@@ -41,37 +42,62 @@ from vfkit.robot.planner import (
     within_limits_from,
 )
 
-Six = tuple[float, float, float, float, float, float]
+Gain = Annotated[float, Field(gt=0.0, le=1e6)]
+Gain0 = Annotated[float, Field(ge=0.0, le=1e7)]
+Accel = Annotated[float, Field(gt=0.0, le=1e3)]
+Six = tuple[Gain, Gain, Gain, Gain, Gain, Gain]
+Six0 = tuple[Gain0, Gain0, Gain0, Gain0, Gain0, Gain0]
+SixAccel = tuple[Accel, Accel, Accel, Accel, Accel, Accel]
 
 
 class ControllerConfig(BaseModel):
-    """Controller settings (SI). Defaults: PID with a triple pole at 20 rad/s per joint."""
+    """Controller settings (SI), validated: every value finite and in its stated range.
 
-    model_config = ConfigDict(extra="forbid")
-    dt: float = Field(1e-3, gt=0.0)
+    Defaults: PID with a triple pole at 20 rad/s per joint.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    dt: float = Field(1e-3, gt=0.0, le=0.01)  # s, must equal the plant timestep
     kp: Six = (1200.0,) * 6  # 1/s²   (triple pole at ω = 20 rad/s: 3ω²)
     kd: Six = (60.0,) * 6  # 1/s    (3ω)
-    ki: Six = (8000.0,) * 6  # 1/s³  (ω³)
-    integral_limit: float = Field(0.01, ge=0.0)  # rad s, anti-windup clamp of ∫e dt
+    ki: Six0 = (8000.0,) * 6  # 1/s³  (ω³)
+    integral_limit: float = Field(0.01, ge=0.0, le=1.0)  # rad s, anti-windup clamp of ∫e dt
+    integral_deadband: float = Field(0.0, ge=0.0, le=0.01)  # rad, |e| below: ∫e frozen
     friction_compensation: float = Field(1.0, ge=0.0, le=1.0)  # fraction of model friction
-    friction_speed: float = Field(0.05, gt=0.0)  # rad/s, smoothing of the Coulomb sign
-    task_accel: float = Field(1.0, gt=0.0)  # m/s², slew limit of the task-space twist
-    task_angular_accel: float = Field(10.0, gt=0.0)  # rad/s²
-    velocity_filter: float = Field(0.01, ge=0.0)  # s, first-order time constant
-    init_time: float = Field(0.05, gt=0.0)  # s of potentiometer averaging
-    soft_start: float = Field(0.3, gt=0.0)  # s, motor torque ramp on enable
-    gain_ramp: float = Field(0.5, gt=0.0)  # s, PD gains back in after gravity comp
-    gain_fade: float = Field(0.1, gt=0.0)  # s, PD gains out entering gravity comp
-    catch_up_tol: float = Field(0.01, gt=0.0)  # rad, |q_d − q| to leave gravity comp
-    catch_up_speed: float = Field(0.05, gt=0.0)  # rad/s, |q̇| to leave gravity comp
-    qdd_max: Six = (4.0, 4.0, 4.0, 10.0, 10.0, 10.0)  # rad/s², joint moves and stops
-    orientation_gain: float = Field(2.0, ge=0.0)  # 1/s, holds the commanded orientation
-    rho: float = Field(1e-6, ge=0.0)  # damping of the SR inverse, eq. II.7
-    admittance_gain: float = Field(0.004, ge=0.0)  # m/s per N
-    admittance_deadband: float = Field(0.5, ge=0.0)  # N
-    tool_mass: float = Field(0.05, ge=0.0)  # kg, for the F/T weight compensation
-    model_error: float = Field(0.0, ge=0.0, lt=1.0)  # ± fraction on link masses/inertias
-    model_seed: int = 0
+    friction_speed: float = Field(0.05, gt=0.0, le=10.0)  # rad/s, smoothing of the sign
+    friction_error_gain: float = Field(100.0, ge=0.0, le=1e4)  # 1/s, see finish_torque
+    friction_error_filter: float = Field(0.02, ge=0.0, le=1.0)  # s
+    task_accel: float = Field(1.0, gt=0.0, le=100.0)  # m/s², slew limit of the task twist
+    task_angular_accel: float = Field(10.0, gt=0.0, le=1000.0)  # rad/s²
+    max_linear_speed: float = Field(0.25, gt=0.0, le=2.0)  # m/s, accepted twists saturate
+    max_angular_speed: float = Field(1.0, gt=0.0, le=10.0)  # rad/s
+    reject_factor: float = Field(10.0, ge=1.0, le=1e3)  # twists above factor × max: rejected
+    velocity_filter: float = Field(0.01, ge=0.0, le=1.0)  # s, first-order time constant
+    accel_filter: float = Field(0.02, ge=0.0, le=1.0)  # s, task-space q̈_d feed-forward
+    init_time: float = Field(0.05, gt=0.0, le=10.0)  # s of potentiometer averaging
+    soft_start: float = Field(0.3, gt=0.0, le=10.0)  # s, feedback ramp on enable
+    brake_hold: float = Field(0.04, ge=0.0, le=1.0)  # s the torque is held as a brake engages
+    torque_ramp_out: float = Field(0.02, gt=0.0, le=1.0)  # s, torque ramp to zero after it
+    gain_ramp: float = Field(0.5, gt=0.0, le=10.0)  # s, PD gains back in after gravity comp
+    gain_fade: float = Field(0.1, gt=0.0, le=10.0)  # s, PD gains out entering gravity comp
+    catch_up_tol: float = Field(0.01, gt=0.0, le=1.0)  # rad, |q_d − q| to leave gravity comp
+    catch_up_speed: float = Field(0.05, gt=0.0, le=10.0)  # rad/s, |q̇| to leave it
+    qdd_max: SixAccel = (4.0, 4.0, 4.0, 10.0, 10.0, 10.0)  # rad/s², moves and limits
+    stop_decel_factor: float = Field(2.0, ge=1.0, le=10.0)  # smooth stops: × qdd_max
+    orientation_gain: float = Field(2.0, ge=0.0, le=100.0)  # 1/s, holds the orientation
+    orientation_error_max: float = Field(0.05, gt=0.0, le=1.0)  # rad, reference lead bound
+    rho: float = Field(1e-6, ge=0.0, le=1.0)  # damping of the SR inverse far from singular
+    sigma_eps: float = Field(0.08, ge=0.0, le=10.0)  # singular value where damping begins
+    damping_max: float = Field(0.04, ge=0.0, le=10.0)  # λ_max, damping at σ = 0
+    limit_band: float = Field(0.003, ge=0.0, le=0.5)  # rad, soft limits start this far in
+    limit_softness: float = Field(0.01, gt=0.0, le=1.0)  # rad past the band for τ_max
+    limit_brake_speed: float = Field(1.0, gt=0.0, le=10.0)  # rad/s excess speed for τ_max
+    torque_fault: float = Field(20.0, gt=1.0, le=1e6)  # |τ| > this × τ_max: fault
+    admittance_gain: float = Field(0.004, ge=0.0, le=1.0)  # m/s per N
+    admittance_deadband: float = Field(0.5, ge=0.0, le=100.0)  # N
+    tool_mass: float = Field(0.05, ge=0.0, le=50.0)  # kg, for the F/T weight compensation
+    model_error: float = Field(0.0, ge=0.0, lt=1.0)  # ± fraction, see perturbed_arm
+    model_seed: int = Field(0, ge=0)
 
 
 class Controller:
@@ -88,24 +114,22 @@ class Controller:
         n = self.n = arm.n
         self.fixtures = dict(fixtures or {})
         self.modes = ModeMachine(n)
-        # packed arrays for the compiled tick (attributes below are views into them)
+        # packed arrays for the compiled tick (attributes below are views into them);
+        # layouts in vfkit.control._layout
         coul = self.arm.coulomb
-        self._K = np.vstack(
-            [
-                c.kp[:n],
-                c.kd[:n],
-                self.arm.q_min,
-                self.arm.q_max,
-                self.arm.qd_max,
-                c.ki[:n],
-                self.arm.viscous,
-                coul[:, 0],
-                coul[:, 1],
-            ]
-        ).astype(float)
-        self.kp, self.kd = self._K[0], self._K[1]
+        k_lim = self.arm.tau_max / c.limit_softness
+        self._K = np.zeros((L.K_ROWS, n))
+        K = self._K
+        K[L.K_KP], K[L.K_KD], K[L.K_KI] = c.kp[:n], c.kd[:n], c.ki[:n]
+        K[L.K_QMIN], K[L.K_QMAX], K[L.K_QDMAX] = self.arm.q_min, self.arm.q_max, self.arm.qd_max
+        K[L.K_VISC], K[L.K_COUL_POS], K[L.K_COUL_NEG] = self.arm.viscous, coul[:, 0], coul[:, 1]
+        K[L.K_QDDMAX] = c.qdd_max[:n]
+        K[L.K_LIM_K] = k_lim
+        K[L.K_LIM_D] = self.arm.tau_max / c.limit_brake_speed
+        K[L.K_TAU_MAX] = self.arm.tau_max
+        self.kp, self.kd = K[L.K_KP], K[L.K_KD]
         self.tau_max = self.arm.tau_max.copy()
-        self.qdd_max = np.array(c.qdd_max[:n], dtype=float)
+        self.qdd_max = K[L.K_QDDMAX]
         self.admittance = HybridAdmittance(
             c.admittance_gain,
             deadband=c.admittance_deadband,
@@ -115,16 +139,21 @@ class Controller:
         )
         # state (all preallocated: the tick allocates as little as possible)
         self.t = 0.0
-        self._X = np.zeros((6, n))
-        self.q, self.qd, self.q_d, self.qd_d, self.qdd_d, self.e_int = self._X
+        self._X = np.zeros((L.X_ROWS, n))
+        X = self._X
+        self.q, self.qd, self.q_d = X[L.X_Q], X[L.X_QD], X[L.X_QREF]
+        self.qd_d, self.qdd_d, self.e_int = X[L.X_QDREF], X[L.X_QDDREF], X[L.X_EINT]
+        self._e_filt = X[L.X_EFILT]
         self.tau = np.zeros(n)
         self.offset = np.zeros(n)
-        self.brakes = np.ones(n, dtype=bool)
+        self.brakes = self.modes.brakes  # view: the brake command of each joint
         self.brakes_changed = 0  # incremented whenever ``brakes`` changes
         self._gain_target = 1.0
         self._gain_rate = 0.0
-        self._Ms = np.zeros((3, n))
-        self.motor_scale, self._motor_target, self._syncing = self._Ms
+        self._fade_after_stop = False
+        self._Ms = np.zeros((L.M_ROWS, n))
+        self.motor_scale, self._motor_target = self._Ms[L.M_SCALE], self._Ms[L.M_TARGET]
+        self._syncing, self.torque_gate = self._Ms[L.M_SYNC], self._Ms[L.M_GATE]
         self._pending = False
         self._gains_moving = False
         self._filter_name: str | None = None
@@ -139,31 +168,44 @@ class Controller:
         self._R_ref = np.eye(3)
         self.T = np.eye(4)  # tool pose (4, 4) from the measured joints, last task-space tick
         self._tw = np.zeros(6)
+        self._tw_in = np.zeros(6)
         self._tw_adm = np.zeros(6)
         self._tw_d = np.zeros(6)
         self._diag = np.zeros(4)
+        self._task_diag = np.zeros(3)  # σ_min, limit bound, orientation error (last tick)
         self.force_feedback = np.zeros(3)
         self.saturated = False
-        self._prm = np.array(
-            [
-                c.dt,
-                c.dt / c.soft_start,
-                1.0,
-                c.orientation_gain,
-                c.rho,
-                c.velocity_filter,
-                c.integral_limit,
-                c.friction_compensation,
-                c.friction_speed,
-                c.task_accel,
-                c.task_angular_accel,
-            ]
+        # input screening and faults
+        self.v_sat, self.w_sat = c.max_linear_speed, c.max_angular_speed
+        self.v_reject = c.reject_factor * c.max_linear_speed
+        self.w_reject = c.reject_factor * c.max_angular_speed
+        self.rejected = 0  # twists refused (non-finite, above the rejection limit, malformed)
+        self.rejections: dict[str, int] = {}
+        self.last_rejection: str | None = None
+        self.fault_log: list[tuple[float, str]] = []  # (t, reason) of every latched fault
+        self._fault_cause: str | None = None
+        self._encoders_bad = False
+        self.deadline_streak = 0  # consecutive missed deadlines, kept by the loop runner
+        self._prm = np.zeros(L.P_SIZE)
+        p = self._prm
+        p[L.P_DT], p[L.P_SOFT_STEP], p[L.P_GAIN] = c.dt, c.dt / c.soft_start, 1.0
+        p[L.P_ORIENT_GAIN], p[L.P_RHO], p[L.P_VFILTER] = (
+            c.orientation_gain,
+            c.rho,
+            c.velocity_filter,
         )
+        p[L.P_ILIM], p[L.P_IDEAD] = c.integral_limit, c.integral_deadband
+        p[L.P_FRIC], p[L.P_FRIC_SPEED] = c.friction_compensation, c.friction_speed
+        p[L.P_TASK_ACC], p[L.P_TASK_WACC] = c.task_accel, c.task_angular_accel
+        p[L.P_SIGMA_EPS], p[L.P_DAMP_MAX] = c.sigma_eps, c.damping_max
+        p[L.P_ORIENT_ERR_MAX] = c.orientation_error_max
+        p[L.P_GATE_STEP] = c.dt / c.torque_ramp_out
+        p[L.P_LIM_BAND], p[L.P_TORQUE_FAULT] = c.limit_band, c.torque_fault
+        p[L.P_AFILTER] = c.accel_filter
+        p[L.P_FRIC_ERR] = c.friction_error_gain
+        p[L.P_EFILTER] = c.friction_error_filter
         self._tw_prev = np.zeros(6)  # slew-limited task-space twist of the last tick
         self._model, self._data = self.arm.model, self.arm.data
-        # the compiled kernels index these layouts without bounds checks
-        assert self._K.shape == (K_ROWS, n) and self._X.shape == (X_ROWS, n)
-        assert self._prm.shape == (PRM_SIZE,)
 
     # ---------------------------------------------------------------- requests
     def _do(self, d: Decision, **kw) -> Decision:
@@ -176,13 +218,14 @@ class Controller:
         return self._do(self.modes.initialise())
 
     def enable_motors(self, mask: object | None = None) -> Decision:
-        """Enable motors (all by default): q_d ← q, brakes off, torque ramps in."""
+        """Enable motors (all by default): q_d ← q, brakes off, feedback ramps in."""
         m = self._mask(mask)
         new = m & ~self.modes.motors
         return self._do(self.modes.enable_motors(m), mask=new)
 
     def disable_motors(self, mask: object | None = None) -> Decision:
-        """Disable motors (all by default): zero torque, brakes on, planner to joint space."""
+        """Disable motors (all by default): brakes on, torque held while they engage, then
+        zero; the planner goes to joint space."""
         m = self._mask(mask)
         off = m & self.modes.motors
         return self._do(self.modes.disable_motors(m), mask=off)
@@ -197,7 +240,10 @@ class Controller:
         return self._do(self.modes.gravity_on())
 
     def gravity_off(self) -> Decision:
-        return self._do(self.modes.gravity_off())
+        d = self.modes.gravity_off()
+        if d.ok:
+            self._fade_after_stop = False
+        return d
 
     def fixture_on(self, name: str) -> Decision:
         return self.modes.fixture_on(name, list(self.fixtures))
@@ -218,11 +264,72 @@ class Controller:
 
     def move_joints(self, q_target: object, duration: float | None = None) -> Decision:
         """Quintic joint-space move from the current q_d; duration from the speed limits."""
-        q1 = np.asarray(q_target, dtype=float)
+        try:
+            q1 = np.asarray(q_target, dtype=float)
+        except (TypeError, ValueError):
+            return Decision(False, f"q_target must be {self.n} finite joint values")
         if q1.shape != (self.n,) or not np.all(np.isfinite(q1)):
             return Decision(False, f"q_target must be {self.n} finite joint values")
+        if duration is not None and not (np.isfinite(duration) and 0.0 < duration <= 3600.0):
+            return Decision(False, f"duration must be in (0, 3600] s, got {duration!r}")
         ok = self.arm.within_limits(q1)
-        return self._do(self.modes.move_joints(ok), q1=q1, duration=duration)
+        traj = self._plan_move(q1, duration) if ok else None
+        path_ok = traj is None or self._path_within_limits(traj)
+        return self._do(self.modes.move_joints(ok, path_ok), traj=traj)
+
+    def estop(self) -> Decision:
+        """Emergency stop: latches a fault (brakes on, torque out); clear it with
+        :meth:`acknowledge`."""
+        self.raise_fault("emergency stop requested", cause="estop")
+        return Decision(True)
+
+    def raise_fault(self, reason: str, cause: str = "external", cut: bool = False) -> None:
+        """Latch a fault: every motor disabled (brakes on; the torque is held while they
+        engage, or cut at once with ``cut``), joint space, fixture and admittance off.
+        Only :meth:`acknowledge` clears it, and not while its cause persists."""
+        if self.modes.fault is None:
+            self.fault_log.append((self.t, reason))
+            self._fault_cause = cause
+        mask = self.modes.motors.copy()
+        self._do(self.modes.latch_fault(reason), mask=mask)
+        self.admittance.enabled = False
+        self.gain_scale = 1.0  # motors are off: back to the normal gains for re-enabling
+        self._gain_target, self._gains_moving, self._fade_after_stop = 1.0, False, False
+        if cut:
+            self._Ms[L.M_GATE] = 0.0
+            self._Ms[L.M_HOLD] = 0.0
+            self.tau[:] = 0.0
+
+    def acknowledge(self) -> Decision:
+        """Clear a latched fault once its cause is gone; motors stay disabled."""
+        return self.modes.acknowledge(self._cause_persists())
+
+    def _cause_persists(self) -> str | None:
+        cause = self._fault_cause
+        if cause in ("encoders", "torque") and self._encoders_bad:
+            return "the encoder readings are not finite"
+        if cause == "deadline" and self.deadline_streak > 0:
+            return "the control loop is still missing its deadlines"
+        return None
+
+    @property
+    def fault(self) -> str | None:
+        """Reason of the latched fault, or None."""
+        return self.modes.fault
+
+    def status(self) -> dict:
+        """Snapshot for displays and logs: mode, fault, rejections, saturation, fixture."""
+        return {
+            "mode": "fault" if self.modes.fault else self.modes.mode.value,
+            "fault": self.modes.fault,
+            "faults": len(self.fault_log),
+            "fixture": self.modes.fixture,
+            "rejected": self.rejected,
+            "last_rejection": self.last_rejection,
+            "rejections": dict(self.rejections),
+            "saturated": self.saturated,
+            "sigma_min": float(self._task_diag[0]),
+        }
 
     @property
     def mode(self) -> Mode:
@@ -242,8 +349,8 @@ class Controller:
         self._init_count = 0
 
     def _fx_sync_qd(self, mask, **_):
-        # q_d slews to the measured q first (no jump); the tick then releases the brake
-        # and the soft start ramps the torque in
+        # q_d slews to the measured q first (no jump); then the brake releases with the
+        # feed-forward on at once, and the soft start ramps the feedback in
         self._syncing[mask] = 1.0
         self._pending = True
 
@@ -251,6 +358,7 @@ class Controller:
         self.motor_scale[mask] = 0.0
         self._motor_target[mask] = 0.0
         self._syncing[mask] = 0.0
+        self._Ms[L.M_HOLD][mask & ~self.brakes] = self.cfg.brake_hold
         self.brakes[mask] = True
         self.brakes_changed += 1
         self._fx_stop()
@@ -262,7 +370,17 @@ class Controller:
         v = np.where(en, self.qd_d, 0.0)
         acc = np.where(en, self.qdd_d, 0.0)
         if np.any(np.abs(v) > 1e-9) or np.any(np.abs(acc) > 1e-9):
-            self._start(stopping_trajectory(self.q_d, v, self.qdd_max, a0=acc))
+            a_stop = self.qdd_max * self.cfg.stop_decel_factor
+            tr = stopping_trajectory(self.q_d, v, a_stop, a0=acc)
+            if not self._path_within_limits(tr):
+                # a joint would stop past its limit: stop harder, ending on the limit
+                gap = np.abs(np.clip(tr.q1, self.arm.q_min, self.arm.q_max) - self.q_d)
+                moving = np.abs(v) > 1e-9
+                T = float(np.min(2.0 * gap[moving] / np.abs(v[moving]), initial=tr.duration))
+                T = max(T, 1e-3)
+                end = np.clip(self.q_d + v * T / 2, self.arm.q_min, self.arm.q_max)
+                tr = QuinticTrajectory(self.q_d.copy(), end, T, v0=v, a0=acc)
+            self._start(tr)
         else:
             self._traj = None
             self.modes.moving = False
@@ -277,25 +395,33 @@ class Controller:
         self._R_ref = self.arm.fk(self.q)[:3, :3].copy()  # hold the measured orientation
 
     def _fx_fade_gains(self, **_):
-        self._ramp_gains(0.0, self.cfg.gain_fade)
+        if self._traj is not None:  # fade once the stop has brought the arm to rest
+            self._fade_after_stop = True
+        else:
+            self._ramp_gains(0.0, self.cfg.gain_fade)
 
-    def _fx_move(self, q1, duration, **_):
+    def _plan_move(self, q1: np.ndarray, duration: float | None) -> QuinticTrajectory:
         if duration is None:
             duration = quintic_duration(self.q_d, q1, self.arm.qd_max, self.qdd_max, 0.05)
         if self._traj is None:
-            self._start(QuinticTrajectory(self.q_d, q1, duration))
-        else:  # retargeting during a motion: start from the current velocity/acceleration
-            self._start(
-                within_limits_from(
-                    self.q_d.copy(),
-                    q1,
-                    duration,
-                    self.qd_d.copy(),
-                    self.qdd_d.copy(),
-                    self.arm.qd_max,
-                    self.qdd_max,
-                )
-            )
+            return QuinticTrajectory(self.q_d.copy(), q1, duration)
+        # retargeting during a motion: start from the current velocity/acceleration
+        return within_limits_from(
+            self.q_d.copy(),
+            q1,
+            duration,
+            self.qd_d.copy(),
+            self.qdd_d.copy(),
+            self.arm.qd_max,
+            self.qdd_max,
+        )
+
+    def _path_within_limits(self, traj: QuinticTrajectory) -> bool:
+        q, _, _ = traj.sample(np.linspace(0.0, traj.duration, 101))
+        return bool(np.all(q >= self.arm.q_min - 1e-9) and np.all(q <= self.arm.q_max + 1e-9))
+
+    def _fx_move(self, traj, **_):
+        self._start(traj)
 
     def _start(self, traj: QuinticTrajectory) -> None:
         self._traj = traj
@@ -313,46 +439,64 @@ class Controller:
     @property
     def gain_scale(self) -> float:
         """Scale s of the PD gains: 1 normally, 0 in gravity compensation, ramps between."""
-        return float(self._prm[2])
+        return float(self._prm[L.P_GAIN])
 
     @gain_scale.setter
     def gain_scale(self, v: float) -> None:
-        self._prm[2] = v
+        self._prm[L.P_GAIN] = v
 
     # --------------------------------------------------------------------- tick
     def tick(self, s: Sensors, master_twist: np.ndarray | None = None) -> np.ndarray:
         """Joint torques (n,) N m for this period from the sensors and the master's twist.
 
-        The returned array is the controller's buffer: copy it to keep it.
+        Never raises on bad input: a bad twist is rejected and counted, a non-finite
+        encoder reading or torque latches a fault (see :meth:`raise_fault`). The returned
+        array is the controller's buffer: copy it to keep it.
         """
         modes = self.modes
+        self.t = s.t
+        enc = s.encoders
+        if not (
+            np.isfinite(enc).all()
+            and (not modes.initialising or np.isfinite(s.potentiometers).all())
+        ):
+            self._encoders_bad = True
+            self.raise_fault("non-finite encoder or potentiometer reading", "encoders", cut=True)
+            self.tau[:] = 0.0
+            return self.tau
+        self._encoders_bad = False
         if modes.initialising:
             self._initialisation(s)
         prm = self._prm
-        update_state(s.encoders, self.offset, self._X, prm[0], prm[5], self._have_prev)
+        update_state(enc, self.offset, self._X, prm, self._have_prev)
         mode = modes.mode
         self._have_prev = mode is not Mode.INIT
-        self.t = s.t
         if self._gains_moving:
             self._step_gains()
-        if mode is Mode.TASK:
-            self._task_space(s, master_twist)  # ends with the motor ramps and PD law
-        elif mode is Mode.INIT:
+        if mode is Mode.INIT:
             self.tau[:] = 0.0
             return self.tau
+        if self._pending:
+            self._release_brakes()
+        if mode is Mode.TASK:
+            self._task_space(s, master_twist)  # ends with the motor ramps and PID law
         else:
             self._joint_space(mode)
             motors_ramps_pd(self._X, self._K, self._Ms, modes.flags, prm, self._a)
-        if self._pending:
-            self._release_brakes()
         self.tau[:] = pin.rnea(self._model, self._data, self.q, self.qd, self._a)
-        self.saturated = finish_torque(
-            self._X, self._K, prm, self.motor_scale, self.tau_max, self.tau
-        )
+        code = finish_torque(self._X, self._K, self._Ms, modes.flags, prm, self.tau)
+        if code >= L.TAU_NONFINITE:
+            bad = self.tau.copy()
+            what = "not finite" if code == L.TAU_NONFINITE else "out of range"
+            self.raise_fault(
+                f"torque {what}: {np.array2string(bad, precision=3)} N m", "torque", cut=True
+            )
+            self.tau[:] = 0.0
+        self.saturated = code == L.TAU_SATURATED
         return self.tau
 
     def _release_brakes(self) -> None:
-        """Release the brakes of enabled joints whose q_d has reached q (soft start on)."""
+        """Release the brakes of enabled joints whose q_d has reached q (feed-forward on)."""
         go = self.modes.motors & (self._syncing == 0.0) & self.brakes
         if go.any():
             self.brakes[go] = False
@@ -383,14 +527,18 @@ class Controller:
             if te >= tr.duration:
                 self._traj = None
                 self.modes.moving = False
+                if self._fade_after_stop:
+                    self._fade_after_stop = False
+                    if mode is Mode.GRAVITY:
+                        self._ramp_gains(0.0, self.cfg.gain_fade)
             return
         self.qd_d[:] = 0.0
         self.qdd_d[:] = 0.0
         if mode in (Mode.GRAVITY, Mode.RECOVER):
             # once the PD gains are out, the joint-space planner follows the arm (moved by
             # hand), slewing at q̇_max; while they fade out or back in, q_d holds
-            if self._prm[2] == 0.0:
-                step = self.arm.qd_max * self._prm[0]
+            if self._prm[L.P_GAIN] == 0.0:
+                step = self.arm.qd_max * self._prm[L.P_DT]
                 self.q_d += np.clip(self.q - self.q_d, -step, step)
             if mode is Mode.RECOVER and self._gain_target < 1.0:
                 caught = np.max(np.abs(self.q_d - self.q)) < self.cfg.catch_up_tol
@@ -399,19 +547,56 @@ class Controller:
             elif mode is Mode.RECOVER and self.gain_scale >= 1.0:
                 self.modes.recovered()
 
+    def note_rejection(self, why: str) -> None:
+        """Count a refused input (the loop reports a failing twist source this way)."""
+        self.rejected += 1
+        self.rejections[why] = self.rejections.get(why, 0) + 1
+        self.last_rejection = why
+
+    def _reject(self, source: str, code: int) -> None:
+        if code == 1:
+            why = f"{source}: non-finite component"
+        elif code == 2:
+            why = (
+                f"{source}: above the rejection limit (|v| > {self.v_reject:g} m/s or "
+                f"|w| > {self.w_reject:g} rad/s)"
+            )
+        elif code == 3:
+            why = f"{source}: not a (6,) twist [v; w]"
+        else:
+            why = f"{source}: non-finite output"
+        self.note_rejection(why)
+
     def _task_space(self, s: Sensors, master_twist: np.ndarray | None) -> None:
-        """Task Space subsystem: twist → fixture → resolved rates (Figure III.6)."""
-        if master_twist is not None and type(master_twist) is not np.ndarray:
-            master_twist = np.asarray(master_twist, dtype=np.float64)
+        """Task Space subsystem: screened twist → fixture → resolved rates (Figure III.6)."""
         T, J = self.arm.fk_jacobian(self.q)
         self.T = T
         tw = self._tw
-        if self.admittance.enabled or master_twist is None:
-            tw[:] = 0.0 if master_twist is None else master_twist
-            if self.admittance.enabled:
-                tw += self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
-        else:
-            tw = master_twist  # read only: the filter writes into its own buffers
+        tw[:] = 0.0
+        vs, ws, vr, wr = self.v_sat, self.w_sat, self.v_reject, self.w_reject
+        if master_twist is not None:
+            m = master_twist
+            if type(m) is not np.ndarray or m.dtype != np.float64 or m.shape != (6,):
+                try:
+                    m = np.asarray(m, dtype=np.float64).reshape(6)
+                except (TypeError, ValueError):
+                    m = None
+            if m is None:
+                self._reject("master", 3)
+            else:
+                code = screen_twist(m, vs, ws, vr, wr, self._tw_in)
+                if code:
+                    self._reject("master", code)
+                else:
+                    tw += self._tw_in
+        if self.admittance.enabled:
+            self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
+            code = screen_twist(self._tw_adm, vs, ws, vr, wr, self._tw_in)
+            if code:
+                self._reject("admittance", code)
+            else:
+                tw += self._tw_in
+        screen_twist(tw, vs, ws, np.inf, np.inf, tw)  # the sum saturates too
         name = self.modes.fixture
         if name is not None:
             if name is not self._filter_name:  # bind the active fixture's loop entry once
@@ -419,12 +604,12 @@ class Controller:
                 self._filter = self.fixtures[name].filter_into
             self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
             tw_d = self._tw_d
+            if not np.isfinite(tw_d).all():
+                self._reject(f"fixture {name!r}", 4)
+                tw_d[:] = 0.0
+                self.force_feedback[:] = 0.0
         else:
             tw_d = tw
-        # orientation: integrate the commanded angular velocity and close the loop on it
-        if tw_d[3] or tw_d[4] or tw_d[5]:
-            if not np.isnan(tw_d[3:]).any():
-                self._R_ref = pin.exp3(tw_d[3:] * self._prm[0]) @ self._R_ref
         task_finish(
             J,
             T,
@@ -437,7 +622,8 @@ class Controller:
             self.modes.flags,
             self._prm,
             self._a,
-        )  # eqs. II.7-II.8, motor ramps, PD law
+            self._task_diag,
+        )  # eqs. II.2-II.3, II.7-II.8, motor ramps, PID law
 
     def _step_gains(self) -> None:
         step = self._gain_rate

@@ -13,7 +13,10 @@ controller must carry out (resetting q_d, stopping, ramping gains, ...). Rules:
   gains back in;
 - task space needs every motor enabled and ready and no joint-space motion; virtual
   fixtures and hybrid admittance can be enabled only in task space and are switched off on
-  leaving it, where a smooth stop brings the joint velocities to zero.
+  leaving it, where a smooth stop brings the joint velocities to zero;
+- a fault (or an emergency stop) disables every motor, leaves task space and latches: every
+  request but disabling motors and switching fixtures or admittance off is refused until
+  the fault is acknowledged, which is refused while its cause persists.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
+
+from vfkit.control._layout import F_BRAKE, F_ENABLED, F_READY, F_ROWS
 
 
 class Mode(StrEnum):
@@ -49,15 +54,25 @@ class ModeMachine:
         self.n = n
         self.mode = Mode.INIT
         self.initialising = False
-        self.flags = np.zeros((2, n), dtype=bool)  # packed for the compiled tick
-        self.motors = self.flags[0]  # enabled
-        self.ready = self.flags[1]  # enabled and soft start finished
+        self.flags = np.zeros((F_ROWS, n), dtype=bool)  # packed for the compiled tick
+        self.flags[F_BRAKE] = True  # power-on: every brake engaged
+        self.motors = self.flags[F_ENABLED]  # enabled
+        self.ready = self.flags[F_READY]  # enabled and soft start finished
+        self.brakes = self.flags[F_BRAKE]  # brake commanded on
         self.moving = False  # a joint-space move or stop is in progress
         self.fixture: str | None = None
         self.admittance = False
+        self.fault: str | None = None  # latched fault reason
+
+    def _latched(self) -> Decision | None:
+        if self.fault is not None:
+            return _no(f"fault latched ({self.fault}): acknowledge it first")
+        return None
 
     # ------------------------------------------------------------------ requests
     def initialise(self) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is not Mode.INIT:
             return _no("already initialised")
         if self.initialising:
@@ -66,6 +81,8 @@ class ModeMachine:
         return Decision(True, effects=("init",))
 
     def enable_motors(self, mask: np.ndarray) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is Mode.INIT:
             return _no("not initialised: joint values unknown (request initialise first)")
         new = mask & ~self.motors
@@ -89,6 +106,8 @@ class ModeMachine:
         return Decision(True, effects=tuple(effects))
 
     def joint_mode(self) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is Mode.INIT:
             return _no("not initialised")
         if self.mode in (Mode.GRAVITY, Mode.RECOVER):
@@ -101,6 +120,8 @@ class ModeMachine:
         return Decision(True)
 
     def task_mode(self) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is Mode.TASK:
             return Decision(True)
         if self.mode is not Mode.JOINT:
@@ -113,6 +134,8 @@ class ModeMachine:
         return Decision(True, effects=("task_start",))
 
     def gravity_on(self) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is Mode.GRAVITY:
             return Decision(True)
         if self.mode not in (Mode.JOINT, Mode.TASK, Mode.RECOVER):
@@ -125,12 +148,16 @@ class ModeMachine:
         return Decision(True, effects=("stop", "fade_gains"))
 
     def gravity_off(self) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is not Mode.GRAVITY:
             return _no("not in gravity compensation")
         self.mode = Mode.RECOVER
         return Decision(True)  # the tick waits for q_d to catch up, then ramps the gains in
 
     def fixture_on(self, name: str, available: list[str]) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is not Mode.TASK:
             return _no("virtual fixtures can be enabled only in task space")
         if name not in available:
@@ -144,6 +171,8 @@ class ModeMachine:
         return Decision(True)
 
     def admittance_on(self) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is not Mode.TASK:
             return _no("hybrid admittance can be enabled only in task space")
         self.admittance = True
@@ -153,15 +182,46 @@ class ModeMachine:
         self.admittance = False
         return Decision(True)
 
-    def move_joints(self, within_limits: bool) -> Decision:
+    def move_joints(self, within_limits: bool, path_within_limits: bool = True) -> Decision:
+        if (no := self._latched()) is not None:
+            return no
         if self.mode is not Mode.JOINT:
             return _no(f"joint moves need joint space, not {self.mode.value}")
         if not self.ready.all():
             return _no("joint moves need every motor enabled and ready")
         if not within_limits:
             return _no("target outside the joint limits")
+        if not path_within_limits:
+            return _no(
+                "from the current motion that move would pass a joint limit: retarget later "
+                "or wait for the motion to end"
+            )
         self.moving = True
         return Decision(True, effects=("move",))
+
+    def latch_fault(self, reason: str) -> Decision:
+        """Latch a fault: every motor off, joint space, fixture and admittance off."""
+        if self.fault is None:
+            self.fault = reason
+        was = self.motors.copy()
+        self.motors[:] = False
+        self.ready[:] = False
+        if self.mode is Mode.INIT:
+            self.initialising = False
+        elif self.mode is not Mode.JOINT:
+            self.mode = Mode.JOINT
+        self.fixture = None
+        self.admittance = False
+        return Decision(True, effects=("motors_off",) if was.any() else ())
+
+    def acknowledge(self, cause_persists: str | None) -> Decision:
+        """Clear the latched fault, unless ``cause_persists`` says why it cannot be."""
+        if self.fault is None:
+            return Decision(True)
+        if cause_persists:
+            return _no(f"fault not cleared, its cause persists: {cause_persists}")
+        self.fault = None
+        return Decision(True)
 
     # ------------------------------------------------- progress reported by the tick
     def initialised(self) -> None:

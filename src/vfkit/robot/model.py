@@ -150,6 +150,41 @@ class SerialArm:
 
         return solve_ik(self, T_desired, q0, params=params, max_iter=max_iter)
 
+    def with_payload(self, mass: float, com: object, inertia: object) -> SerialArm:
+        """Copy of this arm carrying a rigid payload on its last link (a tool).
+
+        ``mass`` kg, ``com`` (3,) m and ``inertia`` (3, 3) kg m² about the payload's centre
+        of mass, both in DH frame n (the flange); combined with link n by the parallel-axis
+        theorem.
+        """
+        m2 = float(mass)
+        if not (np.isfinite(m2) and m2 >= 0.0):
+            raise ValueError(f"payload mass must be finite and >= 0, got {mass!r}")
+        c2 = np.asarray(com, dtype=float).reshape(3)
+        I2 = as_matrix(inertia, (3, 3), "payload inertia")
+        last = self.links[-1]
+        m1, c1, I1 = last.mass, np.asarray(last.com, float), np.asarray(last.inertia, float)
+        m = m1 + m2
+        if m == 0.0:
+            return self
+        c = (m1 * c1 + m2 * c2) / m
+
+        def shift(mk: float, d: np.ndarray) -> np.ndarray:
+            return mk * (float(d @ d) * np.eye(3) - np.outer(d, d))  # parallel axis
+
+        I = I1 + shift(m1, c1 - c) + I2 + shift(m2, c2 - c)
+        I = 0.5 * (I + I.T)
+        link = last.with_(
+            mass=m, com=tuple(float(x) for x in c), inertia=tuple(tuple(map(float, r)) for r in I)
+        )
+        return SerialArm(
+            (*self.links[:-1], link),
+            name=self.name,
+            base=self.base,
+            tool=self.tool,
+            gravity=tuple(self.model.gravity.linear),
+        )
+
     def within_limits(self, q: object) -> bool:
         """True if every joint value is inside [q_min, q_max]."""
         qa = _q(q, self.n)

@@ -60,7 +60,7 @@ class MeshPhantom(BaseModel):
 class PlantConfig(BaseModel):
     """Simulation settings (SI units)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     timestep: float = Field(1e-3, gt=0.0, le=0.01)
     tool_length: float = Field(0.10, ge=0.0)  # flange to stylus tip (m)
     tool_mass: float = Field(0.05, gt=0.0)  # kg
@@ -70,8 +70,23 @@ class PlantConfig(BaseModel):
     ft_noise: float = Field(0.05, ge=0.0)  # F/T force noise σ (N); torque noise σ/10 (N m)
     brake_torque: tuple[float, ...] = (150.0, 250.0, 120.0, 30.0, 30.0, 30.0)  # N m
     brake_engage_time: float = Field(0.03, gt=0.0)  # s for an engaging brake to reach full torque
+    # joint friction: "asymmetric" = the literature's Coulomb values (τ+ moving forward, τ−
+    # backward; MuJoCo's frictionloss carries their mean, an applied torque the difference),
+    # "symmetric" = the mean magnitude in both directions
+    friction: Literal["asymmetric", "symmetric"] = "asymmetric"
+    friction_speed: float = Field(0.01, gt=0.0, le=1.0)  # rad/s over which the bias builds
     phantom: PlanePhantom | BoxPhantom | MeshPhantom | None = None
-    seed: int = 0
+    seed: int = Field(0, ge=0)
+
+
+def tool_inertia(config: PlantConfig) -> tuple[float, np.ndarray, np.ndarray]:
+    """The stylus as a rigid body on the flange: mass (kg), centre of mass (3,) m and
+    inertia (3, 3) kg m² about it, in the flange frame (DH frame 6, z along the stylus).
+    The plant simulates exactly this body; the controller's model carries the same."""
+    m, L, r = config.tool_mass, config.tool_length, config.tool_radius
+    I_perp = m * (L * L / 12.0 + r * r / 4.0) + 1e-8  # solid rod about its centre
+    I_axis = m * r * r / 2.0 + 1e-8
+    return m, np.array([0.0, 0.0, L / 2.0]), np.diag([I_perp, I_perp, I_axis])
 
 
 class PumaPlant:
@@ -99,7 +114,12 @@ class PumaPlant:
         G = np.array([abs(p["G"]) for p in LITERATURE])[: self.n]
         self.counts_per_rad = cfg.encoder_counts * G / (2 * np.pi)  # motor-side encoders
         self.brakes = np.ones(self.n, dtype=bool)
-        self._any_brake = True
+        coul = self.arm.coulomb[: self.n]
+        # asymmetric Coulomb friction τ_f(q̇) = m sgn q̇ + b |sgn q̇|: frictionloss is m (the
+        # mean of |τ+| and |τ−|, in the MJCF), the bias b = (τ+ + τ−)/2 is applied here
+        self._fric_bias = (
+            0.5 * (coul[:, 0] + coul[:, 1]) if cfg.friction == "asymmetric" else np.zeros(self.n)
+        )
         # brake lock: ~50 Hz on the reflected motor inertia, well damped, slips at the limit
         inertia = self.model.dof_armature[: self.n] + 1e-3
         w = 2 * np.pi * 50.0
@@ -123,10 +143,10 @@ class PumaPlant:
         c = self.config
         L, r = c.tool_length, c.tool_radius
         # tool body on the flange: the force/torque sensor measures what it transmits
-        I = 0.5 * c.tool_mass * (L * L / 3 + r * r) + 1e-8
+        _, com, I = tool_inertia(c)
         flange = (
-            f'<body name="tool"><inertial pos="0 0 {L / 2:.6g}" mass="{c.tool_mass:.6g}" '
-            f'diaginertia="{I:.6g} {I:.6g} {c.tool_mass * r * r / 2 + 1e-8:.6g}"/>'
+            f'<body name="tool"><inertial pos="{_f(com)}" mass="{c.tool_mass:.9g}" '
+            f'diaginertia="{_f(np.diag(I))}"/>'
             f'<site name="ft" pos="0 0 0" size="0.004"/>'
             f'<geom name="stylus" type="capsule" fromto="0 0 0 0 0 {max(L - r, 1e-4):.6g}" '
             f'size="{r * 0.6:.6g}" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1"/>'
@@ -180,19 +200,20 @@ class PumaPlant:
         d.ctrl[:] = tau
         if self._push is not None:
             self._apply_push()
-        if self._any_brake:
-            _brake_torque(
-                d.qpos,
-                d.qvel,
-                self.brakes,
-                self._lock,
-                self._brake_k,
-                self._brake_d,
-                self._brake,
-                self._engage,
-                self.config.timestep / self.config.brake_engage_time,
-                d.qfrc_applied,
-            )
+        _applied_torque(
+            d.qpos,
+            d.qvel,
+            self.brakes,
+            self._lock,
+            self._brake_k,
+            self._brake_d,
+            self._brake,
+            self._engage,
+            self.config.timestep / self.config.brake_engage_time,
+            self._fric_bias,
+            self.config.friction_speed,
+            d.qfrc_applied,
+        )
         mujoco.mj_step(self.model, d)
 
     def set_brakes(self, engaged: np.ndarray) -> None:
@@ -203,8 +224,6 @@ class PumaPlant:
         self._lock[new] = self.data.qpos[: self.n][new]
         self._engage[new] = 0.0
         self.brakes[:] = engaged
-        self.data.qfrc_applied[: self.n][~self.brakes] = 0.0
-        self._any_brake = bool(self.brakes.any())
 
     def push(self, force: np.ndarray, torque: np.ndarray | None = None) -> None:
         """Apply an external force (3,) N (and torque, N m) at the tool tip, world frame,
@@ -271,6 +290,14 @@ class PumaPlant:
             R_tip=d.site_xmat[self._tip].reshape(3, 3).copy(),
         )
 
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo's warning counters that are non-zero (e.g. ``mjWARN_BADCTRL``)."""
+        out = {}
+        for name, w in mujoco.mjtWarning.__members__.items():
+            if name != "mjNWARNING" and self.data.warning[int(w)].number:
+                out[name] = int(self.data.warning[int(w)].number)
+        return out
+
     def contact_force(self) -> float:
         """Normal force (N) between the tool tip and the phantom, 0 without contact."""
         total = 0.0
@@ -282,11 +309,15 @@ class PumaPlant:
 
 
 @nb.njit(cache=True)
-def _brake_torque(q, qd, on, lock, k, d, limit, engage, step, out):
-    """Torque of the engaged brakes: a stiff damped lock, saturating (slipping) at the brake
-    torque, which builds up over the engagement time (``engage`` 0 → 1 by ``step``)."""
+def _applied_torque(q, qd, on, lock, k, d, limit, engage, step, bias, vs, out):
+    """Joint torques the plant applies besides the motors: on a braked joint a stiff damped
+    lock, saturating (slipping) at the brake torque, which builds up over the engagement
+    time (``engage`` 0 → 1 by ``step``); on a free joint the asymmetric part of Coulomb
+    friction, −b min(1, |q̇|/v_s)."""
     for i in range(on.shape[0]):
-        if on[i]:
+        if not on[i]:
+            out[i] = -bias[i] * min(1.0, abs(qd[i]) / vs)
+        else:
             e = min(1.0, engage[i] + step)
             engage[i] = e
             lim = limit[i] * e

@@ -3,7 +3,10 @@
 Runs either as fast as possible in simulated time or paced to the wall clock (sleep most of
 the period, then spin to the deadline). Every tick's start time and compute time are
 recorded; a tick that starts later than one period after its deadline counts as missed and
-is reported, never absorbed.
+is reported, never absorbed. What a miss does is the deadline policy: ``"count"`` (the
+simulation default) only counts it; ``"hold"`` (for real hardware) latches a controller
+fault after ``deadline_misses`` consecutive misses: the slave holds until the fault is
+acknowledged, which the controller refuses while the misses go on.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -34,6 +38,9 @@ class LoopStats:
     missed: int  # ticks that started more than one period after their deadline
     late: int  # ticks that started more than 10 % of a period after their deadline
     paced: bool
+    deadline_policy: str = "count"
+    deadline_faults: int = 0  # faults the "hold" policy latched
+    longest_miss_streak: int = 0
 
     @property
     def realtime_factor(self) -> float:
@@ -52,6 +59,9 @@ class LoopStats:
             "control_us_p99": pct(self.control_us, 99),
             "missed_deadlines": self.missed,
             "late_ticks": self.late,
+            "deadline_policy": self.deadline_policy,
+            "deadline_faults": self.deadline_faults,
+            "longest_miss_streak": self.longest_miss_streak,
         }
         if self.paced:
             nominal = 1e6 * self.sim_seconds / max(self.ticks, 1)
@@ -85,11 +95,28 @@ class LoopRunner:
         rate: float = 1000.0,
         paced: bool = False,
         on_tick: Callable[[float, PumaPlant, Controller], None] | None = None,
+        deadline: Literal["count", "hold"] = "count",
+        deadline_misses: int = 3,
+        stop_on_fault: bool = False,
     ) -> None:
+        if not (np.isfinite(rate) and rate > 0):
+            raise ValueError(f"loop rate must be a finite positive number of Hz, got {rate!r}")
         if abs(1.0 / rate - plant.config.timestep) > 1e-12:
             raise ValueError(
                 f"loop rate {rate} Hz does not match the plant timestep {plant.config.timestep} s"
             )
+        if abs(controller.cfg.dt - plant.config.timestep) > 1e-12:
+            raise ValueError(
+                f"controller.dt = {controller.cfg.dt} s must equal the plant timestep "
+                f"(plant.timestep = {plant.config.timestep} s)"
+            )
+        if deadline not in ("count", "hold"):
+            raise ValueError(f"deadline policy must be 'count' or 'hold', got {deadline!r}")
+        if not (isinstance(deadline_misses, int) and deadline_misses >= 1):
+            raise ValueError(f"deadline_misses must be an integer >= 1, got {deadline_misses!r}")
+        self.deadline = deadline
+        self.deadline_misses = deadline_misses
+        self.stop_on_fault = stop_on_fault
         self.plant = plant
         self.controller = controller
         self.source = source
@@ -104,6 +131,8 @@ class LoopRunner:
         self.events.sort(key=lambda e: e.t)
 
     def run(self, seconds: float) -> LoopStats:
+        if not (np.isfinite(seconds) and 0.0 <= seconds <= 1e7):
+            raise ValueError(f"seconds must be finite and in [0, 1e7], got {seconds!r}")
         n = int(round(seconds / self.period))
         plant, ctrl, src = self.plant, self.controller, self.source
         tick_ns = np.empty(n, dtype=np.int64)
@@ -112,6 +141,10 @@ class LoopRunner:
         period_ns = int(round(self.period * 1e9))
         missed = 0
         late = 0
+        streak = 0
+        longest = 0
+        faults = 0
+        hold = self.deadline == "hold"
         late_ns = period_ns // 10
         brakes = plant.brakes.copy()
         seen = -1  # apply the controller's brake state on the first tick
@@ -126,15 +159,25 @@ class LoopRunner:
                 if now > deadline + period_ns:
                     missed += 1
                     late += 1
+                    streak += 1
+                    longest = max(longest, streak)
                     deadline = now  # re-anchor: count the miss, do not try to catch up
-                elif now > deadline + late_ns:
-                    late += 1
+                    if hold and streak == self.deadline_misses:
+                        faults += 1
+                        ctrl.raise_fault(
+                            f"deadline: {streak} consecutive missed deadlines", cause="deadline"
+                        )
                 else:
-                    rest = deadline - now
-                    if rest > 300_000:
-                        time.sleep((rest - 250_000) * 1e-9)
-                    while clock() < deadline:
-                        pass
+                    streak = 0
+                    if now > deadline + late_ns:
+                        late += 1
+                    else:
+                        rest = deadline - now
+                        if rest > 300_000:
+                            time.sleep((rest - 250_000) * 1e-9)
+                        while clock() < deadline:
+                            pass
+            ctrl.deadline_streak = streak
             t0 = clock()
             starts[i] = t0
             t = plant.t
@@ -143,7 +186,12 @@ class LoopRunner:
                 ev.done = True
                 ev.action()
             s = plant.read()
-            twist = src(t, ctrl) if src is not None else None
+            twist = None
+            if src is not None:
+                try:
+                    twist = src(t, ctrl)
+                except Exception as e:  # a failing device must not stop the loop: hold
+                    ctrl.note_rejection(f"twist source raised {type(e).__name__}: {e}")
             t1 = clock()
             tau = ctrl.tick(s, twist)
             t2 = clock()
@@ -157,6 +205,10 @@ class LoopRunner:
             ctrl_ns[i] = t2 - t1
             if self.on_tick is not None:
                 self.on_tick(t, plant, ctrl)
+            if self.stop_on_fault and ctrl.modes.fault is not None:
+                n = i + 1
+                tick_ns, ctrl_ns, starts = tick_ns[:n], ctrl_ns[:n], starts[:n]
+                break
         wall = (clock() - t_wall0) * 1e-9
         periods = np.diff(starts) / 1e3 if self.paced and n > 1 else np.empty(0)
         return LoopStats(
@@ -169,4 +221,7 @@ class LoopRunner:
             missed,
             late,
             self.paced,
+            self.deadline,
+            faults,
+            longest,
         )

@@ -63,12 +63,17 @@ def run_task(
     controller_config: ControllerConfig | None = None,
     plant_config: PlantConfig | None = None,
     keep_track: bool = False,
+    deadline: str = "count",
+    deadline_misses: int = 3,
 ) -> dict:
-    """Run one scripted session; returns deviation metrics (mm) and loop timing.
+    """Run one scripted session; returns deviation metrics (mm), loop timing and safety.
 
     The scene needs a plane ``table``, a curve ``circle`` and (with ``vf``) a fixture named
     like the task. ``seed`` drives the sensor noise and the operator's tremor.
     ``keep_track`` adds ``"track"``: the tool-tip positions (N, 3) m, one per tick.
+    ``deadline``/``deadline_misses``: the loop's deadline policy (see
+    :class:`~vfkit.station.loop.LoopRunner`). The result's ``"fault"`` is the reason of a
+    fault latched during the run (the run stops there), else None.
     """
     if task not in TASKS:
         raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
@@ -81,8 +86,11 @@ def run_task(
         raise ValueError(f"the scene has no fixture named {task!r}")
     plane, curve = scene.planes["table"], scene.curves["circle"]
     pc = (plant_config or PlantConfig()).model_copy(update={"seed": seed})
+    cc = controller_config or ControllerConfig()
+    if abs(cc.dt - pc.timestep) > 1e-12:
+        raise ValueError(f"controller.dt = {cc.dt} s must equal plant.timestep = {pc.timestep} s")
     plant = PumaPlant(pc, q0=Q_START)
-    ctrl = Controller(station_arm(pc.tool_length), controller_config, fixtures=scene.fixtures)
+    ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
     op = ScriptedOperator(task, plane, curve, seed=seed, dt=pc.timestep)
     start_task_space(plant, ctrl, op.reference(0.0))
     if vf:
@@ -100,9 +108,17 @@ def run_task(
 
     op.t0 = plant.t
     runner = LoopRunner(
-        plant, ctrl, source=lambda t, c: op.twist(t, plant.tip()), paced=paced, on_tick=record
+        plant,
+        ctrl,
+        source=lambda t, c: op.twist(t, plant.tip()),
+        paced=paced,
+        on_tick=record,
+        deadline=deadline,
+        deadline_misses=deadline_misses,
+        stop_on_fault=True,
     )
     stats = runner.run(seconds)
+    st = ctrl.status()
     out = {
         **score(task, track[: k[0]], scene),
         **stats.summary(),
@@ -110,6 +126,10 @@ def run_task(
         "vf": vf,
         "seconds": seconds,
         "seed": seed,
+        "fault": ctrl.fault_log[0][1] if ctrl.fault_log else None,
+        "faults": st["faults"],
+        "rejected": st["rejected"],
+        "mujoco_warnings": plant.warnings(),
     }
     if keep_track:
         out["track"] = track[: k[0]]

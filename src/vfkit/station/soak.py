@@ -1,0 +1,294 @@
+"""Soak test of the simulated station: random requests and adversarial inputs for many ticks.
+
+:class:`Watch` checks every tick on the simulator's true state (``plant.truth()``) and the
+torque sent to it, NaN-aware (a non-finite value is itself a violation):
+
+- ``tip_speed``: tool-tip speed (m/s) from one tick to the next (a jump shows as a spike);
+- ``torque_step``: |Δτ_i| / τ_max,i on joints driven by their motor on both ticks (brake
+  released, torque gate 1): a joint being disabled hands its load to the brake and one
+  being enabled takes it from the brake (its feed-forward acts at once), neither counted;
+- ``torque_ratio``: |τ_i| / τ_max,i (the saturation bound, ≤ 1);
+- ``disabled_torque``: |τ_i| of joints whose torque gate is 0 (must be exactly 0);
+- ``qref_jump``: |Δq_d,i| beyond max(q̇_max,i Δt, |Δq_i|) (rad; the planner never jumps);
+- ``limit_overshoot``: how far a true joint is past its limit (rad), with the PD gains in;
+  ``limit_overshoot_gravity`` in gravity compensation (a hand may push there);
+- ``joint_speed_ratio``: |q̇_i| / q̇_max,i of the true joints.
+
+:func:`soak` drives the station with random requests (modes, motors, fixtures, moves,
+e-stops and acknowledgements), master twists (smooth, towards the elbow and wrist
+singularities and joint limits, and adversarial: NaN, ±inf, 1e300, wrong shapes), hand
+pushes, and reports each figure's worst case.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from vfkit.control import Controller
+from vfkit.scene import packaged_scene
+from vfkit.sim import PumaPlant
+from vfkit.station.config import Q_START
+from vfkit.station.safety import station
+
+FIGURES = (
+    "tip_speed",
+    "torque_step",
+    "torque_ratio",
+    "disabled_torque",
+    "qref_jump",
+    "limit_overshoot",
+    "limit_overshoot_gravity",
+    "joint_speed_ratio",
+)
+
+
+class Watch:
+    """Per-tick invariants (see the module docstring); keeps the worst case of each."""
+
+    def __init__(self, plant: PumaPlant, ctrl: Controller) -> None:
+        self.plant, self.ctrl = plant, ctrl
+        self.dt = plant.config.timestep
+        self.worst = dict.fromkeys(FIGURES, 0.0)
+        self.where = dict.fromkeys(FIGURES, 0.0)
+        self.non_finite = 0
+        self.ticks = 0
+        self._prev: tuple | None = None
+
+    def _note(self, key: str, value: float, t: float) -> None:
+        if not value <= self.worst[key]:  # NaN counts as worse than anything
+            self.worst[key] = float(value) if np.isfinite(value) else np.inf
+            self.where[key] = t
+
+    def __call__(self, t: float, plant: PumaPlant, ctrl: Controller) -> None:
+        tr = plant.truth()
+        tip, q, qd = tr["tip"], tr["q"], tr["qd"]
+        tau = ctrl.tau.copy()
+        gate = ctrl.torque_gate.copy()
+        qref = ctrl.q_d.copy()
+        qc = ctrl.q.copy()
+        driven = (gate == 1.0) & ~ctrl.brakes
+        self.ticks += 1
+        if not (np.isfinite(tip).all() and np.isfinite(q).all() and np.isfinite(tau).all()):
+            self.non_finite += 1
+        arm = ctrl.arm
+        self._note("torque_ratio", float(np.max(np.abs(tau) / ctrl.tau_max)), t)
+        off = gate == 0.0
+        self._note("disabled_torque", float(np.max(np.abs(tau[off]), initial=0.0)), t)
+        over = float(np.max(np.maximum(q - arm.q_max, arm.q_min - q)))
+        key = "limit_overshoot" if ctrl.gain_scale >= 1.0 else "limit_overshoot_gravity"
+        self._note(key, max(0.0, over), t)
+        self._note("joint_speed_ratio", float(np.max(np.abs(qd) / arm.qd_max)), t)
+        if self._prev is not None:
+            tip0, tau0, gate0, qref0, qc0, driven0 = self._prev
+            self._note("tip_speed", float(np.linalg.norm(tip - tip0)) / self.dt, t)
+            both = driven & driven0
+            step = np.abs(tau - tau0)[both] / ctrl.tau_max[both]
+            self._note("torque_step", float(np.max(step, initial=0.0)), t)
+            allowed = np.maximum(arm.qd_max * self.dt, np.abs(qc - qc0)) * 1.01 + 1e-9
+            self._note("qref_jump", float(np.max(np.abs(qref - qref0) - allowed, initial=0.0)), t)
+        self._prev = (tip, tau, gate, qref, qc, driven)
+
+    def report(self) -> dict[str, float]:
+        return {**self.worst, "non_finite_ticks": float(self.non_finite), "ticks": self.ticks}
+
+
+#: Default bounds (the safety issue's, where it states one) for :meth:`Watch`'s figures.
+BOUNDS = {
+    "tip_speed": 2.0,  # m/s: no jumps (the arm's fastest joint-space motion is ~1.2 m/s)
+    "torque_step": 0.1,  # τ_max per tick
+    "torque_ratio": 1.0,
+    "disabled_torque": 0.0,
+    "qref_jump": 0.0,
+    "limit_overshoot": 1e-3,  # rad
+    "limit_overshoot_gravity": 5e-3,  # rad, a hand pushing in gravity compensation
+    "joint_speed_ratio": 1.1,
+}
+
+
+def violations(report: dict[str, float], bounds: dict[str, float] | None = None) -> list[str]:
+    """The figures of ``report`` beyond their bound (NaN-aware), as readable lines."""
+    b = {**BOUNDS, **(bounds or {})}
+    out = [f"{k} = {report[k]:.4g} > {v:g}" for k, v in b.items() if not report[k] <= v]
+    if report.get("non_finite_ticks", 0):
+        out.append(f"{int(report['non_finite_ticks'])} ticks with non-finite state or torque")
+    return out
+
+
+ADVERSARIAL = (
+    np.array([np.nan, 0, 0, 0, 0, 0.0]),
+    np.array([0, 0, 0, np.inf, 0, 0.0]),
+    np.array([-np.inf, 0, 0, 0, 0, 0.0]),
+    np.array([1e300, 0, 0, 0, 0, 0.0]),
+    np.array([0, 0, 0, 0, 1e157, 0.0]),
+    np.array([0.0, 0.0, 50.0, 0, 0, 0]),  # above the rejection limit
+    np.zeros(5),  # wrong shape
+    "not a twist",
+)
+
+
+class Driver:
+    """Random requests and inputs for a station (used by the soak and the property test)."""
+
+    def __init__(self, plant: PumaPlant, ctrl: Controller, rng: np.random.Generator) -> None:
+        self.plant, self.ctrl, self.rng = plant, ctrl, rng
+        self.kind = "smooth"
+        self.bad: object = None
+        self.w = rng.uniform(-0.04, 0.04, size=3)
+        self._outward = np.array([0.05, 0.0, 0.0, 0, 0, 0])
+        self._spin = np.array([0, 0, 0, 0, 0, 1.0])
+
+    def source(self, t: float, c: Controller) -> object:
+        k = self.kind
+        if k == "smooth":
+            v = self.w * np.array([np.sin(3 * t), np.cos(2 * t), np.sin(t)])
+            return np.concatenate([v, [0.0, 0.0, 0.2 * np.sin(t)]])
+        if k == "outward":
+            return self._outward
+        if k == "spin":
+            return self._spin
+        if k == "bad":
+            return self.bad
+        return None
+
+    def act(self) -> str:
+        """One random request or input change; returns its name."""
+        c, r = self.ctrl, self.rng
+        choice = r.integers(0, 18)
+        if choice == 0:
+            c.enable_motors(r.random(6) < 0.7)
+            return "enable_some"
+        if choice == 1:
+            m = np.zeros(6, dtype=bool)
+            m[r.integers(0, 6)] = True
+            c.disable_motors(m)
+            return "disable_one"
+        if choice in (2, 3):
+            c.enable_motors()
+            return "enable_all"
+        if choice in (4, 5):
+            c.task_mode()
+            return "task"
+        if choice == 6:
+            c.joint_mode()
+            return "joint"
+        if choice == 7:
+            c.gravity_on()
+            return "gravity_on"
+        if choice == 8:
+            c.gravity_off()
+            return "gravity_off"
+        if choice == 9:
+            c.fixture_on(str(r.choice(["plane", "curve", "within", "nope"])))
+            return "fixture"
+        if choice == 10:
+            c.admittance_on() if r.random() < 0.5 else c.admittance_off()
+            return "admittance"
+        if choice == 11:
+            c.move_joints(Q_START + r.uniform(-0.3, 0.3, size=6))
+            return "move"
+        if choice == 12:
+            q = c.arm.q_max.copy() if r.random() < 0.5 else c.arm.q_min.copy()
+            target = np.clip(Q_START + r.uniform(-0.3, 0.3, 6), c.arm.q_min, c.arm.q_max)
+            j = r.integers(0, 6)
+            target[j] = q[j]
+            c.move_joints(target)
+            return "move_to_limit"
+        if choice == 13:
+            f = r.normal(size=3)
+            f *= r.uniform(0.0, 20.0) / np.linalg.norm(f)
+            self.plant.push(f if r.random() < 0.8 else np.zeros(3))
+            return "push"
+        if choice == 14:
+            self.kind = str(r.choice(["smooth", "outward", "spin", "none"]))
+            self._outward = np.concatenate([r.normal(size=3), np.zeros(3)])
+            self._outward[:3] *= 0.05 / np.linalg.norm(self._outward[:3])
+            self._spin = np.concatenate([np.zeros(3), r.normal(size=3)])
+            self._spin[3:] *= r.uniform(0.2, 1.0) / np.linalg.norm(self._spin[3:])
+            return f"twist_{self.kind}"
+        if choice == 15:
+            self.kind = "bad"
+            self.bad = ADVERSARIAL[r.integers(0, len(ADVERSARIAL))]
+            return "twist_bad"
+        if choice == 16:
+            if r.random() < 0.1:
+                c.estop()
+                return "estop"
+            c.acknowledge()
+            return "acknowledge"
+        c.initialise()
+        return "initialise"
+
+
+def soak(
+    ticks: int,
+    seed: int = 0,
+    chunk: int = 50,
+    progress: Callable[[int, dict[str, float]], None] | None = None,
+) -> dict:
+    """Run ``ticks`` control ticks of random requests (a new one after 1..``chunk`` ticks,
+    one time in five after up to 30 × ``chunk``);
+    restarts the station from power-on every 60 s of simulated time. Returns the worst
+    cases (see :data:`FIGURES`), counts of faults, rejections, exceptions and MuJoCo
+    warnings, and the requests made."""
+    if not (isinstance(ticks, int) and ticks >= 1):
+        raise ValueError(f"ticks must be a positive integer, got {ticks!r}")
+    rng = np.random.default_rng(seed)
+    fixtures = packaged_scene().fixtures
+    total: dict[str, float] = dict.fromkeys(FIGURES, 0.0)
+    counts: dict[str, int] = {}
+    faults = rejected = exceptions = non_finite = 0
+    warnings: dict[str, int] = {}
+    done = 0
+    t0 = time.perf_counter()
+    while done < ticks:
+        plant, ctrl, runner = station(fixtures=fixtures)
+        drv = Driver(plant, ctrl, rng)
+        watch = Watch(plant, ctrl)
+        runner.source, runner.on_tick = drv.source, watch
+        ctrl.initialise()
+        runner.run(0.06)
+        ctrl.enable_motors()
+        segment = min(ticks - done, 60_000)
+        k = 0
+        while k < segment:
+            name = drv.act()
+            counts[name] = counts.get(name, 0) + 1
+            longest = chunk if rng.random() < 0.8 else 30 * chunk  # now and then a long stretch
+            n = int(min(segment - k, rng.integers(1, longest + 1)))
+            try:
+                runner.run(n * plant.config.timestep)
+            except Exception as e:  # the loop must never raise: count it, carry on
+                exceptions += 1
+                counts[f"exception {type(e).__name__}: {e}"] = 1
+            k += n
+        done += segment
+        rep = watch.report()
+        for key in FIGURES:
+            if not rep[key] <= total[key]:
+                total[key] = rep[key]
+        non_finite += int(rep["non_finite_ticks"])
+        faults += len(ctrl.fault_log)
+        rejected += ctrl.rejected
+        for w, m in plant.warnings().items():
+            warnings[w] = warnings.get(w, 0) + m
+        if progress is not None:
+            progress(done, total)
+    return {
+        "ticks": done,
+        "seed": seed,
+        "wall_s": time.perf_counter() - t0,
+        "worst": total,
+        "non_finite_ticks": non_finite,
+        "faults": faults,
+        "rejected": rejected,
+        "exceptions": exceptions,
+        "mujoco_warnings": warnings,
+        "requests": counts,
+        "violations": violations({**total, "non_finite_ticks": non_finite}),
+    }
+
+
+__all__ = ["BOUNDS", "FIGURES", "Driver", "Watch", "soak", "violations"]
