@@ -250,21 +250,28 @@ def test_wrist_singularity_torque_steps_and_tool_speed_are_bounded():
     assert out["joint_speed_ratio_max"] <= 1.0
 
 
-def test_sr_inverse_is_eq_ii7_far_from_singularities():
+def test_sr_inverse_is_eq_ii7_far_from_singularities_and_tracks_sigma_min():
     from vfkit.control._kernels import sr_inverse_damped
     from vfkit.robot.resolved_rates import sr_inverse_apply
 
-    J = station_arm().jacobian(Q_START)
+    arm = station_arm()
+    J = arm.jacobian(Q_START)
     x = np.array([0.01, -0.02, 0.005, 0.1, 0.0, -0.05])
     out = np.empty(6)
-    smin = sr_inverse_damped(J, x, 1e-6, 0.08, 0.04, out)
-    assert smin > 0.08
-    assert np.allclose(out, sr_inverse_apply(J, x, 1e-6), atol=1e-12)
-    q = Q_START.copy()
-    q[4] = 0.0  # wrist singular: the damped rates stay finite and moderate
-    J = station_arm().jacobian(q)
-    sr_inverse_damped(J, x, 1e-6, 0.08, 0.04, out)
-    assert np.all(np.isfinite(out)) and np.abs(out).max() < 5.0
+    v = np.full(6, 1 / np.sqrt(6))
+    for _ in range(5):  # a few ticks at one pose: the inverse iteration converges
+        smin = sr_inverse_damped(J, x, 1e-6, 0.08, 0.04, v, out)
+    assert smin == pytest.approx(np.linalg.svd(J, compute_uv=False).min(), rel=1e-3)
+    assert np.allclose(out, sr_inverse_apply(J, x, 1e-6), atol=1e-12)  # no extra damping
+    # along a path into the wrist singularity, one tick per pose, the estimate follows
+    for q5 in np.linspace(0.5, 0.0, 200):
+        q = Q_START.copy()
+        q[4] = q5
+        J = arm.jacobian(q)
+        smin = sr_inverse_damped(J, x, 1e-6, 0.08, 0.04, v, out)
+        true = np.linalg.svd(J, compute_uv=False).min()
+        assert abs(smin - true) < 0.02 * max(true, 0.01)
+        assert np.all(np.isfinite(out)) and np.abs(out).max() < 5.0
 
 
 # ------------------------------------------------------------------ joint limits
@@ -297,31 +304,10 @@ def test_gravity_compensation_during_a_fast_move_does_not_coast():
 
 
 def test_task_space_hold_after_a_move_stays_within_a_tenth_of_a_millimetre():
-    from vfkit.scene import packaged_scene
-    from vfkit.station.operator import ScriptedOperator
-    from vfkit.station.session import start_task_space
-
-    sc = packaged_scene()
-    plant, ctrl, runner = safety.station(fixtures=sc.fixtures)
-    op = ScriptedOperator("curve", sc.planes["table"], sc.curves["circle"])
-    start_task_space(plant, ctrl, op.reference(0.0))
-    runner.source = lambda t, c: np.zeros(6)
-    runner.run(1.0)
-    tips = []
-    runner.on_tick = lambda t, p, c: tips.append(p.tip())
-    runner.run(2.0)
-    assert np.ptp(np.array(tips), axis=0).max() <= 1e-4
+    assert safety.hold_quality()["ptp_mm"] <= 0.1
     # without the error-shaped friction compensation the same hold hunts (stick-slip)
-    plant, ctrl, runner = safety.station(
-        fixtures=sc.fixtures, config=ControllerConfig(friction_error_gain=0.0)
-    )
-    start_task_space(plant, ctrl, op.reference(0.0))
-    runner.source = lambda t, c: np.zeros(6)
-    runner.run(1.0)
-    tips = []
-    runner.on_tick = lambda t, p, c: tips.append(p.tip())
-    runner.run(2.0)
-    assert np.ptp(np.array(tips), axis=0).max() > 3e-4
+    off = safety.hold_quality(config=ControllerConfig(friction_error_gain=0.0))
+    assert off["ptp_mm"] > 0.3
 
 
 # ------------------------------------------------------------------ model fidelity
@@ -401,3 +387,16 @@ def test_short_soak_of_random_requests_and_adversarial_inputs():
     assert rep["non_finite_ticks"] == 0
     assert rep["rejected"] > 0  # the adversarial inputs arrived and were refused
     assert not violations({**rep["worst"], "non_finite_ticks": 0}), rep["worst"]
+
+
+def test_cli_soak_and_safety_commands(capsys):
+    assert main(["soak", "--ticks", "3000", "--seed", "1", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["ticks"] == 3000 and set(rep["worst"]) >= {"torque_step", "limit_overshoot"}
+    assert main(["safety", "--only", "model_gap", "enable_sag", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["enable_sag"]["enable_mm"] <= 0.5
+    assert main(["safety", "--only", "nope"]) == 2
+    assert "unknown scenario 'nope'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["soak", "--ticks", "0"])

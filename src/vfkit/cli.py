@@ -85,6 +85,50 @@ def _cmd_run(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_safety(a: argparse.Namespace) -> int:
+    from vfkit.station import safety
+
+    names = a.only or list(safety.SCENARIOS)
+    unknown = [n for n in names if n not in safety.SCENARIOS]
+    if unknown:
+        have = ", ".join(safety.SCENARIOS)
+        raise ValueError(f"unknown scenario {unknown[0]!r} (have: {have})")
+    res = {}
+    for n in names:
+        if not a.json:
+            print(f"… {n}", file=sys.stderr, flush=True)
+        res[n] = safety.SCENARIOS[n]()
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    for n, figs in res.items():
+        print(n)
+        for k, v in figs.items():
+            print(f"  {k:28} {v:.4g}")
+    return 0
+
+
+def _cmd_soak(a: argparse.Namespace) -> int:
+    from vfkit.station.soak import FIGURES, soak
+
+    def progress(done: int, worst: dict) -> None:
+        figs = ", ".join(f"{k} {worst[k]:.3g}" for k in FIGURES)
+        print(f"… {done:,}/{a.ticks:,} ticks: {figs}", file=sys.stderr, flush=True)
+
+    rep = soak(a.ticks, seed=a.seed, progress=None if a.json else progress)
+    if a.json:
+        print(json.dumps(rep))
+    else:
+        print(f"ticks {rep['ticks']:,} (seed {rep['seed']}) in {rep['wall_s']:.1f} s")
+        for k, v in rep["worst"].items():
+            print(f"  worst {k:26} {v:.4g}")
+        for k in ("non_finite_ticks", "faults", "rejected", "exceptions", "mujoco_warnings"):
+            print(f"  {k:32} {rep[k]}")
+        print("violations: " + ("; ".join(rep["violations"]) or "none"))
+    bad = rep["violations"] or rep["exceptions"] or rep["mujoco_warnings"]
+    return 1 if bad else 0
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -102,6 +146,16 @@ def _count(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
     return v
 
 
@@ -138,6 +192,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="consecutive misses that trip the hold policy (default 3)",
     )
     r.set_defaults(func=_cmd_run)
+    sf = sub.add_parser("safety", help="measure the station's safety scenarios (true state)")
+    sf.add_argument("--only", nargs="+", metavar="NAME", help="run only these scenarios")
+    sf.add_argument("--json", action="store_true", help="print one JSON object")
+    sf.set_defaults(func=_cmd_safety)
+    so = sub.add_parser("soak", help="random requests and adversarial inputs, worst cases")
+    so.add_argument("--ticks", type=_count, default=1_000_000, help="control ticks (1 ms)")
+    so.add_argument("--seed", type=_seed, default=0)
+    so.add_argument("--json", action="store_true", help="print one JSON object")
+    so.set_defaults(func=_cmd_soak)
     e = sub.add_parser("export", help="write the PUMA 560 model as URDF or MJCF")
     e.add_argument("--format", choices=("urdf", "mjcf"), required=True)
     e.add_argument("-o", "--output", help="file to write (default: stdout)")

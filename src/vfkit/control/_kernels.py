@@ -67,7 +67,12 @@ from vfkit.control._layout import (
 
 @nb.njit(cache=True)
 def update_state(enc, offset, X, prm, have_prev):
-    """q ← offset + encoders; q̇ ← first-order low-pass of the encoder difference."""
+    """q ← offset + encoders; q̇ ← first-order low-pass of the encoder difference.
+
+    Returns False (and changes nothing) if an encoder reading is not finite."""
+    for i in range(X.shape[1]):
+        if not np.isfinite(enc[i]):
+            return False
     dt = prm[P_DT]
     a = dt / (prm[P_VFILTER] + dt)
     for i in range(X.shape[1]):
@@ -77,6 +82,7 @@ def update_state(enc, offset, X, prm, have_prev):
             # flush what decays below 1e-12 rad/s: subnormal numbers slow every later step
             X[X_QD, i] = v if abs(v) > 1e-12 else 0.0
         X[X_Q, i] = qn
+    return True
 
 
 @nb.njit(cache=True)
@@ -321,34 +327,84 @@ def exp_rotation(wx, wy, wz, R_in, R_out):
     R_out[:, :] = tmp
 
 
-@nb.njit(cache=True)
-def sr_inverse_damped(J, x, rho, eps, lam_max, out):
-    """Singularity-robust inverse q̇ = Σ_i σ_i / (σ_i² + λ_i²) v_i u_iᵀ ẋ of J = U Σ Vᵀ.
+@nb.njit(cache=True, inline="always")
+def _cholesky_solve(A, r, x, out):
+    """Solve (A + r I) out = x for a symmetric positive semi-definite A (m, m), r > 0."""
+    m = A.shape[0]
+    L = np.empty((m, m))
+    for j in range(m):
+        d = A[j, j] + r
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        d = np.sqrt(d if d > 0.0 else 1e-300)
+        L[j, j] = d
+        for i in range(j + 1, m):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / d
+    for i in range(m):  # L y = x
+        acc = x[i]
+        for k in range(i):
+            acc -= L[i, k] * out[k]
+        out[i] = acc / L[i, i]
+    for i in range(m - 1, -1, -1):  # Lᵀ z = y
+        acc = out[i]
+        for k in range(i + 1, m):
+            acc -= L[k, i] * out[k]
+        out[i] = acc / L[i, i]
 
-    λ_i² = ρ + λ_max² (1 − (σ_i/ε)²) for σ_i < ε, else ρ: the damping grows only along the
-    singular directions that approach a singularity (selective damping, Maciejewski & Klein
-    1988; the ε/λ_max schedule of Chiaverini 1997). Far from singularities λ_i² = ρ and this
-    is exactly Jᵀ (J Jᵀ + ρ I)⁻¹ ẋ.  # eq. II.7
-    Returns the smallest singular value σ_min.
+
+@nb.njit(cache=True)
+def sr_inverse_damped(J, x, rho, eps, lam_max, v, out):
+    """Singularity-robust inverse q̇ = Jᵀ (J Jᵀ + (ρ + λ²) I)⁻¹ ẋ with a variable damping
+    λ² = λ_max² (1 − (σ_min/ε)²) for σ_min < ε, else 0 (damped least squares with the
+    damping scheduled on the smallest singular value: Nakamura & Hanafusa 1986,
+    Chiaverini 1997). Far from singularities this is exactly eq. II.7.  # eq. II.7
+
+    σ_min² is the smallest eigenvalue of J Jᵀ, tracked by two steps of inverse iteration
+    from the unit vector ``v`` (m,) (the previous tick's estimate, updated in place) and
+    its Rayleigh quotient. Writes ``out`` (n,); returns the σ_min estimate.
     """
-    U, S, Vt = np.linalg.svd(J)
-    m = S.shape[0]
-    n = J.shape[1]
-    for k in range(n):
-        out[k] = 0.0
+    m, n = J.shape
+    A = np.empty((m, m))
     for i in range(m):
-        s = S[i]
-        lam2 = rho
-        if s < eps:
-            r = s / eps
-            lam2 += lam_max * lam_max * (1.0 - r * r)
-        ux = 0.0
-        for r_ in range(J.shape[0]):
-            ux += U[r_, i] * x[r_]
-        g = s / (s * s + lam2) * ux if s * s + lam2 > 0.0 else 0.0
-        for k in range(n):
-            out[k] += g * Vt[i, k]
-    return S[m - 1]
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(n):
+                acc += J[i, k] * J[j, k]
+            A[i, j] = acc
+            A[j, i] = acc
+    r = max(rho, 1e-12)
+    y = np.empty(m)
+    for _ in range(2):  # inverse iteration on J Jᵀ + r I
+        _cholesky_solve(A, r, v, y)
+        nrm = 0.0
+        for i in range(m):
+            nrm += y[i] * y[i]
+        nrm = np.sqrt(nrm)
+        if not nrm > 0.0 or not np.isfinite(nrm):
+            break
+        for i in range(m):
+            v[i] = y[i] / nrm
+    mu = 0.0  # Rayleigh quotient vᵀ A v ≥ λ_min
+    for i in range(m):
+        acc = 0.0
+        for j in range(m):
+            acc += A[i, j] * v[j]
+        mu += v[i] * acc
+    smin = np.sqrt(max(mu, 0.0))
+    lam2 = 0.0
+    if smin < eps:
+        q = smin / eps
+        lam2 = lam_max * lam_max * (1.0 - q * q)
+    _cholesky_solve(A, max(rho + lam2, 1e-12), x, y)
+    for k in range(n):  # q̇ = Jᵀ z
+        acc = 0.0
+        for i in range(m):
+            acc += J[i, k] * y[i]
+        out[k] = acc
+    return smin
 
 
 @nb.njit(cache=True)
@@ -395,7 +451,7 @@ def shape_rates(qd_new, X, K, dt, tau_a):
 
 
 @nb.njit(cache=True)
-def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag):
+def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag, v_min):
     """Task space after the fixture: the filtered twist ``tw_d`` (6,), slew-limited from the
     previous tick's ``tw_prev`` (task-space acceleration limits: no velocity steps when a
     mode or fixture changes; a non-finite twist commands a stop); the reference orientation
@@ -405,8 +461,9 @@ def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag):
     inverse (eq. II.7) and the joint rate, acceleration and limit shaping (eq. II.8); then
     the motor ramps and PID acceleration of :func:`motors_ramps_pd`.
 
-    diag (3,) receives σ_min, 1.0 if a joint limit bound the rates (else 0), and the
-    orientation error fed back (rad).
+    diag (4,) receives σ_min, 1.0 if a joint limit bound the rates (else 0), the
+    orientation error fed back (rad), and 1.0 if ``tw_d`` was not finite (else 0); v_min
+    (6,) is the SR inverse's singular-direction estimate (state kept across ticks).
     """
     dt = prm[P_DT]
     bad = False
@@ -434,7 +491,9 @@ def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag):
     for i in range(3):
         x[3 + i] += prm[P_ORIENT_GAIN] * w_fb[i]
     qd = np.empty(X.shape[1])
-    diag[0] = sr_inverse_damped(J, x, prm[P_RHO], prm[P_SIGMA_EPS], prm[P_DAMP_MAX], qd)
+    eps, lam = prm[P_SIGMA_EPS], prm[P_DAMP_MAX]
+    diag[0] = sr_inverse_damped(J, x, prm[P_RHO], eps, lam, v_min, qd)  # eq. II.7
     diag[1] = 1.0 if shape_rates(qd, X, K, dt, prm[P_AFILTER]) else 0.0
     diag[2] = e
+    diag[3] = 1.0 if bad else 0.0
     motors_ramps_pd(X, K, Ms, flags, prm, a)

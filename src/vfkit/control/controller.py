@@ -172,7 +172,8 @@ class Controller:
         self._tw_adm = np.zeros(6)
         self._tw_d = np.zeros(6)
         self._diag = np.zeros(4)
-        self._task_diag = np.zeros(3)  # σ_min, limit bound, orientation error (last tick)
+        self._task_diag = np.zeros(4)  # σ_min, limit bound, orientation error, bad twist
+        self._v_min = np.full(6, 1.0 / np.sqrt(6.0))  # smallest singular direction estimate
         self.force_feedback = np.zeros(3)
         self.saturated = False
         # input screening and faults
@@ -455,20 +456,14 @@ class Controller:
         """
         modes = self.modes
         self.t = s.t
-        enc = s.encoders
-        if not (
-            np.isfinite(enc).all()
-            and (not modes.initialising or np.isfinite(s.potentiometers).all())
-        ):
-            self._encoders_bad = True
-            self.raise_fault("non-finite encoder or potentiometer reading", "encoders", cut=True)
-            self.tau[:] = 0.0
-            return self.tau
-        self._encoders_bad = False
-        if modes.initialising:
-            self._initialisation(s)
         prm = self._prm
-        update_state(enc, self.offset, self._X, prm, self._have_prev)
+        if modes.initialising:
+            if not np.isfinite(s.potentiometers).all():
+                return self._sensor_fault()
+            self._initialisation(s)
+        if not update_state(s.encoders, self.offset, self._X, prm, self._have_prev):
+            return self._sensor_fault()
+        self._encoders_bad = False
         mode = modes.mode
         self._have_prev = mode is not Mode.INIT
         if self._gains_moving:
@@ -493,6 +488,12 @@ class Controller:
             )
             self.tau[:] = 0.0
         self.saturated = code == L.TAU_SATURATED
+        return self.tau
+
+    def _sensor_fault(self) -> np.ndarray:
+        self._encoders_bad = True
+        self.raise_fault("non-finite encoder or potentiometer reading", "encoders", cut=True)
+        self.tau[:] = 0.0
         return self.tau
 
     def _release_brakes(self) -> None:
@@ -596,7 +597,7 @@ class Controller:
                 self._reject("admittance", code)
             else:
                 tw += self._tw_in
-        screen_twist(tw, vs, ws, np.inf, np.inf, tw)  # the sum saturates too
+            screen_twist(tw, vs, ws, np.inf, np.inf, tw)  # the sum saturates too
         name = self.modes.fixture
         if name is not None:
             if name is not self._filter_name:  # bind the active fixture's loop entry once
@@ -604,10 +605,6 @@ class Controller:
                 self._filter = self.fixtures[name].filter_into
             self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
             tw_d = self._tw_d
-            if not np.isfinite(tw_d).all():
-                self._reject(f"fixture {name!r}", 4)
-                tw_d[:] = 0.0
-                self.force_feedback[:] = 0.0
         else:
             tw_d = tw
         task_finish(
@@ -623,7 +620,11 @@ class Controller:
             self._prm,
             self._a,
             self._task_diag,
+            self._v_min,
         )  # eqs. II.2-II.3, II.7-II.8, motor ramps, PID law
+        if self._task_diag[3]:  # the fixture's output was not finite: commanded a stop
+            self._reject(f"fixture {name!r}", 4)
+            self.force_feedback[:] = 0.0
 
     def _step_gains(self) -> None:
         step = self._gain_rate

@@ -268,17 +268,23 @@ def gravity_during_motion(amplitude: float = 1.0) -> dict[str, float]:
 
 
 def hold_quality(seconds: float = 2.0, config: ControllerConfig | None = None) -> dict[str, float]:
-    """Zero master twist in task space: peak-to-peak tip motion (mm, worst axis)."""
-    plant, ctrl, runner = station(config=config)
-    power_up(ctrl, runner)
-    ctrl.task_mode()
+    """Zero master twist in task space after the joint move to the curve task's start
+    point (as ``vfkit run`` starts): peak-to-peak true tip motion (mm, worst axis) over
+    ``seconds`` from 1 s after task space is entered."""
+    from vfkit.scene import packaged_scene
+    from vfkit.station.operator import ScriptedOperator
+    from vfkit.station.session import start_task_space
+
+    sc = packaged_scene()
+    plant, ctrl, runner = station(config=config, fixtures=sc.fixtures)
+    op = ScriptedOperator("curve", sc.planes["table"], sc.curves["circle"])
+    start_task_space(plant, ctrl, op.reference(0.0))
     runner.source = lambda t, c: np.zeros(6)
-    runner.run(0.5)
+    runner.run(1.0)
     tips = []
     runner.on_tick = lambda t, p, c: tips.append(p.tip())
     runner.run(seconds)
-    tips = np.array(tips)
-    return {"ptp_mm": float(np.ptp(tips, axis=0).max() * 1e3)}
+    return {"ptp_mm": float(np.ptp(np.array(tips), axis=0).max() * 1e3)}
 
 
 def model_gap() -> dict[str, float]:
