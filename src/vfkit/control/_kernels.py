@@ -18,6 +18,7 @@ from vfkit.control._layout import (
     K_KI,
     K_KP,
     K_LIM_D,
+    K_LIM_HARD,
     K_LIM_K,
     K_QDDMAX,
     K_QDMAX,
@@ -171,7 +172,8 @@ def finish_torque(X, K, Ms, flags, prm, tau):
     prm[P_EFILTER] s), so that a hold does not stick and slip (λ = prm[P_FRIC_ERR]); as
     the PD gains fade out (gravity compensation, weight 1 − s), soft limits act: a damper
     on the speed towards a limit in excess of the speed that stops (at q̈_max) at a band
-    inside it, and a spring past the band; then τ_i ← gate_i τ_i. Returns TAU_NONFINITE or
+    inside it, and a spring past the band; in every mode a stiff spring-damper acts past
+    the limit itself; then τ_i ← gate_i τ_i. Returns TAU_NONFINITE or
     TAU_OUT_OF_RANGE (|τ_i| above prm[P_TORQUE_FAULT] τ_max,i), else saturates at ±τ_max
     and returns TAU_SATURATED or TAU_OK.
     """
@@ -210,6 +212,19 @@ def finish_torque(X, K, Ms, flags, prm, tau):
                 elif d_lo < 0.0:
                     f += K[K_LIM_K, i] * d_lo
                 t -= w_lim * f
+            # in every mode: a stiff spring-damper past the limit itself (a hand pushing
+            # against the PID at a limit); inside the range it never acts
+            # (the damper grows with the penetration, so neither term steps at the limit)
+            q = X[X_Q, i]
+            qd = X[X_QD, i]
+            kh = K[K_LIM_HARD, i]
+            h = K[K_TAU_MAX, i] / kh  # penetration at which the spring reaches τ_max
+            if q > K[K_QMAX, i]:
+                p = q - K[K_QMAX, i]
+                t -= kh * p + K[K_LIM_D, i] * max(qd, 0.0) * min(1.0, p / h)
+            elif q < K[K_QMIN, i]:
+                p = K[K_QMIN, i] - q
+                t += kh * p - K[K_LIM_D, i] * min(qd, 0.0) * min(1.0, p / h)
         tau[i] = t * Ms[M_GATE, i]
     fault = prm[P_TORQUE_FAULT]
     for i in range(n):

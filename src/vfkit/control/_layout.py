@@ -29,7 +29,8 @@ K_QDDMAX = 9  # q̈_max (rad/s²): task-space joint acceleration and limit braki
 K_LIM_K = 10  # soft joint-limit spring past the band (N m/rad), as the PD gains fade out
 K_LIM_D = 11  # soft joint-limit brake on excess speed towards a limit (N m s/rad)
 K_TAU_MAX = 12  # peak motor torque τ_max (N m)
-K_ROWS = 13
+K_LIM_HARD = 13  # spring past the limit itself, in every mode (N m/rad)
+K_ROWS = 14
 
 # Ms (M_ROWS, n): motor enable state
 M_SCALE = 0  # soft-start scale of the feedback (PID) term, 0 → 1

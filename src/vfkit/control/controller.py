@@ -92,6 +92,7 @@ class ControllerConfig(BaseModel):
     limit_band: float = Field(0.003, ge=0.0, le=0.5)  # rad, soft limits start this far in
     limit_softness: float = Field(0.01, gt=0.0, le=1.0)  # rad past the band for τ_max
     limit_brake_speed: float = Field(1.0, gt=0.0, le=10.0)  # rad/s excess speed for τ_max
+    limit_hard_softness: float = Field(0.005, gt=0.0, le=1.0)  # rad past a limit for τ_max
     torque_fault: float = Field(20.0, gt=1.0, le=1e6)  # |τ| > this × τ_max: fault
     admittance_gain: float = Field(0.004, ge=0.0, le=1.0)  # m/s per N
     admittance_deadband: float = Field(0.5, ge=0.0, le=100.0)  # N
@@ -127,6 +128,7 @@ class Controller:
         K[L.K_LIM_K] = k_lim
         K[L.K_LIM_D] = self.arm.tau_max / c.limit_brake_speed
         K[L.K_TAU_MAX] = self.arm.tau_max
+        K[L.K_LIM_HARD] = self.arm.tau_max / c.limit_hard_softness
         self.kp, self.kd = K[L.K_KP], K[L.K_KD]
         self.tau_max = self.arm.tau_max.copy()
         self.qdd_max = K[L.K_QDDMAX]

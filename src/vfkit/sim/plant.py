@@ -233,6 +233,11 @@ class PumaPlant:
         self._push = None if not (f.any() or m.any()) else (f, m)
         self._apply_push()
 
+    @property
+    def pushing(self) -> bool:
+        """True while an external force or torque (:meth:`push`) acts on the tool."""
+        return self._push is not None
+
     def _apply_push(self) -> None:
         # xfrc_applied acts at the body's centre of mass: move the tip force there (again
         # every step, as the tool moves)

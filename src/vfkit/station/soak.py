@@ -10,8 +10,9 @@ torque sent to it, NaN-aware (a non-finite value is itself a violation):
 - ``torque_ratio``: |τ_i| / τ_max,i (the saturation bound, ≤ 1);
 - ``disabled_torque``: |τ_i| of joints whose torque gate is 0 (must be exactly 0);
 - ``qref_jump``: |Δq_d,i| beyond max(q̇_max,i Δt, |Δq_i|) (rad; the planner never jumps);
-- ``limit_overshoot``: how far a true joint is past its limit (rad), with the PD gains in;
-  ``limit_overshoot_gravity`` in gravity compensation (a hand may push there);
+- ``limit_overshoot``: how far a true joint is past its limit (rad), with the PD gains in
+  and no hand on the tool; ``limit_overshoot_pushed`` while a hand pushes the tool or the
+  gains are out (gravity compensation);
 - ``joint_speed_ratio``: |q̇_i| / q̇_max,i of the true joints.
 
 :func:`soak` drives the station with random requests (modes, motors, fixtures, moves,
@@ -23,6 +24,7 @@ pushes, and reports each figure's worst case.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -40,7 +42,7 @@ FIGURES = (
     "disabled_torque",
     "qref_jump",
     "limit_overshoot",
-    "limit_overshoot_gravity",
+    "limit_overshoot_pushed",
     "joint_speed_ratio",
 )
 
@@ -48,11 +50,15 @@ FIGURES = (
 class Watch:
     """Per-tick invariants (see the module docstring); keeps the worst case of each."""
 
-    def __init__(self, plant: PumaPlant, ctrl: Controller) -> None:
+    def __init__(
+        self, plant: PumaPlant, ctrl: Controller, context: Callable[[], object] | None = None
+    ) -> None:
         self.plant, self.ctrl = plant, ctrl
         self.dt = plant.config.timestep
         self.worst = dict.fromkeys(FIGURES, 0.0)
         self.where = dict.fromkeys(FIGURES, 0.0)
+        self.context = context  # called when a worst case is recorded (e.g. recent requests)
+        self.contexts: dict[str, object] = {}
         self.non_finite = 0
         self.ticks = 0
         self._prev: tuple | None = None
@@ -61,6 +67,8 @@ class Watch:
         if not value <= self.worst[key]:  # NaN counts as worse than anything
             self.worst[key] = float(value) if np.isfinite(value) else np.inf
             self.where[key] = t
+            if self.context is not None:
+                self.contexts[key] = self.context()
 
     def __call__(self, t: float, plant: PumaPlant, ctrl: Controller) -> None:
         tr = plant.truth()
@@ -78,7 +86,8 @@ class Watch:
         off = gate == 0.0
         self._note("disabled_torque", float(np.max(np.abs(tau[off]), initial=0.0)), t)
         over = float(np.max(np.maximum(q - arm.q_max, arm.q_min - q)))
-        key = "limit_overshoot" if ctrl.gain_scale >= 1.0 else "limit_overshoot_gravity"
+        free = ctrl.gain_scale >= 1.0 and not plant.pushing
+        key = "limit_overshoot" if free else "limit_overshoot_pushed"
         self._note(key, max(0.0, over), t)
         self._note("joint_speed_ratio", float(np.max(np.abs(qd) / arm.qd_max)), t)
         if self._prev is not None:
@@ -103,7 +112,7 @@ BOUNDS = {
     "disabled_torque": 0.0,
     "qref_jump": 0.0,
     "limit_overshoot": 1e-3,  # rad
-    "limit_overshoot_gravity": 5e-3,  # rad, a hand pushing in gravity compensation
+    "limit_overshoot_pushed": 5e-3,  # rad, a hand pushing (up to 20 N) or the gains out
     "joint_speed_ratio": 1.1,
 }
 
@@ -139,6 +148,10 @@ class Driver:
         self.w = rng.uniform(-0.04, 0.04, size=3)
         self._outward = np.array([0.05, 0.0, 0.0, 0, 0, 0])
         self._spin = np.array([0, 0, 0, 0, 0, 1.0])
+        self.history: deque[tuple[float, str]] = deque(maxlen=8)  # (t, request) most recent
+
+    def recent(self) -> list[tuple[float, str]]:
+        return list(self.history)
 
     def source(self, t: float, c: Controller) -> object:
         k = self.kind
@@ -154,7 +167,12 @@ class Driver:
         return None
 
     def act(self) -> str:
-        """One random request or input change; returns its name."""
+        """One random request or input change; returns its name (also kept in history)."""
+        name = self._act()
+        self.history.append((round(self.plant.t, 3), name))
+        return name
+
+    def _act(self) -> str:
         c, r = self.ctrl, self.rng
         choice = r.integers(0, 18)
         if choice == 0:
@@ -238,6 +256,7 @@ def soak(
     rng = np.random.default_rng(seed)
     fixtures = packaged_scene().fixtures
     total: dict[str, float] = dict.fromkeys(FIGURES, 0.0)
+    context: dict[str, dict] = {}
     counts: dict[str, int] = {}
     faults = rejected = exceptions = non_finite = 0
     warnings: dict[str, int] = {}
@@ -246,7 +265,7 @@ def soak(
     while done < ticks:
         plant, ctrl, runner = station(fixtures=fixtures)
         drv = Driver(plant, ctrl, rng)
-        watch = Watch(plant, ctrl)
+        watch = Watch(plant, ctrl, context=drv.recent)
         runner.source, runner.on_tick = drv.source, watch
         ctrl.initialise()
         runner.run(0.06)
@@ -269,6 +288,11 @@ def soak(
         for key in FIGURES:
             if not rep[key] <= total[key]:
                 total[key] = rep[key]
+                context[key] = {
+                    "tick": done - segment + int(round(watch.where[key] / plant.config.timestep)),
+                    "t": watch.where[key],
+                    "recent_requests": watch.contexts.get(key, []),
+                }
         non_finite += int(rep["non_finite_ticks"])
         faults += len(ctrl.fault_log)
         rejected += ctrl.rejected
@@ -281,6 +305,7 @@ def soak(
         "seed": seed,
         "wall_s": time.perf_counter() - t0,
         "worst": total,
+        "worst_context": context,
         "non_finite_ticks": non_finite,
         "faults": faults,
         "rejected": rejected,
