@@ -19,7 +19,7 @@ from vfkit.control import Mode
 from vfkit.scene import packaged_scene as seed_scene
 from vfkit.station import Q_START, station_arm
 from vfkit.station.safety import station
-from vfkit.station.soak import ADVERSARIAL, Watch, violations
+from vfkit.station.soak import ADVERSARIAL, Driver, Watch, violations
 
 SCENE = seed_scene()
 ARM = station_arm()
@@ -37,6 +37,7 @@ class Transitions(RuleBasedStateMachine):
     def power_on(self, start, in_task_space):
         self.plant, self.ctrl, self.runner = station(q0=STARTS[start], fixtures=SCENE.fixtures)
         self.watch = Watch(self.plant, self.ctrl)
+        self.driver = Driver(self.plant, self.ctrl, np.random.default_rng(0))  # sensor glitches
         self.runner.on_tick = self.watch
         self.runner.source = self._source
         self.kind = "smooth"
@@ -50,6 +51,8 @@ class Transitions(RuleBasedStateMachine):
             assert self.ctrl.task_mode().ok
 
     def _source(self, t, c):
+        if self.kind == "raise":
+            raise RuntimeError("master device error")
         if self.kind == "smooth":  # a smooth master motion (m/s): requests come during motion
             v = self.w * np.array([np.sin(3 * t), np.cos(2 * t), np.sin(t)])
             return np.concatenate([v, [0.0, 0.0, 0.2 * np.sin(t)]])
@@ -144,6 +147,14 @@ class Transitions(RuleBasedStateMachine):
     @rule()
     def smooth_twist(self):
         self.kind = "smooth"
+
+    @rule(kind=st.sampled_from(["encoders", "potentiometers", "ft"]), ticks=st.integers(1, 3))
+    def sensor_glitch(self, kind, ticks):
+        self.driver.glitch, self.driver.glitch_kind = ticks, kind
+
+    @rule()
+    def failing_source(self):
+        self.kind = "raise"
 
     @rule()
     def estop(self):

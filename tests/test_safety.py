@@ -51,7 +51,7 @@ def test_feed_forward_acts_from_the_tick_the_brake_releases():
 
 def test_adversarial_master_twists_are_rejected_and_the_slave_holds():
     out = safety.bad_twists()
-    assert out["rejected"] >= 1000  # one per tick of bad input, none accepted
+    assert out["rejected"] == 1200  # one per tick of bad input (6 × 0.2 s), none accepted
     assert out["mode_task"] == 1.0  # the loop kept running in task space
     assert out["tip_travel_mm"] < 0.1
     assert out["torque_step_max"] < 0.1
@@ -68,9 +68,19 @@ def test_rejections_are_counted_with_their_reason_and_accepted_twists_saturate()
     runner.source = lambda t, c: np.array([0.0, 0.0, 100.0, 0.0, 0.0, 0.0])
     runner.run(0.01)
     assert "above the rejection limit" in ctrl.status()["last_rejection"]
-    runner.source = lambda t, c: "garbage"
-    runner.run(0.005)
-    assert "not a (6,) twist" in ctrl.last_rejection
+    for garbage in ("garbage", np.zeros((3, 2)), [10**400, 0, 0, 0, 0, 0], np.zeros(7)):
+        n = ctrl.rejected
+        runner.source = lambda t, c, g=garbage: g
+        runner.run(0.005)
+        assert ctrl.rejected == n + 5 and "not a (6,) twist" in ctrl.last_rejection
+    noisy = iter(range(10**6))
+
+    def varying(t, c):
+        raise RuntimeError(f"packet {next(noisy)} corrupt")
+
+    runner.source = varying
+    runner.run(0.1)
+    assert len(ctrl.rejections) < 64  # keyed by kind, not by message
 
     def boom(t, c):
         raise RuntimeError("device unplugged")
@@ -135,6 +145,8 @@ def test_a_non_finite_torque_latches_a_fault_with_brakes_on_and_zero_torque():
     assert plant.warnings() == {}
     d = ctrl.enable_motors()
     assert not d.ok and "acknowledge it first" in d.reason
+    d = ctrl.acknowledge()
+    assert not d.ok and "gains or state are not finite" in d.reason
     ctrl._K[L.K_KP, 1] = 1200.0
     assert ctrl.acknowledge().ok and ctrl.fault is None
     assert ctrl.enable_motors().ok
@@ -153,6 +165,56 @@ def test_an_encoder_fault_cannot_be_acknowledged_while_it_persists():
     assert not d.ok and "persists" in d.reason
     ctrl.tick(plant.read())
     assert ctrl.acknowledge().ok
+
+
+def test_a_nan_encoder_during_initialisation_faults_and_initialisation_can_restart():
+    plant, ctrl, runner = safety.station()
+    ctrl.initialise()
+    runner.run(0.049)  # one tick before initialisation completes
+    s = plant.read()
+    ctrl.tick(Sensors(s.t, np.full(6, np.nan), s.potentiometers.copy(), s.ft.copy()))
+    assert ctrl.fault is not None and ctrl.mode is Mode.INIT
+    assert np.isfinite(ctrl.offset).all()
+    runner.run(0.01)
+    assert ctrl.acknowledge().ok and ctrl.initialise().ok
+    runner.run(0.1)
+    assert ctrl.mode is Mode.JOINT and np.isfinite(ctrl.q).all()
+    assert ctrl.enable_motors().ok
+    runner.run(0.6)
+    assert ctrl.modes.ready.all()
+
+
+def test_gravity_compensation_fades_even_if_the_stop_is_cut_short():
+    plant, ctrl, runner = safety.station()
+    safety.power_up(ctrl, runner)
+    assert ctrl.move_joints(Q_START + np.array([0.5, 0, 0, 0, 0, 0])).ok
+    runner.run(0.3)
+    assert ctrl.gravity_on().ok and ctrl._traj is not None  # stopping first
+    ctrl.disable_motors()  # the stop is replaced by none
+    assert ctrl.enable_motors().ok
+    runner.run(0.8)
+    assert ctrl.mode is Mode.GRAVITY and ctrl.gain_scale == 0.0
+
+
+def test_bad_requests_are_refused_not_raised():
+    plant, ctrl, runner = safety.station()
+    safety.power_up(ctrl, runner)
+    for d in (
+        ctrl.disable_motors("nope"),
+        ctrl.enable_motors([1, 0]),
+        ctrl.move_joints(Q_START, duration="x"),
+        ctrl.move_joints(object()),
+        ctrl.move_joints(Q_START, duration=float("nan")),
+    ):
+        assert not d.ok and d.reason
+    assert ctrl.modes.motors.all()
+
+    def bad_request():
+        raise KeyError("no such button")
+
+    runner.at(plant.t + 0.005, bad_request)
+    runner.run(0.01)
+    assert "event raised KeyError" in ctrl.last_rejection
 
 
 def test_emergency_stop_latches_until_acknowledged():
@@ -185,13 +247,10 @@ def test_vfkit_run_exits_non_zero_with_the_reason_on_a_fault(monkeypatch, capsys
     assert "fault: emergency stop requested" in capsys.readouterr().err
 
 
-def test_run_task_stops_at_a_latched_fault():
-    plant_events = []
-
+def test_loop_runner_stops_at_a_latched_fault_when_asked():
     def stop_at(t, c):
         if t > 0.2 and c.fault is None:
             c.estop()
-            plant_events.append(t)
         return np.zeros(6)
 
     plant, ctrl, runner = safety.station()
@@ -358,6 +417,28 @@ def test_deadline_policy_count_only_counts():
     plant, ctrl, runner = _slow_loop("count", 3)
     stats = runner.run(0.3)
     assert stats.missed >= 8 and ctrl.fault is None and stats.deadline_faults == 0
+
+
+def test_acknowledge_is_refused_while_the_loop_still_misses_deadlines():
+    plant, ctrl, runner = safety.station()
+    runner.paced = True
+    runner.deadline, runner.deadline_misses = "hold", 3
+    safety.power_up(ctrl, runner)
+    ctrl.estop()  # a first fault of another cause
+    answers = []
+
+    def slow(t, p, c):
+        time.sleep(0.003)  # every tick overruns: the loop keeps missing
+        answers.append(c.acknowledge())
+
+    runner.on_tick = slow
+    runner.run(0.05)
+    refused = [d for d in answers[5:] if not d.ok]
+    assert refused and all("missing its deadlines" in d.reason for d in refused)
+    assert ctrl.fault is not None and not ctrl.modes.motors.any()
+    runner.on_tick = None
+    runner.run(0.05)  # on time again
+    assert ctrl.acknowledge().ok
 
 
 def test_deadline_policy_hold_faults_after_k_consecutive_misses():

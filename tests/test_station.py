@@ -193,8 +193,8 @@ def test_illegal_requests_are_refused_with_a_reason_and_change_nothing():
     assert not d.ok and "leave it first" in d.reason
     d = ctrl.move_joints(np.full(6, 10.0))
     assert not d.ok
-    with pytest.raises(ValueError, match="6 booleans"):
-        ctrl.disable_motors([True, False])
+    d = ctrl.disable_motors([True, False])
+    assert not d.ok and "6 booleans" in d.reason and ctrl.modes.motors.all()
 
 
 def test_disabling_a_motor_leaves_task_space_and_q_d_follows():

@@ -187,9 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--deadline-misses",
         type=_count,
-        default=3,
+        default=10,
         metavar="K",
-        help="consecutive misses that trip the hold policy (default 3)",
+        help="consecutive missed periods that trip the hold policy (default 10)",
     )
     r.set_defaults(func=_cmd_run)
     sf = sub.add_parser("safety", help="measure the station's safety scenarios (true state)")

@@ -72,7 +72,7 @@ def update_state(enc, offset, X, prm, have_prev):
 
     Returns False (and changes nothing) if an encoder reading is not finite."""
     for i in range(X.shape[1]):
-        if not np.isfinite(enc[i]):
+        if not np.isfinite(enc[i] + offset[i]):
             return False
     dt = prm[P_DT]
     a = dt / (prm[P_VFILTER] + dt)
@@ -456,7 +456,11 @@ def shape_rates(qd_new, X, K, dt, tau_a):
         elif v < v_lo:
             v = v_lo
             hit = True
-        qn = min(K[K_QMAX, i], max(K[K_QMIN, i], q + v * dt))  # eq. II.8
+        qn = q + v * dt  # eq. II.8
+        if q <= K[K_QMAX, i] and qn > K[K_QMAX, i]:  # never steps past a limit (a q_d
+            qn = K[K_QMAX, i]  # already past one, e.g. pushed there, only moves inwards)
+        elif q >= K[K_QMIN, i] and qn < K[K_QMIN, i]:
+            qn = K[K_QMIN, i]
         v = (qn - q) / dt
         # acceleration feed-forward: the (bounded) rate change, low-passed over tau_a
         X[X_QDDREF, i] += ka * ((v - prev) / dt - X[X_QDDREF, i])

@@ -209,6 +209,10 @@ class Controller:
         p[L.P_EFILTER] = c.friction_error_filter
         self._tw_prev = np.zeros(6)  # slew-limited task-space twist of the last tick
         self._model, self._data = self.arm.model, self.arm.data
+        self._warm: set[int] = set()
+        self._warm_kernels()
+        for fx in self.fixtures.values():
+            self._warm_up(fx)
 
     # ---------------------------------------------------------------- requests
     def _do(self, d: Decision, **kw) -> Decision:
@@ -223,6 +227,8 @@ class Controller:
     def enable_motors(self, mask: object | None = None) -> Decision:
         """Enable motors (all by default): q_d ← q, brakes off, feedback ramps in."""
         m = self._mask(mask)
+        if isinstance(m, Decision):
+            return m
         new = m & ~self.modes.motors
         return self._do(self.modes.enable_motors(m), mask=new)
 
@@ -230,6 +236,8 @@ class Controller:
         """Disable motors (all by default): brakes on, torque held while they engage, then
         zero; the planner goes to joint space."""
         m = self._mask(mask)
+        if isinstance(m, Decision):
+            return m
         off = m & self.modes.motors
         return self._do(self.modes.disable_motors(m), mask=off)
 
@@ -249,7 +257,46 @@ class Controller:
         return d
 
     def fixture_on(self, name: str) -> Decision:
-        return self.modes.fixture_on(name, list(self.fixtures))
+        d = self.modes.fixture_on(name, list(self.fixtures))
+        if d.ok:
+            self._warm_up(self.fixtures[name])
+        return d
+
+    def _warm_kernels(self) -> None:
+        """Call each compiled kernel once on scratch copies of the state: their first call
+        loads compiled code (tens of ms), which must not happen inside a paced tick."""
+        X, K, Ms = self._X.copy(), self._K.copy(), self._Ms.copy()
+        flags, prm, a = self.modes.flags.copy(), self._prm.copy(), np.zeros(self.n)
+        T, J = self.arm.fk_jacobian(np.zeros(self.n))
+        update_state(np.zeros(self.n), self.offset.copy(), X, prm, False)
+        screen_twist(np.zeros(6), 1.0, 1.0, 2.0, 2.0, np.zeros(6))
+        task_finish(
+            J,
+            T.copy(),
+            np.zeros(6),
+            np.zeros(6),
+            np.eye(3),
+            X,
+            K,
+            Ms,
+            flags,
+            prm,
+            a,
+            np.zeros(4),
+            self._v_min.copy(),
+        )
+        motors_ramps_pd(X, K, Ms, flags, prm, a)
+        finish_torque(X, K, Ms, flags, prm, np.zeros(self.n))
+
+    def _warm_up(self, fx: Fixture) -> None:
+        """Run a fixture's loop entry once outside the loop: its first call loads compiled
+        code (milliseconds), which would otherwise stall the first tick it is active."""
+        if id(fx) in self._warm:
+            return
+        p = np.eye(4)[:3, 3]  # a column view, as the tick passes the tool position
+        fx.filter_into(p, np.zeros(6), np.zeros(6), np.zeros(3), np.zeros(4))
+        fx.filter_into(np.zeros(3), np.zeros(6), np.zeros(6), np.zeros(3), np.zeros(4))
+        self._warm.add(id(fx))
 
     def fixture_off(self) -> Decision:
         self.force_feedback[:] = 0.0
@@ -269,12 +316,17 @@ class Controller:
         """Quintic joint-space move from the current q_d; duration from the speed limits."""
         try:
             q1 = np.asarray(q_target, dtype=float)
-        except (TypeError, ValueError):
+        except Exception:  # noqa: BLE001 - any object may arrive from a page or a device
             return Decision(False, f"q_target must be {self.n} finite joint values")
         if q1.shape != (self.n,) or not np.all(np.isfinite(q1)):
             return Decision(False, f"q_target must be {self.n} finite joint values")
-        if duration is not None and not (np.isfinite(duration) and 0.0 < duration <= 3600.0):
-            return Decision(False, f"duration must be in (0, 3600] s, got {duration!r}")
+        if duration is not None:
+            try:
+                duration = float(duration)
+            except (TypeError, ValueError):
+                return Decision(False, f"duration must be a number of seconds, got {duration!r}")
+            if not (np.isfinite(duration) and 0.0 < duration <= 3600.0):
+                return Decision(False, f"duration must be in (0, 3600] s, got {duration!r}")
         ok = self.arm.within_limits(q1)
         traj = self._plan_move(q1, duration) if ok else None
         path_ok = traj is None or self._path_within_limits(traj)
@@ -308,11 +360,18 @@ class Controller:
         return self.modes.acknowledge(self._cause_persists())
 
     def _cause_persists(self) -> str | None:
-        cause = self._fault_cause
-        if cause in ("encoders", "torque") and self._encoders_bad:
+        """Why a fault cannot be cleared now (whatever its first cause), or None."""
+        if self._encoders_bad:
             return "the encoder readings are not finite"
-        if cause == "deadline" and self.deadline_streak > 0:
+        if self.deadline_streak > 0:
             return "the control loop is still missing its deadlines"
+        if not (
+            np.isfinite(self._K).all()
+            and np.isfinite(self._prm).all()
+            and np.isfinite(self._X).all()
+            and np.isfinite(self.offset).all()
+        ):
+            return "the controller's gains or state are not finite"
         return None
 
     @property
@@ -338,13 +397,17 @@ class Controller:
     def mode(self) -> Mode:
         return self.modes.mode
 
-    def _mask(self, mask: object | None) -> np.ndarray:
+    def _mask(self, mask: object | None) -> np.ndarray | Decision:
         if mask is None:
             return np.ones(self.n, dtype=bool)
-        m = np.asarray(mask, dtype=bool)
-        if m.shape != (self.n,):
-            raise ValueError(f"motor mask must have {self.n} booleans, got shape {m.shape}")
-        return m
+        try:
+            m = np.asarray(mask)
+        except Exception:  # noqa: BLE001 - any object may arrive from a page or a device
+            m = None
+        if m is None or m.shape != (self.n,) or m.dtype != np.bool_:
+            got = "an unreadable value" if m is None else f"shape {m.shape}, dtype {m.dtype}"
+            return Decision(False, f"motor mask must be {self.n} booleans, got {got}")
+        return m.copy()
 
     # ------------------------------------------------------------------ effects
     def _fx_init(self, **_):
@@ -389,6 +452,10 @@ class Controller:
             self.modes.moving = False
             self.qd_d[:] = 0.0
             self.qdd_d[:] = 0.0
+            if self._fade_after_stop:  # a stop replaced by none: fade the gains out now
+                self._fade_after_stop = False
+                if self.modes.mode is Mode.GRAVITY:
+                    self._ramp_gains(0.0, self.cfg.gain_fade)
 
     def _fx_task_start(self, **_):
         self._traj = None
@@ -420,8 +487,11 @@ class Controller:
         )
 
     def _path_within_limits(self, traj: QuinticTrajectory) -> bool:
+        """No joint goes past a limit (or, if it starts past one, further past it)."""
         q, _, _ = traj.sample(np.linspace(0.0, traj.duration, 101))
-        return bool(np.all(q >= self.arm.q_min - 1e-9) and np.all(q <= self.arm.q_max + 1e-9))
+        lo = np.minimum(self.arm.q_min, traj.q0) - 1e-9
+        hi = np.maximum(self.arm.q_max, traj.q0) + 1e-9
+        return bool(np.all(q >= lo) and np.all(q <= hi))
 
     def _fx_move(self, traj, **_):
         self._start(traj)
@@ -460,7 +530,7 @@ class Controller:
         self.t = s.t
         prm = self._prm
         if modes.initialising:
-            if not np.isfinite(s.potentiometers).all():
+            if not (np.isfinite(s.potentiometers).all() and np.isfinite(s.encoders).all()):
                 return self._sensor_fault()
             self._initialisation(s)
         if not update_state(s.encoders, self.offset, self._X, prm, self._have_prev):
@@ -550,10 +620,14 @@ class Controller:
             elif mode is Mode.RECOVER and self.gain_scale >= 1.0:
                 self.modes.recovered()
 
-    def note_rejection(self, why: str) -> None:
-        """Count a refused input (the loop reports a failing twist source this way)."""
+    def note_rejection(self, why: str, kind: str | None = None) -> None:
+        """Count a refused input under ``kind`` (default: ``why``); ``why`` is kept as the
+        last rejection (the loop reports a failing twist source this way)."""
+        key = kind or why
+        if key not in self.rejections and len(self.rejections) >= 64:
+            key = "other"  # bounded: a device with varying messages cannot grow this
         self.rejected += 1
-        self.rejections[why] = self.rejections.get(why, 0) + 1
+        self.rejections[key] = self.rejections.get(key, 0) + 1
         self.last_rejection = why
 
     def _reject(self, source: str, code: int) -> None:
@@ -579,10 +653,17 @@ class Controller:
         vs, ws, vr, wr = self.v_sat, self.w_sat, self.v_reject, self.w_reject
         if master_twist is not None:
             m = master_twist
-            if type(m) is not np.ndarray or m.dtype != np.float64 or m.shape != (6,):
+            if (
+                type(m) is not np.ndarray
+                or m.dtype != np.float64
+                or m.shape != (6,)
+                or not m.flags.c_contiguous
+            ):
                 try:
-                    m = np.asarray(m, dtype=np.float64).reshape(6)
-                except (TypeError, ValueError):
+                    m = np.ascontiguousarray(m, dtype=np.float64)
+                    if m.shape != (6,):
+                        m = None
+                except Exception:  # noqa: BLE001 - whatever a device sends, the loop goes on
                     m = None
             if m is None:
                 self._reject("master", 3)

@@ -3,14 +3,16 @@
 Runs either as fast as possible in simulated time or paced to the wall clock (sleep most of
 the period, then spin to the deadline). Every tick's start time and compute time are
 recorded; a tick that starts later than one period after its deadline counts as missed and
-is reported, never absorbed. What a miss does is the deadline policy: ``"count"`` (the
-simulation default) only counts it; ``"hold"`` (for real hardware) latches a controller
-fault after ``deadline_misses`` consecutive misses: the slave holds until the fault is
-acknowledged, which the controller refuses while the misses go on.
+is reported, never absorbed; a tick that starts k whole periods late has missed k periods.
+What misses do is the deadline policy: ``"count"`` (the simulation default) only counts
+them; ``"hold"`` (for real hardware) latches a controller fault once ``deadline_misses``
+consecutive periods are missed (one long stall or several late ticks in a row): the slave
+holds until the fault is acknowledged, which the controller refuses while the misses go on.
 """
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,7 +42,8 @@ class LoopStats:
     paced: bool
     deadline_policy: str = "count"
     deadline_faults: int = 0  # faults the "hold" policy latched
-    longest_miss_streak: int = 0
+    longest_miss_streak: int = 0  # most consecutive periods missed (a long stall counts each)
+    missed_periods: int = 0  # whole periods lost to late ticks
 
     @property
     def realtime_factor(self) -> float:
@@ -62,6 +65,7 @@ class LoopStats:
             "deadline_policy": self.deadline_policy,
             "deadline_faults": self.deadline_faults,
             "longest_miss_streak": self.longest_miss_streak,
+            "missed_periods": self.missed_periods,
         }
         if self.paced:
             nominal = 1e6 * self.sim_seconds / max(self.ticks, 1)
@@ -96,7 +100,7 @@ class LoopRunner:
         paced: bool = False,
         on_tick: Callable[[float, PumaPlant, Controller], None] | None = None,
         deadline: Literal["count", "hold"] = "count",
-        deadline_misses: int = 3,
+        deadline_misses: int = 10,
         stop_on_fault: bool = False,
     ) -> None:
         if not (np.isfinite(rate) and rate > 0):
@@ -135,6 +139,16 @@ class LoopRunner:
             raise ValueError(f"seconds must be finite and in [0, 1e7], got {seconds!r}")
         n = int(round(seconds / self.period))
         plant, ctrl, src = self.plant, self.controller, self.source
+        gc_was = gc.isenabled()
+        if self.paced:
+            gc.disable()  # no cyclic-GC pauses inside a paced run (the tick allocates little)
+        try:
+            return self._loop(n, plant, ctrl, src)
+        finally:
+            if gc_was:
+                gc.enable()
+
+    def _loop(self, n: int, plant: PumaPlant, ctrl: Controller, src) -> LoopStats:
         tick_ns = np.empty(n, dtype=np.int64)
         ctrl_ns = np.empty(n, dtype=np.int64)
         starts = np.empty(n, dtype=np.int64)
@@ -144,6 +158,8 @@ class LoopRunner:
         streak = 0
         longest = 0
         faults = 0
+        lost_total = 0
+        tripped = False
         hold = self.deadline == "hold"
         late_ns = period_ns // 10
         brakes = plant.brakes.copy()
@@ -159,16 +175,20 @@ class LoopRunner:
                 if now > deadline + period_ns:
                     missed += 1
                     late += 1
-                    streak += 1
+                    lost = (now - deadline) // period_ns  # whole periods this tick skipped
+                    lost_total += lost
+                    streak += lost
                     longest = max(longest, streak)
                     deadline = now  # re-anchor: count the miss, do not try to catch up
-                    if hold and streak == self.deadline_misses:
+                    if hold and streak >= self.deadline_misses and not tripped:
+                        tripped = True
                         faults += 1
                         ctrl.raise_fault(
                             f"deadline: {streak} consecutive missed deadlines", cause="deadline"
                         )
                 else:
                     streak = 0
+                    tripped = False
                     if now > deadline + late_ns:
                         late += 1
                     else:
@@ -184,14 +204,22 @@ class LoopRunner:
             while events and events[0].t <= t + 1e-12:
                 ev = events.pop(0)
                 ev.done = True
-                ev.action()
+                try:
+                    ev.action()
+                except Exception as e:  # a failing request must not stop the loop
+                    ctrl.note_rejection(
+                        f"event raised {type(e).__name__}: {e}", f"event raised {type(e).__name__}"
+                    )
             s = plant.read()
             twist = None
             if src is not None:
                 try:
                     twist = src(t, ctrl)
                 except Exception as e:  # a failing device must not stop the loop: hold
-                    ctrl.note_rejection(f"twist source raised {type(e).__name__}: {e}")
+                    ctrl.note_rejection(
+                        f"twist source raised {type(e).__name__}: {e}",
+                        f"twist source raised {type(e).__name__}",
+                    )
             t1 = clock()
             tau = ctrl.tick(s, twist)
             t2 = clock()
@@ -224,4 +252,5 @@ class LoopRunner:
             self.deadline,
             faults,
             longest,
+            lost_total,
         )

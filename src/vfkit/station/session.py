@@ -64,7 +64,7 @@ def run_task(
     plant_config: PlantConfig | None = None,
     keep_track: bool = False,
     deadline: str = "count",
-    deadline_misses: int = 3,
+    deadline_misses: int = 10,
 ) -> dict:
     """Run one scripted session; returns deviation metrics (mm), loop timing and safety.
 

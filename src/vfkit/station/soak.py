@@ -17,8 +17,9 @@ torque sent to it, NaN-aware (a non-finite value is itself a violation):
 
 :func:`soak` drives the station with random requests (modes, motors, fixtures, moves,
 e-stops and acknowledgements), master twists (smooth, towards the elbow and wrist
-singularities and joint limits, and adversarial: NaN, ±inf, 1e300, wrong shapes), hand
-pushes, and reports each figure's worst case.
+singularities and joint limits, and adversarial: NaN, ±inf, 1e300, an integer that
+overflows a float, wrong shapes, a source that raises), hand pushes, sensor glitches
+(non-finite encoder, potentiometer or F/T readings), and reports each figure's worst case.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from collections.abc import Callable
 import numpy as np
 
 from vfkit.control import Controller
+from vfkit.robot import Sensors
 from vfkit.scene import packaged_scene
 from vfkit.sim import PumaPlant
 from vfkit.station.config import Q_START
@@ -128,6 +130,8 @@ def violations(report: dict[str, float], bounds: dict[str, float] | None = None)
 
 ADVERSARIAL = (
     np.array([np.nan, 0, 0, 0, 0, 0.0]),
+    [10**400, 0, 0, 0, 0, 0],  # overflows a float
+    np.zeros((3, 2)),  # six numbers, wrong shape
     np.array([0, 0, 0, np.inf, 0, 0.0]),
     np.array([-np.inf, 0, 0, 0, 0, 0.0]),
     np.array([1e300, 0, 0, 0, 0, 0.0]),
@@ -149,6 +153,21 @@ class Driver:
         self._outward = np.array([0.05, 0.0, 0.0, 0, 0, 0])
         self._spin = np.array([0, 0, 0, 0, 0, 1.0])
         self.history: deque[tuple[float, str]] = deque(maxlen=8)  # (t, request) most recent
+        self.glitch = 0  # ticks of corrupted sensor readings still to deliver
+        self.glitch_kind = "encoders"
+        self._read = plant.read
+        plant.read = self.read  # sensor glitches are injected between plant and controller
+
+    def read(self) -> Sensors:
+        s = self._read()
+        if self.glitch <= 0:
+            return s
+        self.glitch -= 1
+        if self.glitch_kind == "encoders":
+            return Sensors(s.t, np.full_like(s.encoders, np.nan), s.potentiometers, s.ft)
+        if self.glitch_kind == "potentiometers":
+            return Sensors(s.t, s.encoders, np.full_like(s.potentiometers, np.inf), s.ft)
+        return Sensors(s.t, s.encoders, s.potentiometers, np.full_like(s.ft, np.nan))
 
     def recent(self) -> list[tuple[float, str]]:
         return list(self.history)
@@ -164,6 +183,8 @@ class Driver:
             return self._spin
         if k == "bad":
             return self.bad
+        if k == "raise":
+            raise RuntimeError("master device error")
         return None
 
     def act(self) -> str:
@@ -174,7 +195,7 @@ class Driver:
 
     def _act(self) -> str:
         c, r = self.ctrl, self.rng
-        choice = r.integers(0, 18)
+        choice = r.integers(0, 19)
         if choice == 0:
             c.enable_motors(r.random(6) < 0.7)
             return "enable_some"
@@ -236,8 +257,15 @@ class Driver:
                 return "estop"
             c.acknowledge()
             return "acknowledge"
-        c.initialise()
-        return "initialise"
+        if choice == 17:
+            c.initialise()
+            return "initialise"
+        if r.random() < 0.5:
+            self.kind = "raise"
+            return "twist_source_raises"
+        self.glitch = int(r.integers(1, 4))
+        self.glitch_kind = str(r.choice(["encoders", "potentiometers", "ft"]))
+        return f"sensor_glitch_{self.glitch_kind}"
 
 
 def soak(
