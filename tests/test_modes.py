@@ -4,10 +4,10 @@ Any sequence of requests, hand pushes and master twists (smooth, towards singula
 joint limits, adversarial), made while the arm moves, must keep every per-tick figure of
 :class:`vfkit.station.soak.Watch` within :data:`vfkit.station.soak.BOUNDS` — NaN-aware: a
 non-finite state or torque is itself a violation. Per 1 ms tick, on the simulator's state:
-the true tool tip's speed (no jumps), the torque step of every enabled motor that drives
-its joint, |τ| ≤ τ_max, zero torque on joints whose torque gate is closed, no q_d jump,
-true joint overshoot past a limit (≤ 1 mrad with the gains in, a few mrad in gravity
-compensation), and true joint speed.
+the true tool tip's speed against what the joint speed limits allow (no jumps), the torque
+step of every joint its motor drives, |τ| ≤ τ_max, zero torque on joints whose torque gate
+is closed, no q_d jump, true joint overshoot past a limit (≤ 1 mrad with the gains in and no
+hand on the tool, a few mrad otherwise), and true joint speed.
 """
 
 import numpy as np

@@ -87,6 +87,8 @@ def run_task(
     plane, curve = scene.planes["table"], scene.curves["circle"]
     pc = (plant_config or PlantConfig()).model_copy(update={"seed": seed})
     cc = controller_config or ControllerConfig()
+    if "tool_mass" not in cc.model_fields_set:  # the F/T weight compensation's tool: the plant's
+        cc = cc.model_copy(update={"tool_mass": pc.tool_mass})
     if abs(cc.dt - pc.timestep) > 1e-12:
         raise ValueError(f"controller.dt = {cc.dt} s must equal plant.timestep = {pc.timestep} s")
     plant = PumaPlant(pc, q0=Q_START)

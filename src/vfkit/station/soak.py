@@ -3,7 +3,9 @@
 :class:`Watch` checks every tick on the simulator's true state (``plant.truth()``) and the
 torque sent to it, NaN-aware (a non-finite value is itself a violation):
 
-- ``tip_speed``: tool-tip speed (m/s) from one tick to the next (a jump shows as a spike);
+- ``tip_speed``: tool-tip speed (m/s) from one tick to the next (reported, not bounded);
+- ``tip_speed_ratio``: that speed over the fastest the joint speed limits allow at the
+  current pose, Σ_i ‖J_v,i(q)‖ q̇_max,i (a jump of the tool shows as a ratio above 1);
 - ``torque_step``: |Δτ_i| / τ_max,i on joints driven by their motor on both ticks (brake
   released, torque gate 1): a joint being disabled hands its load to the brake and one
   being enabled takes it from the brake (its feed-forward acts at once), neither counted;
@@ -34,11 +36,12 @@ from vfkit.control import Controller
 from vfkit.robot import Sensors
 from vfkit.scene import packaged_scene
 from vfkit.sim import PumaPlant
-from vfkit.station.config import Q_START
+from vfkit.station.config import Q_START, station_arm
 from vfkit.station.safety import station
 
 FIGURES = (
     "tip_speed",
+    "tip_speed_ratio",
     "torque_step",
     "torque_ratio",
     "disabled_torque",
@@ -60,6 +63,7 @@ class Watch:
         self.worst = dict.fromkeys(FIGURES, 0.0)
         self.where = dict.fromkeys(FIGURES, 0.0)
         self.context = context  # called when a worst case is recorded (e.g. recent requests)
+        self._tip_arm = station_arm(plant=plant.config)  # Jacobian at the true tip (scratch)
         self.contexts: dict[str, object] = {}
         self.non_finite = 0
         self.ticks = 0
@@ -94,7 +98,11 @@ class Watch:
         self._note("joint_speed_ratio", float(np.max(np.abs(qd) / arm.qd_max)), t)
         if self._prev is not None:
             tip0, tau0, gate0, qref0, qc0, driven0 = self._prev
-            self._note("tip_speed", float(np.linalg.norm(tip - tip0)) / self.dt, t)
+            speed = float(np.linalg.norm(tip - tip0)) / self.dt
+            self._note("tip_speed", speed, t)
+            Jv = self._tip_arm.jacobian(q)[:3]
+            reach = float(np.linalg.norm(Jv, axis=0) @ arm.qd_max)
+            self._note("tip_speed_ratio", speed / reach if reach > 0 else speed, t)
             both = driven & driven0
             step = np.abs(tau - tau0)[both] / ctrl.tau_max[both]
             self._note("torque_step", float(np.max(step, initial=0.0)), t)
@@ -108,7 +116,8 @@ class Watch:
 
 #: Default bounds (the safety issue's, where it states one) for :meth:`Watch`'s figures.
 BOUNDS = {
-    "tip_speed": 2.0,  # m/s: no jumps (the arm's fastest joint-space motion is ~1.2 m/s)
+    "tip_speed": np.inf,  # m/s, reported only
+    "tip_speed_ratio": 1.1,  # no faster than the joint speed limits allow: no jumps
     "torque_step": 0.1,  # τ_max per tick
     "torque_ratio": 1.0,
     "disabled_torque": 0.0,
