@@ -33,8 +33,10 @@ STARTS = {
 
 
 class Transitions(RuleBasedStateMachine):
-    @initialize(start=st.sampled_from(sorted(STARTS)), in_task_space=st.booleans())
-    def power_on(self, start, in_task_space):
+    @initialize(
+        start=st.sampled_from(sorted(STARTS)), in_task_space=st.booleans(), glitch=st.booleans()
+    )
+    def power_on(self, start, in_task_space, glitch):
         self.plant, self.ctrl, self.runner = station(q0=STARTS[start], fixtures=SCENE.fixtures)
         self.watch = Watch(self.plant, self.ctrl)
         self.driver = Driver(self.plant, self.ctrl, np.random.default_rng(0))  # sensor glitches
@@ -43,8 +45,15 @@ class Transitions(RuleBasedStateMachine):
         self.kind = "smooth"
         self.twist = np.zeros(6)
         self.w = np.array([0.03, -0.02, 0.01])
+        if glitch:  # non-finite potentiometer readings while initialising: a fault
+            self.driver.glitch, self.driver.glitch_kind = 2, "potentiometers"
         self.ctrl.initialise()
         self.runner.run(0.06)
+        if glitch:
+            assert self.ctrl.fault is not None and np.isfinite(self.ctrl.offset).all()
+            self.runner.run(0.01)
+            assert self.ctrl.acknowledge().ok and self.ctrl.initialise().ok
+            self.runner.run(0.06)
         if in_task_space:  # half the sequences start where the arm is driven by twists
             self.ctrl.enable_motors()
             self.runner.run(0.6)

@@ -80,7 +80,11 @@ def test_rejections_are_counted_with_their_reason_and_accepted_twists_saturate()
 
     runner.source = varying
     runner.run(0.1)
-    assert len(ctrl.rejections) < 64  # keyed by kind, not by message
+    assert len(ctrl.rejections) < 10  # keyed by kind, not by message
+    assert "packet" in ctrl.last_rejection  # the message itself is kept as the last one
+    for k in range(200):  # however many kinds arrive, the table stays bounded
+        ctrl.note_rejection(f"kind {k}")
+    assert len(ctrl.rejections) <= 65 and ctrl.rejections["other"] > 0
 
     def boom(t, c):
         raise RuntimeError("device unplugged")
@@ -146,12 +150,56 @@ def test_a_non_finite_torque_latches_a_fault_with_brakes_on_and_zero_torque():
     d = ctrl.enable_motors()
     assert not d.ok and "acknowledge it first" in d.reason
     d = ctrl.acknowledge()
-    assert not d.ok and "gains or state are not finite" in d.reason
+    assert not d.ok and "gains or settings are not finite" in d.reason
     ctrl._K[L.K_KP, 1] = 1200.0
     assert ctrl.acknowledge().ok and ctrl.fault is None
     assert ctrl.enable_motors().ok
     runner.run(0.6)
     assert ctrl.modes.ready.all()
+
+
+def test_a_non_finite_reference_is_reset_by_the_fault_and_can_be_acknowledged():
+    plant, ctrl, runner = safety.station()
+    safety.power_up(ctrl, runner)
+    assert ctrl.task_mode().ok
+    ctrl.q_d[2] = np.nan  # corrupted state: the torque goes non-finite
+    runner.run(0.05)
+    assert ctrl.fault.startswith("torque not finite")
+    assert np.isfinite(ctrl.q_d).all() and np.allclose(ctrl.q_d, ctrl.q, atol=1e-3)
+    assert ctrl.acknowledge().ok and ctrl.enable_motors().ok
+    runner.run(0.6)
+    assert ctrl.modes.ready.all() and ctrl.fault is None
+
+
+def test_an_array_of_any_layout_is_screened_without_a_new_compile():
+    from vfkit.control._kernels import screen_twist
+
+    plant, ctrl, runner = safety.station()
+    safety.power_up(ctrl, runner)
+    assert ctrl.task_mode().ok
+    before = len(screen_twist.signatures)
+    buf = np.zeros(12)
+    readonly = np.frombuffer(np.zeros(6).tobytes())  # read-only, like a network packet
+    for tw in (readonly, buf[::2], np.zeros(6, dtype=np.float32), [0.0] * 6):
+        runner.source = lambda t, c, tw=tw: tw
+        runner.run(0.003)
+    assert len(screen_twist.signatures) == before and ctrl.rejected == 0
+
+
+def test_a_joint_past_its_limit_at_enable_is_not_snapped_back():
+    arm = station_arm()
+    q0 = Q_START.copy()
+    q0[4] = arm.q_max[4] + 0.05  # pushed past its limit while the motors were off
+    plant, ctrl, runner = safety.station(q0=q0)
+    ctrl.initialise()
+    runner.run(0.1)
+    probe = safety.Probe(plant, ctrl)
+    runner.on_tick = probe
+    assert ctrl.enable_motors().ok
+    runner.run(0.8)
+    f = probe.figures()
+    assert f["torque_step_max"] <= 0.1 and f["tip_speed_max"] < 0.05
+    assert np.all(np.isfinite(probe.arrays()[3]))
 
 
 def test_an_encoder_fault_cannot_be_acknowledged_while_it_persists():
@@ -399,9 +447,9 @@ def test_model_error_perturbs_every_dynamic_parameter():
 
 def _slow_loop(deadline, misses):
     plant, ctrl, runner = safety.station()
+    safety.power_up(ctrl, runner)  # in simulated time: no deadlines yet
     runner.paced = True
     runner.deadline, runner.deadline_misses = deadline, misses
-    safety.power_up(ctrl, runner)
     n = {"k": 0}
 
     def stall(t, p, c):
@@ -421,9 +469,9 @@ def test_deadline_policy_count_only_counts():
 
 def test_acknowledge_is_refused_while_the_loop_still_misses_deadlines():
     plant, ctrl, runner = safety.station()
+    safety.power_up(ctrl, runner)  # in simulated time: no deadlines yet
     runner.paced = True
     runner.deadline, runner.deadline_misses = "hold", 3
-    safety.power_up(ctrl, runner)
     ctrl.estop()  # a first fault of another cause
     answers = []
 
@@ -433,8 +481,8 @@ def test_acknowledge_is_refused_while_the_loop_still_misses_deadlines():
 
     runner.on_tick = slow
     runner.run(0.05)
-    refused = [d for d in answers[5:] if not d.ok]
-    assert refused and all("missing its deadlines" in d.reason for d in refused)
+    later = answers[5:]  # once the streak has begun, every acknowledge is refused
+    assert later and all(not d.ok and "missing its deadlines" in d.reason for d in later)
     assert ctrl.fault is not None and not ctrl.modes.motors.any()
     runner.on_tick = None
     runner.run(0.05)  # on time again

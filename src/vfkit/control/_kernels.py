@@ -173,7 +173,8 @@ def finish_torque(X, K, Ms, flags, prm, tau):
     the PD gains fade out (gravity compensation, weight 1 − s), soft limits act: a damper
     on the speed towards a limit in excess of the speed that stops (at q̈_max) at a band
     inside it, and a spring past the band; in every mode a stiff spring-damper acts past
-    the limit itself; then τ_i ← gate_i τ_i. Returns TAU_NONFINITE or
+    the limit itself (or past q_d where q_d is beyond it); the limit torques ramp in with the
+    soft start; then τ_i ← gate_i τ_i. Returns TAU_NONFINITE or
     TAU_OUT_OF_RANGE (|τ_i| above prm[P_TORQUE_FAULT] τ_max,i), else saturates at ±τ_max
     and returns TAU_SATURATED or TAU_OK.
     """
@@ -186,6 +187,7 @@ def finish_torque(X, K, Ms, flags, prm, tau):
     n = X.shape[1]
     for i in range(n):
         t = tau[i]
+        m = Ms[M_SCALE, i]  # limit torques ramp in with the soft start, as the feedback does
         if flags[F_ENABLED, i] and not flags[F_BRAKE, i]:
             if c != 0.0:
                 v = X[X_QDREF, i]
@@ -211,20 +213,23 @@ def finish_torque(X, K, Ms, flags, prm, tau):
                     f -= K[K_LIM_K, i] * d_hi
                 elif d_lo < 0.0:
                     f += K[K_LIM_K, i] * d_lo
-                t -= w_lim * f
+                t -= m * w_lim * f
             # in every mode: a stiff spring-damper past the limit itself (a hand pushing
-            # against the PID at a limit); inside the range it never acts
-            # (the damper grows with the penetration, so neither term steps at the limit)
+            # against the PID at a limit) — or past q_d where q_d is already beyond the
+            # limit (the joint was pushed there while off); inside the range it never acts
+            # (the damper grows with the penetration, so neither term steps the torque)
             q = X[X_Q, i]
             qd = X[X_QD, i]
             kh = K[K_LIM_HARD, i]
             h = K[K_TAU_MAX, i] / kh  # penetration at which the spring reaches τ_max
-            if q > K[K_QMAX, i]:
-                p = q - K[K_QMAX, i]
-                t -= kh * p + K[K_LIM_D, i] * max(qd, 0.0) * min(1.0, p / h)
-            elif q < K[K_QMIN, i]:
-                p = K[K_QMIN, i] - q
-                t += kh * p - K[K_LIM_D, i] * min(qd, 0.0) * min(1.0, p / h)
+            hi = max(K[K_QMAX, i], X[X_QREF, i])
+            lo = min(K[K_QMIN, i], X[X_QREF, i])
+            if q > hi:
+                p = q - hi
+                t -= m * (kh * p + K[K_LIM_D, i] * max(qd, 0.0) * min(1.0, p / h))
+            elif q < lo:
+                p = lo - q
+                t += m * (kh * p - K[K_LIM_D, i] * min(qd, 0.0) * min(1.0, p / h))
         tau[i] = t * Ms[M_GATE, i]
     fault = prm[P_TORQUE_FAULT]
     for i in range(n):

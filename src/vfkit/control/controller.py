@@ -171,6 +171,7 @@ class Controller:
         self.T = np.eye(4)  # tool pose (4, 4) from the measured joints, last task-space tick
         self._tw = np.zeros(6)
         self._tw_in = np.zeros(6)
+        self._tw_raw = np.zeros(6)
         self._tw_adm = np.zeros(6)
         self._tw_d = np.zeros(6)
         self._diag = np.zeros(4)
@@ -354,6 +355,13 @@ class Controller:
             self._Ms[L.M_GATE] = 0.0
             self._Ms[L.M_HOLD] = 0.0
             self.tau[:] = 0.0
+            # the reference restarts from the measured joints: whatever made the torque
+            # non-finite in the state cannot outlive the fault
+            ok = np.isfinite(self.q)
+            self.q_d[ok] = self.q[ok]
+            self._X[L.X_QDREF :] = 0.0
+            self._X[L.X_QD][~np.isfinite(self.qd)] = 0.0
+            self._tw_prev[:] = 0.0
 
     def acknowledge(self) -> Decision:
         """Clear a latched fault once its cause is gone; motors stay disabled."""
@@ -368,10 +376,9 @@ class Controller:
         if not (
             np.isfinite(self._K).all()
             and np.isfinite(self._prm).all()
-            and np.isfinite(self._X).all()
             and np.isfinite(self.offset).all()
         ):
-            return "the controller's gains or state are not finite"
+            return "the controller's gains or settings are not finite"
         return None
 
     @property
@@ -652,19 +659,18 @@ class Controller:
         tw[:] = 0.0
         vs, ws, vr, wr = self.v_sat, self.w_sat, self.v_reject, self.w_reject
         if master_twist is not None:
-            m = master_twist
-            if (
-                type(m) is not np.ndarray
-                or m.dtype != np.float64
-                or m.shape != (6,)
-                or not m.flags.c_contiguous
-            ):
-                try:
-                    m = np.ascontiguousarray(m, dtype=np.float64)
-                    if m.shape != (6,):
-                        m = None
-                except Exception:  # noqa: BLE001 - whatever a device sends, the loop goes on
+            # copied into one buffer: whatever array arrives (read-only, unaligned, another
+            # dtype), the compiled screen always sees the same type (no compile in the loop)
+            m = self._tw_raw
+            try:
+                if type(master_twist) is not np.ndarray:
+                    master_twist = np.asarray(master_twist, dtype=np.float64)
+                if master_twist.shape == (6,):
+                    m[:] = master_twist
+                else:
                     m = None
+            except Exception:  # noqa: BLE001 - whatever a device sends, the loop goes on
+                m = None
             if m is None:
                 self._reject("master", 3)
             else:

@@ -5,9 +5,10 @@ the period, then spin to the deadline). Every tick's start time and compute time
 recorded; a tick that starts later than one period after its deadline counts as missed and
 is reported, never absorbed; a tick that starts k whole periods late has missed k periods.
 What misses do is the deadline policy: ``"count"`` (the simulation default) only counts
-them; ``"hold"`` (for real hardware) latches a controller fault once ``deadline_misses``
-consecutive periods are missed (one long stall or several late ticks in a row): the slave
-holds until the fault is acknowledged, which the controller refuses while the misses go on.
+them (they never block anything); ``"hold"`` (for real hardware) latches a controller
+fault once ``deadline_misses`` consecutive periods are missed (one long stall or several
+late ticks in a row): the slave holds until the fault is acknowledged, which the
+controller refuses while the misses go on.
 """
 
 from __future__ import annotations
@@ -145,6 +146,7 @@ class LoopRunner:
         try:
             return self._loop(n, plant, ctrl, src)
         finally:
+            ctrl.deadline_streak = 0  # no loop running: nothing is missing its deadline
             if gc_was:
                 gc.enable()
 
@@ -182,7 +184,7 @@ class LoopRunner:
                     deadline = now  # re-anchor: count the miss, do not try to catch up
                     if hold and streak >= self.deadline_misses and not tripped:
                         tripped = True
-                        faults += 1
+                        faults += int(ctrl.modes.fault is None)  # a new fault, not a repeat
                         ctrl.raise_fault(
                             f"deadline: {streak} consecutive missed deadlines", cause="deadline"
                         )
@@ -197,7 +199,7 @@ class LoopRunner:
                             time.sleep((rest - 250_000) * 1e-9)
                         while clock() < deadline:
                             pass
-            ctrl.deadline_streak = streak
+            ctrl.deadline_streak = streak if hold else 0
             t0 = clock()
             starts[i] = t0
             t = plant.t

@@ -4,8 +4,8 @@
 torque sent to it, NaN-aware (a non-finite value is itself a violation):
 
 - ``tip_speed``: tool-tip speed (m/s) from one tick to the next (reported, not bounded);
-- ``tip_speed_ratio``: that speed over the fastest the joint speed limits allow at the
-  current pose, Σ_i ‖J_v,i(q)‖ q̇_max,i (a jump of the tool shows as a ratio above 1);
+- ``tip_jump``: the change of the tool's per-tick displacement, |Δp_k − Δp_{k−1}| (m): a
+  jump (a step in velocity) shows here, smooth motion keeps it at acceleration · Δt²;
 - ``torque_step``: |Δτ_i| / τ_max,i on joints driven by their motor on both ticks (brake
   released, torque gate 1): a joint being disabled hands its load to the brake and one
   being enabled takes it from the brake (its feed-forward acts at once), neither counted;
@@ -36,12 +36,12 @@ from vfkit.control import Controller
 from vfkit.robot import Sensors
 from vfkit.scene import packaged_scene
 from vfkit.sim import PumaPlant
-from vfkit.station.config import Q_START, station_arm
+from vfkit.station.config import Q_START
 from vfkit.station.safety import station
 
 FIGURES = (
     "tip_speed",
-    "tip_speed_ratio",
+    "tip_jump",
     "torque_step",
     "torque_ratio",
     "disabled_torque",
@@ -63,7 +63,7 @@ class Watch:
         self.worst = dict.fromkeys(FIGURES, 0.0)
         self.where = dict.fromkeys(FIGURES, 0.0)
         self.context = context  # called when a worst case is recorded (e.g. recent requests)
-        self._tip_arm = station_arm(plant=plant.config)  # Jacobian at the true tip (scratch)
+        self._step: np.ndarray | None = None  # the tool's last per-tick displacement
         self.contexts: dict[str, object] = {}
         self.non_finite = 0
         self.ticks = 0
@@ -98,11 +98,11 @@ class Watch:
         self._note("joint_speed_ratio", float(np.max(np.abs(qd) / arm.qd_max)), t)
         if self._prev is not None:
             tip0, tau0, gate0, qref0, qc0, driven0 = self._prev
-            speed = float(np.linalg.norm(tip - tip0)) / self.dt
-            self._note("tip_speed", speed, t)
-            Jv = self._tip_arm.jacobian(q)[:3]
-            reach = float(np.linalg.norm(Jv, axis=0) @ arm.qd_max)
-            self._note("tip_speed_ratio", speed / reach if reach > 0 else speed, t)
+            step = tip - tip0
+            self._note("tip_speed", float(np.linalg.norm(step)) / self.dt, t)
+            if self._step is not None:
+                self._note("tip_jump", float(np.linalg.norm(step - self._step)), t)
+            self._step = step
             both = driven & driven0
             step = np.abs(tau - tau0)[both] / ctrl.tau_max[both]
             self._note("torque_step", float(np.max(step, initial=0.0)), t)
@@ -114,10 +114,14 @@ class Watch:
         return {**self.worst, "non_finite_ticks": float(self.non_finite), "ticks": self.ticks}
 
 
+#: |Δp_k − Δp_{k−1}| bound (m): 40 µm per tick² is 40 m/s², several times what the drives
+#: and the brakes produce; a jump of the tool (a velocity step of 0.04 m/s or more) exceeds it.
+TIP_JUMP_BOUND = 40e-6
+
 #: Default bounds (the safety issue's, where it states one) for :meth:`Watch`'s figures.
 BOUNDS = {
     "tip_speed": np.inf,  # m/s, reported only
-    "tip_speed_ratio": 1.1,  # no faster than the joint speed limits allow: no jumps
+    "tip_jump": TIP_JUMP_BOUND,
     "torque_step": 0.1,  # τ_max per tick
     "torque_ratio": 1.0,
     "disabled_torque": 0.0,
@@ -298,12 +302,17 @@ def soak(
     faults = rejected = exceptions = non_finite = 0
     warnings: dict[str, int] = {}
     done = 0
+    stations = -1
     t0 = time.perf_counter()
     while done < ticks:
+        stations += 1
         plant, ctrl, runner = station(fixtures=fixtures)
         drv = Driver(plant, ctrl, rng)
         watch = Watch(plant, ctrl, context=drv.recent)
         runner.source, runner.on_tick = drv.source, watch
+        if rng.random() < 0.3:  # a potentiometer glitch during initialisation
+            drv.glitch, drv.glitch_kind = int(rng.integers(1, 4)), "potentiometers"
+            counts["init_glitch"] = counts.get("init_glitch", 0) + 1
         ctrl.initialise()
         runner.run(0.06)
         ctrl.enable_motors()
@@ -326,8 +335,8 @@ def soak(
             if not rep[key] <= total[key]:
                 total[key] = rep[key]
                 context[key] = {
-                    "tick": done - segment + int(round(watch.where[key] / plant.config.timestep)),
-                    "t": watch.where[key],
+                    "station": stations,  # the k-th fresh station of the soak (from 0)
+                    "t": watch.where[key],  # its simulated time (s)
                     "recent_requests": watch.contexts.get(key, []),
                 }
         non_finite += int(rep["non_finite_ticks"])
