@@ -355,12 +355,13 @@ class Controller:
             self._Ms[L.M_GATE] = 0.0
             self._Ms[L.M_HOLD] = 0.0
             self.tau[:] = 0.0
-            # the reference restarts from the measured joints: whatever made the torque
-            # non-finite in the state cannot outlive the fault
-            ok = np.isfinite(self.q)
-            self.q_d[ok] = self.q[ok]
-            self._X[L.X_QDREF :] = 0.0
-            self._X[L.X_QD][~np.isfinite(self.qd)] = 0.0
+            # non-finite entries of the state restart (q_d from the measured joints, the rest
+            # from zero): whatever made the torque non-finite cannot outlive the fault; finite
+            # ones are kept (a disabled joint's q_d slews to q, it never jumps)
+            X = self._X
+            for row in range(L.X_QD, L.X_ROWS):
+                bad = ~np.isfinite(X[row])
+                X[row][bad] = self.q[bad] if row == L.X_QREF else 0.0
             self._tw_prev[:] = 0.0
 
     def acknowledge(self) -> Decision:

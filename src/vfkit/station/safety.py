@@ -65,7 +65,7 @@ class Probe:
         step = np.where(driven, step, 0.0)
         over = np.maximum(q - arm.q_max, arm.q_min - q).max(axis=1)
         out["tip_speed_max"] = float(speed.max())
-        out["tip_jump_mm_max"] = float(speed.max() * self.plant.config.timestep * 1e3)
+        out["tip_step_mm_max"] = float(speed.max() * self.plant.config.timestep * 1e3)
         out["torque_step_max"] = float(step.max())
         out["joint_speed_ratio_max"] = float((np.abs(qd) / arm.qd_max).max())
         out["limit_overshoot_mrad"] = float(max(0.0, over.max()) * 1e3)
