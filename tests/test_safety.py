@@ -273,6 +273,7 @@ def test_emergency_stop_latches_until_acknowledged():
     runner.run(0.3)
     assert ctrl.estop().ok
     assert ctrl.mode is Mode.JOINT and not ctrl.modes.motors.any()
+    assert ctrl.status()["fault_cause"] == "estop" and ctrl.status()["mode"] == "fault"
     tips = []
     runner.on_tick = lambda t, p, c: tips.append(p.tip())
     runner.run(0.3)

@@ -345,7 +345,7 @@ class Controller:
         Only :meth:`acknowledge` clears it, and not while its cause persists."""
         if self.modes.fault is None:
             self.fault_log.append((self.t, reason))
-            self._fault_cause = cause
+            self._fault_cause = cause  # "encoders", "torque", "estop", "deadline", ...
         mask = self.modes.motors.copy()
         self._do(self.modes.latch_fault(reason), mask=mask)
         self.admittance.enabled = False
@@ -392,6 +392,7 @@ class Controller:
         return {
             "mode": "fault" if self.modes.fault else self.modes.mode.value,
             "fault": self.modes.fault,
+            "fault_cause": self._fault_cause if self.modes.fault else None,
             "faults": len(self.fault_log),
             "fixture": self.modes.fixture,
             "rejected": self.rejected,
