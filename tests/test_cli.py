@@ -108,3 +108,38 @@ def seed_scene_text():
     from importlib import resources
 
     return resources.files("vfkit").joinpath("scenes/seed_tasks.toml").read_text()
+
+
+def test_python_and_cli_give_identical_results_for_one_scene(tmp_path, capsys):
+    from importlib import resources
+
+    from vfkit.scene import load_scene
+
+    text = resources.files("vfkit").joinpath("scenes/seed_tasks.toml").read_text()
+    f = tmp_path / "stiff.toml"
+    f.write_text(
+        text + "\n[plant]\ntool_mass = 0.2\n\n[controller]\nkd = [80, 80, 80, 80, 80, 80]\n"
+    )
+    py = run_task("curve", True, 0.5, seed=3, scene=load_scene(f))
+    assert (
+        main(
+            [
+                "run",
+                "--task",
+                "curve",
+                "--seconds",
+                "0.5",
+                "--seed",
+                "3",
+                "--scene",
+                str(f),
+                "--json",
+            ]
+        )
+        == 0
+    )
+    cli = json.loads(capsys.readouterr().out)
+    for k in ("mean_dev_plane_mm", "mean_dev_curve_mm", "weighted_dev_mm"):
+        assert py[k] == cli[k]
+    default = run_task("curve", True, 0.5, seed=3)  # the scene's tables changed the run
+    assert default["mean_dev_curve_mm"] != py["mean_dev_curve_mm"]

@@ -55,9 +55,6 @@ def _cmd_run(a: argparse.Namespace) -> int:
     from vfkit.station import run_task
 
     scene = load_scene(a.scene) if a.scene else None
-    kw = {}
-    if scene is not None:
-        kw = dict(controller_config=scene.controller, plant_config=scene.plant)
     if not a.json:
         print(f"… {a.task} task, fixtures {a.vf}, {a.seconds:g} s simulated", file=sys.stderr)
     res = run_task(
@@ -69,7 +66,6 @@ def _cmd_run(a: argparse.Namespace) -> int:
         paced=a.paced,
         deadline=a.deadline,
         deadline_misses=a.deadline_misses,
-        **kw,
     )
     if a.json:
         print(json.dumps(res))

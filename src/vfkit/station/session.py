@@ -69,7 +69,8 @@ def run_task(
     """Run one scripted session; returns deviation metrics (mm), loop timing and safety.
 
     The scene needs a plane ``table``, a curve ``circle`` and (with ``vf``) a fixture named
-    like the task. ``seed`` drives the sensor noise and the operator's tremor.
+    like the task; its ``[plant]`` and ``[controller]`` tables apply unless ``plant_config`` /
+    ``controller_config`` are given. ``seed`` drives the sensor noise and the operator's tremor.
     ``keep_track`` adds ``"track"``: the tool-tip positions (N, 3) m, one per tick.
     ``deadline``/``deadline_misses``: the loop's deadline policy (see
     :class:`~vfkit.station.loop.LoopRunner`). The result's ``"fault"`` is the reason of a
@@ -85,6 +86,10 @@ def run_task(
     if vf and task not in scene.fixtures:
         raise ValueError(f"the scene has no fixture named {task!r}")
     plane, curve = scene.planes["table"], scene.curves["circle"]
+    # one code path for scenes: a scene's [plant] and [controller] tables apply unless the
+    # caller passes settings explicitly (vfkit run --scene does exactly this call)
+    plant_config = plant_config or scene.plant
+    controller_config = controller_config or scene.controller
     pc = (plant_config or PlantConfig()).model_copy(update={"seed": seed})
     cc = controller_config or ControllerConfig()
     if "tool_mass" not in cc.model_fields_set:  # the F/T weight compensation's tool: the plant's
