@@ -64,6 +64,7 @@ from vfkit.control._layout import (
     X_QDREF,
     X_QREF,
 )
+from vfkit.robot.resolved_rates import cholesky_shifted, cholesky_solve
 
 
 @nb.njit(cache=True)
@@ -347,34 +348,6 @@ def exp_rotation(wx, wy, wz, R_in, R_out):
     R_out[:, :] = tmp
 
 
-@nb.njit(cache=True, inline="always")
-def _cholesky_solve(A, r, x, out):
-    """Solve (A + r I) out = x for a symmetric positive semi-definite A (m, m), r > 0."""
-    m = A.shape[0]
-    L = np.empty((m, m))
-    for j in range(m):
-        d = A[j, j] + r
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        d = np.sqrt(d if d > 0.0 else 1e-300)
-        L[j, j] = d
-        for i in range(j + 1, m):
-            acc = A[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            L[i, j] = acc / d
-    for i in range(m):  # L y = x
-        acc = x[i]
-        for k in range(i):
-            acc -= L[i, k] * out[k]
-        out[i] = acc / L[i, i]
-    for i in range(m - 1, -1, -1):  # Lᵀ z = y
-        acc = out[i]
-        for k in range(i + 1, m):
-            acc -= L[k, i] * out[k]
-        out[i] = acc / L[i, i]
-
-
 @nb.njit(cache=True)
 def sr_inverse_damped(J, x, rho, eps, lam_max, v, out):
     """Singularity-robust inverse q̇ = Jᵀ (J Jᵀ + (ρ + λ²) I)⁻¹ ẋ with a variable damping
@@ -396,9 +369,11 @@ def sr_inverse_damped(J, x, rho, eps, lam_max, v, out):
             A[i, j] = acc
             A[j, i] = acc
     r = max(rho, 1e-12)
+    L = np.empty((m, m))
+    cholesky_shifted(A, r, L)  # one factorisation for both inverse-iteration steps
     y = np.empty(m)
     for _ in range(2):  # inverse iteration on J Jᵀ + r I
-        _cholesky_solve(A, r, v, y)
+        cholesky_solve(L, v, y)
         nrm = 0.0
         for i in range(m):
             nrm += y[i] * y[i]
@@ -418,7 +393,9 @@ def sr_inverse_damped(J, x, rho, eps, lam_max, v, out):
     if smin < eps:
         q = smin / eps
         lam2 = lam_max * lam_max * (1.0 - q * q)
-    _cholesky_solve(A, max(rho + lam2, 1e-12), x, y)
+    if lam2 > 0.0:  # near a singularity: refactor with the damping (else L serves, eq. II.7)
+        cholesky_shifted(A, max(rho + lam2, 1e-12), L)
+    cholesky_solve(L, x, y)
     for k in range(n):  # q̇ = Jᵀ z
         acc = 0.0
         for i in range(m):

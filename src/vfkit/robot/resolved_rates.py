@@ -89,6 +89,40 @@ def _ramp(delta, eps, lam, vmax, vmin, dt):
     return min(s, delta / dt)
 
 
+@nb.njit(cache=True, inline="always")
+def cholesky_shifted(A, r, L):
+    """L Lᵀ = A + r I for a symmetric positive semi-definite A (m, m) (its lower triangle
+    is read), r > 0; L (m, m) lower triangular is written."""
+    m = A.shape[0]
+    for j in range(m):
+        d = A[j, j] + r
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        d = np.sqrt(d if d > 0.0 else 1e-300)
+        L[j, j] = d
+        for i in range(j + 1, m):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / d
+
+
+@nb.njit(cache=True, inline="always")
+def cholesky_solve(L, x, out):
+    """Solve L Lᵀ out = x with L from :func:`cholesky_shifted`."""
+    m = L.shape[0]
+    for i in range(m):  # L y = x
+        acc = x[i]
+        for k in range(i):
+            acc -= L[i, k] * out[k]
+        out[i] = acc / L[i, i]
+    for i in range(m - 1, -1, -1):  # Lᵀ z = y
+        acc = out[i]
+        for k in range(i + 1, m):
+            acc -= L[k, i] * out[k]
+        out[i] = acc / L[i, i]
+
+
 @nb.njit(cache=True)
 def sr_inverse_apply(J, x, rho):
     """q̇ = Jᵀ (J Jᵀ + ρ I)⁻¹ ẋ  for J (m, n), ẋ (m,).  # eq. II.7
@@ -108,31 +142,10 @@ def sr_inverse_apply(J, x, rho):
             A[i, j] = acc
         tr += A[i, i]
     r = max(rho, 1e-12 * tr + 1e-300)
-    # Cholesky A + r I = L Lᵀ (lower triangle of A, in place)
-    for i in range(m):
-        A[i, i] += r
-    for j in range(m):
-        d = A[j, j]
-        for k in range(j):
-            d -= A[j, k] * A[j, k]
-        d = np.sqrt(d if d > 0.0 else 1e-300)
-        A[j, j] = d
-        for i in range(j + 1, m):
-            acc = A[i, j]
-            for k in range(j):
-                acc -= A[i, k] * A[j, k]
-            A[i, j] = acc / d
+    L = np.empty((m, m))
+    cholesky_shifted(A, r, L)
     y = np.empty(m)
-    for i in range(m):  # L y = x
-        acc = x[i]
-        for k in range(i):
-            acc -= A[i, k] * y[k]
-        y[i] = acc / A[i, i]
-    for i in range(m - 1, -1, -1):  # Lᵀ z = y
-        acc = y[i]
-        for k in range(i + 1, m):
-            acc -= A[k, i] * y[k]
-        y[i] = acc / A[i, i]
+    cholesky_solve(L, x, y)
     qd = np.zeros(n)
     for k in range(n):  # q̇ = Jᵀ z
         acc = 0.0
