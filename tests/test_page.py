@@ -10,7 +10,6 @@ import pytest
 from playwright.sync_api import sync_playwright
 
 from vfkit.station.live import LiveStation
-from vfkit.station.page import StationPage
 from vfkit.teleop import MasterConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,7 +23,7 @@ def page_station():
     st = LiveStation(
         "plane", vf=True, master=MasterConfig(R_master_to_robot=IDENTITY, timeout=0.25)
     )
-    page = StationPage(st, port=_free_port())
+    page = st.serve_page(port=_free_port())  # its own process
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
     with sync_playwright() as p:
@@ -39,7 +38,6 @@ def page_station():
         browser.close()
     st.stop()
     th.join(timeout=10)
-    page.close()
     st.close()
 
 
@@ -56,6 +54,13 @@ def wait(pred, timeout=5.0):
     while not pred():
         assert time.monotonic() - t0 < timeout, "condition not reached"
         time.sleep(0.02)
+
+
+def text_input(tab, label: str):
+    """A viser text box by its label (viser's label does not point at its input)."""
+    return tab.locator(
+        f"xpath=//label[text()='{label}']/ancestor::div[contains(@class, 'Flex-root')][1]//input"
+    )
 
 
 def status_text(tab):
@@ -118,6 +123,8 @@ def test_dragging_the_handle_moves_the_tool_and_the_fixture_holds_the_plane(page
     wait(lambda: st.ctrl.modes.mode.value == "task" and st.ctrl.modes.fixture == "plane")
     tab.get_by_label("Engage").check()
     wait(lambda: st.link.engaged)
+    tab.get_by_label("Show trace").uncheck()  # the trace's colours would look like arrows
+    time.sleep(0.3)
     img = np.asarray(Image.open(io.BytesIO(tab.screenshot())).convert("RGB"))
     red, green = _arrow_pixels(img, "red"), _arrow_pixels(img, "green")
     assert len(red) > 50 and len(green) > 50, "the handle's arrows are not in view"
@@ -141,6 +148,7 @@ def test_dragging_the_handle_moves_the_tool_and_the_fixture_holds_the_plane(page
     assert abs(plane.signed_distance(st.plant.tip())) < 0.001  # held on the plane
     assert abs(moved[1]) < 0.005
     tab.get_by_label("Engage").uncheck()
+    tab.get_by_label("Show trace").check()
 
 
 def test_gains_are_edited_live_and_a_bad_value_is_refused_with_its_reason(page_station):
@@ -179,6 +187,56 @@ def test_the_joint_space_panel_moves_a_joint_with_the_planner(page_station):
     assert np.abs(np.degrees(st.plant.data.qpos[:5] - q_before[:5])).max() < 0.5
 
 
+def test_record_scene_admittance_and_plots_from_the_page(page_station):
+    st, _, tab = page_station
+    out = ROOT / "out"
+    out.mkdir(exist_ok=True)
+    trial = out / "page-trial.parquet"
+    trial.unlink(missing_ok=True)
+    tab.get_by_text("Trial recording", exact=True).click()  # open the folder
+    box = text_input(tab, "File (.parquet)")
+    box.fill(str(trial))
+    box.press("Enter")
+    tab.get_by_role("button", name="Record", exact=True).click()
+    wait(lambda: st.status()["recording"] == str(trial))
+    tab.locator("p", has_text="recording").first.wait_for(timeout=5000)
+    time.sleep(0.3)
+    tab.get_by_role("button", name="Stop recording").click()
+    wait(lambda: trial.exists(), timeout=10)
+    # a scene that cannot be read is refused with its reason; the running one stays
+    tab.get_by_text("Scene", exact=True).first.click()
+    box = text_input(tab, "Scene file (.toml)")
+    box.fill("/nonexistent/scene.toml")
+    box.press("Enter")
+    tab.get_by_role("button", name="Load scene").click()
+    refused = tab.locator("p", has_text="Refused — load scene").first
+    refused.wait_for(timeout=5000)
+    assert "cannot read scene file" in refused.inner_text() and st.scene_version == 0
+    # hybrid admittance is switched from the page (task space first)
+    tab.get_by_role("button", name="Task space").click()
+    wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
+    tab.get_by_text("Hybrid admittance (simulated hand)").click()
+    tab.get_by_label("Hybrid admittance", exact=True).check()
+    wait(lambda: st.ctrl.admittance.enabled)
+    tab.get_by_label("Hybrid admittance", exact=True).uncheck()
+    wait(lambda: not st.ctrl.admittance.enabled)
+    # the live plots are an image in the panel, redrawn by the page process
+    import io
+
+    from PIL import Image
+
+    def plot():
+        for im in tab.locator("img").all():
+            b = im.bounding_box()
+            if b and b["width"] > 200:
+                return im
+        return None
+
+    wait(lambda: plot() is not None)
+    im = np.asarray(Image.open(io.BytesIO(plot().screenshot())).convert("L"))
+    assert im.std() > 10  # drawn curves and axes, not the blank placeholder
+
+
 def test_a_screenshot_shows_the_page(page_station):
     _, _, tab = page_station
     out = ROOT / "out"
@@ -189,4 +247,5 @@ def test_a_screenshot_shows_the_page(page_station):
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     img = np.frombuffer(tab.screenshot(), dtype=np.uint8)
     assert img.std() > 10  # not a blank page
-    assert not page_station[1].errors, list(page_station[1].errors)  # the view refreshed cleanly
+    errors = page_station[1].errors()
+    assert not errors, errors  # the view refreshed cleanly

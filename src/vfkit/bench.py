@@ -32,7 +32,8 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         1100.0,
         "max",
         "µs",
-        "paced loop period p99, a 1 kHz OpenIGTLink master streaming (vfkit master-sim)",
+        "paced loop period p99, a 1 kHz OpenIGTLink master streaming (vfkit master-sim), "
+        "the page open in chromium, real-time class when granted",
     ),
     "teleop_missed_per_10s": (
         0.99,
@@ -166,8 +167,12 @@ def run(
     say(f"paced 1 kHz loop ({5 if quick else 60} s)")
     res.update(_paced(seconds=5.0 if quick else 60.0))
 
-    say(f"teleoperation: 1 kHz OpenIGTLink master ({5 if quick else 30} s)")
-    res.update(_teleop(seconds=5.0 if quick else 30.0))
+    secs = 5.0 if quick else 30.0
+    say(f"teleoperation: 1 kHz OpenIGTLink master, the page open in chromium ({secs:g} s)")
+    res.update(_teleop(seconds=secs))
+    if not quick:
+        say(f"the same without real-time scheduling ({secs:g} s)")
+        res.update(_teleop(seconds=secs, realtime=False, prefix="teleop_normal"))
     say("reference libraries (raw Pinocchio, Robotics Toolbox)")
     res.update(_references(robot, Q, calls))
     if cold:
@@ -265,19 +270,57 @@ def _references(robot, Q: np.ndarray, calls: int) -> dict:
     return out
 
 
-def _teleop(seconds: float) -> dict:
+def _open_page(url: str):
+    """A headless Debian chromium showing ``url`` (software WebGL), or None when Playwright
+    or chromium is missing. Returns a function that closes it."""
+    import shutil
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        return None
+    if exe is None:
+        return None
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(
+        executable_path=exe,
+        args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"],
+    )
+    tab = browser.new_page(viewport={"width": 1280, "height": 800})
+    tab.goto(url)
+    tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
+
+    def close() -> None:
+        browser.close()
+        pw.stop()
+
+    return close
+
+
+def _teleop(
+    seconds: float, page: bool = True, realtime: bool | str = "auto", prefix: str = "teleop"
+) -> dict:
     """The live station's paced loop while ``vfkit master-sim`` streams MasterPose at 1 kHz
-    from another process on loopback, force feedback and status streamed back at 250 Hz."""
+    from another process on loopback, force feedback and status streamed back at 250 Hz,
+    and (``page``) the station page served from its own process and open in a headless
+    chromium on this machine. ``realtime`` as :meth:`LiveStation.run` (``vfkit station``'s
+    default is "auto")."""
     import sys
 
     from vfkit.station.live import LiveStation
 
     st = LiveStation("curve", vf=True)
-    net = st.serve_igtl(port=0, rate=250.0)
-    cmd = [sys.executable, "-m", "vfkit", "master-sim", "--port", str(net.port)]
-    cmd += ["--rate", "1000", "--seconds", f"{seconds + 1.0:g}", "--json"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    close_page, shown, proc = None, "none", None
     try:
+        net = st.serve_igtl(port=0, rate=250.0)
+        if page:
+            pp = st.serve_page(port=0)
+            close_page = _open_page(f"http://127.0.0.1:{pp.port}/")
+            shown = "served, no browser (chromium missing)" if close_page is None else "chromium"
+        cmd = [sys.executable, "-m", "vfkit", "master-sim", "--port", str(net.port)]
+        cmd += ["--rate", "1000", "--seconds", f"{seconds + 1.0:g}", "--json"]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         t0 = time.monotonic()
         while net.connected == 0 or st.link.accepted < 100:  # streaming has begun
             if time.monotonic() - t0 > 60 or proc.poll() is not None:
@@ -287,20 +330,26 @@ def _teleop(seconds: float) -> dict:
         st.missed = 0
         st.link.latency.clear()
         st.force_latency.clear()
-        st.run(seconds)
+        st.run(seconds, realtime=realtime)
     finally:
+        if close_page is not None:
+            close_page()
         st.close()
-        proc.wait(timeout=30)
+        if proc is not None:
+            proc.wait(timeout=30)
     t = st.timing()
-    return {
-        "teleop_period_us_p99": t["period_us_p99"],
-        "teleop_missed_per_10s": 10.0 * t["missed_deadlines"] / seconds,
-        "teleop_pose_to_twist_us_p50": t["pose_to_twist_us_p50"],
-        "teleop_pose_to_twist_us_p99": t["pose_to_twist_us_p99"],
-        "teleop_force_to_message_us_p50": t["force_to_message_us_p50"],
-        "teleop_force_to_message_us_p99": t["force_to_message_us_p99"],
-        "teleop_seconds": seconds,
+    out = {
+        "period_us_p99": t["period_us_p99"],
+        "missed_per_10s": 10.0 * t["missed_deadlines"] / seconds,
+        "pose_to_twist_us_p50": t["pose_to_twist_us_p50"],
+        "pose_to_twist_us_p99": t["pose_to_twist_us_p99"],
+        "force_to_message_us_p50": t["force_to_message_us_p50"],
+        "force_to_message_us_p99": t["force_to_message_us_p99"],
+        "seconds": seconds,
+        "page": shown,
+        "realtime": st.realtime,
     }
+    return {f"{prefix}_{k}": v for k, v in out.items()}
 
 
 _COLD_PROBE = """

@@ -227,9 +227,12 @@ def _cmd_station(a: argparse.Namespace) -> int:
     say(f"OpenIGTLink on {net.host}:{net.port}{warn}")
     page = None
     if not a.headless:
-        from vfkit.station.page import StationPage
-
-        page = StationPage(st, host=a.host, port=a.port)
+        say("… starting the page")
+        try:
+            page = st.serve_page(host=a.host, port=a.port)
+        except (OSError, ValueError):
+            st.close()
+            raise
         say(f"station page: http://{a.host}:{page.port}/")
         if page.token:
             print(f"page token: {page.token}", flush=True)
@@ -247,22 +250,18 @@ def _cmd_station(a: argparse.Namespace) -> int:
             device.start()
         except RuntimeError:
             st.close()
-            if page is not None:
-                page.close()
             raise
         if a.master == "keyboard":
             say(devices.KEYBOARD_HELP)
     say("station ready (Ctrl-C to stop)")
     try:
-        st.run(a.seconds, realtime=a.realtime)
+        st.run(a.seconds, realtime={"on": True, "off": False}.get(a.realtime, "auto"))
     except KeyboardInterrupt:
         pass
     finally:
         if device is not None:
             device.stop()
-        if page is not None:
-            page.close()
-        st.close()
+        st.close()  # the page and network processes with it
     out = {**st.timing(), **st.status(), "recordings": [str(p) for p in st.recordings]}
     if a.json:
         print(json.dumps(out))
@@ -507,8 +506,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument(
         "--realtime",
-        action="store_true",
-        help="run the loop in the OS's FIFO real-time class (Linux, needs the privilege)",
+        choices=("auto", "on", "off"),
+        nargs="?",
+        const="on",
+        default="auto",
+        help="the loop in the OS's FIFO real-time class (Linux, needs the privilege): auto "
+        "(default) asks and goes on without it when refused, on requires it, off",
     )
     st.add_argument(
         "--record", metavar="FILE.parquet", help="record every tick (docs/recording.md)"

@@ -263,6 +263,23 @@ class Controller:
             self._warm_up(self.fixtures[name])
         return d
 
+    def set_fixtures(self, fixtures: dict[str, Fixture]) -> Decision:
+        """Replace the named fixtures (a new scene), refused while a fixture is active. Each
+        new one is warmed up here; call :meth:`warm_up` on them first from another thread
+        to keep this call short inside a paced loop."""
+        if self.modes.fixture is not None:
+            return Decision(
+                False, f"switch the fixture {self.modes.fixture!r} off before replacing fixtures"
+            )
+        for fx in fixtures.values():
+            self._warm_up(fx)
+        self.fixtures = dict(fixtures)
+        return Decision(True)
+
+    def warm_up(self, fixture: Fixture) -> None:
+        """Load a fixture's compiled code now (milliseconds), before it goes live."""
+        self._warm_up(fixture)
+
     def _warm_kernels(self) -> None:
         """Call each compiled kernel once on scratch copies of the state: their first call
         loads compiled code (tens of ms), which must not happen inside a paced tick."""

@@ -9,6 +9,11 @@ executed by the loop between ticks, through the controller's mode machine; nothi
 touches the controller. A streamer thread sends the slave's pose, the master force and the
 station's status at ``stream_rate`` Hz.
 
+The page (:mod:`vfkit.station.page`) runs in a process of its own
+(:meth:`LiveStation.serve_page`): it sends commands (:meth:`LiveStation.execute`'s JSON
+mappings) and its handle's poses through shared memory, read once per tick like the
+OpenIGTLink records, and reads back the snapshot and the status.
+
 Force feedback is on by default: fixtures without a force stiffness get
 :data:`STATION_FORCE_STIFFNESS` (the seed's K_stiffness has no printed value), rotated into
 the master's frame (R_master = R_master_to_robotᵀ) and saturated by the link.
@@ -39,6 +44,17 @@ from vfkit.teleop.master import MasterConfig, MasterLink
 #: Penetration stiffness (N/m) of the station's force feedback when a fixture sets none:
 #: 1 mm into a plane is 0.5 N at the master; 16 mm reach the default 8 N saturation.
 STATION_FORCE_STIFFNESS = 500.0
+#: The page's simulated hand (hybrid admittance): a spring (N/m) from the tool tip to the
+#: dragged hand, saturated at HAND_FORCE_MAX (N), let go when the hand is silent for
+#: HAND_TIMEOUT (s). 3 cm of pull give 9 N, 3.6 cm/s at the default admittance gain.
+HAND_STIFFNESS, HAND_FORCE_MAX, HAND_TIMEOUT = 300.0, 20.0, 0.25
+
+
+def _flag(c: dict, key: str) -> bool:
+    v = c.get(key)
+    if not isinstance(v, bool):
+        raise ValueError(f"{key!r} must be true or false, got {v!r}")
+    return v
 
 
 class LiveStation:
@@ -63,11 +79,8 @@ class LiveStation:
         if "tool_mass" not in cc.model_fields_set:
             cc = cc.model_copy(update={"tool_mass": pc.tool_mass})
         self.link = MasterLink(master)
-        R_rm = self.link.R.T  # robot → master, for the fixtures' force output
-        for fx in scene.fixtures.values():
-            fx.R_master = R_rm
-            if fx.force_stiffness == 0.0:
-                fx.force_stiffness = force_stiffness
+        self._force_stiffness = force_stiffness
+        self._prepare(scene)
         self.plant = PumaPlant(pc, q0=Q_START)
         self.ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
         op = ScriptedOperator(task, scene.planes["table"], scene.curves["circle"])
@@ -81,6 +94,16 @@ class LiveStation:
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self.refused: deque = deque(maxlen=100)  # (request name, reason)
+        self.realtime = False  # whether the loop runs in the FIFO real-time class
+        self.refused_total = 0  # every refusal so far (the deque keeps the last 100)
+        self.scene_version, self.scene_path = 0, None
+        self._gains = self._read_gains()
+        self._hand: tuple[np.ndarray, float] | None = None  # (position (3,) m, arrival s)
+        self.hand_force = np.zeros(3)  # N, what the simulated hand applies now
+        self._channels: list = []  # pages' channels: commands and handle poses in
+        self._last_now = time.perf_counter()
+        self._win_max = 0.0
+        self._win_maxes: deque = deque(maxlen=50)  # per-status-window max periods, 1 s
         self.periods_us: deque = deque(maxlen=600_000)  # the last 10 min of tick periods
         self.missed = 0
         self.ticks = 0
@@ -90,15 +113,235 @@ class LiveStation:
         self.force_latency: deque = deque(maxlen=100_000)  # s, fixture force → message out
         self._streamer: threading.Thread | None = None
         self._net = None
+        self._pages: list = []
         self._status_countdown = 0
         self._recorder = None
         self._rec_t0: float | None = None
         self.recordings: list = []
 
+    def _prepare(self, scene: Scene) -> None:
+        R_rm = self.link.R.T  # robot → master, for the fixtures' force output
+        for fx in scene.fixtures.values():
+            fx.R_master = R_rm
+            if fx.force_stiffness == 0.0:
+                fx.force_stiffness = self._force_stiffness
+
+    def _read_gains(self) -> dict:
+        return {
+            name: {g: (v if math.isfinite(v) else None) for g, v in fx.gains().items()}
+            for name, fx in self.scene.fixtures.items()
+        }
+
     # ----------------------------------------------------------- requests (any thread)
     def request(self, name: str, action: Callable[[], object]) -> None:
         """Queue ``action`` (a controller call returning a Decision) for the loop thread."""
         self._requests.put((name, action))
+
+    def refuse(self, name: str, reason: str) -> None:
+        """Report a refused request (shown by the page and in the status)."""
+        self.refused.append((name, reason))
+        self.refused_total += 1
+
+    #: The commands :meth:`execute` accepts, with their arguments.
+    COMMANDS = {
+        "estop": "",
+        "ack": "",
+        "task_space": "",
+        "joint_space": "",
+        "motors_on": "",
+        "motor_enables": "on: 6 booleans",
+        "move_joints": "targets: {joint index 0-5: rad}",
+        "gravity": "on: bool",
+        "admittance": "on: bool",
+        "fixture": "name: a scene fixture or null (off)",
+        "gain": "fixture, gain, value",
+        "record_start": "path: a .parquet file",
+        "record_stop": "",
+        "load_scene": "path: a scene .toml (geometry and fixtures)",
+        "hand": "position: [x, y, z] m or null (the simulated hand lets go)",
+        "scale": "value: the master's motion scaling, (0, 10]",
+    }
+
+    def execute(self, c: object) -> None:
+        """Carry out one command (loop thread): a mapping ``{"cmd": name, ...}``, one of
+        :data:`COMMANDS`. Whatever arrives, a refusal is reported with its reason (an
+        unknown name, a bad argument, the mode machine's answer); nothing is raised."""
+        name = c.get("cmd") if isinstance(c, dict) else None
+        fn = getattr(self, f"_cmd_{name}", None) if name in self.COMMANDS else None
+        if fn is None:
+            shown = str(name)[:40] if isinstance(c, dict) else type(c).__name__
+            accepted = ", ".join(self.COMMANDS)
+            self.refuse(shown, f"unknown command (accepted: {accepted})")
+            return
+        label = c.get("label") if isinstance(c.get("label"), str) else name.replace("_", " ")
+        try:
+            d = fn(c)
+        except Exception as e:  # noqa: BLE001 - a bad command must not stop the loop
+            self.refuse(
+                label, f"{type(e).__name__}: {e}" if not isinstance(e, ValueError) else str(e)
+            )
+            return
+        if d is not None and not getattr(d, "ok", True):
+            self.refuse(label, d.reason)
+
+    def _cmd_estop(self, c):
+        return self.ctrl.estop()
+
+    def _cmd_ack(self, c):
+        return self.ctrl.acknowledge()
+
+    def _cmd_task_space(self, c):
+        return self.ctrl.task_mode()
+
+    def _cmd_joint_space(self, c):
+        return self.ctrl.joint_mode()
+
+    def _cmd_motors_on(self, c):
+        return self.ctrl.enable_motors()
+
+    def _cmd_motor_enables(self, c):
+        on = c.get("on")
+        if not (isinstance(on, list) and len(on) == 6 and all(isinstance(b, bool) for b in on)):
+            raise ValueError(f"'on' must be 6 booleans, got {on!r}")
+        on = np.array(on)
+        d = self.ctrl.disable_motors(~on) if (~on).any() else None
+        if d is not None and not d.ok:
+            return d
+        return self.ctrl.enable_motors(on) if on.any() else d
+
+    def _cmd_move_joints(self, c):
+        targets = c.get("targets")
+        if not isinstance(targets, dict) or not targets:
+            raise ValueError(f"'targets' must map joint indices 0-5 to radians, got {targets!r}")
+        q = self.ctrl.q.copy()  # joints not named keep their value now
+        for k, v in targets.items():
+            i = int(k) if str(k).isdigit() else -1
+            if not 0 <= i < 6:
+                raise ValueError(f"joint index must be 0-5, got {k!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"joint {i + 1} target must be a finite number, got {v!r}")
+            q[i] = float(v)
+        return self.ctrl.move_joints(q)
+
+    def _cmd_gravity(self, c):
+        return self.ctrl.gravity_on() if _flag(c, "on") else self.ctrl.gravity_off()
+
+    def _cmd_admittance(self, c):
+        return self.ctrl.admittance_on() if _flag(c, "on") else self.ctrl.admittance_off()
+
+    def _cmd_fixture(self, c):
+        name = c.get("name")
+        if name is None:
+            return self.ctrl.fixture_off()
+        if not isinstance(name, str):
+            raise ValueError(f"'name' must be a fixture name or null, got {name!r}")
+        return self.ctrl.fixture_on(name)
+
+    def _cmd_gain(self, c):
+        fx, g, v = c.get("fixture"), c.get("gain"), c.get("value")
+        if fx not in self.scene.fixtures:
+            raise ValueError(f"unknown fixture {fx!r} (have: {', '.join(self.scene.fixtures)})")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"gain value must be a number, got {v!r}")
+        try:
+            return self.scene.fixtures[fx].set_gain(g, float(v))
+        finally:
+            self._gains = self._read_gains()
+
+    def _cmd_record_start(self, c):
+        path = c.get("path")
+        if not isinstance(path, str) or not path:
+            raise ValueError(f"'path' must be a file name, got {path!r}")
+
+        def start() -> None:  # the file is checked and created off the loop thread
+            try:
+                self.record_start(path, {"source": "page"})
+            except (ValueError, OSError) as e:
+                self.refuse("record", str(e))
+
+        threading.Thread(target=start, name="record-start", daemon=True).start()
+
+    def _cmd_record_stop(self, c):
+        self.record_stop()
+
+    def _cmd_load_scene(self, c):
+        path = c.get("path")
+        if not isinstance(path, str) or not path:
+            raise ValueError(f"'path' must be a scene .toml file, got {path!r}")
+        threading.Thread(
+            target=self._load_scene, args=(path,), name="scene-load", daemon=True
+        ).start()
+
+    def _load_scene(self, path: str) -> None:
+        """Read, build and warm up a scene off the loop thread; the loop swaps it in."""
+        from vfkit.scene import load_scene
+
+        try:
+            scene = load_scene(path)
+            if scene.plant is not None:
+                running = self.plant.config.model_dump(exclude={"seed"})
+                if scene.plant.model_dump(exclude={"seed"}) != running:
+                    raise ValueError(
+                        "its [plant] differs from the running station's: a live load changes "
+                        "geometry and fixtures only (start the station with --scene for a "
+                        "new plant)"
+                    )
+            self._prepare(scene)
+            for fx in scene.fixtures.values():
+                self.ctrl.warm_up(fx)
+        except (ValueError, OSError) as e:
+            self.refuse("load scene", str(e))
+            return
+
+        def swap():
+            d = self.ctrl.set_fixtures(scene.fixtures)
+            if d.ok:
+                self.scene, self.scene_path = scene, path
+                self.scene_version += 1
+                self._gains = self._read_gains()
+            return d
+
+        self.request("load scene", swap)
+
+    def _cmd_scale(self, c):
+        v = c.get("value")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"scale must be a number, got {v!r}")
+        try:
+            cfg = MasterConfig.model_validate({**self.link.cfg.model_dump(), "scale": v})
+        except ValueError:
+            raise ValueError(f"scale must be in (0, 10], got {v!r}") from None
+        self.link.cfg = cfg
+
+    def _cmd_hand(self, c):
+        p = c.get("position")
+        if p is None:
+            self._hand = None
+            return None
+        ok = isinstance(p, list) and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in p
+        )
+        a = np.asarray(p, dtype=float) if ok else None
+        if a is None or a.shape != (3,) or not np.isfinite(a).all() or np.abs(a).max() > 5.0:
+            raise ValueError(f"'position' must be [x, y, z] m within ±5 m, got {p!r}")
+        self._hand = (a, time.perf_counter())
+        return None
+
+    def attach(self, channel) -> None:
+        """Read a front end's channel (:class:`~vfkit.teleop.netproc.Channel`) every tick:
+        its master poses and its commands (:meth:`execute`); the snapshot and status are
+        written back to it."""
+        self._channels.append(channel)
+
+    def serve_page(self, host: str = "127.0.0.1", port: int = 8080, **kwargs):
+        """Serve the browser page from a process of its own (:mod:`vfkit.station.pageproc`).
+        Returns the :class:`~vfkit.station.pageproc.PageProcess` (its ``port``, ``token``)."""
+        from vfkit.station.pageproc import PageProcess
+
+        page = PageProcess(self, host, port, **kwargs)
+        self.attach(page.channel)
+        self._pages.append(page)
+        return page
 
     def estop(self) -> None:
         self.request("estop", self.ctrl.estop)
@@ -142,13 +385,17 @@ class LiveStation:
         return th
 
     def close(self) -> None:
-        """Stop, finish any recording, and end the network process if one serves (its
-        latencies are kept)."""
+        """Stop, finish any recording, and end the network and page processes (the network
+        process's latencies are kept)."""
         self.stop()
         if self._recorder is not None:
             self.record_stop().join()
         if self._net is not None:
             self._net.close()
+        for page in self._pages:
+            if page.channel in self._channels:
+                self._channels.remove(page.channel)
+            page.close()
 
     # -------------------------------------------------------------------- the loop
     def serve_igtl(self, host: str = "127.0.0.1", port: int = 18944, rate: float = 250.0):
@@ -185,9 +432,41 @@ class LiveStation:
             elif kind == ACK:
                 self._requests.put(("acknowledge", self.ctrl.acknowledge))
 
+    def _poll_pages(self) -> None:
+        from vfkit.teleop.master import MasterSample
+        from vfkit.teleop.netproc import POSE
+
+        for ch in self._channels:
+            for r in ch.records():
+                if r[0] == POSE:
+                    pose = r[5:21].reshape(4, 4)
+                    self.link.push(MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
+            for c in ch.commands():
+                self.execute(c)
+
+    def _apply_hand(self) -> None:
+        """The simulated hand pulls the tool tip with a spring while hybrid admittance is on
+        and the page keeps sending the hand; otherwise it lets go."""
+        h = self._hand
+        if h is not None and self.ctrl.admittance.enabled:
+            if time.perf_counter() - h[1] < HAND_TIMEOUT:
+                f = HAND_STIFFNESS * (h[0] - self.plant.tip())
+                n = float(np.linalg.norm(f))
+                if n > HAND_FORCE_MAX:
+                    f *= HAND_FORCE_MAX / n
+                self.hand_force = f
+                self.plant.push(f)
+                return
+            self._hand = None
+        if self.hand_force.any():
+            self.hand_force = np.zeros(3)
+            self.plant.push(self.hand_force)
+
     def _source(self, t: float, ctrl: Controller) -> np.ndarray:
         if self._net is not None and not self._net._closed:
             self._poll_net()
+        if self._channels:
+            self._poll_pages()
         while True:
             try:
                 name, action = self._requests.get_nowait()
@@ -196,14 +475,20 @@ class LiveStation:
             try:
                 d = action()
                 if d is not None and not getattr(d, "ok", True):
-                    self.refused.append((name, d.reason))
+                    self.refuse(name, d.reason)
             except Exception as e:  # a bad request must not stop the loop
-                self.refused.append((name, f"{type(e).__name__}: {e}"))
+                self.refuse(name, f"{type(e).__name__}: {e}")
+        if self._hand is not None or self.hand_force.any():
+            self._apply_hand()
         return self.link.twist()
 
     def _on_tick(self, t: float, plant: PumaPlant, ctrl: Controller) -> None:
         f = self.link.force(ctrl.force_feedback)
         now = time.perf_counter()
+        dt = now - self._last_now
+        self._last_now = now
+        if dt > self._win_max:
+            self._win_max = dt
         q = plant.data.qpos[:6]
         self._snap = (now, q.copy(), f, self._snap[3] + 1)
         rec = self._recorder
@@ -223,28 +508,43 @@ class LiveStation:
                 ctrl.modes.fixture,
                 self.link.engaged,
             )
+        out = list(self._channels)
         if self._net is not None and not self._net._closed:
-            ch = self._net.channel
+            out.append(self._net.channel)
+        for ch in out:
             ch.write_snapshot(now, q, f)
-            self._status_countdown -= 1
-            if self._status_countdown <= 0:  # the status text at 50 Hz
-                ch.write_status(self.status())
-                self._status_countdown = 20
+        self._status_countdown -= 1
+        if self._status_countdown <= 0:  # the status text at 50 Hz
+            self._win_maxes.append(self._win_max)
+            self._win_max = 0.0
+            if out:
+                s = self.status()
+                for ch in out:
+                    ch.write_status(s)
+            self._status_countdown = 20
 
-    def run(self, seconds: float | None = None, chunk: float = 1.0, realtime: bool = False) -> dict:
+    def run(
+        self, seconds: float | None = None, chunk: float = 1.0, realtime: bool | str = False
+    ) -> dict:
         """Run the paced loop for ``seconds`` (None: until :meth:`stop`); returns timing.
 
         ``realtime`` asks the OS for the FIFO real-time scheduling class for this thread
-        (Linux, needs the privilege; a RuntimeError says so when it is refused): fewer of the
-        operating system's stalls reach the loop, none of the hypervisor's."""
+        (Linux, needs the privilege): ``True`` raises a RuntimeError that says so when it is
+        refused, ``"auto"`` goes on without it (:attr:`realtime` says which). Fewer of the
+        operating system's stalls reach the loop, and no other program's load (a browser
+        rendering the page on the same cores), none of the hypervisor's."""
+        was_realtime = False
         if realtime:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+                self.realtime = was_realtime = True
             except (AttributeError, PermissionError, OSError) as e:
-                raise RuntimeError(
-                    f"real-time scheduling refused ({e}); run without --realtime, or give "
-                    "this user the privilege (e.g. CAP_SYS_NICE or an rtprio limit)"
-                ) from None
+                self.realtime = False
+                if realtime != "auto":
+                    raise RuntimeError(
+                        f"real-time scheduling refused ({e}); run without --realtime, or give "
+                        "this user the privilege (e.g. CAP_SYS_NICE or an rtprio limit)"
+                    ) from None
         prev_switch = sys.getswitchinterval()
         sys.setswitchinterval(1e-4)  # other threads hand the interpreter back within 0.1 ms
         runner = LoopRunner(
@@ -267,6 +567,8 @@ class LiveStation:
                 left -= step
         finally:
             sys.setswitchinterval(prev_switch)
+            if was_realtime:  # this thread back in the normal class
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         return self.timing()
 
     def timing(self) -> dict:
@@ -307,6 +609,18 @@ class LiveStation:
             "rejected": st["rejected"],
             "fault": st["fault"],
             "refused": [list(x) for x in list(self.refused)[-5:]],
+            "refused_total": self.refused_total,
+            "realtime": self.realtime,
+            "admittance": self.ctrl.modes.admittance,
+            "hand_force": [float(x) for x in self.hand_force],
+            "gains": self._gains,
+            "scene": {"version": self.scene_version, "path": self.scene_path},
+            "recording": None if self._recorder is None else str(self._recorder.path),
+            "loop": {
+                "ticks": self.ticks,
+                "missed": self.missed,
+                "period_max_us_1s": 1e6 * max(self._win_maxes, default=0.0),
+            },
         }
 
     def stream_to(self, send: Callable[[bytes], object], rate: float = 250.0) -> None:

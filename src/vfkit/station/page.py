@@ -1,29 +1,42 @@
-"""The station's browser page (viser): 3D view, control panel, and the browser handle master.
+"""The station's browser page (viser): 3D view, control panel, live plots, the browser
+handle master and the simulated hand.
 
-Served offline from the installed ``viser`` package, on 127.0.0.1 by default. With another
-host the page asks for the token printed at start-up before it shows any control (viewing
-the 3D scene needs none). Every control goes through :meth:`LiveStation.request`, so through
-the controller's mode machine; a refused request shows its reason on the page.
+It runs in the page process (:mod:`vfkit.station.pageproc`) against a
+:class:`~vfkit.station.pageproc.RemoteStation`: every control sends a command that the loop
+carries out through the controller's mode machine (:meth:`LiveStation.execute`); a refused
+command shows its reason on the page. Served offline from the installed ``viser`` package,
+on 127.0.0.1 by default; with another host the page asks for the token printed at start-up
+before it shows any control (viewing the 3D scene needs none).
 
-The browser handle is a draggable gizmo at the tool. Its pose (robot frame, metres) is the
-master pose: the page pushes it to the master link at ``heartbeat`` Hz (30 by default, the
-watchdog's ≥ 20 Hz) while the browser is connected, including when the handle is still, so
-a closed tab trips the watchdog after its timeout; updates arrive at tens of Hz and the link
-spreads each step over its interval and low-passes it into a smooth 1 kHz command
-(:mod:`vfkit.teleop.master`).
+- **Browser handle** (the master): a draggable gizmo at the tool. Its pose (robot frame,
+  metres) is sent at ``heartbeat`` Hz (30 by default, the watchdog's ≥ 20 Hz) while a browser
+  is connected, still or not, so a closed tab trips the watchdog after its timeout. The link
+  spreads each step over its interval and low-passes it into a smooth 1 kHz command
+  (:mod:`vfkit.teleop.master`).
+- **Simulated hand** (hybrid admittance): a green gizmo above the tool. While admittance is
+  on, dragging it pulls the tool tip with a spring (:data:`~vfkit.station.live.HAND_STIFFNESS`),
+  the force the tool's force sensor measures and the admittance law turns into motion,
+  filtered by the active fixture. "Release hand" lets go.
+- **3D view**: the robot drawn from its URDF export (:func:`vfkit.robot.export.to_urdf`, read
+  with ``yourdfpy``), the scene's planes and curves, the force vector, the tool's trace
+  coloured by its deviation from the active fixture's geometry (green 0 → red ≥ 5 mm).
+- **Plots** (2 Hz): deviation from the plane and the curve over the last 10 s; the loop's
+  longest period per second and the missed deadlines.
 """
 
 from __future__ import annotations
 
 import collections
+import io
 import secrets
 import threading
 import time
 
 import numpy as np
 
-from vfkit.station.config import station_arm
-from vfkit.teleop.master import MasterSample
+#: Trace length (samples at the view rate) and the deviation that colours it red (m).
+TRACE_SAMPLES, TRACE_RED = 600, 0.005
+HAND_OFFSET = np.array([0.0, 0.0, 0.06])  # the hand gizmo's rest, above the tool (m)
 
 
 def _quat_wxyz(R: np.ndarray) -> np.ndarray:
@@ -40,8 +53,93 @@ def _rot_from_wxyz(wxyz) -> np.ndarray:
     return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
 
 
+def deviation_colours(d: np.ndarray, red: float = TRACE_RED) -> np.ndarray:
+    """RGB (n, 3) uint8 for deviations d (n,) m: green at 0, yellow at red/2, red at ≥ red."""
+    x = np.clip(np.asarray(d, dtype=float) / red, 0.0, 1.0)
+    r = np.clip(2.0 * x, 0.0, 1.0)
+    g = np.clip(2.0 * (1.0 - x), 0.0, 1.0)
+    return (np.column_stack([r, g, np.zeros_like(x)]) * 220).astype(np.uint8)
+
+
+class RobotView:
+    """The arm drawn from its URDF export: one scene frame per link, moved by the URDF's
+    own forward kinematics (yourdfpy), meshes added once."""
+
+    def __init__(self, scene, arm, root: str = "/robot") -> None:
+        import yourdfpy
+
+        from vfkit.robot.export import to_urdf
+
+        self.urdf = yourdfpy.URDF.load(io.StringIO(to_urdf(arm)))
+        g = self.urdf.scene.graph
+        self.frames: dict[str, object] = {}
+        for node in g.nodes_geometry:
+            link = g.transforms.parents[node]
+            if link not in self.frames:
+                self.frames[link] = scene.add_frame(f"{root}/{link}", show_axes=False)
+            mesh = self.urdf.scene.geometry[node].copy()
+            mesh.apply_transform(self.urdf.get_transform(node, link))
+            scene.add_mesh_simple(
+                f"{root}/{link}/{node}",
+                np.asarray(mesh.vertices, dtype=np.float32),
+                np.asarray(mesh.faces, dtype=np.uint32),
+                color=(150, 155, 165),
+            )
+
+    def poses(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """Each drawn link's 4×4 pose in the base frame at joint values q (6,) rad."""
+        self.urdf.update_cfg(np.asarray(q, dtype=float))
+        return {link: self.urdf.get_transform(link) for link in self.frames}
+
+    def update(self, q: np.ndarray) -> None:
+        for link, T in self.poses(q).items():
+            fr = self.frames[link]
+            fr.position = tuple(T[:3, 3])
+            fr.wxyz = tuple(_quat_wxyz(T[:3, :3]))
+
+
+class Plots:
+    """The page's live plots, drawn with matplotlib (Agg) into an image."""
+
+    def __init__(self, seconds: float = 10.0) -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        self.fig = Figure(figsize=(4.0, 3.4), dpi=80)
+        FigureCanvasAgg(self.fig)
+        self.ax_d, self.ax_t = self.fig.subplots(2, 1)
+        self.seconds = seconds
+        (self.l_plane,) = self.ax_d.plot([], [], label="plane", color="tab:blue")
+        (self.l_curve,) = self.ax_d.plot([], [], label="curve", color="tab:orange")
+        self.ax_d.set_ylabel("deviation (mm)")
+        self.ax_d.legend(loc="upper left", fontsize=7)
+        (self.l_period,) = self.ax_t.plot([], [], color="tab:purple")
+        self.ax_t.axhline(1100.0, color="grey", lw=0.8, ls="--")
+        self.ax_t.set_ylabel("max period (µs)")
+        self.ax_t.set_xlabel("time (s)")
+        for ax in (self.ax_d, self.ax_t):
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        self.fig.tight_layout()
+
+    def render(self, t, d_plane, d_curve, t_loop, period, missed: int) -> np.ndarray:
+        """RGB image (h, w, 3) uint8 of the plots; times in s, deviations in m."""
+        t = np.asarray(t)
+        self.l_plane.set_data(t, 1e3 * np.asarray(d_plane))
+        self.l_curve.set_data(t, 1e3 * np.asarray(d_curve))
+        self.l_period.set_data(np.asarray(t_loop), np.asarray(period))
+        end = float(t[-1]) if t.size else 0.0
+        for ax in (self.ax_d, self.ax_t):
+            ax.set_xlim(end - self.seconds, end + 0.1)
+            ax.relim()
+            ax.autoscale_view(scalex=False)
+        self.ax_t.set_title(f"loop: {missed} missed deadlines", fontsize=8)
+        self.fig.canvas.draw()
+        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+
+
 class StationPage:
-    """A viser page on ``host:port`` controlling ``station`` (a LiveStation)."""
+    """A viser page on ``host:port`` for ``station`` (a RemoteStation)."""
 
     def __init__(
         self,
@@ -50,23 +148,37 @@ class StationPage:
         port: int = 8080,
         heartbeat: float = 30.0,
         view_rate: float = 20.0,
+        plot_rate: float = 2.0,
     ) -> None:
         import viser
 
         self.st = station
         self.token = None if host in ("127.0.0.1", "localhost") else secrets.token_urlsafe(8)
+        if port == 0:  # any free port (viser itself needs a number)
+            import socket
+
+            with socket.socket() as sock:
+                sock.bind((host, 0))
+                port = sock.getsockname()[1]
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
         self.host = host
-        self._arm = station_arm(plant=station.plant.config)
         self._stop = threading.Event()
         self._handle_pose: np.ndarray | None = None
+        self._hand: np.ndarray | None = None  # the hand gizmo's position (m) while pulled
         self._engage = False
         self._clutch = False
         self._clients: dict[int, dict] = {}
         self.errors: collections.deque = collections.deque(maxlen=100)  # view refresh errors
         self._lock = threading.Lock()
+        self._trace = collections.deque(maxlen=TRACE_SAMPLES)  # (t, tip (3,), dev, d_pl, d_cv)
+        self._loop = collections.deque(maxlen=int(10 * view_rate))  # (t, period max µs)
+        self._t0 = time.monotonic()
+        self._scene_version = station.status()["scene"]["version"]
+        self._plots = Plots()
+        self._plot_period = 1.0 / plot_rate
         self._draw_static()
+        self.robot = RobotView(self.server.scene, station.arm)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self._threads = [
@@ -79,47 +191,148 @@ class StationPage:
     # ------------------------------------------------------------------ the 3D scene
     def _draw_static(self) -> None:
         sc = self.server.scene
-        scene = self.st.scene
-        plane = scene.planes["table"]
-        curve = scene.curves["circle"]
-        sc.add_grid(
-            "/plane",
-            width=0.3,
-            height=0.3,
-            cell_size=0.01,
-            section_size=0.05,
-            position=tuple(plane.origin),
-            wxyz=tuple(_quat_wxyz(np.column_stack([*_plane_axes(plane), plane.normal]))),
-        )
-        pts = curve.points
-        sc.add_spline_catmull_rom(
-            "/curve", pts, closed=curve.closed, line_width=3.0, color=(30, 90, 200)
-        )
-        self._robot = sc.add_line_segments(
-            "/robot", np.zeros((6, 2, 3)), colors=(120, 120, 130), line_width=12.0
-        )
+        self._draw_geometry()
         self._tip = sc.add_icosphere("/tip", radius=0.006, color=(40, 40, 40))
         self._force = sc.add_line_segments(
             "/force", np.zeros((1, 2, 3)), colors=(230, 120, 0), line_width=4.0
         )
+        self._spring = sc.add_line_segments(
+            "/hand_spring", np.zeros((1, 2, 3)), colors=(40, 170, 60), line_width=3.0
+        )
+        self._trace_lines = sc.add_line_segments(
+            "/trace", np.zeros((1, 2, 3)), colors=(40, 200, 40), line_width=3.0
+        )
+
+    def _draw_geometry(self) -> None:
+        sc = self.server.scene
+        scene = self.st.scene
+        self._geometry_nodes = []
+        for name, plane in scene.planes.items():
+            h = sc.add_grid(
+                f"/planes/{name}",
+                width=0.3,
+                height=0.3,
+                cell_size=0.01,
+                section_size=0.05,
+                position=tuple(plane.origin),
+                wxyz=tuple(_quat_wxyz(np.column_stack([*_plane_axes(plane), plane.normal]))),
+            )
+            self._geometry_nodes.append(h)
+        for name, curve in scene.curves.items():
+            h = sc.add_spline_catmull_rom(
+                f"/curves/{name}",
+                curve.points,
+                closed=curve.closed,
+                line_width=3.0,
+                color=(30, 90, 200),
+            )
+            self._geometry_nodes.append(h)
+
+    def _redraw_scene(self, path: str) -> None:
+        """A new scene went live: draw its geometry, rebuild every panel."""
+        self.st.load_scene(path)
+        for h in self._geometry_nodes:
+            h.remove()
+        self._draw_geometry()
+        for cid, state in list(self._clients.items()):
+            if "status" in state:
+                client = state["client"]
+                client.gui.reset()
+                self._clients[cid] = {"client": client}
+                self._build_panel(client)
+
+    def _geometry(self, fixture: str | None):
+        """(plane, curve, type) the deviations are measured against: the active fixture's,
+        or the scene's first plane and curve when no fixture is on."""
+        sc = self.st.scene
+        g = self.st.fixture_geometry.get(fixture or "", {})
+        plane = sc.planes.get(g.get("plane")) or next(iter(sc.planes.values()), None)
+        curve = sc.curves.get(g.get("curve")) or next(iter(sc.curves.values()), None)
+        return plane, curve, g.get("type")
+
+    def _deviations(self, p: np.ndarray, fixture: str | None) -> tuple[float, float, float]:
+        """(colour deviation, plane deviation, curve deviation) of tip p, metres."""
+        plane, curve, kind = self._geometry(fixture)
+        d_pl = abs(float(plane.signed_distance(p))) if plane is not None else 0.0
+        d_cv = float(curve.closest_point(p).distance) if curve is not None else 0.0
+        if kind == "plane" or kind is None:
+            return d_pl, d_pl, d_cv
+        if kind in ("within", "within_unilateral") and curve is not None and plane is not None:
+            try:
+                inside = curve.signed_distance_in_plane(p, plane)
+            except ValueError:
+                inside = -d_cv
+            outside = max(0.0, -inside)
+            return max(outside, d_pl), d_pl, outside
+        return max(d_cv, d_pl), d_pl, d_cv
 
     def _view(self, rate: float) -> None:
         period = 1.0 / rate
+        next_plot = time.monotonic()
         while not self._stop.is_set():
-            _, q, f, _ = self.st._snap
-            frames = [np.eye(4), *self._arm.frames(q)]
-            T = self._arm.fk(q)
-            p = np.array([F[:3, 3] for F in frames] + [T[:3, 3]])
-            segs = np.stack([p[:-1], p[1:]], axis=1)
             try:
-                self._robot.points = segs
-                self._tip.position = tuple(T[:3, 3])
-                fr = self.st.link.R @ np.asarray(f)  # master frame → robot frame for display
-                self._force.points = np.array([[T[:3, 3], T[:3, 3] + 0.01 * fr]])
-                self._refresh_panels()
+                self._view_once(time.monotonic() >= next_plot)
             except Exception as e:  # a closing server, a client gone: kept, never raised
                 self.errors.append(f"{type(e).__name__}: {e}")
+            if time.monotonic() >= next_plot:
+                next_plot = time.monotonic() + self._plot_period
             time.sleep(period)
+
+    def _view_once(self, plot: bool) -> None:
+        st = self.st
+        q, f = st.snapshot()
+        s = st.status()
+        if s["scene"]["version"] != self._scene_version and s["scene"]["path"]:
+            self._scene_version = s["scene"]["version"]
+            self._redraw_scene(s["scene"]["path"])
+        T = st.arm.fk(q)
+        tip = T[:3, 3]
+        self.robot.update(q)
+        self._tip.position = tuple(tip)
+        fr = st.R @ np.asarray(f)  # master frame → robot frame for display
+        self._force.points = np.array([[tip, tip + 0.01 * fr]])
+        now = time.monotonic() - self._t0
+        dev, d_pl, d_cv = self._deviations(tip, s["fixture"])
+        self._trace.append((now, tip.copy(), dev, d_pl, d_cv))
+        self._loop.append((now, s["loop"]["period_max_us_1s"]))
+        if len(self._trace) >= 2:
+            pts = np.array([x[1] for x in self._trace])
+            d = np.array([x[2] for x in self._trace])
+            self._trace_lines.points = np.stack([pts[:-1], pts[1:]], axis=1)
+            c = deviation_colours(d[1:])
+            self._trace_lines.colors = np.stack([c, c], axis=1)
+        with self._lock:
+            hand = self._hand
+        if s["admittance"] and hand is not None:
+            self._spring.points = np.array([[tip, hand]])
+        else:
+            self._spring.points = np.array([[tip, tip]])
+            for state in list(self._clients.values()):
+                g = state.get("hand")
+                if g is not None:  # the hand rests above the tool until pulled
+                    g.position = tuple(tip + HAND_OFFSET)
+        for state in list(self._clients.values()):
+            g = state.get("hand")
+            if g is not None and g.visible != bool(s["admittance"]):
+                g.visible = bool(s["admittance"])
+        self._refresh_panels(s, q)
+        if plot and len(self._trace) >= 2:
+            img = self._plot_image(s)
+            for state in list(self._clients.values()):
+                if "plot" in state:
+                    state["plot"].image = img
+
+    def _plot_image(self, s: dict) -> np.ndarray:
+        tr = list(self._trace)
+        lp = list(self._loop)
+        return self._plots.render(
+            [x[0] for x in tr],
+            [x[3] for x in tr],
+            [x[4] for x in tr],
+            [x[0] for x in lp],
+            [x[1] for x in lp],
+            s["loop"]["missed"],
+        )
 
     # ------------------------------------------------------------------- the master
     def _heartbeat(self, rate: float) -> None:
@@ -127,10 +340,15 @@ class StationPage:
         while not self._stop.is_set():
             with self._lock:
                 pose = None if self._handle_pose is None else self._handle_pose.copy()
+                hand = None if self._hand is None else self._hand.copy()
                 live = bool(self._clients)
-            if pose is not None and live:
-                t = time.monotonic()  # never steps back, whatever the wall clock does
-                self.st.link.push(MasterSample(t, pose, self._engage, self._clutch))
+            try:
+                if pose is not None and live:
+                    self.st.push_pose(pose, self._engage, self._clutch)
+                if hand is not None and live and self.st.status()["admittance"]:
+                    self.st.send("hand", position=[float(x) for x in hand - HAND_OFFSET])
+            except Exception as e:  # noqa: BLE001 - a full ring, a closing channel: kept
+                self.errors.append(f"{type(e).__name__}: {e}")
             time.sleep(period)
 
     # -------------------------------------------------------------------- the panel
@@ -158,15 +376,17 @@ class StationPage:
             self._clients.pop(client.client_id, None)
             if not self._clients:
                 self._handle_pose = None  # no browser: the heartbeat stops, the watchdog trips
+                self._hand = None
 
     def _build_panel(self, client) -> None:
         st, gui = self.st, client.gui
         state = self._clients.get(client.client_id)
         if state is None:
             return
+        s = st.status()
         status = gui.add_markdown("…")
         refused = gui.add_markdown("")
-        state.update(status=status, refused=refused, seen=len(st.refused))
+        state.update(status=status, refused=refused, refused_seen=s["refused_total"])
         with gui.add_folder("Safety"):
             estop = gui.add_button("Emergency stop", color="red")
             ack = gui.add_button("Acknowledge")
@@ -174,15 +394,16 @@ class StationPage:
             task = gui.add_button("Task space")
             joint = gui.add_button("Joint space")
             motors = gui.add_button("Motors on")
+        with gui.add_folder("Plots"):
+            state["plot"] = gui.add_image(np.full((272, 320, 3), 255, np.uint8), format="png")
         with gui.add_folder("Joint space", expand_by_default=False):
-            q_now = st._snap[1]
-            lo, hi = st.ctrl.arm.q_min, st.ctrl.arm.q_max
+            q_now, _ = st.snapshot()
             targets = [
                 gui.add_number(
                     f"q{i + 1} (deg)",
                     initial_value=round(float(np.degrees(q_now[i])), 2),
-                    min=float(np.degrees(lo[i])),
-                    max=float(np.degrees(hi[i])),
+                    min=float(np.degrees(st.q_min[i])),
+                    max=float(np.degrees(st.q_max[i])),
                     step=0.1,
                 )
                 for i in range(6)
@@ -204,73 +425,88 @@ class StationPage:
             motor_boxes = [gui.add_checkbox(f"Motor {i + 1}", True) for i in range(6)]
             apply_motors = gui.add_button("Apply motor enables")
             gravity = gui.add_checkbox("Gravity compensation", False)
-            admittance = gui.add_checkbox("Hybrid admittance", False)
+        with gui.add_folder("Hybrid admittance (simulated hand)", expand_by_default=False):
+            admittance = gui.add_checkbox("Hybrid admittance", bool(s["admittance"]))
+            release = gui.add_button("Release hand")
+            gui.add_markdown("Drag the green gizmo above the tool to push the arm.")
         with gui.add_folder("Virtual fixture"):
-            names = ["off", *st.scene.fixtures]
-            fx = gui.add_dropdown("Fixture", names, initial_value=st.ctrl.modes.fixture or "off")
+            names = ["off", *s["gains"]]
+            fx = gui.add_dropdown("Fixture", names, initial_value=s["fixture"] or "off")
             apply_fx = gui.add_button("Apply fixture")
         gain_inputs = []
-        for fx_name, fixture in st.scene.fixtures.items():
+        for fx_name, gains in s["gains"].items():
             with gui.add_folder(f"Gains: {fx_name}", expand_by_default=False):
-                for g, value in fixture.gains().items():
-                    if not np.isfinite(value):
+                for g, value in gains.items():
+                    if value is None:
                         continue  # an unbounded activation distance: edited in the scene
                     box = gui.add_number(g, initial_value=float(value), step=1e-4)
-                    gain_inputs.append((fixture, g, box))
-                    box.on_update(self._gain_callback(fixture, fx_name, g, box))
+                    gain_inputs.append((fx_name, g, box))
+                    box.on_update(self._gain_callback(fx_name, g, box))
         state["gains"] = gain_inputs
+        with gui.add_folder("Scene", expand_by_default=False):
+            scene_path = gui.add_text("Scene file (.toml)", initial_value="")
+            load = gui.add_button("Load scene")
         with gui.add_folder("Master (browser handle)"):
             engage = gui.add_checkbox("Engage", False)
             clutch = gui.add_checkbox("Clutch", False)
+            scale = gui.add_number("Scale", initial_value=1.0, min=0.05, max=10.0, step=0.05)
+        with gui.add_folder("Trial recording", expand_by_default=False):
+            rec_path = gui.add_text(
+                "File (.parquet)", initial_value=time.strftime("out/trial-%Y%m%d-%H%M%S.parquet")
+            )
+            rec = gui.add_button("Record")
+            rec_stop = gui.add_button("Stop recording")
+        with gui.add_folder("View"):
+            show_trace = gui.add_checkbox("Show trace", True)
+            clear_trace = gui.add_button("Clear trace")
 
-        estop.on_click(lambda _e: st.request("emergency stop", st.ctrl.estop))
-        ack.on_click(lambda _e: st.request("acknowledge", st.ctrl.acknowledge))
-        task.on_click(lambda _e: st.request("task space", st.ctrl.task_mode))
-        joint.on_click(lambda _e: st.request("joint space", st.ctrl.joint_mode))
-        motors.on_click(lambda _e: st.request("motors on", st.ctrl.enable_motors))
+        @show_trace.on_update
+        def _(_e) -> None:
+            self._trace_lines.visible = bool(show_trace.value)
+
+        clear_trace.on_click(lambda _e: self._trace.clear())
+
+        def send(cmd: str, label: str | None = None, **args):
+            return lambda _e: st.send(cmd, **({"label": label} if label else {}), **args)
+
+        estop.on_click(send("estop", "emergency stop"))
+        ack.on_click(send("ack", "acknowledge"))
+        task.on_click(send("task_space", "task space"))
+        joint.on_click(send("joint_space", "joint space"))
+        motors.on_click(send("motors_on", "motors on"))
+        release.on_click(lambda _e: self._release_hand())
+        rec_stop.on_click(send("record_stop", "stop recording"))
+        rec.on_click(lambda _e: st.send("record_start", label="record", path=rec_path.value))
+        load.on_click(lambda _e: st.send("load_scene", label="load scene", path=scene_path.value))
+        scale.on_update(lambda _e: st.send("scale", value=float(scale.value)))
 
         @go.on_click
         def _(_e) -> None:
-            wanted = {i: np.radians(float(b.value)) for i, b in enumerate(targets) if edited[i]}
+            wanted = {
+                str(i): float(np.radians(float(b.value)))
+                for i, b in enumerate(targets)
+                if edited[i]
+            }
             edited[:] = [False] * 6
-
-            def move():  # joints nobody edited keep their value at the moment of the move
-                q = st.ctrl.q.copy()
-                for i, v in wanted.items():
-                    q[i] = v
-                return st.ctrl.move_joints(q)
-
-            st.request("joint move", move)
+            if wanted:
+                st.send("move_joints", label="joint move", targets=wanted)
 
         @apply_motors.on_click
         def _(_e) -> None:
-            on = np.array([bool(b.value) for b in motor_boxes])
+            st.send("motor_enables", on=[bool(b.value) for b in motor_boxes])
 
-            def apply():
-                d = st.ctrl.disable_motors(~on) if (~on).any() else None
-                if d is not None and not d.ok:
-                    return d
-                return st.ctrl.enable_motors(on) if on.any() else d
+        gravity.on_update(lambda _e: st.send("gravity", on=bool(gravity.value)))
 
-            st.request("motor enables", apply)
-
-        def switch(box, what: str, on, off) -> None:
-            box.on_update(
-                lambda _e: st.request(
-                    f"{what} {'on' if box.value else 'off'}", on if box.value else off
-                )
-            )
-
-        switch(gravity, "gravity compensation", st.ctrl.gravity_on, st.ctrl.gravity_off)
-        switch(admittance, "hybrid admittance", st.ctrl.admittance_on, st.ctrl.admittance_off)
+        @admittance.on_update
+        def _(_e) -> None:
+            st.send("admittance", on=bool(admittance.value))
+            if not admittance.value:
+                self._release_hand()
 
         @apply_fx.on_click
         def _(_e) -> None:
-            name = fx.value
-            if name == "off":
-                st.request("fixture off", st.ctrl.fixture_off)
-            else:
-                st.request(f"fixture {name}", lambda: st.ctrl.fixture_on(name))
+            name = None if fx.value == "off" else fx.value
+            st.send("fixture", label=f"fixture {fx.value}", name=name)
 
         @engage.on_update
         def _(_e) -> None:
@@ -280,8 +516,8 @@ class StationPage:
         def _(_e) -> None:
             self._clutch = bool(clutch.value)
 
-        _, q, _, _ = st._snap
-        T = self._arm.fk(q)
+        q, _ = st.snapshot()
+        T = st.arm.fk(q)
         try:  # the workspace from the operator's side (position first: it drags look_at)
             client.camera.up_direction = (0.0, 0.0, 1.0)
             client.camera.position = tuple(T[:3, 3] + np.array([0.5, -0.4, 0.3]))
@@ -295,6 +531,15 @@ class StationPage:
             wxyz=tuple(_quat_wxyz(T[:3, :3])),
             disable_rotations=True,  # translation only: the tool's orientation is held
         )
+        hand = client.scene.add_transform_controls(
+            "/hand",
+            scale=0.06,
+            line_width=1.5,
+            position=tuple(T[:3, 3] + HAND_OFFSET),
+            disable_rotations=True,
+            visible=bool(s["admittance"]),  # shown while hybrid admittance is on
+        )
+        state["hand"] = hand
         with self._lock:
             self._handle_pose = T.copy()
 
@@ -306,44 +551,59 @@ class StationPage:
             with self._lock:
                 self._handle_pose = P
 
-    def _gain_callback(self, fixture, fx_name: str, gain: str, box):
-        """A gain edit, validated by the fixture in the loop thread; a refused value is
-        reported with its reason and the box shows the law's value again."""
+        @hand.on_update
+        def _(_e) -> None:
+            if st.status()["admittance"]:
+                with self._lock:
+                    self._hand = np.array(hand.position, dtype=float)
+
+    def _release_hand(self) -> None:
+        with self._lock:
+            self._hand = None
+        self.st.send("hand", position=None)
+
+    def _gain_callback(self, fx_name: str, gain: str, box):
+        """A gain edit, validated by the fixture in the loop; a refused value is reported
+        with its reason and the box shows the law's value again."""
 
         def on_update(_e) -> None:
             value = float(box.value)
-            if value == fixture.gains().get(gain):
+            if value == self.st.status()["gains"].get(fx_name, {}).get(gain):
                 return
-            self.st.request(f"gain {fx_name}.{gain}", lambda: fixture.set_gain(gain, value))
+            self.st.send(
+                "gain", label=f"gain {fx_name}.{gain}", fixture=fx_name, gain=gain, value=value
+            )
 
         return on_update
 
-    def _refresh_panels(self) -> None:
-        s = self.st.status()
+    def _refresh_panels(self, s: dict, q: np.ndarray) -> None:
+        loop = s["loop"]
         text = (
             f"**mode** {s['mode']} · **fixture** {s['fixture'] or 'off'} · "
             f"**engaged** {s['engaged']} · **watchdog** {s['watchdog']}"
+            f"\n\n**loop** max period {loop['period_max_us_1s']:.0f} µs (1 s) · "
+            f"missed {loop['missed']} · **dropped** {s['dropped']}"
+            + (f" · **recording** {s['recording']}" if s["recording"] else "")
             + (f"\n\n**FAULT:** {s['fault']}" if s["fault"] else "")
         )
-        last = list(self.st.refused)
+        q_deg = np.round(np.degrees(q), 2)
         for state in list(self._clients.values()):
             if "status" not in state:
                 continue
             if state["status"].content != text:
                 state["status"].content = text
-            q_deg = np.round(np.degrees(self.st._snap[1]), 2)
             for i, b in enumerate(state.get("targets", ())):
                 if not state["edited"][i] and float(b.value) != float(q_deg[i]):
                     state["targets_shown"][i] = float(q_deg[i])
                     b.value = float(q_deg[i])
-            for fixture, g, box in state.get("gains", ()):
-                live = fixture.gains().get(g)
-                if live is not None and np.isfinite(live) and box.value != live:
+            for fx_name, g, box in state.get("gains", ()):
+                live = s["gains"].get(fx_name, {}).get(g)
+                if live is not None and box.value != live:
                     box.value = live  # a refused edit shows the law's value again
-            if len(last) and state.get("refused_shown") != last[-1]:
-                name, reason = last[-1]
+            if s["refused_total"] != state.get("refused_seen") and s["refused"]:
+                name, reason = s["refused"][-1]
                 state["refused"].content = f"**Refused — {name}:** {reason}"
-                state["refused_shown"] = last[-1]
+                state["refused_seen"] = s["refused_total"]
 
     def close(self) -> None:
         self._stop.set()

@@ -37,16 +37,18 @@ NET_DROPS = (
     "ring overflow",
     "other",
 )
-_STATUS_BYTES = 4096
+_STATUS_BYTES = 16384
 # snapshot layout (float64): seq, t_snap, q (6), force (3), status length, connected
 _SNAP = 13
+_CMD_SLOTS, _CMD_BYTES = 256, 2048  # the command ring: JSON texts, one per slot
 
 
 class Channel:
     """The shared arrays between the loop process and the network process."""
 
     def __init__(self, name: str | None = None) -> None:
-        size = 8 * (_CAP * _REC + 2 + len(NET_DROPS) + _SNAP) + _STATUS_BYTES
+        size = 8 * (_CAP * _REC + 2 + len(NET_DROPS) + _SNAP + 1 + _CMD_SLOTS)
+        size += _STATUS_BYTES + _CMD_SLOTS * _CMD_BYTES
         create = name is None
         self.shm = shared_memory.SharedMemory(name=name, create=create, size=size)
         if not create:  # the creating process owns (and unlinks) the segment
@@ -66,13 +68,16 @@ class Channel:
         self.head = take(2)  # [records written, spare]
         self.drops = take(len(NET_DROPS))
         self.snap = take(_SNAP)
+        self.cmd_head = take(1)  # commands written
+        self.cmd_len = take(_CMD_SLOTS)
         self.status = np.ndarray((_STATUS_BYTES,), dtype=np.uint8, buffer=buf, offset=off)
+        off += _STATUS_BYTES
+        self.cmd = np.ndarray((_CMD_SLOTS, _CMD_BYTES), dtype=np.uint8, buffer=buf, offset=off)
         if create:
-            self.ring[:] = 0.0
-            self.head[:] = 0.0
-            self.drops[:] = 0.0
-            self.snap[:] = 0.0
+            for a in (self.ring, self.head, self.drops, self.snap, self.cmd_head, self.cmd_len):
+                a[:] = 0.0
         self.tail = 0  # the consumer's position (loop process only)
+        self.cmd_tail = 0
 
     @property
     def name(self) -> str:
@@ -96,6 +101,17 @@ class Channel:
             r[5:21] = np.asarray(pose, dtype=np.float64).ravel()
         self.head[0] = k + 1  # published after the record (x86 stores keep their order)
 
+    def put_command(self, payload: dict) -> None:
+        """Append one command, a JSON-able mapping of at most 2 KiB once encoded (producer
+        process; callers serialise with a lock). ValueError if it is larger."""
+        b = json.dumps(payload).encode()
+        if len(b) > _CMD_BYTES:
+            raise ValueError(f"a command is at most {_CMD_BYTES} bytes of JSON, got {len(b)}")
+        k = int(self.cmd_head[0])
+        self.cmd[k % _CMD_SLOTS, : len(b)] = np.frombuffer(b, dtype=np.uint8)
+        self.cmd_len[k % _CMD_SLOTS] = len(b)
+        self.cmd_head[0] = k + 1
+
     def drop(self, reason: str) -> None:
         i = NET_DROPS.index(reason) if reason in NET_DROPS else len(NET_DROPS) - 1
         if reason.startswith("connection closed"):
@@ -114,6 +130,22 @@ class Channel:
         while self.tail < head:
             yield self.ring[self.tail % _CAP].copy()
             self.tail += 1
+
+    def commands(self):
+        """New commands since the last call (consumer process), oldest first, as parsed
+        JSON; one that does not parse is counted as "malformed JSON" and skipped."""
+        head = int(self.cmd_head[0])
+        if head - self.cmd_tail > _CMD_SLOTS:
+            self.drops[NET_DROPS.index("ring overflow")] += head - self.cmd_tail - _CMD_SLOTS
+            self.cmd_tail = head - _CMD_SLOTS
+        while self.cmd_tail < head:
+            k = self.cmd_tail % _CMD_SLOTS
+            raw = bytes(self.cmd[k, : int(self.cmd_len[k])])
+            self.cmd_tail += 1
+            try:
+                yield json.loads(raw)
+            except ValueError:
+                self.drops[NET_DROPS.index("malformed JSON")] += 1
 
     def write_snapshot(self, t: float, q: np.ndarray, force: np.ndarray) -> None:
         s = self.snap
@@ -145,6 +177,7 @@ class Channel:
 
     def close(self, unlink: bool = False) -> None:
         self.ring = self.head = self.drops = self.snap = self.status = None  # type: ignore
+        self.cmd = self.cmd_head = self.cmd_len = None  # type: ignore
         self.shm.close()
         if unlink:
             self.shm.unlink()
@@ -220,7 +253,10 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
             time.sleep(max(0.0, nxt - time.perf_counter()))
     finally:
         server.close()
-        print(json.dumps(latency[-100_000:]), flush=True)
+        try:
+            print(json.dumps(latency[-100_000:]), flush=True)
+        except BrokenPipeError:  # the parent is gone already
+            pass
         ch.close()
 
 

@@ -1,0 +1,245 @@
+"""The station page in a process of its own, so the page server never holds the control
+loop's interpreter lock.
+
+The loop process (:class:`PageProcess`, started by :meth:`LiveStation.serve_page`) owns a
+:class:`~vfkit.teleop.netproc.Channel`: the page process writes its handle's poses into the
+record ring and its commands (JSON mappings, :meth:`LiveStation.execute`) into the command
+ring; the loop reads both once per tick and writes back the snapshot (joint values, master
+force) every tick and the status text at 50 Hz. :class:`RemoteStation` is the page
+process's view of the station: what :class:`~vfkit.station.page.StationPage` reads and sends.
+
+The child is ``python -m vfkit.station.pageproc CHANNEL``; it reads one line of JSON
+configuration from stdin, answers ``ready PORT TOKEN`` (``-`` for no token) or
+``error MESSAGE``, then serves until stdin says ``stop`` or closes; ``errors`` asks for the
+page's kept view-refresh errors (one line of JSON back).
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from vfkit.teleop.netproc import POSE, Channel
+
+
+def _display_spec(scene) -> dict:
+    """The scene's planes and curves as a self-contained spec (curves as their built
+    points), plus each fixture's type and plane and curve names: what the page draws."""
+    spec = scene.spec.model_dump(mode="json", exclude_none=True)
+    curves = {
+        name: {"points": c.points.tolist(), "closed": bool(c.closed)}
+        for name, c in scene.curves.items()
+    }
+    fixtures = {
+        name: {k: f[k] for k in ("type", "plane", "curve") if k in f}
+        for name, f in spec.get("fixtures", {}).items()
+    }
+    return {"planes": spec.get("planes", {}), "curves": curves, "fixtures": fixtures}
+
+
+class PageProcess:
+    """Start and stop the page process for ``station`` (loop-process side)."""
+
+    def __init__(
+        self,
+        station,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        heartbeat: float = 30.0,
+        view_rate: float = 20.0,
+        start_timeout: float = 60.0,
+    ) -> None:
+        for name, v, lo, hi in (
+            ("heartbeat", heartbeat, 20.0, 200.0),
+            ("view rate", view_rate, 1.0, 60.0),
+        ):
+            if not (np.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"page {name} must be in [{lo:g}, {hi:g}] Hz, got {v!r}")
+        self.channel = Channel()
+        config = {
+            "host": host,
+            "port": int(port),
+            "heartbeat": float(heartbeat),
+            "view_rate": float(view_rate),
+            "plant": station.plant.config.model_dump(mode="json"),
+            "scene": _display_spec(station.scene),
+            "R_master_to_robot": station.link.R.tolist(),
+            "q_min": station.ctrl.arm.q_min.tolist(),
+            "q_max": station.ctrl.arm.q_max.tolist(),
+            "status": station.status(),
+            "q": station.plant.data.qpos[:6].tolist(),
+        }
+        self.channel.write_status(config["status"])
+        self.channel.write_snapshot(time.perf_counter(), station.plant.data.qpos[:6], np.zeros(3))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "vfkit.station.pageproc", self.channel.name],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
+        self._lock = threading.Lock()
+        self._closed = False
+        self.proc.stdin.write(json.dumps(config) + "\n")
+        self.proc.stdin.flush()
+        line = self._readline(start_timeout)
+        if not line.startswith("ready "):
+            self._kill()
+            why = line.removeprefix("error ") or "it exited without a word"
+            raise OSError(98, f"the page process did not start: {why}")
+        _, port_s, token = line.split()
+        self.host, self.port = host, int(port_s)
+        self.token = None if token == "-" else token
+
+    def _readline(self, timeout: float) -> str:
+        ready = select.select([self.proc.stdout], [], [], timeout)[0]
+        return self.proc.stdout.readline().strip() if ready else ""
+
+    def _kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait(10)
+        self.channel.close(unlink=True)
+        self._closed = True
+
+    def errors(self) -> list[str]:
+        """The page's view-refresh errors so far (kept by the page, never raised)."""
+        with self._lock:
+            if self._closed:
+                return list(getattr(self, "_final_errors", []))
+            self.proc.stdin.write("errors\n")
+            self.proc.stdin.flush()
+            line = self._readline(10.0)
+        return json.loads(line) if line.startswith("[") else [f"no answer: {line!r}"]
+
+    def close(self) -> None:
+        """Stop the page process (its errors stay readable through :meth:`errors`)."""
+        with self._lock:
+            if self._closed:
+                return
+            try:
+                self.proc.stdin.write("stop\n")
+                self.proc.stdin.flush()
+                out, _ = self.proc.communicate(timeout=15)
+                lines = [ln for ln in out.splitlines() if ln.startswith("[")]
+                self._final_errors = json.loads(lines[-1]) if lines else []
+            except (OSError, ValueError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait(5)
+            self.channel.close(unlink=True)
+            self._closed = True
+
+
+class RemoteStation:
+    """The page process's view of the station: snapshot and status in, commands and the
+    handle's poses out, all through the channel."""
+
+    def __init__(self, channel: Channel, config: dict) -> None:
+        from vfkit.scene import build_scene
+        from vfkit.sim import PlantConfig
+        from vfkit.station.config import station_arm
+
+        self.ch = channel
+        self.config = config
+        self.plant_config = PlantConfig.model_validate(config["plant"])
+        self.arm = station_arm(plant=self.plant_config)
+        self.R = np.array(config["R_master_to_robot"])
+        self.q_min, self.q_max = np.array(config["q_min"]), np.array(config["q_max"])
+        spec = config["scene"]
+        self.fixture_geometry = spec["fixtures"]  # name → {type, plane, curve}
+        self.scene = build_scene(
+            {"planes": spec["planes"], "curves": spec["curves"]}, source="page scene"
+        )
+        self._status = config["status"]
+        self._text = ""
+        self._q = np.array(config["q"], dtype=float)
+        self._f = np.zeros(3)
+        self._lock = threading.Lock()
+
+    def _read(self) -> None:
+        snap = self.ch.read_snapshot()
+        if snap is None:
+            return
+        _, q, f, text = snap
+        self._q, self._f = q, f
+        if text and text != self._text:
+            try:
+                self._status = json.loads(text)
+                self._text = text
+            except ValueError:
+                pass  # a status cut mid-write: keep the last good one
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint values (6,) rad and master force (3,) N (master frame), newest."""
+        self._read()
+        return self._q.copy(), self._f.copy()
+
+    def status(self) -> dict:
+        """The station's newest status (:meth:`LiveStation.status`)."""
+        self._read()
+        return self._status
+
+    def send(self, cmd: str, **args) -> None:
+        """Queue one command for the loop (:meth:`LiveStation.execute`)."""
+        with self._lock:
+            self.ch.put_command({"cmd": cmd, **args})
+
+    def push_pose(self, pose: np.ndarray, engage: bool, clutch: bool) -> None:
+        """One browser-handle sample (4×4 pose, robot frame, m) with its buttons."""
+        with self._lock:
+            self.ch.put(POSE, time.perf_counter(), time.monotonic(), engage, clutch, pose)
+
+    def load_scene(self, path: str) -> None:
+        """Reload the drawn geometry from a scene file the loop has just swapped in."""
+        from vfkit.scene import load_scene
+
+        scene = load_scene(path)
+        self.fixture_geometry = _display_spec(scene)["fixtures"]
+        self.scene = scene
+
+
+def _serve(name: str) -> None:
+    from vfkit.station.page import StationPage
+
+    out, sys.stdout = sys.stdout, sys.stderr  # viser's banner must not reach the parent
+    ch = Channel(name)
+    page = None
+    try:
+        config = json.loads(sys.stdin.readline())
+        remote = RemoteStation(ch, config)
+        page = StationPage(
+            remote,
+            host=config["host"],
+            port=config["port"],
+            heartbeat=config["heartbeat"],
+            view_rate=config["view_rate"],
+        )
+    except Exception as e:  # noqa: BLE001 - reported to the parent, which raises it
+        print(f"error {type(e).__name__}: {e}".replace("\n", " "), file=out, flush=True)
+        ch.close()
+        return
+    print(f"ready {page.port} {page.token or '-'}", file=out, flush=True)
+    try:
+        for line in sys.stdin:
+            word = line.strip()
+            if word == "stop":
+                break
+            if word == "errors":
+                print(json.dumps(list(page.errors)), file=out, flush=True)
+    finally:
+        errors = list(page.errors)
+        page.close()
+        try:
+            print(json.dumps(errors), file=out, flush=True)
+        except BrokenPipeError:  # the parent is gone already
+            pass
+        ch.close()
+
+
+if __name__ == "__main__":
+    _serve(sys.argv[1])

@@ -1,0 +1,234 @@
+"""The station's command interface (what the page sends through shared memory), the
+simulated hand of hybrid admittance, live scene loading, and the page's drawing helpers."""
+
+import math
+import threading
+import time
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from vfkit.station.live import HAND_FORCE_MAX, LiveStation
+from vfkit.teleop.netproc import NET_DROPS, Channel
+
+
+@pytest.fixture
+def running():
+    """A live station (curve task, fixtures off) in its paced loop, with a channel attached
+    the way the page's is; yields (station, channel)."""
+    st = LiveStation("plane", vf=False)
+    ch = Channel()
+    st.attach(ch)
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    yield st, ch
+    st.stop()
+    th.join(timeout=10)
+    st.close()
+    ch.close(unlink=True)
+
+
+def wait(pred, timeout=5.0):
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, "condition not reached"
+        time.sleep(0.02)
+
+
+def hold_hand(ch, position, seconds, rate=30.0):
+    """The page's hand messages: the same position sent at ``rate`` Hz."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        ch.put_command({"cmd": "hand", "position": [float(x) for x in position]})
+        time.sleep(1.0 / rate)
+
+
+BAD = [
+    ({"cmd": "nope"}, "unknown command"),
+    ("estop", "unknown command"),
+    ({"cmd": "gravity", "on": 1}, "'on' must be true or false"),
+    ({"cmd": "move_joints", "targets": {"7": 0.1}}, "joint index must be 0-5"),
+    ({"cmd": "move_joints", "targets": {"0": math.nan}}, "must be a finite number"),
+    ({"cmd": "move_joints", "targets": []}, "'targets' must map"),
+    ({"cmd": "gain", "fixture": "zzz", "gain": "ka", "value": 1.0}, "unknown fixture"),
+    ({"cmd": "gain", "fixture": "plane", "gain": "k_tau", "value": -1.0}, "k_tau must be"),
+    ({"cmd": "gain", "fixture": "plane", "gain": "k_tau", "value": "big"}, "must be a number"),
+    ({"cmd": "scale", "value": 0.0}, "scale must be in (0, 10]"),
+    ({"cmd": "scale", "value": True}, "scale must be a number"),
+    ({"cmd": "hand", "position": [0.0, 0.0, "a"]}, "'position' must be [x, y, z]"),
+    ({"cmd": "hand", "position": [0.0, 0.0, 9.0]}, "within ±5 m"),
+    ({"cmd": "fixture", "name": 5}, "'name' must be a fixture name"),
+    ({"cmd": "fixture", "name": "nope"}, "nope"),
+    ({"cmd": "motor_enables", "on": [True] * 5}, "'on' must be 6 booleans"),
+    ({"cmd": "record_start", "path": ""}, "'path' must be a file name"),
+    ({"cmd": "record_stop"}, "not recording"),
+    ({"cmd": "load_scene"}, "'path' must be a scene .toml file"),
+]
+
+
+@pytest.mark.parametrize("cmd, reason", BAD, ids=[str(i) for i in range(len(BAD))])
+def test_a_bad_command_is_refused_with_its_reason_and_changes_nothing(cmd, reason):
+    st = LiveStation("plane", vf=True)
+    before = (st.ctrl.modes.mode, st.ctrl.modes.fixture, st.link.cfg.scale, st.scene.fixtures)
+    gains = st.scene.fixtures["plane"].gains()
+    st.execute(cmd)  # never raises
+    assert st.refused_total == 1 and reason in st.refused[-1][1], list(st.refused)
+    after = (st.ctrl.modes.mode, st.ctrl.modes.fixture, st.link.cfg.scale, st.scene.fixtures)
+    assert after == before and st.scene.fixtures["plane"].gains() == gains
+    assert st.status()["refused"][-1][1] == st.refused[-1][1]
+
+
+def test_good_commands_go_through_the_mode_machine():
+    st = LiveStation("plane", vf=True)
+    st.execute({"cmd": "gain", "fixture": "plane", "gain": "k_tau", "value": 0.2})
+    assert st.scene.fixtures["plane"].k_tau == 0.2
+    assert st.status()["gains"]["plane"]["k_tau"] == 0.2  # the page reads it from here
+    st.execute({"cmd": "scale", "value": 0.5})
+    assert st.link.cfg.scale == 0.5
+    st.execute({"cmd": "estop"})
+    assert st.ctrl.modes.fault is not None
+    st.execute({"cmd": "task_space", "label": "task space"})  # refused while latched
+    assert st.refused[-1][0] == "task space" and "acknowledge" in st.refused[-1][1]
+    st.execute({"cmd": "ack"})
+    assert st.ctrl.modes.fault is None and st.refused_total == 1
+
+
+def test_the_simulated_hand_pushes_the_arm_under_hybrid_admittance(running):
+    st, ch = running
+    ch.put_command({"cmd": "admittance", "on": True})
+    wait(lambda: st.ctrl.admittance.enabled)
+    p0 = st.plant.tip().copy()
+    hold_hand(ch, p0 + [0.03, 0.0, 0.0], 2.0)
+    moved = st.plant.tip() - p0
+    assert moved[0] > 0.01, moved  # the tool followed the hand (true state)
+    assert 0.0 < np.linalg.norm(st.hand_force) <= HAND_FORCE_MAX + 1e-9
+    # the page goes silent: the hand lets go within its timeout, the arm stops
+    wait(lambda: not st.hand_force.any() and not st.plant.pushing, timeout=1.0)
+    p1 = st.plant.tip().copy()
+    time.sleep(0.5)
+    assert np.linalg.norm(st.plant.tip() - p1) < 0.002
+
+
+def test_the_hand_is_filtered_by_the_active_fixture(running):
+    st, ch = running
+    plane = st.scene.planes["table"]
+    for c in ({"cmd": "fixture", "name": "plane"}, {"cmd": "admittance", "on": True}):
+        ch.put_command(c)
+    wait(lambda: st.ctrl.admittance.enabled and st.ctrl.modes.fixture == "plane")
+    p0 = st.plant.tip().copy()
+    hold_hand(ch, p0 + [0.03, 0.0, 0.03], 2.0)  # half of the pull leaves the plane
+    tip = st.plant.tip()
+    assert tip[0] - p0[0] > 0.01
+    assert abs(plane.signed_distance(tip)) < 0.001  # held on the plane
+
+
+def test_the_hand_does_nothing_without_hybrid_admittance(running):
+    st, ch = running
+    p0 = st.plant.tip().copy()
+    hold_hand(ch, p0 + [0.03, 0.0, 0.0], 0.5)
+    assert not st.hand_force.any() and not st.plant.pushing
+    assert np.linalg.norm(st.plant.tip() - p0) < 0.001
+
+
+def test_a_scene_is_loaded_live_only_with_the_fixture_off(running, tmp_path):
+    st, ch = running
+    text = resources.files("vfkit").joinpath("scenes/seed_tasks.toml").read_text()
+    path = tmp_path / "wider.toml"
+    path.write_text(text.replace("radius = 0.05", "radius = 0.07"))
+    ch.put_command({"cmd": "fixture", "name": "plane"})
+    wait(lambda: st.ctrl.modes.fixture == "plane")
+    ch.put_command({"cmd": "load_scene", "path": str(path)})
+    wait(lambda: st.refused_total == 1)
+    assert "off before replacing" in st.refused[-1][1] and st.scene_version == 0
+    ch.put_command({"cmd": "fixture", "name": None})
+    ch.put_command({"cmd": "load_scene", "path": str(path)})
+    wait(lambda: st.scene_version == 1)
+    r = np.linalg.norm(st.scene.curves["circle"].points - st.scene.planes["table"].origin, axis=1)
+    assert np.allclose(r, 0.07) and st.ctrl.fixtures is not None
+    assert st.ctrl.fixtures["curve"] is st.scene.fixtures["curve"]
+    assert st.status()["scene"] == {"version": 1, "path": str(path)}
+    ch.put_command({"cmd": "fixture", "name": "curve"})  # the new fixture goes live
+    wait(lambda: st.ctrl.modes.fixture == "curve")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[fixtures.x]\ntype = 'plane'\nplane = 'none'\n")
+    ch.put_command({"cmd": "fixture", "name": None})
+    ch.put_command({"cmd": "load_scene", "path": str(bad)})
+    wait(lambda: st.refused_total == 2)
+    assert "unknown plane 'none'" in st.refused[-1][1] and st.scene_version == 1
+
+
+def test_recording_is_started_and_stopped_by_command(running, tmp_path):
+    from vfkit.station.recording import read_recording
+
+    st, ch = running
+    path = tmp_path / "trial.parquet"
+    ch.put_command({"cmd": "record_start", "path": str(path)})
+    wait(lambda: st.status()["recording"] is not None)
+    time.sleep(0.3)
+    ch.put_command({"cmd": "record_stop"})
+    wait(lambda: st.status()["recording"] is None)
+    wait(lambda: path.exists(), timeout=10)
+    table, meta = read_recording(path)
+    assert table.num_rows > 100 and meta["source"] == "page"
+
+
+def test_the_command_ring_keeps_order_and_counts_what_it_cannot_read():
+    ch = Channel()
+    try:
+        for i in range(5):
+            ch.put_command({"cmd": "x", "i": i})
+        assert [c["i"] for c in ch.commands()] == list(range(5))
+        assert list(ch.commands()) == []
+        with pytest.raises(ValueError, match="at most 2048 bytes"):
+            ch.put_command({"cmd": "x", "pad": "a" * 3000})
+        for i in range(300):  # more than the ring holds before the reader comes
+            ch.put_command({"cmd": "x", "i": i})
+        got = [c["i"] for c in ch.commands()]
+        assert got == list(range(300 - 256, 300))
+        assert ch.drops[NET_DROPS.index("ring overflow")] == 300 - 256  # counted
+    finally:
+        ch.close(unlink=True)
+
+
+def test_the_drawn_robot_is_the_urdf_export_and_matches_the_model():
+    import viser
+
+    from vfkit.station.config import station_arm
+    from vfkit.station.page import RobotView
+
+    arm = station_arm()
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        view = RobotView(server.scene, arm)
+        assert len(view.frames) >= 5
+        rng = np.random.default_rng(3)
+        for _ in range(20):
+            q = rng.uniform(arm.q_min, arm.q_max)
+            poses = view.poses(q)  # the URDF's own kinematics at q
+            tool = view.urdf.get_transform("frame6")
+            assert np.allclose(tool, arm.fk(q), atol=1e-9)  # the tool frame = the model's
+            # the drawn link6 carries the tool: fixed to it, whatever q is
+            rel = np.linalg.inv(poses["link6"]) @ tool
+            if _ == 0:
+                rel0 = rel
+            assert np.allclose(rel, rel0, atol=1e-9)
+    finally:
+        server.stop()
+
+
+def test_deviation_colours_run_from_green_to_red():
+    from vfkit.station.page import deviation_colours
+
+    c = deviation_colours(np.array([0.0, 0.0025, 0.005, 0.05]))
+    assert c[0, 1] > 200 and c[0, 0] == 0  # green at 0
+    assert c[1, 0] > 200 and c[1, 1] > 200  # yellow halfway
+    assert c[2, 0] > 200 and c[2, 1] == 0 and (c[3] == c[2]).all()  # red from 5 mm on
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
