@@ -524,6 +524,35 @@ def test_keyboard_without_a_terminal_says_so(monkeypatch):
     assert not kb.running
 
 
+def test_the_emergency_stop_key_in_the_keyboard_master_and_the_terminal():
+    import os
+    import threading
+
+    from vfkit.teleop.devices import TerminalKeys
+
+    pressed = []
+    kb = KeyboardMaster(link_at(Clock()), keys={"x": lambda: pressed.append("kb")})
+    kb.step(0.0, "X")  # upper case too
+    assert pressed == ["kb"] and not kb.engaged  # no other effect
+    # the terminal keys, on a real pseudo-terminal (cbreak: no Enter needed)
+    master, slave = os.openpty()
+    tty_in = os.fdopen(slave, "r")
+    hit = threading.Event()
+    keys = TerminalKeys({"x": hit.set}, stdin=tty_in)
+    try:
+        keys.start()
+        os.write(master, b"ab")
+        assert not hit.wait(0.2)  # other keys do nothing
+        os.write(master, b"x")
+        assert hit.wait(2.0)
+    finally:
+        keys.stop()
+        tty_in.close()
+        os.close(master)
+    with pytest.raises(RuntimeError, match="stdin is not a TTY"):
+        TerminalKeys({}, stdin=io.StringIO("")).start()
+
+
 # --------------------------------------------------------------------------- omega.7 bridge
 def test_omega_bridge_without_forcedimension_core_says_how_to_install_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "forcedimension_core", None)

@@ -237,6 +237,10 @@ def _cmd_station(a: argparse.Namespace) -> int:
         if page.token:
             print(f"page token: {page.token}", flush=True)
     device = None
+
+    def estop_key() -> None:
+        st.request("emergency stop (key x)", st.ctrl.estop)
+
     if a.master in ("keyboard", "gamepad", "spacemouse"):
         from vfkit.teleop import devices
 
@@ -245,7 +249,8 @@ def _cmd_station(a: argparse.Namespace) -> int:
             "gamepad": devices.GamepadMaster,
             "spacemouse": devices.SpaceMouseMaster,
         }[a.master]
-        device = kind(st.link)
+        kw = {"keys": {"x": estop_key}} if a.master == "keyboard" else {}
+        device = kind(st.link, **kw)
         try:
             device.start()
         except RuntimeError:
@@ -253,6 +258,16 @@ def _cmd_station(a: argparse.Namespace) -> int:
             raise
         if a.master == "keyboard":
             say(devices.KEYBOARD_HELP)
+    keys = None
+    if a.master != "keyboard":  # x is the emergency stop in the terminal
+        from vfkit.teleop.devices import TerminalKeys
+
+        keys = TerminalKeys({"x": estop_key})
+        try:
+            keys.start()
+            say("terminal: x is the emergency stop")
+        except RuntimeError:
+            keys = None  # no terminal (input redirected): the page and OpenIGTLink remain
     say("station ready (Ctrl-C to stop)")
     try:
         st.run(a.seconds, realtime={"on": True, "off": False}.get(a.realtime, "auto"))
@@ -261,6 +276,8 @@ def _cmd_station(a: argparse.Namespace) -> int:
     finally:
         if device is not None:
             device.stop()
+        if keys is not None:
+            keys.stop()
         st.close()  # the page and network processes with it
     out = {**st.timing(), **st.status(), "recordings": [str(p) for p in st.recordings]}
     if a.json:

@@ -326,7 +326,7 @@ KEYMAP: dict[str, tuple[int, float]] = {
 }
 KEYBOARD_HELP = (
     "keyboard master: w/s away/towards, a/d left/right, r/f up/down, q/e yaw left/right; "
-    "space engage on/off, c clutch on/off; Ctrl-C stops"
+    "space engage on/off, c clutch on/off; x emergency stop; Ctrl-C stops"
 )
 # terminal escape sequences (arrow and function keys): never read as letters
 _ESCAPE = re.compile(r"\x1b(\[[0-?]*[ -/]*[@-~]|O.|.)?", re.DOTALL)
@@ -344,9 +344,11 @@ class KeyboardMaster(RateDevice):
     key is held (its first repeat comes after the repeat delay, typically 0.25-0.6 s, so a held
     key moves, pauses briefly, then moves steadily; a tap moves max_linear · hold). The latest
     key of an axis wins. Space toggles engage, c toggles clutch; the keyboard has no deadband.
-    After a watchdog trip, press space twice (off, on) to resume.
+    After a watchdog trip, press space twice (off, on) to resume. ``keys`` maps further
+    characters to callables (the station maps x to its emergency stop).
 
-    The page-based keyboard will come with the browser station.
+    The terminal, not the page, is where the keyboard is read: the page's toolkit (viser)
+    delivers no key events.
     """
 
     name = "keyboard"
@@ -358,18 +360,18 @@ class KeyboardMaster(RateDevice):
         *,
         hold: float = 0.15,
         stdin: TextIO | None = None,
+        keys: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(link, **kwargs)
         if not (math.isfinite(hold) and 0.0 < hold <= 2.0):
             raise ValueError(f"hold must be in (0, 2] s, got {hold!r}")
         self.hold = float(hold)
+        self.keys = dict(keys or {})
         self.engaged = False
         self.clutched = False
         self._until: dict[int, tuple[float, float]] = {}  # axis → (sign, expiry time s)
-        self._stdin = stdin
-        self._fd: int | None = None
-        self._saved: Any = None
+        self._term = _Terminal(stdin)
 
     def step(self, t: float, raw: str) -> StepResult:
         """``raw``: the characters typed since the previous tick (may be empty)."""
@@ -382,6 +384,8 @@ class KeyboardMaster(RateDevice):
                 self.engaged = not self.engaged
             elif k == "c":
                 self.clutched = not self.clutched
+            elif k in self.keys:
+                self.keys[k]()
         cmd = np.zeros(6)
         for axis, (sign, until) in list(self._until.items()):
             if t < until:
@@ -391,6 +395,26 @@ class KeyboardMaster(RateDevice):
         return self._scale(cmd[:3], cmd[3:]), self.engaged, self.clutched
 
     def _open(self) -> None:
+        self._term.open("the keyboard master")
+        self.engaged = self.clutched = False
+        self._until.clear()
+
+    def _read(self) -> str:
+        return self._term.read()
+
+    def _close(self) -> None:
+        self._term.close()
+
+
+class _Terminal:
+    """The station's terminal in cbreak mode (termios / tty); settings restored on close."""
+
+    def __init__(self, stdin: TextIO | None = None) -> None:
+        self._stdin = stdin
+        self._fd: int | None = None
+        self._saved: Any = None
+
+    def open(self, who: str) -> None:
         stream = self._stdin if self._stdin is not None else sys.stdin
         try:
             tty_ok = stream is not None and stream.isatty()
@@ -398,7 +422,7 @@ class KeyboardMaster(RateDevice):
             tty_ok = False
         if not tty_ok:
             raise RuntimeError(
-                "the keyboard master reads the station's terminal, but stdin is not a TTY "
+                f"{who} reads the station's terminal, but stdin is not a TTY "
                 "(run the station in a terminal, not with its input redirected)"
             )
         import termios
@@ -409,12 +433,12 @@ class KeyboardMaster(RateDevice):
             self._saved = termios.tcgetattr(fd)
             tty.setcbreak(fd)
         except (termios.error, OSError, ValueError) as e:
-            raise RuntimeError(f"the keyboard master cannot set up the terminal: {e}") from e
+            raise RuntimeError(f"{who} cannot set up the terminal: {e}") from e
         self._fd = fd
-        self.engaged = self.clutched = False
-        self._until.clear()
 
-    def _read(self) -> str:
+    def read(self) -> str:
+        """The characters typed since the last call ("" if none); RuntimeError once the
+        terminal has closed."""
         import select
 
         fd = self._fd
@@ -425,10 +449,10 @@ class KeyboardMaster(RateDevice):
             return ""
         data = os.read(fd, 1024)
         if not data:  # end of input: the terminal went away
-            raise RuntimeError("the keyboard master's terminal closed")
+            raise RuntimeError("the station's terminal closed")
         return data.decode("utf-8", errors="ignore")
 
-    def _close(self) -> None:
+    def close(self) -> None:
         fd, saved = self._fd, self._saved
         self._fd = self._saved = None
         if fd is not None and saved is not None:
@@ -438,6 +462,39 @@ class KeyboardMaster(RateDevice):
                 termios.tcsetattr(fd, termios.TCSADRAIN, saved)
             except (termios.error, OSError):
                 pass
+
+
+class TerminalKeys:
+    """Keys of the station's terminal mapped to actions, read by a thread at 50 Hz while
+    another master drives the station (the station maps x to its emergency stop)."""
+
+    def __init__(self, keys: dict[str, Any], stdin: TextIO | None = None) -> None:
+        self.keys = dict(keys)
+        self._term = _Terminal(stdin)
+        self._halt = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Take the terminal (RuntimeError when stdin is not a TTY) and start reading."""
+        self._term.open("the terminal keys")
+        self._thread = threading.Thread(target=self._run, name="terminal-keys", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self._halt.wait(0.02):
+                for ch in _ESCAPE.sub("", self._term.read()):
+                    fn = self.keys.get(ch.lower())
+                    if fn is not None:
+                        fn()
+        except RuntimeError:  # the terminal went away: nothing more to read
+            pass
+
+    def stop(self) -> None:
+        self._halt.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        self._term.close()
 
 
 # ================================================================================== gamepad
@@ -562,6 +619,7 @@ __all__ = [
     "RateDevice",
     "RateDeviceConfig",
     "SpaceMouseMaster",
+    "TerminalKeys",
     "saturate",
     "shape_axis",
 ]
