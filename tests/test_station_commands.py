@@ -64,6 +64,8 @@ BAD = [
     ({"cmd": "record_start", "path": ""}, "'path' must be a file name"),
     ({"cmd": "record_stop"}, "not recording"),
     ({"cmd": "load_scene"}, "'path' must be a scene .toml file"),
+    ({"cmd": "master", "source": "mouse"}, "master source must be one of"),
+    ({"cmd": "master", "source": "device"}, "no rate device is attached"),
 ]
 
 
@@ -92,6 +94,52 @@ def test_good_commands_go_through_the_mode_machine():
     assert st.refused[-1][0] == "task space" and "acknowledge" in st.refused[-1][1]
     st.execute({"cmd": "ack"})
     assert st.ctrl.modes.fault is None and st.refused_total == 1
+
+
+def test_the_selected_master_alone_drives_the_link():
+    from vfkit.teleop.master import MasterSample
+    from vfkit.teleop.netproc import POSE
+
+    st = LiveStation("plane", vf=True, master_source="igtl")
+    ch = Channel()
+    st.attach(ch)
+    try:
+        ch.put(POSE, time.perf_counter(), 1.0, True, False, np.eye(4))  # the page's handle
+        st._poll_pages()
+        assert st.link.dropped == {"not the selected master": 1} and st.link.accepted == 0
+        gate = st.device_link()  # a rate device of the station's host
+        gate.push(MasterSample(1.0, np.eye(4), True, False))
+        assert st.link.dropped["not the selected master"] == 2
+        st.execute({"cmd": "master", "source": "page"})
+        assert st.master_source == "page" and st.status()["master"] == "page"
+        ch.put(POSE, time.perf_counter(), 2.0, True, False, np.eye(4))
+        st._poll_pages()
+        st.link.twist()
+        assert st.link.accepted == 1 and not st.link.engaged  # anchored, waits for engage
+        st.execute({"cmd": "master", "source": "device"})
+        gate.push(MasterSample(3.0, np.eye(4), True, False))
+        st.link.twist()
+        assert st.link.accepted == 2
+    finally:
+        ch.close(unlink=True)
+
+
+def test_every_primitive_of_the_station_scene_can_be_switched_on():
+    st = LiveStation("plane", vf=False)
+    assert set(st.scene.fixtures) == {
+        "plane",
+        "curve",
+        "within",
+        "within_unilateral",
+        "point",
+        "line",
+    }
+    for name in st.scene.fixtures:
+        st.execute({"cmd": "fixture", "name": name})
+        assert st.ctrl.modes.fixture == name, list(st.refused)
+        st.execute({"cmd": "fixture", "name": None})
+    st.execute({"cmd": "motors_off"})
+    assert not st.ctrl.modes.motors.any() and st.refused_total == 0
 
 
 def test_the_simulated_hand_pushes_the_arm_under_hybrid_admittance(running):

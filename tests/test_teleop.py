@@ -180,3 +180,26 @@ def test_master_config_is_validated():
         MasterConfig(R_master_to_robot=((2, 0, 0), (0, 1, 0), (0, 0, 1)))
     with pytest.raises(ValueError, match="scale"):
         MasterConfig(scale=0)
+
+
+def test_release_re_anchors_and_waits_for_a_fresh_engage():
+    """A change of master: the new device's first pose anchors, nothing moves until its
+    engage goes off and on again, and the far-away new pose never becomes a jump."""
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
+    old = stream(lambda t: [0.1 * t, 0.0, 0.0], 200.0, until=0.3)
+    drive(link, clock, old, 0.3)
+    link.release()
+    assert not link.engaged and link.watchdog == "ok"
+    # the new master, 0.4 m away and already engaged, streams on from 0.3 s; its engage
+    # is off between 0.6 and 0.7 s, on again afterwards
+    new = stream(
+        lambda t: [0.4 + 0.1 * t, 0.0, 0.0], 200.0, engage=lambda t: not 0.6 < t < 0.7, until=1.0
+    )
+    new = [x for x in new if x[0] > 0.3]
+    _, cmds = drive(link, clock, new, 1.0)
+    ticks = np.arange(len(cmds)) / 1000
+    assert np.abs(cmds[(ticks > 0.3) & (ticks < 0.7)]).max() == 0.0  # held
+    assert np.abs(cmds[ticks > 0.72, 0]).max() > 0.05  # moving after the fresh engage
+    assert np.abs(cmds[:, 0]).max() < 0.2  # its velocity, never the 0.4 m offset
+    assert "pose jump too fast" not in link.dropped

@@ -212,6 +212,7 @@ def _cmd_station(a: argparse.Namespace) -> int:
         master = MasterConfig(scale=a.scale, timeout=timeout, force_max=a.force_max)
     say = (lambda m: None) if a.json else (lambda m: print(m, file=sys.stderr, flush=True))
     say(f"… starting the station: {a.task} task, fixtures {a.vf}")
+    source = {"browser": "page", "igtl": "igtl"}.get(a.master, "device")
     st = LiveStation(
         a.task,
         a.vf == "on",
@@ -219,6 +220,7 @@ def _cmd_station(a: argparse.Namespace) -> int:
         master,
         deadline=a.deadline,
         deadline_misses=a.deadline_misses,
+        master_source=source,
     )
     if record:
         st.record_start(record, {"condition": a.vf})
@@ -250,7 +252,7 @@ def _cmd_station(a: argparse.Namespace) -> int:
             "spacemouse": devices.SpaceMouseMaster,
         }[a.master]
         kw = {"keys": {"x": estop_key}} if a.master == "keyboard" else {}
-        device = kind(st.link, **kw)
+        device = kind(st.device_link(), **kw)
         try:
             device.start()
         except RuntimeError:

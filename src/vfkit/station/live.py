@@ -33,7 +33,7 @@ from collections.abc import Callable
 import numpy as np
 
 from vfkit.control import Controller, ControllerConfig
-from vfkit.scene import Scene, packaged_scene
+from vfkit.scene import Scene
 from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
 from vfkit.station.loop import LoopRunner
@@ -48,6 +48,46 @@ STATION_FORCE_STIFFNESS = 500.0
 #: dragged hand, saturated at HAND_FORCE_MAX (N), let go when the hand is silent for
 #: HAND_TIMEOUT (s). 3 cm of pull give 9 N, 3.6 cm/s at the default admittance gain.
 HAND_STIFFNESS, HAND_FORCE_MAX, HAND_TIMEOUT = 300.0, 20.0, 0.25
+
+
+#: Where master samples may come from: the page's handle, OpenIGTLink, a rate device of the
+#: station's host (keyboard, gamepad, SpaceMouse), or any of them (last sample wins).
+MASTER_SOURCES = ("page", "igtl", "device", "any")
+
+
+class _DeviceGate:
+    """The link as a rate device sees it: samples pass only while the device is the
+    selected master; otherwise they are counted as dropped."""
+
+    def __init__(self, station: LiveStation) -> None:
+        self._st = station
+        self.cfg = station.link.cfg
+        self.clock = station.link.clock
+
+    def push(self, sample, arrival: float | None = None) -> None:
+        if self._st.master_source in ("device", "any"):
+            self._st.link.push(sample, arrival)
+        else:
+            self._st.link.drop("not the selected master")
+
+    def drop(self, reason: str) -> None:
+        self._st.link.drop(reason)
+
+
+def station_scene() -> Scene:
+    """The station's default scene: the seed's three tasks (``seed_tasks``) and the library's
+    other primitives (``station_extras``: one-sided within-curve, point, line)."""
+    import tomllib
+    from importlib import resources
+
+    from vfkit.scene import build_scene
+
+    d = resources.files("vfkit").joinpath("scenes")
+    data = tomllib.loads(d.joinpath("seed_tasks.toml").read_text())
+    data["fixtures"].update(
+        tomllib.loads(d.joinpath("station_extras.toml").read_text())["fixtures"]
+    )
+    return build_scene(data, source="seed_tasks.toml + station_extras.toml")
 
 
 def _flag(c: dict, key: str) -> bool:
@@ -70,10 +110,11 @@ class LiveStation:
         deadline_misses: int = 10,
         seed: int = 0,
         force_stiffness: float = STATION_FORCE_STIFFNESS,
+        master_source: str = "any",
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
-        self.scene = scene = scene or packaged_scene()
+        self.scene = scene = scene or station_scene()
         pc = (scene.plant or PlantConfig()).model_copy(update={"seed": seed})
         cc = scene.controller or ControllerConfig()
         if "tool_mass" not in cc.model_fields_set:
@@ -95,6 +136,12 @@ class LiveStation:
         self._stop = threading.Event()
         self.refused: deque = deque(maxlen=100)  # (request name, reason)
         self.realtime = False  # whether the loop runs in the FIFO real-time class
+        if master_source not in MASTER_SOURCES:
+            raise ValueError(
+                f"master source must be one of {', '.join(MASTER_SOURCES)}, got {master_source!r}"
+            )
+        self.master_source = master_source
+        self.has_device = False  # set by device_link(): a rate device is attached
         self.refused_total = 0  # every refusal so far (the deque keeps the last 100)
         self.scene_version, self.scene_path = 0, None
         self._gains = self._read_gains()
@@ -160,6 +207,8 @@ class LiveStation:
         "load_scene": "path: a scene .toml (geometry and fixtures)",
         "hand": "position: [x, y, z] m or null (the simulated hand lets go)",
         "scale": "value: the master's motion scaling, (0, 10]",
+        "master": "source: page, igtl, device or any",
+        "motors_off": "",
     }
 
     def execute(self, c: object) -> None:
@@ -198,6 +247,28 @@ class LiveStation:
 
     def _cmd_motors_on(self, c):
         return self.ctrl.enable_motors()
+
+    def _cmd_motors_off(self, c):
+        return self.ctrl.disable_motors()
+
+    def _cmd_master(self, c):
+        src = c.get("source")
+        if src not in MASTER_SOURCES:
+            raise ValueError(f"master source must be one of {', '.join(MASTER_SOURCES)}")
+        if src == "device" and not self.has_device:
+            raise ValueError(
+                "no rate device is attached (start the station with --master keyboard, "
+                "gamepad or spacemouse)"
+            )
+        if src != self.master_source:
+            self.master_source = src
+            self.link.release()  # the new master anchors; motion after engage off → on
+
+    def device_link(self) -> _DeviceGate:
+        """The link for a rate device of the station's host: its samples count only while
+        the device is the selected master."""
+        self.has_device = True
+        return _DeviceGate(self)
 
     def _cmd_motor_enables(self, c):
         on = c.get("on")
@@ -425,6 +496,9 @@ class LiveStation:
         for r in self._net.channel.records():
             kind = r[0]
             if kind == POSE:
+                if self.master_source not in ("igtl", "any"):
+                    self.link.drop("not the selected master")
+                    continue
                 pose = r[5:21].reshape(4, 4)
                 self.link.push(MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
             elif kind == ESTOP:
@@ -439,6 +513,9 @@ class LiveStation:
         for ch in self._channels:
             for r in ch.records():
                 if r[0] == POSE:
+                    if self.master_source not in ("page", "any"):
+                        self.link.drop("not the selected master")
+                        continue
                     pose = r[5:21].reshape(4, 4)
                     self.link.push(MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
             for c in ch.commands():
@@ -611,6 +688,8 @@ class LiveStation:
             "refused": [list(x) for x in list(self.refused)[-5:]],
             "refused_total": self.refused_total,
             "realtime": self.realtime,
+            "master": self.master_source,
+            "force": [float(x) for x in self._snap[2]],
             "admittance": self.ctrl.modes.admittance,
             "hand_force": [float(x) for x in self.hand_force],
             "gains": self._gains,

@@ -251,10 +251,20 @@ class StationPage:
         return plane, curve, g.get("type")
 
     def _deviations(self, p: np.ndarray, fixture: str | None) -> tuple[float, float, float]:
-        """(colour deviation, plane deviation, curve deviation) of tip p, metres."""
+        """(colour deviation, plane deviation, curve deviation) of tip p, metres. The colour
+        deviation is from what the active fixture constrains: its plane, its curve, the
+        outside of its contour, its point or its line."""
         plane, curve, kind = self._geometry(fixture)
         d_pl = abs(float(plane.signed_distance(p))) if plane is not None else 0.0
         d_cv = float(curve.closest_point(p).distance) if curve is not None else 0.0
+        g = self.st.fixture_geometry.get(fixture or "", {})
+        if kind == "point":
+            return float(np.linalg.norm(p - np.asarray(g["target"]))), d_pl, d_cv
+        if kind == "line":
+            u = np.asarray(g["direction"], dtype=float)
+            r = p - np.asarray(g["point"], dtype=float)
+            u = u / np.linalg.norm(u)
+            return float(np.linalg.norm(r - (r @ u) * u)), d_pl, d_cv
         if kind == "plane" or kind is None:
             return d_pl, d_pl, d_cv
         if kind in ("within", "within_unilateral") and curve is not None and plane is not None:
@@ -343,7 +353,8 @@ class StationPage:
                 hand = None if self._hand is None else self._hand.copy()
                 live = bool(self._clients)
             try:
-                if pose is not None and live:
+                mine = self.st.status()["master"] in ("page", "any")
+                if pose is not None and live and mine:
                     self.st.push_pose(pose, self._engage, self._clutch)
                 if hand is not None and live and self.st.status()["admittance"]:
                     self.st.send("hand", position=[float(x) for x in hand - HAND_OFFSET])
@@ -394,6 +405,7 @@ class StationPage:
             task = gui.add_button("Task space")
             joint = gui.add_button("Joint space")
             motors = gui.add_button("Motors on")
+            motors_off = gui.add_button("Motors off")
         with gui.add_folder("Plots"):
             state["plot"] = gui.add_image(np.full((272, 320, 3), 255, np.uint8), format="png")
         with gui.add_folder("Joint space", expand_by_default=False):
@@ -446,7 +458,15 @@ class StationPage:
         with gui.add_folder("Scene", expand_by_default=False):
             scene_path = gui.add_text("Scene file (.toml)", initial_value="")
             load = gui.add_button("Load scene")
-        with gui.add_folder("Master (browser handle)"):
+        with gui.add_folder("Master"):
+            source = gui.add_dropdown(
+                "Master device",
+                ("page", "igtl", "device", "any"),
+                initial_value=s["master"],
+                hint="page: the browser handle; igtl: OpenIGTLink; device: the station's "
+                "keyboard, gamepad or SpaceMouse; any: whichever sends",
+            )
+            apply_source = gui.add_button("Use this master")
             engage = gui.add_checkbox("Engage", False)
             clutch = gui.add_checkbox("Clutch", False)
             scale = gui.add_number("Scale", initial_value=1.0, min=0.05, max=10.0, step=0.05)
@@ -474,6 +494,8 @@ class StationPage:
         task.on_click(send("task_space", "task space"))
         joint.on_click(send("joint_space", "joint space"))
         motors.on_click(send("motors_on", "motors on"))
+        motors_off.on_click(send("motors_off", "motors off"))
+        apply_source.on_click(lambda _e: st.send("master", source=source.value))
         release.on_click(lambda _e: self._release_hand())
         rec_stop.on_click(send("record_stop", "stop recording"))
         rec.on_click(lambda _e: st.send("record_start", label="record", path=rec_path.value))
@@ -581,6 +603,7 @@ class StationPage:
         text = (
             f"**mode** {s['mode']} · **fixture** {s['fixture'] or 'off'} · "
             f"**engaged** {s['engaged']} · **watchdog** {s['watchdog']}"
+            f" · **master** {s['master']} · **force** {np.linalg.norm(s['force']):.2f} N"
             f"\n\n**loop** max period {loop['period_max_us_1s']:.0f} µs (1 s) · "
             f"missed {loop['missed']} · **dropped** {s['dropped']}"
             + (f" · **recording** {s['recording']}" if s["recording"] else "")

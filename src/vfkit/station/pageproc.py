@@ -37,7 +37,9 @@ def _display_spec(scene) -> dict:
         for name, c in scene.curves.items()
     }
     fixtures = {
-        name: {k: f[k] for k in ("type", "plane", "curve") if k in f}
+        name: {
+            k: f[k] for k in ("type", "plane", "curve", "target", "point", "direction") if k in f
+        }
         for name, f in spec.get("fixtures", {}).items()
     }
     return {"planes": spec.get("planes", {}), "curves": curves, "fixtures": fixtures}

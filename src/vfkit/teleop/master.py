@@ -114,6 +114,7 @@ class MasterLink:
         self._clutch_in = False
         self._armed = False  # engaged and allowed to move (False while tripped)
         self._tripped = False
+        self._held = False  # after release(): still until the operator re-engages
         self._vel = np.zeros(6)
         self._until = -math.inf
         self._out = np.zeros(6)
@@ -163,9 +164,9 @@ class MasterLink:
         self._last_arrival = arrival
         prev, P = self._last, np.asarray(s.pose, dtype=float)
         rising = s.engage and not self._engage_in
-        if self._tripped and rising:  # samples flow again and the operator re-engaged
-            self._tripped = False
-        self._armed = s.engage and not self._tripped
+        if (self._tripped or self._held) and rising:  # flowing again, and re-engaged
+            self._tripped = self._held = False
+        self._armed = s.engage and not self._tripped and not self._held
         moving = self._armed and not s.clutch and prev is not None and not rising
         moving = moving and self._engage_in and not self._clutch_in  # both ends held
         if moving:
@@ -179,6 +180,19 @@ class MasterLink:
             self.latency.append(now - arrival)
         self._engage_in, self._clutch_in = s.engage, s.clutch
         self._last = MasterSample(s.t, P.copy(), s.engage, s.clutch)
+
+    def release(self) -> None:
+        """Forget the anchor (call from the thread that calls :meth:`twist`): the next
+        sample anchors anew and motion resumes only after engage goes false → true. A change
+        of master device therefore never moves the slave."""
+        self._inbox.clear()
+        self._last = None
+        self._armed = False
+        self._held = True
+        self._engage_in, self._clutch_in = True, False  # only a false → true edge re-engages
+        self._vel[:] = 0.0
+        self._out[:] = 0.0  # hold at once, as after a watchdog trip
+        self._until = -math.inf
 
     # ----------------------------------------------------------------- output side
     @property
