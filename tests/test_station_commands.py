@@ -280,3 +280,37 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_the_station_command_line_prints_strict_json():
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfkit",
+            "station",
+            "--headless",
+            "--seconds",
+            "1",
+            "--json",
+            "--igtl-port",
+            str(_free_port()),
+            "--realtime",
+            "off",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+
+    def no_nan(c):
+        raise ValueError(f"not strict JSON: {c}")
+
+    out = json.loads(r.stdout, parse_constant=no_nan)
+    assert out["ticks"] == 1000 and out["master"] == "igtl" and out["realtime"] is False
+    assert out["pose_to_twist_us_p50"] is None  # no master sent anything: nothing measured

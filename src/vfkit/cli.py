@@ -282,8 +282,8 @@ def _cmd_station(a: argparse.Namespace) -> int:
             keys.stop()
         st.close()  # the page and network processes with it
     out = {**st.timing(), **st.status(), "recordings": [str(p) for p in st.recordings]}
-    if a.json:
-        print(json.dumps(out))
+    if a.json:  # a latency nobody measured (no master) is null, not NaN: strict JSON
+        print(json.dumps({k: None if v != v else v for k, v in out.items()}, allow_nan=False))
     else:
         for k, v in out.items():
             print(f"{k:26} {v:.4g}" if isinstance(v, float) else f"{k:26} {v}")
