@@ -290,6 +290,41 @@ def _cmd_station(a: argparse.Namespace) -> int:
     return 3 if out["fault"] is not None else 0
 
 
+def _cmd_tables(a: argparse.Namespace) -> int:
+    from vfkit.study.stats import recompute_seed_tables
+
+    rows = recompute_seed_tables()
+    if a.json:
+        keys = ("task", "user", "p_seed_printed", "p_seed_test", "p_paired")
+        print(json.dumps([{k: r[k] for k in keys} for r in rows]))
+        return 0 if all(r["reproduced"] for r in rows) else 1
+    print(
+        "The seed's Tables IV.2-IV.4 recomputed from their tabulated data. The seed's test is "
+        "Welch's\nunequal-variance two-sample t-test, right-tailed (MATLAB ttest2 with "
+        "'Vartype','unequal',\n'Tail','right'); the seed calls it a paired t-test. p_paired "
+        "is the paired t-test on trial k\nwithout VF against trial k with VF, right-tailed. "
+        "Means in mm; d: Cohen's d_av (Welch), d_z (paired);\nCI: 95 % of the mean "
+        "difference (mm)."
+    )
+    head = (
+        f"{'task':7}{'user':>5}{'printed':>11}{'Welch':>11}{'same':>6}{'d_av':>7}"
+        f"{'CI (Welch)':>17}{'paired':>11}{'d_z':>7}{'without':>9}{'with':>7}"
+    )
+    print(head)
+    for r in rows:
+        s, pr = r["seed_test"], r["paired"]
+        ci = f"[{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
+        print(
+            f"{r['task']:7}{r['user']:>5}{r['p_seed_printed']:>11.6f}"
+            f"{r['p_seed_test_truncated']:>11.6f}{'yes' if r['reproduced'] else 'NO':>6}"
+            f"{s['effect']:>7.2f}{ci:>17}{r['p_paired']:>11.6f}{pr['effect']:>7.2f}"
+            f"{r['mean_without_mm']:>9.3f}{r['mean_with_mm']:>7.3f}"
+        )
+    n = sum(r["reproduced"] for r in rows)
+    print(f"{n} of {len(rows)} printed p-values reproduced (the seed truncates to 6 decimals)")
+    return 0 if n == len(rows) else 1
+
+
 def _cmd_master_sim(a: argparse.Namespace) -> int:
     from vfkit.teleop.master_sim import run_master_sim
 
@@ -537,6 +572,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument("--json", action="store_true", help="print the final timing as JSON")
     st.set_defaults(func=_cmd_station)
+    tb = sub.add_parser(
+        "tables", help="recompute the seed's Tables IV.2-IV.4 and name the test it ran"
+    )
+    tb.add_argument("--json", action="store_true", help="one JSON list of (task, user) objects")
+    tb.set_defaults(func=_cmd_tables)
     ms = sub.add_parser("master-sim", help="a simulated haptic master on OpenIGTLink")
     ms.add_argument("--host", default="127.0.0.1", help="the station's host (127.0.0.1)")
     ms.add_argument("--port", type=_port, default=18944, help="the station's port (18944)")

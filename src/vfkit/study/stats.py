@@ -1,0 +1,164 @@
+"""The study's statistics (scipy.stats): the test the seed ran, the proper paired test, effect
+sizes and confidence intervals, and the seed's Tables IV.2–IV.4 recomputed.
+
+**Which test the seed ran.** Chapter IV calls its test "the paired t-test ... used without
+assuming equal variances ... right-tailed". A paired t-test has no variance assumption to
+drop: it tests the mean of the per-trial differences. What "without assuming equal variances"
+describes is Welch's two-sample t-test, and it is the test that reproduces every printed
+p-value: Welch's unequal-variance two-sample t-test, right-tailed (H1: mean without VF > mean
+with VF), as MATLAB's ``ttest2(x, y, 'Vartype', 'unequal', 'Tail', 'right')`` computes it. The
+seed's trials are paired only by their order (trial k without VF and trial k with VF of the
+same user). That is a weak pairing, but the paired test is the one the seed's design names.
+Both are reported: :func:`seed_test` (Welch, right-tailed) and :func:`paired_test` (paired t,
+right-tailed on the differences).
+
+The seed prints p-values truncated to six decimals, not rounded: :func:`truncate`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import asdict, dataclass
+from importlib import resources
+
+import numpy as np
+from scipy import stats
+
+TASKS = ("plane", "curve", "within")
+
+
+@dataclass(frozen=True)
+class TestResult:
+    """One right-tailed test of H1: mean(x) > mean(y). Differences in the data's unit (mm)."""
+
+    test: str  # "welch" or "paired"
+    p: float  # right-tailed p-value
+    t: float  # t statistic
+    df: float  # degrees of freedom (Welch–Satterthwaite for "welch")
+    mean_difference: float  # mean(x) − mean(y)
+    ci_low: float  # two-sided confidence interval of the mean difference
+    ci_high: float
+    confidence: float
+    effect: float  # Cohen's d_av (welch) or d_z (paired)
+    effect_name: str
+    n: int  # pairs (paired) or per-group size (welch, equal groups)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _vectors(x: object, y: object, paired: bool) -> tuple[np.ndarray, np.ndarray]:
+    a = np.asarray(x, dtype=float).ravel()
+    b = np.asarray(y, dtype=float).ravel()
+    if a.size < 2 or b.size < 2:
+        raise ValueError(f"each group needs at least 2 values, got {a.size} and {b.size}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("the values must be finite")
+    if paired and a.size != b.size:
+        raise ValueError(f"a paired test needs equal sizes, got {a.size} and {b.size}")
+    return a, b
+
+
+def seed_test(x: object, y: object, confidence: float = 0.95) -> TestResult:
+    """The seed's test: Welch's unequal-variance two-sample t-test, right-tailed.
+
+    x: the trials without VF (n,), y: with VF (m,), any unit (the seed's are mm)."""
+    a, b = _vectors(x, y, paired=False)
+    r = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
+    ci = stats.ttest_ind(a, b, equal_var=False).confidence_interval(confidence)
+    s_av = math.sqrt((a.var(ddof=1) + b.var(ddof=1)) / 2.0)
+    diff = float(a.mean() - b.mean())
+    return TestResult(
+        "welch",
+        float(r.pvalue),
+        float(r.statistic),
+        float(r.df),
+        diff,
+        float(ci.low),
+        float(ci.high),
+        confidence,
+        diff / s_av if s_av > 0 else math.inf,
+        "cohen_d_av",
+        int(min(a.size, b.size)),
+    )
+
+
+def paired_test(x: object, y: object, confidence: float = 0.95) -> TestResult:
+    """The paired t-test on trial k without VF against trial k with VF, right-tailed."""
+    a, b = _vectors(x, y, paired=True)
+    r = stats.ttest_rel(a, b, alternative="greater")
+    ci = stats.ttest_rel(a, b).confidence_interval(confidence)
+    d = a - b
+    sd = float(d.std(ddof=1))
+    diff = float(d.mean())
+    return TestResult(
+        "paired",
+        float(r.pvalue),
+        float(r.statistic),
+        float(r.df),
+        diff,
+        float(ci.low),
+        float(ci.high),
+        confidence,
+        diff / sd if sd > 0 else math.inf,
+        "cohen_d_z",
+        int(a.size),
+    )
+
+
+def truncate(p: float, digits: int = 6) -> float:
+    """``p`` truncated (not rounded) to ``digits`` decimals, as the seed prints it."""
+    scale = 10**digits
+    return math.floor(p * scale + 1e-9) / scale
+
+
+def _read(name: str) -> list[dict]:
+    text = resources.files("vfkit").joinpath(f"study/data/{name}").read_text()
+    lines = [ln for ln in text.splitlines() if ln and not ln.startswith("#")]
+    return list(csv.DictReader(lines))
+
+
+def seed_table_data() -> dict[tuple[str, int], dict]:
+    """The seed's Tables IV.2–IV.4 as shipped (``vfkit/study/data``): (task, user) →
+    {"without": (5,) mm, "with": (5,) mm, "p_printed": the printed text}."""
+    out: dict[tuple[str, int], dict] = {}
+    for r in _read("seed_tables.csv"):
+        key = (r["task"], int(r["user"]))
+        d = out.setdefault(key, {"without": [], "with": []})
+        d["without"].append(float(r["without_mm"]))
+        d["with"].append(float(r["with_mm"]))
+    for r in _read("seed_pvalues.csv"):
+        out[(r["task"], int(r["user"]))]["p_printed"] = r["p_printed"]
+    for d in out.values():
+        d["without"] = np.array(d["without"])
+        d["with"] = np.array(d["with"])
+    return out
+
+
+def recompute_seed_tables() -> list[dict]:
+    """Every (task, user) of Tables IV.2–IV.4: the printed p-value, the seed's test
+    recomputed (and truncated as printed), the paired test, effect sizes and 95 % CIs."""
+    rows = []
+    for (task, user), d in sorted(
+        seed_table_data().items(), key=lambda kv: (TASKS.index(kv[0][0]), kv[0][1])
+    ):
+        s = seed_test(d["without"], d["with"])
+        pr = paired_test(d["without"], d["with"])
+        digits = len(d["p_printed"].split(".")[1])
+        rows.append(
+            {
+                "task": task,
+                "user": user,
+                "p_seed_printed": float(d["p_printed"]),
+                "p_seed_test": s.p,
+                "p_seed_test_truncated": truncate(s.p, digits),
+                "reproduced": truncate(s.p, digits) == float(d["p_printed"]),
+                "p_paired": pr.p,
+                "mean_without_mm": float(d["without"].mean()),
+                "mean_with_mm": float(d["with"].mean()),
+                "seed_test": s.as_dict(),
+                "paired": pr.as_dict(),
+            }
+        )
+    return rows
