@@ -325,6 +325,78 @@ def _cmd_tables(a: argparse.Namespace) -> int:
     return 0 if n == len(rows) else 1
 
 
+def _cmd_study(a: argparse.Namespace) -> int:
+    from vfkit.study.protocol import StudyConfig, run_study
+
+    cfg = StudyConfig(
+        users=a.users,
+        trials=a.trials,
+        seconds=a.seconds,
+        seed=a.seed,
+        record_rate=a.record_rate,
+    )
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; give a folder")
+    width = 30
+
+    def progress(done: int, total: int, eta: float) -> None:
+        if a.json:
+            return
+        k = int(width * done / max(total, 1))
+        left = "" if eta != eta else f", about {eta:.0f} s left"
+        print(
+            f"\r[{'#' * k}{'.' * (width - k)}] {done}/{total} trials{left}   ",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    res = run_study(cfg, out, workers=a.workers, ray_address=a.ray, progress=progress)
+    if not a.json:
+        print(file=sys.stderr)
+    if a.report:
+        from vfkit.study.report import write_report
+
+        path = write_report(out, res)
+        if not a.json:
+            print(f"report: {path}", file=sys.stderr)
+    keys = ("task", "user", "mean_without_mm", "mean_with_mm", "p_seed_test", "p_paired")
+    tests = [{k: t[k] for k in keys} for t in res["tests"]]
+    if a.json:
+        print(json.dumps({"tests": tests, "out": str(out)}))
+    else:
+        print(
+            f"{'task':7}{'user':>5}{'without (mm)':>14}{'with (mm)':>11}{'p (seed)':>11}"
+            f"{'p (paired)':>12}"
+        )
+        for t in tests:
+            print(
+                f"{t['task']:7}{t['user']:>5}{t['mean_without_mm']:>14.3f}"
+                f"{t['mean_with_mm']:>11.3f}{t['p_seed_test']:>11.6f}{t['p_paired']:>12.6f}"
+            )
+    return 0
+
+
+def _cmd_calibrate(a: argparse.Namespace) -> int:
+    from vfkit.study.calibrate import calibrate
+
+    out = Path(a.out)
+    if out.is_dir() or not out.parent.is_dir():
+        raise ValueError(f"--out {out}: give a file in an existing folder")
+    say = (lambda m: None) if a.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    say(f"calibrating the 6 seed users on the without-VF columns ({a.rounds} rounds)")
+    cal = calibrate(rounds=a.rounds, trials=a.trials, seconds=a.seconds, seed=a.seed, progress=say)
+    tmp = out.with_name(out.name + ".partial")
+    tmp.write_text(json.dumps(cal, indent=1))
+    os.replace(tmp, out)
+    if a.json:
+        print(json.dumps(cal))
+    else:
+        say(f"written: {out}")
+    return 0
+
+
 def _cmd_master_sim(a: argparse.Namespace) -> int:
     from vfkit.teleop.master_sim import run_master_sim
 
@@ -572,6 +644,46 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument("--json", action="store_true", help="print the final timing as JSON")
     st.set_defaults(func=_cmd_station)
+    sy = sub.add_parser(
+        "study", help="the seed's protocol in silico: simulated users, trials, tests, report"
+    )
+    sy.add_argument("--users", type=_count, default=6, help="simulated users (6)")
+    sy.add_argument(
+        "--trials", type=_int_at_least(2), default=5, help="trials per condition, task and user (5)"
+    )
+    sy.add_argument("--out", required=True, metavar="DIR", help="the study folder (resumable)")
+    sy.add_argument("--seed", type=_seed, default=0, help="study seed (0)")
+    sy.add_argument(
+        "--seconds", type=_seconds(600.0), default=30.0, help="simulated seconds per trial (30)"
+    )
+    sy.add_argument(
+        "--record-rate",
+        type=float,
+        default=20.0,
+        help="rows per second in each trial file (20, the tracker's rate)",
+    )
+    sy.add_argument(
+        "--workers", type=_count, default=None, help="local processes (default: one per core)"
+    )
+    sy.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="run on a Ray cluster: its address, 'auto', or 'local'",
+    )
+    sy.add_argument("--no-report", dest="report", action="store_false", help="skip DIR/report.html")
+    sy.add_argument("--json", action="store_true", help="print one JSON object")
+    sy.set_defaults(func=_cmd_study)
+    cb = sub.add_parser(
+        "calibrate", help="fit the operator population on the seed's without-VF columns"
+    )
+    cb.add_argument("--out", required=True, metavar="FILE.json")
+    cb.add_argument("--rounds", type=_count, default=5)
+    cb.add_argument("--trials", type=_count, default=3, help="trials per task and round")
+    cb.add_argument("--seconds", type=_seconds(600.0), default=30.0)
+    cb.add_argument("--seed", type=_seed, default=0)
+    cb.add_argument("--json", action="store_true")
+    cb.set_defaults(func=_cmd_calibrate)
     tb = sub.add_parser(
         "tables", help="recompute the seed's Tables IV.2-IV.4 and name the test it ran"
     )

@@ -134,25 +134,7 @@ class Recorder:
         self._q.put(item)
 
     def _schema(self):
-        import pyarrow as pa
-
-        from vfkit import __version__
-
-        fields = [pa.field(n, pa.float64()) for n, _ in COLUMNS]
-        fields += [
-            pa.field("fixture_status", pa.int8()),
-            pa.field("mode", pa.dictionary(pa.int8(), pa.string())),
-            pa.field("fixture", pa.dictionary(pa.int8(), pa.string())),
-            pa.field("engaged", pa.bool_()),
-        ]
-        meta = {
-            "schema_version": str(SCHEMA_VERSION),
-            "vfkit_version": __version__,
-            "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "units": json.dumps(dict(COLUMNS)),
-            "metadata": json.dumps(self.metadata, default=_jsonable),
-        }
-        return pa.schema(fields, metadata=meta)
+        return _schema(self.metadata)
 
     def _write(self) -> None:
         import pyarrow as pa
@@ -194,6 +176,63 @@ class Recorder:
             pq.write_table(self._schema().empty_table(), self.partial)
         os.replace(self.partial, self.path)
         return self.path
+
+
+def _schema(metadata: dict, extra: tuple[tuple[str, str], ...] = ()):
+    """The recording schema; ``extra``: further float64 columns (name, unit) at the end."""
+    import pyarrow as pa
+
+    from vfkit import __version__
+
+    fields = [pa.field(n, pa.float64()) for n, _ in COLUMNS]
+    fields += [
+        pa.field("fixture_status", pa.int8()),
+        pa.field("mode", pa.dictionary(pa.int8(), pa.string())),
+        pa.field("fixture", pa.dictionary(pa.int8(), pa.string())),
+        pa.field("engaged", pa.bool_()),
+    ]
+    fields += [pa.field(n, pa.float64()) for n, _ in extra]
+    meta = {
+        "schema_version": str(SCHEMA_VERSION),
+        "vfkit_version": __version__,
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "units": json.dumps({**dict(COLUMNS), **dict(extra)}),
+        "metadata": json.dumps(metadata, default=_jsonable),
+    }
+    return pa.schema(fields, metadata=meta)
+
+
+def write_recording(
+    path: str | Path,
+    num: np.ndarray,
+    status: np.ndarray,
+    mode: list[str],
+    fixture: list[str],
+    engaged: np.ndarray,
+    metadata: dict,
+    extra: dict[str, tuple[np.ndarray, str]] | None = None,
+) -> Path:
+    """Write a whole recording at once, atomically (``<path>.partial``, then renamed):
+    ``num`` (rows, len(COLUMNS)) in :data:`COLUMNS` order, the fixture status, mode, fixture
+    and engaged columns, and ``extra`` float64 columns {name: (values (rows,), unit)}."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    extra = extra or {}
+    schema = _schema(metadata, tuple((k, u) for k, (_, u) in extra.items()))
+    cols = [pa.array(num[:, i]) for i in range(_N)]
+    cols += [
+        pa.array(status, pa.int8()),
+        pa.array(mode).dictionary_encode().cast(schema.field("mode").type),
+        pa.array(fixture).dictionary_encode().cast(schema.field("fixture").type),
+        pa.array(engaged),
+    ]
+    cols += [pa.array(np.asarray(v, dtype=np.float64)) for v, _ in extra.values()]
+    partial = path.with_name(path.name + ".partial")
+    pq.write_table(pa.Table.from_arrays(cols, schema=schema), partial, compression="zstd")
+    os.replace(partial, path)
+    return path
 
 
 def _jsonable(x):

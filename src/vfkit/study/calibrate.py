@@ -1,0 +1,186 @@
+"""Calibration of the operator population on the seed's **without-VF** columns only.
+
+Each of the seed's six users gets three perception parameters fitted so that the simulated
+without-VF table metric of each task matches that user's mean in Tables IV.2–IV.4:
+
+- ``depth_sd`` (the depth error's drift) to the plane task's mean plane deviation;
+- ``lateral_sd`` (the in-plane error across the path) to the curve task's weighted deviation,
+  less its plane part;
+- ``within_lateral_sd`` (the in-plane error in the within task, where the operator keeps
+  inside a boundary rather than on a line) to the within task's weighted deviation, less its
+  plane part.
+
+The fit is a fixed-point iteration on simulated trials with common random numbers (the same
+trial seeds every round, so a round's change is the parameters' alone): the two spreads are
+scaled by target / simulated; the other tasks' plane part is taken from the same round.
+Everything that acts only with a fixture on — the hand's yield to force feedback
+(``arm_stiffness``), the fixture gains — is never touched: the with-VF columns are a
+prediction.
+
+Users beyond six are drawn from the population: a log-normal fitted to the six users' depth
+and both lateral parameters (:func:`population_users`).
+
+``vfkit calibrate`` runs the fit and writes ``calibration.json``; the shipped one
+(``vfkit/study/data/calibration.json``) is what ``vfkit study`` uses.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from vfkit.study.operator import OperatorParams
+from vfkit.study.stats import seed_table_data
+from vfkit.study.trial import TrialSpec, run_trial
+
+FITTED = ("depth_sd", "lateral_sd", "within_lateral_sd")
+
+
+def seed_targets() -> dict[int, dict[str, float]]:
+    """Per user, each task's mean table metric without VF (mm) in the seed's tables."""
+    data = seed_table_data()
+    out: dict[int, dict[str, float]] = {}
+    for (task, user), d in data.items():
+        out.setdefault(user, {})[task] = float(np.mean(d["without"]))
+    return out
+
+
+def _simulate(params: OperatorParams, trials: int, seconds: float, seed: int) -> dict:
+    """Mean metrics per task of ``trials`` simulated without-VF trials."""
+    out = {}
+    for task in ("plane", "curve", "within"):
+        ms = [
+            run_trial(TrialSpec(task, 0, k, "no_vf", seed + 97 * k, seconds, params))
+            for k in range(1, trials + 1)
+        ]
+        out[task] = {
+            key: float(np.mean([m[key] for m in ms]))
+            for key in ms[0]
+            if isinstance(ms[0][key], float)
+        }
+    return out
+
+
+def calibrate_user(
+    target: dict[str, float],
+    rounds: int = 5,
+    trials: int = 3,
+    seconds: float = 30.0,
+    seed: int = 0,
+    start: OperatorParams | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[OperatorParams, dict]:
+    """Fit one user's perception parameters to ``target`` (task → without-VF mean, mm);
+    returns the parameters and the last round's simulated means."""
+    p = start or OperatorParams()
+    sim: dict = {}
+    for r in range(rounds):
+        sim = _simulate(p, trials, seconds, seed)  # common random numbers across rounds
+        plane_sim = sim["plane"]["mean_dev_plane_mm"]
+        depth = p.depth_sd * _ratio(target["plane"], plane_sim)
+        # the curve and within tasks: what the plane part leaves to the curve part
+        curve_part = sim["curve"]["mean_dev_curve_mm"]
+        curve_goal = target["curve"] - 0.75 * sim["curve"]["mean_dev_plane_mm"]
+        lateral = p.lateral_sd * _ratio(max(curve_goal, 0.05), curve_part)
+        out_part = sim["within"]["mean_dev_curve_mm"]
+        out_goal = target["within"] - 0.75 * sim["within"]["mean_dev_plane_mm"]
+        w = p.within_lateral_sd if p.within_lateral_sd is not None else p.lateral_sd
+        within = w * _ratio(max(out_goal, 0.02), max(out_part, 0.02))
+        p = p.model_copy(
+            update={
+                "depth_sd": float(np.clip(depth, 1e-5, 0.05)),
+                "lateral_sd": float(np.clip(lateral, 1e-5, 0.05)),
+                "within_lateral_sd": float(np.clip(within, 1e-5, 0.05)),
+            }
+        )
+        if progress is not None:
+            progress(
+                f"round {r + 1}/{rounds}: plane {plane_sim:.2f}/{target['plane']:.2f} mm, "
+                f"curve {sim['curve']['table_mm']:.2f}/{target['curve']:.2f} mm, "
+                f"within {sim['within']['table_mm']:.2f}/{target['within']:.2f} mm"
+            )
+    return p, sim
+
+
+def _ratio(goal: float, now: float) -> float:
+    """The multiplicative step towards ``goal`` (the metric grows about linearly with the
+    spread of the error that drives it), limited to a factor of 4 per round."""
+    return float(np.clip(max(goal, 1e-6) / max(now, 1e-6), 0.25, 4.0))
+
+
+def _fit(job: tuple) -> tuple[OperatorParams, dict]:
+    target, rounds, trials, seconds, seed = job
+    return calibrate_user(target, rounds, trials, seconds, seed)
+
+
+def calibrate(
+    rounds: int = 5,
+    trials: int = 3,
+    seconds: float = 30.0,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+    workers: int | None = None,
+) -> dict:
+    """Fit every seed user (see the module docstring); returns the calibration record."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import os
+
+    targets = seed_targets()
+    users = {}
+    jobs = [(targets[u], rounds, trials, seconds, seed + u) for u in sorted(targets)]
+    n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+        fitted = list(pool.map(_fit, jobs))
+    for user, (p, sim) in zip(sorted(targets), fitted, strict=True):
+        if progress is not None:
+            progress(
+                f"user {user}: "
+                + ", ".join(f"{t} {sim[t]['table_mm']:.2f}/{targets[user][t]:.2f} mm" for t in sim)
+            )
+        users[str(user)] = {
+            "params": p.model_dump(),
+            "target_mm": targets[user],
+            "simulated_mm": {t: sim[t]["table_mm"] for t in sim},
+        }
+    return {
+        "fitted": list(FITTED),
+        "on": "the seed's without-VF columns (Tables IV.2-IV.4)",
+        "rounds": rounds,
+        "trials_per_round": trials,
+        "seconds": seconds,
+        "seed": seed,
+        "users": users,
+    }
+
+
+def load_calibration(path: str | Path | None = None) -> dict:
+    """A calibration record (default: the one shipped with vfkit)."""
+    if path is None:
+        text = resources.files("vfkit").joinpath("study/data/calibration.json").read_text()
+    else:
+        text = Path(path).read_text()
+    return json.loads(text)
+
+
+def population_users(n: int, seed: int = 0, calibration: dict | None = None) -> list:
+    """Operators for users 1..n: the calibrated seed users first (1–6), then users drawn
+    from the population fitted to them (seeded by ``seed``)."""
+    cal = calibration or load_calibration()
+    base = [
+        OperatorParams(**cal["users"][str(u)]["params"]) for u in sorted(map(int, cal["users"]))
+    ]
+    out = base[:n]
+    if n > len(base):
+        rng = np.random.default_rng([seed, 11])
+        logs = np.log([[getattr(b, k) for k in FITTED] for b in base])  # (6, 3)
+        mu, cov = logs.mean(axis=0), np.cov(logs, rowvar=False)
+        for _ in range(n - len(base)):
+            draw = np.exp(rng.multivariate_normal(mu, cov))
+            upd = {k: float(v) for k, v in zip(FITTED, draw, strict=True)}
+            out.append(base[0].model_copy(update=upd))
+    return out

@@ -1,0 +1,224 @@
+"""A simulated person telemanipulating the station: the study's operator model.
+
+The model (sources and figures in ``docs/study.md``):
+
+- **Intent.** The operator traces the task's path (:meth:`ScriptedOperator.reference`'s
+  shapes: round the curve, along and just past the rim of the contour, in and out over the
+  plane) at ``speed``, in minimum-jerk segments of ``segment`` metres each (Flash & Hogan
+  1985): the arc length runs s(τ) = s₀ + L (10τ³ − 15τ⁴ + 6τ⁵) within a segment.
+- **Perception.** What the operator takes for the path is off by a slow error: a depth
+  (plane-normal) error with a constant bias and an Ornstein–Uhlenbeck drift (``depth_sd``,
+  ``depth_tau``), and an in-plane error across the path (``lateral_sd``, ``lateral_tau``).
+  Without a fixture these errors are what the seed's without-VF columns measure; they are
+  calibrated on those columns (:mod:`vfkit.study.calibrate`). The within task may have its
+  own lateral spread (``within_lateral_sd``): staying inside a drawn boundary is not
+  following a line, and the seed's users did the two very differently (user 3: 34 mm off the
+  curve, 4 mm outside the contour).
+- **Visual feedback.** The operator sees the tool ``delay`` seconds late and corrects
+  towards the intended point with ``gain`` (1/s), on top of the intent's feed-forward
+  velocity (eq. II.32's commanded twist is what the master sends).
+- **Tremor.** Physiological tremor, 8–12 Hz band-limited, ``tremor_rms`` metres RMS per axis,
+  added to the hand's motion.
+- **Force feedback.** The hand holding the master yields to the master force like a spring of
+  ``arm_stiffness`` (N/m): its velocity gains (dF/dt)/K_arm, low-passed. This parameter acts
+  only when a fixture gives force feedback; it is taken from the literature and frozen, never
+  calibrated.
+
+Everything random is drawn up front from one seed, so a trial is deterministic; the tick
+(:func:`_operator_tick`) is a compiled kernel of a few dozen floating-point operations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import Field
+from scipy import signal
+
+from vfkit._config import ConfigModel
+from vfkit._jit import jit
+from vfkit.geometry import Curve, Plane
+from vfkit.station.operator import ScriptedOperator
+
+TASKS = ("plane", "curve", "within")
+
+
+class OperatorParams(ConfigModel):
+    """One operator's parameters (SI units). Defaults: a mid-population operator."""
+
+    speed: float = Field(0.02, gt=0.0, le=0.2)  # m/s, mean tracing speed along the path
+    segment: float = Field(0.03, gt=0.0, le=1.0)  # m, length of one minimum-jerk segment
+    delay: float = Field(0.15, ge=0.0, le=0.5)  # s, visual feedback delay
+    gain: float = Field(3.0, gt=0.0, le=20.0)  # 1/s, visual correction gain
+    tremor_rms: float = Field(150e-6, ge=0.0, le=2e-3)  # m RMS per axis, 8-12 Hz
+    tremor_low: float = Field(8.0, gt=0.0, le=50.0)  # Hz, tremor band
+    tremor_high: float = Field(12.0, gt=0.0, le=50.0)
+    depth_bias: float = Field(0.0, ge=-0.05, le=0.05)  # m, constant depth misjudgement
+    depth_sd: float = Field(3e-3, ge=0.0, le=0.05)  # m, drift of the depth error (OU sd)
+    depth_tau: float = Field(3.0, gt=0.0, le=60.0)  # s, its correlation time
+    lateral_sd: float = Field(2e-3, ge=0.0, le=0.05)  # m, in-plane error across the path
+    lateral_tau: float = Field(2.0, gt=0.0, le=60.0)  # s
+    within_lateral_sd: float | None = Field(None, ge=0.0, le=0.05)  # m; None: lateral_sd
+    overshoot: float = Field(0.03, ge=-0.5, le=0.5)  # within: reach past the rim / radius
+    arm_stiffness: float = Field(300.0, gt=0.0, le=1e4)  # N/m, the hand's yield (frozen)
+    force_filter: float = Field(0.02, gt=0.0, le=1.0)  # s, low-pass of the yield
+
+
+def _ou(rng: np.random.Generator, n: int, dt: float, sd: float, tau: float) -> np.ndarray:
+    """An Ornstein–Uhlenbeck path (n,) with stationary standard deviation ``sd``."""
+    if sd == 0.0:
+        return np.zeros(n)
+    a = math.exp(-dt / tau)
+    w = rng.standard_normal(n) * sd * math.sqrt(1.0 - a * a)
+    w[0] = rng.standard_normal() * sd  # start in the stationary distribution
+    return signal.lfilter([1.0], [1.0, -a], w)
+
+
+def _tremor(rng: np.random.Generator, n: int, dt: float, p: OperatorParams) -> np.ndarray:
+    """Band-limited tremor positions (n, 3), ``tremor_rms`` per axis."""
+    if p.tremor_rms == 0.0 or n < 16:
+        return np.zeros((n, 3))
+    nyq = 0.5 / dt
+    lo, hi = sorted((p.tremor_low, p.tremor_high))
+    sos = signal.butter(2, [lo / nyq, min(hi / nyq, 0.99)], btype="band", output="sos")
+    x = signal.sosfilt(sos, rng.standard_normal((n + 2000, 3)), axis=0)[2000:]
+    return x * (p.tremor_rms / np.maximum(x.std(axis=0), 1e-12))
+
+
+def min_jerk_arc(t: np.ndarray, speed: float, segment: float) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length (n,) m and its rate (n,) m/s of a path traced in minimum-jerk segments of
+    ``segment`` m, each lasting segment/speed s (Flash & Hogan 1985)."""
+    T = segment / speed
+    k, tau = np.divmod(np.asarray(t, dtype=float), T)
+    tau = tau / T
+    s = segment * (k + tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau))
+    ds = segment / T * (30.0 * tau**2 * (1.0 - tau) ** 2)
+    return s, ds
+
+
+class OperatorModel:
+    """One simulated operator doing one trial of ``task``: :meth:`twist` each tick.
+
+    ``params``: the operator; ``seed``: this trial's random draws; ``seconds``: trial length;
+    ``dt``: the control period (s)."""
+
+    def __init__(
+        self,
+        task: str,
+        plane: Plane,
+        curve: Curve,
+        params: OperatorParams,
+        seconds: float,
+        seed: int = 0,
+        dt: float = 1e-3,
+    ) -> None:
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
+        self.task, self.params, self.dt = task, params, dt
+        self._shape = ScriptedOperator(task, plane, curve, speed=1.0, dt=dt)
+        n = int(round(seconds / dt)) + 2
+        self.n = n
+        rng = np.random.default_rng(seed)
+        t = np.arange(n) * dt
+        s, ds = min_jerk_arc(t, params.speed, params.segment)
+        ref = self._path(s, t)
+        # the errors of perception: depth along the plane normal, lateral across the path
+        depth = params.depth_bias + _ou(rng, n, dt, params.depth_sd, params.depth_tau)
+        sd = params.lateral_sd
+        if task == "within" and params.within_lateral_sd is not None:
+            sd = params.within_lateral_sd  # a boundary to stay inside, not a line to follow
+        lat = _ou(rng, n, dt, sd, params.lateral_tau)
+        across = self._across(s)
+        target = ref + depth[:, None] * plane.normal + lat[:, None] * across
+        vff = np.gradient(target, dt, axis=0)
+        trem = _tremor(rng, n, dt, params)
+        self.target = np.ascontiguousarray(target + trem)
+        self.vff = np.ascontiguousarray(vff + np.gradient(trem, dt, axis=0))
+        self.start = ref[0].copy()
+        d = max(1, int(round(params.delay / dt)))
+        self._hist = np.zeros((d + 1, 3))
+        self._state = np.zeros(7)  # [k, f_prev (3), yield velocity (3)]
+        self._scal = np.array(
+            [
+                params.gain,
+                1.0 / (params.arm_stiffness * dt),
+                1.0 - math.exp(-dt / params.force_filter),
+            ]
+        )
+        self._out = np.zeros(6)
+        self._seeded = False
+
+    def _path(self, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The intended path points (n, 3) at arc lengths s (and times t, for the plane
+        task's in-and-out and the within task's reach past the rim)."""
+        op = self._shape
+        curve = op.curve
+        on = curve.point_at(s if curve.closed else _fold(s, curve.length))
+        if self.task == "curve":
+            return on
+        if self.task == "within":
+            out = np.array([op._outward(float(x)) for x in (s[:: max(1, len(s) // 2000)])])
+            idx = np.minimum(np.arange(len(s)) // max(1, len(s) // 2000), len(out) - 1)
+            reach = op.radius * (
+                self.params.overshoot - 0.06 + 0.06 * np.sin(0.7 * t)
+            )  # from 12 % inside to the overshoot past the rim
+            return on + reach[:, None] * out[idx]
+        k = 0.75 + 0.25 * np.cos(0.3 * t)
+        return op.center + k[:, None] * (on - op.center)
+
+    def _across(self, s: np.ndarray) -> np.ndarray:
+        """Unit in-plane directions across the path (n, 3)."""
+        op = self._shape
+        curve = op.curve
+        step = max(1, len(s) // 2000)
+        ss = s[::step] if curve.closed else _fold(s[::step], curve.length)
+        m = np.array([op._outward(float(x)) for x in ss])
+        idx = np.minimum(np.arange(len(s)) // step, len(m) - 1)
+        return m[idx]
+
+    def twist(self, tip: np.ndarray, force: np.ndarray) -> np.ndarray:
+        """The commanded twist (6,) [v; ω] for this tick, given the true tool tip (3,) m
+        (seen ``delay`` late) and the master force in the robot frame (3,) N."""
+        if not self._seeded:
+            self._hist[:] = tip  # before the first sight the tool is where it starts
+            self._seeded = True
+        _operator_tick(
+            self._state, tip, force, self._hist, self.target, self.vff, self._scal, self._out
+        )
+        return self._out
+
+
+def _fold(s: np.ndarray, length: float) -> np.ndarray:
+    """Back and forth along an open curve of ``length``."""
+    s = np.mod(s, 2.0 * length)
+    return np.where(s <= length, s, 2.0 * length - s)
+
+
+@jit
+def _operator_tick(state, tip, force, hist, target, vff, scal, out):  # pragma: no cover
+    """One operator tick: remember the tip, see the delayed one, command the feed-forward
+    velocity plus the visual correction plus the hand's yield to the master force."""
+    k = int(state[0])
+    n = target.shape[0]
+    kk = k if k < n else n - 1
+    d = hist.shape[0]
+    slot = k % d
+    seen0 = hist[slot, 0]  # the oldest entry: the tip delay ticks ago
+    seen1 = hist[slot, 1]
+    seen2 = hist[slot, 2]
+    hist[slot, 0] = tip[0]
+    hist[slot, 1] = tip[1]
+    hist[slot, 2] = tip[2]
+    gain, inv_kdt, a = scal[0], scal[1], scal[2]
+    for i in range(3):
+        df = (force[i] - state[1 + i]) * inv_kdt  # d(F/K)/dt: the hand gives way
+        state[1 + i] = force[i]
+        state[4 + i] += a * (df - state[4 + i])
+    out[0] = vff[kk, 0] + gain * (target[kk, 0] - seen0) + state[4]
+    out[1] = vff[kk, 1] + gain * (target[kk, 1] - seen1) + state[5]
+    out[2] = vff[kk, 2] + gain * (target[kk, 2] - seen2) + state[6]
+    out[3] = 0.0
+    out[4] = 0.0
+    out[5] = 0.0
+    state[0] = k + 1

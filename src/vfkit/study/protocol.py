@@ -1,0 +1,279 @@
+"""The seed's protocol (Chapter IV) in silico: per user and task, K trials without and K with
+the task's fixture, in a randomised order that is recorded; one Parquet file per trial;
+resumable; in parallel on the local cores or on a Ray cluster; the same numbers for the same
+seed however many workers run it.
+
+Layout of a study folder::
+
+    DIR/study.json            the manifest: settings, every trial (name, seed, order), version
+    DIR/trials/NAME.parquet   one per finished trial (docs/recording.md + tracker columns)
+    DIR/results.json          per-trial metrics and the per-task, per-user tests
+
+A trial file appears only when its trial has finished (written whole, then renamed), so a
+study killed half-way and run again on the same folder skips the trials already written and
+reruns the others; its results equal an uninterrupted run's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field
+
+from vfkit._config import ConfigModel
+from vfkit.study.operator import OperatorParams
+from vfkit.study.trial import CONDITIONS, TrialSpec, run_trial
+
+TASKS = ("plane", "curve", "within")
+MANIFEST_VERSION = 1
+
+
+class StudyConfig(ConfigModel):
+    """The study's settings (the seed's: 6 users × 3 tasks × (5 + 5) trials of 30 s)."""
+
+    users: int = Field(6, ge=1, le=1000)
+    trials: int = Field(5, ge=2, le=100)  # per condition, per task, per user
+    seconds: float = Field(30.0, gt=0.0, le=600.0)  # simulated seconds per trial
+    seed: int = Field(0, ge=0)
+    record_rate: float = Field(20.0, gt=0.0, le=1000.0)  # Hz, rows of each trial file
+
+
+def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
+    """The trial's own seed: a function of the study seed and the trial's identity only, so
+    the numbers do not depend on which worker runs it, or when."""
+    key = [seed, user, TASKS.index(task), CONDITIONS.index(condition), trial]
+    return int(np.random.SeedSequence(key).generate_state(1)[0])
+
+
+def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> list[TrialSpec]:
+    """Every trial of the study, in each user's randomised order: the tasks in a random
+    order, and within a task the K + K trials of both conditions shuffled together.
+    ``params[u - 1]``: user u's operator (default: the population's calibrated users)."""
+    if params is None:
+        from vfkit.study.calibrate import population_users
+
+        params = population_users(config.users, config.seed)
+    if len(params) < config.users:
+        raise ValueError(f"{config.users} users need as many operators, got {len(params)}")
+    specs: list[TrialSpec] = []
+    for user in range(1, config.users + 1):
+        rng = np.random.default_rng([config.seed, user, 7])
+        order = 0
+        for task in rng.permutation(TASKS):
+            block = [(c, k) for c in CONDITIONS for k in range(1, config.trials + 1)]
+            for i in rng.permutation(len(block)):
+                cond, k = block[i]
+                order += 1
+                specs.append(
+                    TrialSpec(
+                        str(task),
+                        user,
+                        k,
+                        cond,
+                        trial_seed(config.seed, user, str(task), cond, k),
+                        config.seconds,
+                        params[user - 1],
+                        order,
+                    )
+                )
+    return specs
+
+
+def _manifest(config: StudyConfig, specs: list[TrialSpec]) -> dict:
+    from vfkit import __version__
+
+    return {
+        "manifest_version": MANIFEST_VERSION,
+        "vfkit_version": __version__,
+        "config": config.model_dump(),
+        "trials": [
+            {
+                "name": s.name,
+                "task": s.task,
+                "user": s.user,
+                "trial": s.trial,
+                "condition": s.condition,
+                "order": s.order,
+                "seed": s.seed,
+                "operator": s.params.model_dump(),
+            }
+            for s in specs
+        ],
+    }
+
+
+def _write_json(path: Path, data: object) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def _done(path: Path) -> dict | None:
+    """The metrics of a finished trial file, or None if it is missing or unreadable."""
+    if not path.is_file():
+        return None
+    try:
+        from vfkit.station.recording import read_recording
+
+        _, meta = read_recording(path)
+        return meta.get("metrics")
+    except Exception:  # noqa: BLE001 - a damaged file is rerun, never trusted
+        return None
+
+
+def _work(args: tuple) -> tuple[str, dict]:
+    spec, path, rate = args
+    return spec.name, run_trial(spec, path=path, record_rate=rate)
+
+
+def _warm() -> None:
+    """A worker's first job: load the compiled kernels before the first trial."""
+    from vfkit.study.trial import study_scene
+
+    study_scene()
+
+
+def run_study(
+    config: StudyConfig,
+    out: str | Path,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    progress: Callable[[int, int, float], None] | None = None,
+    params: list[OperatorParams] | None = None,
+) -> dict:
+    """Run (or resume) the study in folder ``out``; returns the results (also written to
+    ``out/results.json``). ``workers``: local processes (default: the CPU count; 1 runs in
+    this process). ``ray_address``: run the trials as Ray tasks on that cluster ("auto", or
+    "local" for a Ray instance of this machine) instead. ``progress(done, total, eta_s)``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "trials").mkdir(exist_ok=True)
+    specs = plan(config, params)
+    manifest = _manifest(config, specs)
+    mpath = out / "study.json"
+    if mpath.exists():
+        old = json.loads(mpath.read_text())
+        if old.get("config") != manifest["config"] or old.get("trials") != manifest["trials"]:
+            raise ValueError(
+                f"{out} holds a study with other settings ({old.get('config')}); use another "
+                "folder, or the same settings to resume it"
+            )
+    else:
+        _write_json(mpath, manifest)
+    results: dict[str, dict] = {}
+    todo = []
+    for s in specs:
+        path = out / "trials" / f"{s.name}.parquet"
+        m = _done(path)
+        if m is not None:
+            results[s.name] = m
+        else:
+            todo.append((s, str(path), config.record_rate))
+    total, t0 = len(specs), time.monotonic()
+    done0 = len(results)
+
+    def tick() -> None:
+        if progress is not None:
+            n = len(results) - done0
+            rate = n / max(time.monotonic() - t0, 1e-9)
+            left = (total - len(results)) / rate if n else float("nan")
+            progress(len(results), total, left)
+
+    tick()
+    if ray_address is not None:
+        for name, m in _run_ray(todo, ray_address):
+            results[name] = m
+            tick()
+    elif (workers or os.cpu_count() or 1) <= 1 or len(todo) <= 1:
+        for job in todo:
+            name, m = _work(job)
+            results[name] = m
+            tick()
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        n = min(workers or os.cpu_count() or 1, len(todo))
+        ctx = mp.get_context("spawn")  # no fork of a process holding threads and MuJoCo
+        with cf.ProcessPoolExecutor(n, mp_context=ctx, initializer=_warm) as pool:
+            for name, m in pool.map(_work, todo, chunksize=1):
+                results[name] = m
+                tick()
+    res = summarise(specs, results)
+    _write_json(out / "results.json", res)
+    return res
+
+
+def _run_ray(todo: list, address: str):
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--ray needs Ray: pip install 'ray[default]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=None if address == "local" else address, log_to_driver=False)
+    try:
+        remote = ray.remote(_work)
+        pending = [remote.remote(job) for job in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
+    """Per-trial metrics and, per task and user, the table metric's means and tests."""
+    from vfkit.study.stats import paired_test, seed_test
+
+    trials = []
+    for s in specs:
+        m = results[s.name]
+        trials.append(
+            {
+                "name": s.name,
+                "task": s.task,
+                "user": s.user,
+                "trial": s.trial,
+                "condition": s.condition,
+                "order": s.order,
+                "seed": s.seed,
+                **m,
+            }
+        )
+    tests = []
+    users = sorted({s.user for s in specs})
+    for task in TASKS:
+        for user in users:
+            rows = [t for t in trials if t["task"] == task and t["user"] == user]
+            x = [
+                t["table_mm"]
+                for t in sorted(rows, key=lambda t: t["trial"])
+                if t["condition"] == "no_vf"
+            ]
+            y = [
+                t["table_mm"]
+                for t in sorted(rows, key=lambda t: t["trial"])
+                if t["condition"] == "vf"
+            ]
+            st, pr = seed_test(x, y), paired_test(x, y)
+            tests.append(
+                {
+                    "task": task,
+                    "user": user,
+                    "mean_without_mm": float(np.mean(x)),
+                    "mean_with_mm": float(np.mean(y)),
+                    "p_seed_test": st.p,
+                    "p_paired": pr.p,
+                    "seed_test": st.as_dict(),
+                    "paired": pr.as_dict(),
+                }
+            )
+    return {"trials": trials, "tests": tests}

@@ -1,0 +1,197 @@
+"""The study's report: ``DIR/report.html``, self-contained (figures embedded, opens offline),
+and every figure as a PNG in ``DIR/figures``.
+
+Figures (matplotlib): per task, the deviation over time of each user's first trial without
+and with VF (the seed's Figures IV.2–IV.4); per task, the predicted against the seed's means
+per user, without VF (the calibration's fit) and with VF (the prediction); tables of the
+per-user tests beside the seed's printed p-values.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+
+import numpy as np
+
+TASK_TITLES = {
+    "plane": "Follow a plane",
+    "curve": "Follow a curve",
+    "within": "Stay within a curve",
+}
+
+
+def _fig_to_png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return buf.getvalue()
+
+
+def _deviation_over_time(out: Path, res: dict, task: str):
+    from matplotlib.figure import Figure
+
+    from vfkit.station.recording import read_recording
+    from vfkit.study.trial import deviations, study_scene
+
+    scene = study_scene()
+    users = sorted({t["user"] for t in res["trials"]})[:6]
+    fig = Figure(figsize=(10, 1.9 * len(users) + 0.6))
+    axes = fig.subplots(len(users), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, user in zip(axes, users, strict=True):
+        for cond, colour in (("no_vf", "tab:red"), ("vf", "tab:blue")):
+            rows = [
+                t
+                for t in res["trials"]
+                if t["task"] == task and t["user"] == user and t["condition"] == cond
+            ]
+            if not rows:
+                continue
+            first = min(rows, key=lambda t: t["trial"])
+            table, _ = read_recording(out / "trials" / f"{first['name']}.parquet")
+            t = table.column("t").to_numpy()
+            p = np.column_stack([table.column(c).to_numpy() for c in ("trk_x", "trk_y", "trk_z")])
+            ok = np.isfinite(p).all(axis=1)
+            dp, dc = deviations(task, p[ok], scene)
+            d = dp if task == "plane" else dc + 0.75 * dp
+            label = ("without VF" if cond == "no_vf" else "with VF") + f" (trial {first['trial']})"
+            ax.plot(t[ok], d, color=colour, lw=0.9, label=label)
+        ax.set_ylabel(f"user {user}\n(mm)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1].set_xlabel("time (s)")
+    what = "deviation from the plane" if task == "plane" else "weighted deviation"
+    fig.suptitle(f"{TASK_TITLES[task]}: {what} measured by the tracker")
+    fig.tight_layout()
+    return fig
+
+
+def _predicted_vs_seed(res: dict):
+    from matplotlib.figure import Figure
+
+    from vfkit.study.stats import seed_table_data
+
+    seed = seed_table_data()
+    fig = Figure(figsize=(10, 3.4))
+    axes = fig.subplots(1, 3)
+    for ax, task in zip(axes, ("plane", "curve", "within"), strict=True):
+        tests = [t for t in res["tests"] if t["task"] == task and (task, t["user"]) in seed]
+        u = np.array([t["user"] for t in tests])
+        if len(u) == 0:
+            continue
+        s_wo = [seed[task, k]["without"].mean() for k in u]
+        s_w = [seed[task, k]["with"].mean() for k in u]
+        ax.plot(u - 0.1, s_wo, "s", color="tab:red", mfc="none", label="seed, without VF")
+        ax.plot(u - 0.1, s_w, "s", color="tab:blue", mfc="none", label="seed, with VF")
+        ax.plot(
+            u + 0.1,
+            [t["mean_without_mm"] for t in tests],
+            "o",
+            color="tab:red",
+            label="simulated, without VF (fitted)",
+        )
+        ax.plot(
+            u + 0.1,
+            [t["mean_with_mm"] for t in tests],
+            "o",
+            color="tab:blue",
+            label="simulated, with VF (predicted)",
+        )
+        ax.set_yscale("log")
+        ax.set_xticks(u)
+        ax.set_xlabel("user")
+        ax.set_title(TASK_TITLES[task], fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+    axes[0].set_ylabel("table metric (mm)")
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    return fig
+
+
+def _table_html(res: dict) -> str:
+    from vfkit.study.stats import seed_table_data
+
+    seed = seed_table_data()
+    head = (
+        "<tr><th>task</th><th>user</th><th>without VF (mm)</th><th>with VF (mm)</th>"
+        "<th>seed: without</th><th>seed: with</th><th>p, seed's test</th>"
+        "<th>p, paired</th><th>seed's printed p</th></tr>"
+    )
+    rows = []
+    for t in res["tests"]:
+        s = seed.get((t["task"], t["user"]))
+        cells = [
+            t["task"],
+            t["user"],
+            f"{t['mean_without_mm']:.3f}",
+            f"{t['mean_with_mm']:.3f}",
+            f"{s['without'].mean():.3f}" if s else "—",
+            f"{s['with'].mean():.3f}" if s else "—",
+            f"{t['p_seed_test']:.6f}",
+            f"{t['p_paired']:.6f}",
+            s["p_printed"] if s else "—",
+        ]
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    return f"<table>{head}{''.join(rows)}</table>"
+
+
+def write_report(out: str | Path, res: dict) -> Path:
+    """Write ``out/report.html`` and ``out/figures/*.png`` for the study results ``res``
+    (:func:`vfkit.study.protocol.run_study`'s); returns the report's path."""
+    out = Path(out)
+    figdir = out / "figures"
+    figdir.mkdir(exist_ok=True)
+    figs = {}
+    for task in ("plane", "curve", "within"):
+        if any(t["task"] == task for t in res["trials"]):
+            figs[f"deviation_{task}"] = _deviation_over_time(out, res, task)
+    figs["predicted_vs_seed"] = _predicted_vs_seed(res)
+    parts = []
+    for name, fig in figs.items():
+        png = _fig_to_png(fig)
+        (figdir / f"{name}.png").write_bytes(png)
+        parts.append(
+            f'<figure><img alt="{name}" src="data:image/png;base64,'
+            f'{base64.b64encode(png).decode()}"><figcaption>{name}</figcaption></figure>'
+        )
+    cal = _calibration_html()
+    doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>vfkit study</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}
+table{{border-collapse:collapse;font-size:13px}}td,th{{border:1px solid #ccc;padding:3px 6px}}
+img{{max-width:100%}}</style></head><body>
+<h1>vfkit study: the seed's protocol in silico</h1>
+<p>{len(res["trials"])} trials. Without-VF columns: the calibration's fit; with-VF columns: a
+prediction (the population was calibrated on the seed's without-VF columns only). The seed's
+test is Welch's unequal-variance two-sample t-test, right-tailed; "paired" is the paired
+t-test on trial k without VF against trial k with VF.</p>
+<h2>Per task and user</h2>{_table_html(res)}
+<h2>Calibration</h2>{cal}
+<h2>Figures</h2>{"".join(parts)}
+</body></html>"""
+    path = out / "report.html"
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(doc)
+    tmp.replace(path)
+    return path
+
+
+def _calibration_html() -> str:
+    from vfkit.study.calibrate import load_calibration
+
+    cal = load_calibration()
+    rows = []
+    for u, rec in sorted(cal["users"].items(), key=lambda kv: int(kv[0])):
+        p = rec["params"]
+        for task in ("plane", "curve", "within"):
+            rows.append(
+                f"<tr><td>{u}</td><td>{task}</td><td>{rec['target_mm'][task]:.3f}</td>"
+                f"<td>{rec['simulated_mm'][task]:.3f}</td>"
+                f"<td>{1e3 * p['depth_sd']:.2f}</td><td>{1e3 * p['lateral_sd']:.2f}</td>"
+                f"<td>{1e3 * (p['within_lateral_sd'] or p['lateral_sd']):.2f}</td></tr>"
+            )
+    head = (
+        "<tr><th>user</th><th>task</th><th>seed without VF (mm)</th><th>fitted (mm)</th>"
+        "<th>depth sd (mm)</th><th>lateral sd (mm)</th><th>within lateral sd (mm)</th></tr>"
+    )
+    return f"<p>Fitted on: {html.escape(cal['on'])}.</p><table>{head}{''.join(rows)}</table>"

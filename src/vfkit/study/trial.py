@@ -1,0 +1,233 @@
+"""One trial of the seed's protocol: a simulated operator does one task with or without its
+fixture for ``seconds`` of simulated time, the simulated Vicra measures the tool, and the
+trial's metrics come from the tracker's frames (as the seed's did).
+
+The trial file is a recording of docs/recording.md at ``record_rate`` (default 20 Hz, the
+tracker's rate: every 50th control tick) with three columns more, ``trk_x``, ``trk_y``,
+``trk_z`` (m, robot frame): the tracker's measurement on the rows where a tracker frame
+fell, NaN elsewhere. It is
+written whole and atomically (``.partial``, then renamed), its metadata carrying the trial
+(task, user, trial, condition, order, gains, seed, operator parameters) and its metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vfkit.control import Controller, ControllerConfig
+from vfkit.scene import Scene, packaged_scene
+from vfkit.sim import PlantConfig, PumaPlant
+from vfkit.station.config import Q_START, station_arm
+from vfkit.station.live import STATION_FORCE_STIFFNESS
+from vfkit.station.loop import LoopRunner
+from vfkit.station.recording import COLUMNS
+from vfkit.station.session import start_task_space
+from vfkit.study.operator import OperatorModel, OperatorParams
+from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
+
+CONDITIONS = ("no_vf", "vf")
+#: The seed's table metric per task (Chapter IV): the plane task's mean deviation from the
+#: plane; the others' weighted deviation, mean curve deviation + 0.75 × mean plane deviation
+#: (within: curve deviation outside the contour only).
+TABLE_METRIC = {
+    "plane": "mean_dev_plane_mm",
+    "curve": "weighted_dev_mm",
+    "within": "weighted_dev_mm",
+}
+
+
+@dataclass
+class TrialSpec:
+    """One trial: task, 1-based user and trial numbers, condition, its seed, its length."""
+
+    task: str
+    user: int
+    trial: int
+    condition: str
+    seed: int
+    seconds: float = 30.0
+    params: OperatorParams = field(default_factory=OperatorParams)
+    order: int = 0  # its place in the user's randomised order
+
+    @property
+    def name(self) -> str:
+        return f"u{self.user:02d}-{self.task}-{self.condition}-t{self.trial:02d}"
+
+
+def study_scene() -> Scene:
+    """The seed's tasks (``seed_tasks``) with the station's force feedback on the fixtures
+    (``STATION_FORCE_STIFFNESS``, N/m), which the operator model's hand reacts to."""
+    scene = packaged_scene()
+    for fx in scene.fixtures.values():
+        if fx.force_stiffness == 0.0:
+            fx.force_stiffness = STATION_FORCE_STIFFNESS
+    return scene
+
+
+def deviations(task: str, pts: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Plane and curve deviations (n,) mm of tool positions (n, 3) m, the seed's way: the
+    within task counts only deviations outside the contour."""
+    plane, curve = scene.planes["table"], scene.curves["circle"]
+    dp = np.abs(plane.signed_distance(pts)) * 1e3
+    if task == "within":
+        view = curve.planar_view(plane)
+        dc = np.array([max(0.0, -view.signed_distance(p)) for p in pts]) * 1e3
+    else:
+        dc = curve.closest_points(pts)[1] * 1e3
+    return dp, dc
+
+
+def metrics(task: str, pts: np.ndarray, scene: Scene, prefix: str = "") -> dict[str, float]:
+    """Mean and RMS deviations (mm) from the plane and the curve, the weighted deviation and
+    the task's table metric (``table_mm``) of tool positions (n, 3) m (NaN rows skipped)."""
+    pts = np.asarray(pts, dtype=float)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) == 0:
+        raise ValueError("no tool positions to score (the tracker saw nothing)")
+    dp, dc = deviations(task, pts, scene)
+    out = {
+        "mean_dev_plane_mm": float(dp.mean()),
+        "rms_dev_plane_mm": float(np.sqrt((dp * dp).mean())),
+        "mean_dev_curve_mm": float(dc.mean()),
+        "rms_dev_curve_mm": float(np.sqrt((dc * dc).mean())),
+        "weighted_dev_mm": float(dc.mean() + 0.75 * dp.mean()),
+    }
+    out["table_mm"] = out[TABLE_METRIC[task]]
+    return {prefix + k: v for k, v in out.items()}
+
+
+def run_trial(
+    spec: TrialSpec,
+    scene: Scene | None = None,
+    path: str | Path | None = None,
+    record_rate: float = 20.0,
+    metadata: dict | None = None,
+) -> dict:
+    """Run one trial; returns its metrics (tracker-measured, and ``true_*`` from the true tip
+    at 1 kHz). With ``path`` the trial file is written there (see the module docstring)."""
+    if spec.task not in TABLE_METRIC:
+        raise ValueError(f"task must be one of {', '.join(TABLE_METRIC)}, got {spec.task!r}")
+    if spec.condition not in CONDITIONS:
+        raise ValueError(f"condition must be one of {CONDITIONS}, got {spec.condition!r}")
+    scene = scene or study_scene()
+    seeds = np.random.SeedSequence(spec.seed).generate_state(3)
+    pc = (scene.plant or PlantConfig()).model_copy(update={"seed": int(seeds[0])})
+    cc = scene.controller or ControllerConfig()
+    if "tool_mass" not in cc.model_fields_set:
+        cc = cc.model_copy(update={"tool_mass": pc.tool_mass})
+    dt = pc.timestep
+    plane, curve = scene.planes["table"], scene.curves["circle"]
+    op = OperatorModel(spec.task, plane, curve, spec.params, spec.seconds, int(seeds[1]), dt)
+    plant = PumaPlant(pc, q0=Q_START)
+    ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
+    start_task_space(plant, ctrl, op.start)
+    if spec.condition == "vf":
+        d = ctrl.fixture_on(spec.task)
+        if not d.ok:
+            raise RuntimeError(f"fixture {spec.task!r} refused: {d.reason}")
+    n = int(round(spec.seconds / dt))
+    every = max(1, int(round(1.0 / (record_rate * dt))))
+    trk_every = max(1, int(round(1.0 / (VICRA_RATE_HZ * dt))))
+    if trk_every % every:
+        raise ValueError(
+            f"record rate {record_rate:g} Hz: the tracker's {VICRA_RATE_HZ:g} Hz frames must "
+            "fall on rows (use a multiple of 20 Hz that divides 1000 Hz: 20, 40, 100, ...)"
+        )
+    rows = (n + every - 1) // every
+    tips = np.empty((n, 3))
+    num = np.full((rows, len(COLUMNS)), np.nan)
+    status = np.full(rows, -1, dtype=np.int8)
+    trk = np.full((rows, 3), np.nan)
+    trk_pts: list[np.ndarray] = []
+    t0 = plant.t
+    k_box = [0]
+    tracker = SimulatedVicra(lambda: _tool_pose(plant), lambda: plant.t - t0, seed=int(seeds[2]))
+
+    def source(t, c):
+        return op.twist(plant.tip(), c.force_feedback)
+
+    def on_tick(t, pl, c):
+        k = k_box[0]
+        tip = pl.tip()
+        tips[k] = tip
+        if k % every == 0:
+            i = k // every
+            r = num[i]
+            d = pl.data
+            r[0] = t - t0
+            r[1:7] = d.qpos[:6]
+            r[7:13] = d.qvel[:6]
+            r[13:16] = tip
+            r[16:22] = c.commanded_twist
+            r[22:28] = c.desired_twist
+            r[28:31] = c.force_feedback
+            diag = c.fixture_diag
+            r[31:34] = diag[1:4]
+            s = diag[0]
+            status[i] = int(s) if s == s else -1
+        if k % trk_every == 0:  # a tracker frame (on a row: trk_every is a multiple)
+            _, _, _, tracking, _ = tracker.get_frame()
+            p = tool_position(tracking[0])
+            trk[k // every] = p
+            trk_pts.append(p)
+        k_box[0] = k + 1
+
+    runner = LoopRunner(plant, ctrl, source=source, on_tick=on_tick, stop_on_fault=True)
+    runner.run(spec.seconds)
+    fault = ctrl.fault_log[0][1] if ctrl.fault_log else None
+    k = k_box[0]
+    out = {
+        **metrics(spec.task, np.array(trk_pts), scene),
+        **metrics(spec.task, tips[:k], scene, prefix="true_"),
+        "ticks": k,
+        "fault": fault,
+        "tracker_frames": len(trk_pts),
+    }
+    if path is not None:
+        from vfkit import __version__
+        from vfkit.station.recording import write_recording
+
+        used = (k + every - 1) // every
+        fx = scene.fixtures.get(spec.task)
+        meta = {
+            "task": spec.task,
+            "user": spec.user,
+            "trial": spec.trial,
+            "condition": spec.condition,
+            "order": spec.order,
+            "seed": spec.seed,
+            "seconds": spec.seconds,
+            "record_rate_hz": 1.0 / (every * dt),
+            "tracker": {"model": "simulated NDI Polaris Vicra", "rate_hz": VICRA_RATE_HZ},
+            "gains": fx.gains() if fx is not None else {},
+            "operator": spec.params.model_dump(),
+            "vfkit_version": __version__,
+            "metrics": out,
+            **(metadata or {}),
+        }
+        mode = "task" if fault is None else "fault"
+        write_recording(
+            path,
+            num[:used],
+            status[:used],
+            [mode] * used,
+            [spec.task if spec.condition == "vf" else ""] * used,
+            np.ones(used, dtype=bool),
+            meta,
+            {
+                "trk_x": (trk[:used, 0], "m"),
+                "trk_y": (trk[:used, 1], "m"),
+                "trk_z": (trk[:used, 2], "m"),
+            },
+        )
+    return out
+
+
+def _tool_pose(plant: PumaPlant) -> np.ndarray:
+    """The marker's pose: the true tool tip (4×4, robot frame; orientation not tracked)."""
+    T = np.eye(4)
+    T[:3, 3] = plant.tip()
+    return T

@@ -1,0 +1,225 @@
+"""The in-silico study: operator model, tracker, trials, the protocol (order, seeds, resume,
+workers), the report and the command line."""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from scipy import signal as sps
+
+from vfkit.station.recording import read_recording
+from vfkit.study.operator import OperatorModel, OperatorParams, _ou, _tremor, min_jerk_arc
+from vfkit.study.protocol import StudyConfig, plan, run_study, trial_seed
+from vfkit.study.tracker import SimulatedVicra, tool_position
+from vfkit.study.trial import TrialSpec, metrics, run_trial, study_scene
+
+SCENE = study_scene()
+
+
+# ------------------------------------------------------------------------ operator model
+def test_minimum_jerk_segments_cover_the_path_at_the_mean_speed():
+    t = np.arange(0.0, 6.0, 1e-3)
+    s, ds = min_jerk_arc(t, speed=0.02, segment=0.03)
+    assert np.all(np.diff(s) >= -1e-15) and s[0] == 0.0
+    T = 0.03 / 0.02
+    k = np.searchsorted(t, [T, 2 * T])
+    assert np.allclose(s[k], [0.03, 0.06], atol=1e-6)  # a segment ends at rest, on its length
+    assert np.allclose(ds[k], 0.0, atol=1e-6)
+    assert ds.max() == pytest.approx(1.875 * 0.02, rel=1e-3)  # min-jerk peak = 15/8 mean
+
+
+def test_tremor_is_band_limited_with_the_stated_rms():
+    rng = np.random.default_rng(1)
+    p = OperatorParams(tremor_rms=100e-6)
+    x = _tremor(rng, 60_000, 1e-3, p)
+    assert np.allclose(x.std(axis=0), 100e-6, rtol=1e-6)
+    f, pxx = sps.welch(x[:, 0], fs=1000.0, nperseg=4096)
+    band = (f >= 8.0) & (f <= 12.0)
+    assert f[np.argmax(pxx)] == pytest.approx(10.0, abs=2.5)
+    assert pxx[band].sum() > 0.6 * pxx.sum()  # most of the power in 8-12 Hz
+
+
+def test_the_perception_drift_has_the_stated_spread():
+    x = _ou(np.random.default_rng(2), 400_000, 1e-3, 0.003, 1.0)
+    assert x.std() == pytest.approx(0.003, rel=0.1)
+
+
+def test_an_operator_is_deterministic_and_its_twist_finite():
+    plane, curve = SCENE.planes["table"], SCENE.curves["circle"]
+    a = OperatorModel("curve", plane, curve, OperatorParams(), 2.0, seed=4)
+    b = OperatorModel("curve", plane, curve, OperatorParams(), 2.0, seed=4)
+    c = OperatorModel("curve", plane, curve, OperatorParams(), 2.0, seed=5)
+    assert np.array_equal(a.target, b.target) and not np.array_equal(a.target, c.target)
+    tip = a.start.copy()
+    for _ in range(200):
+        v = a.twist(tip, np.zeros(3))
+        assert np.isfinite(v).all() and v[3:].tolist() == [0.0, 0.0, 0.0]
+        tip = tip + v[:3] * 1e-3
+    with pytest.raises(ValueError, match="task must be one of"):
+        OperatorModel("nope", plane, curve, OperatorParams(), 1.0)
+
+
+def test_the_hand_yields_to_a_rising_master_force():
+    plane, curve = SCENE.planes["table"], SCENE.curves["circle"]
+    p = OperatorParams(tremor_rms=0.0, depth_sd=0.0, lateral_sd=0.0, gain=1e-3)
+    op = OperatorModel("plane", plane, curve, p, 1.0, seed=0)
+    tip = op.start.copy()
+    base = op.twist(tip, np.zeros(3)).copy()
+    for k in range(1, 50):  # the force rises along +z by 1 N per tick
+        v = op.twist(tip, np.array([0.0, 0.0, float(k)]))
+    assert v[2] - base[2] > 0.5 / (p.arm_stiffness * 1e-3) * 0.5  # moves along the force
+
+
+# ------------------------------------------------------------------------------ tracker
+def test_the_simulated_vicra_answers_as_ndi_tracker_get_frame():
+    T = np.eye(4)
+    T[:3, 3] = [0.5, -0.1, 0.4]
+    trk = SimulatedVicra(lambda: T, lambda: 1.5, seed=3)
+    ports, stamps, frames, tracking, quality = trk.get_frame()
+    assert ports == [1] and stamps == [1.5] and frames == [1] and len(quality) == 1
+    M = tracking[0]
+    assert M.shape == (4, 4) and np.allclose(M[:3, 3], [500.0, -100.0, 400.0], atol=2.0)  # mm
+    err = np.array([tool_position(trk.get_frame()[3][0]) - T[:3, 3] for _ in range(4000)])
+    rms3d = math.sqrt((err**2).sum(axis=1).mean())
+    assert rms3d == pytest.approx(0.25e-3, rel=0.05)  # NDI's 0.25 mm RMS
+    assert np.isnan(tool_position(np.full((4, 4), np.nan))).all()  # a missed frame
+
+
+def test_a_registered_tracker_frame_comes_back_to_the_robot_frame():
+    Tr = np.eye(4)
+    Tr[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    Tr[:3, 3] = [1.0, 2.0, 0.5]
+    p = np.array([0.4, 0.1, 0.3])
+    T = np.eye(4)
+    T[:3, 3] = p
+    trk = SimulatedVicra(lambda: T, lambda: 0.0, T_tracker_robot=Tr, rms=0.0)
+    assert np.allclose(tool_position(trk.get_frame()[3][0], Tr), p, atol=1e-12)
+
+
+# -------------------------------------------------------------------------------- trials
+def test_a_trial_writes_its_file_and_its_metrics(tmp_path):
+    spec = TrialSpec("within", 2, 3, "vf", seed=11, seconds=2.0)
+    path = tmp_path / f"{spec.name}.parquet"
+    m = run_trial(spec, path=path)
+    assert m["fault"] is None and m["tracker_frames"] == 40  # 20 Hz for 2 s
+    assert m["table_mm"] == m["weighted_dev_mm"] and m["true_table_mm"] > 0
+    table, meta = read_recording(path)
+    assert table.num_rows == 40  # 20 Hz rows: one per tracker frame
+    assert meta["task"] == "within" and meta["user"] == 2 and meta["condition"] == "vf"
+    assert meta["metrics"]["table_mm"] == m["table_mm"] and meta["units"]["trk_x"] == "m"
+    assert meta["gains"]["kp_plane"] == 0.01 and meta["operator"]["speed"] == 0.02
+    trk = np.column_stack([table.column(c).to_numpy() for c in ("trk_x", "trk_y", "trk_z")])
+    assert metrics("within", trk, SCENE)["table_mm"] == pytest.approx(m["table_mm"])
+    assert run_trial(spec)["table_mm"] == m["table_mm"]  # same seed, same numbers
+
+
+def test_the_fixture_reduces_the_table_metric_in_every_task():
+    for task in ("plane", "curve", "within"):
+        wo = run_trial(TrialSpec(task, 1, 1, "no_vf", seed=3, seconds=8.0))["table_mm"]
+        w = run_trial(TrialSpec(task, 1, 1, "vf", seed=3, seconds=8.0))["table_mm"]
+        assert w < 0.6 * wo, (task, wo, w)
+
+
+# ------------------------------------------------------------------------------ protocol
+def test_the_plan_is_randomised_recorded_and_seeded_by_identity():
+    cfg = StudyConfig(users=2, trials=3, seconds=1.0, seed=5)
+    a, b = plan(cfg), plan(cfg)
+    assert [s.name for s in a] == [s.name for s in b]
+    assert len(a) == 2 * 3 * 2 * 3 and len({s.name for s in a}) == len(a)
+    for user in (1, 2):
+        mine = [s for s in a if s.user == user]
+        assert [s.order for s in mine] == list(range(1, 19))
+        conds = [s.condition for s in mine]
+        assert conds != sorted(conds)  # conditions interleaved, not blocked
+    other = plan(cfg.model_copy(update={"seed": 6}))
+    assert [s.name for s in other] != [s.name for s in a]
+    s = a[0]
+    assert s.seed == trial_seed(5, s.user, s.task, s.condition, s.trial)
+
+
+def _small(tmp_path, name):
+    return StudyConfig(users=1, trials=2, seconds=1.0, seed=2), tmp_path / name
+
+
+def test_a_killed_study_resumes_to_the_uninterrupted_result(tmp_path):
+    cfg, whole = _small(tmp_path, "whole")
+    ref = run_study(cfg, whole, workers=1)
+    cut = tmp_path / "cut"
+    code = (
+        "from vfkit.study.protocol import StudyConfig, run_study\n"
+        f"run_study(StudyConfig(users=1, trials=2, seconds=1.0, seed=2), {str(cut)!r}, "
+        "workers=1)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    t0 = time.monotonic()
+    while len(list((cut / "trials").glob("*.parquet"))) < 4:
+        assert proc.poll() is None, "the study ended before it could be interrupted"
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    written = len(list((cut / "trials").glob("*.parquet")))
+    assert 4 <= written < 12 and not (cut / "results.json").exists()
+    res = run_study(cfg, cut, workers=1)  # resumes: skips the finished trials
+    assert res == ref
+    with pytest.raises(ValueError, match="holds a study with other settings"):
+        run_study(cfg.model_copy(update={"seed": 3}), cut, workers=1)
+
+
+def test_the_numbers_do_not_depend_on_the_workers(tmp_path):
+    cfg, one = _small(tmp_path, "one")
+    a = run_study(cfg, one, workers=1)
+    b = run_study(cfg, tmp_path / "two", workers=2)
+    assert a == b
+
+
+def test_the_study_command_line_and_its_report(tmp_path):
+    out = tmp_path / "study"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfkit",
+            "study",
+            "--users",
+            "1",
+            "--trials",
+            "2",
+            "--seconds",
+            "1",
+            "--out",
+            str(out),
+            "--json",
+            "--workers",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert len(res["tests"]) == 3
+    for t in res["tests"]:
+        assert set(t) == {
+            "task",
+            "user",
+            "mean_without_mm",
+            "mean_with_mm",
+            "p_seed_test",
+            "p_paired",
+        }
+        assert t["user"] == 1 and t["mean_with_mm"] < t["mean_without_mm"]
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 4 and "http" not in html.split("<body>")[1]
+    assert {p.name for p in (out / "figures").glob("*.png")} == {
+        "deviation_plane.png",
+        "deviation_curve.png",
+        "deviation_within.png",
+        "predicted_vs_seed.png",
+    }
