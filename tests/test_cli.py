@@ -5,7 +5,7 @@ import sys
 import mujoco
 import numpy as np
 
-from vfkit.bench import REPORTED, TARGETS
+from vfkit.bench import FULL_ONLY, REPORTED, TARGETS
 from vfkit.cli import main
 from vfkit.scene import packaged_scene
 from vfkit.station import run_task
@@ -46,12 +46,15 @@ def test_bench_json_has_every_target_key():
     r = vfkit("bench", "--quick", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
-    for key in [*TARGETS, *REPORTED]:
+    for key in [*(k for k in TARGETS if k not in FULL_ONLY), *REPORTED]:
         assert key in res and np.isfinite(res[key]) and res[key] >= 0
     assert res["control_tick_us"] > 0 and res["closed_loop_tick_us"] > res["control_tick_us"]
     assert 900 < res["paced_period_us_p50"] < 1100
     assert "commit" in res["machine"]
+    assert "study_wall_s" not in res["targets"]  # the full run's only
     for key, (target, kind, _, _) in TARGETS.items():  # each target with its met flag
+        if key in FULL_ONLY:
+            continue
         t = res["targets"][key]
         assert t["target"] == target and t["kind"] == kind and t["value"] == res[key]
         assert t["met"] == (res[key] <= target if kind == "max" else res[key] >= target)

@@ -223,3 +223,10 @@ def test_the_study_command_line_and_its_report(tmp_path):
         "deviation_within.png",
         "predicted_vs_seed.png",
     }
+
+
+def test_the_study_runs_on_a_local_ray_instance(tmp_path):
+    cfg = StudyConfig(users=1, trials=2, seconds=0.5, seed=4)
+    a = run_study(cfg, tmp_path / "here", workers=1)
+    b = run_study(cfg, tmp_path / "ray", ray_address="local")
+    assert a == b  # Ray is an engine for the same study: the same numbers

@@ -35,6 +35,12 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "paced loop period p99, a 1 kHz OpenIGTLink master streaming (vfkit master-sim), "
         "the page open in chromium, real-time class when granted",
     ),
+    "study_wall_s": (
+        120.0,
+        "max",
+        "s",
+        "the default in-silico study, 180 trials of 30 s at 1 kHz (full run only)",
+    ),
     "teleop_missed_per_10s": (
         0.99,
         "max",
@@ -42,6 +48,8 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "missed deadlines per 10 s with that master (fewer than 1)",
     ),
 }
+#: targets that only the full run (not --quick) measures
+FULL_ONLY = frozenset({"study_wall_s"})
 #: measured and reported without a target (a shared, non-real-time machine)
 REPORTED: dict[str, tuple[str, str]] = {
     "paced_period_us_p50": ("µs", "paced 1 kHz loop for paced_seconds: period median"),
@@ -167,6 +175,9 @@ def run(
     say(f"paced 1 kHz loop ({5 if quick else 60} s)")
     res.update(_paced(seconds=5.0 if quick else 60.0))
 
+    if not quick:
+        say("the default in-silico study (6 users x 3 tasks x (5 + 5) trials of 30 s)")
+        res.update(_study())
     secs = 5.0 if quick else 30.0
     say(f"teleoperation: 1 kHz OpenIGTLink master, the page open in chromium ({secs:g} s)")
     res.update(_teleop(seconds=secs))
@@ -188,6 +199,8 @@ def evaluate(res: dict) -> dict[str, dict]:
     """Each target key's target, direction, unit and whether ``res`` meets it."""
     out = {}
     for key, (target, kind, unit, _what) in TARGETS.items():
+        if key in FULL_ONLY and key not in res:
+            continue  # measured by the full run only
         v = float(res[key])
         met = v <= target if kind == "max" else v >= target
         out[key] = {"value": v, "target": target, "kind": kind, "unit": unit, "met": bool(met)}
@@ -268,6 +281,24 @@ def _references(robot, Q: np.ndarray, calls: int) -> dict:
         lambda i: (dh.fkine(Q[i]), dh.jacob0(Q[i])), max(100, n // 10)
     )
     return out
+
+
+def _study() -> dict:
+    """Wall time of the default in-silico study (``vfkit study`` with its defaults) on the
+    local cores, in a fresh folder."""
+    import tempfile
+
+    from vfkit.study.protocol import StudyConfig, run_study
+
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        res = run_study(StudyConfig(), d)
+        wall = time.perf_counter() - t0
+    return {
+        "study_wall_s": wall,
+        "study_trials": len(res["trials"]),
+        "study_workers": os.cpu_count(),
+    }
 
 
 def _open_page(url: str):

@@ -216,7 +216,10 @@ def _run_ray(todo: list, address: str):
         raise RuntimeError("--ray needs Ray: pip install 'ray[default]'") from None
     started = not ray.is_initialized()
     if started:
-        ray.init(address=None if address == "local" else address, log_to_driver=False)
+        if address == "local":  # a Ray instance of this machine, for a test or a laptop
+            ray.init(include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
     try:
         remote = ray.remote(_work)
         pending = [remote.remote(job) for job in todo]

@@ -73,7 +73,9 @@ def _predicted_vs_seed(res: dict):
     from vfkit.study.stats import seed_table_data
 
     seed = seed_table_data()
-    fig = Figure(figsize=(10, 3.4))
+    from matplotlib.ticker import ScalarFormatter
+
+    fig = Figure(figsize=(10, 3.9))
     axes = fig.subplots(1, 3)
     for ax, task in zip(axes, ("plane", "curve", "within"), strict=True):
         tests = [t for t in res["tests"] if t["task"] == task and (task, t["user"]) in seed]
@@ -99,13 +101,17 @@ def _predicted_vs_seed(res: dict):
             label="simulated, with VF (predicted)",
         )
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(ScalarFormatter())
+        ax.yaxis.set_minor_formatter(ScalarFormatter())
+        ax.tick_params(axis="y", which="minor", labelsize=6)
         ax.set_xticks(u)
         ax.set_xlabel("user")
         ax.set_title(TASK_TITLES[task], fontsize=10)
         ax.grid(alpha=0.3, which="both")
     axes[0].set_ylabel("table metric (mm)")
-    axes[0].legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig
 
 
