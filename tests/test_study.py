@@ -230,3 +230,88 @@ def test_the_study_runs_on_a_local_ray_instance(tmp_path):
     a = run_study(cfg, tmp_path / "here", workers=1)
     b = run_study(cfg, tmp_path / "ray", ray_address="local")
     assert a == b  # Ray is an engine for the same study: the same numbers
+
+
+def test_a_scene_file_defines_the_tasks_and_the_trial_length(tmp_path):
+    from importlib import resources
+
+    text = resources.files("vfkit").joinpath("scenes/seed_tasks.toml").read_text()
+    scene = tmp_path / "wide.toml"
+    scene.write_text(text.replace("radius = 0.05", "radius = 0.04") + "\n[trial]\nseconds = 1.0\n")
+    out = tmp_path / "s"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfkit",
+            "study",
+            "--users",
+            "1",
+            "--trials",
+            "2",
+            "--scene",
+            str(scene),
+            "--out",
+            str(out),
+            "--json",
+            "--workers",
+            "1",
+            "--no-report",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((out / "study.json").read_text())
+    assert manifest["config"]["seconds"] == 1.0 and manifest["scene_sha256"]
+    _, meta = read_recording(next((out / "trials").glob("*.parquet")))
+    assert meta["seconds"] == 1.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("[fixtures.within]", "[fixtures.inside]"))
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vfkit",
+            "study",
+            "--scene",
+            str(bad),
+            "--out",
+            str(tmp_path / "b"),
+            "--users",
+            "1",
+            "--trials",
+            "2",
+            "--seconds",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "a study scene needs fixture 'within'" in r.stderr
+    scene.write_text(text.replace("radius = 0.05", "radius = 0.03") + "\n[trial]\nseconds = 1.0\n")
+    r = subprocess.run(  # the scene changed under a study: refused, not mixed
+        [
+            sys.executable,
+            "-m",
+            "vfkit",
+            "study",
+            "--users",
+            "1",
+            "--trials",
+            "2",
+            "--scene",
+            str(scene),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--no-report",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "holds a study with other settings" in r.stderr

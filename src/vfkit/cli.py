@@ -328,12 +328,20 @@ def _cmd_tables(a: argparse.Namespace) -> int:
 def _cmd_study(a: argparse.Namespace) -> int:
     from vfkit.study.protocol import StudyConfig, run_study
 
+    seconds = a.seconds
+    if a.scene is not None:
+        from vfkit.scene import load_scene
+
+        trial = load_scene(a.scene).spec.trial  # the scene's [trial] table, if any
+        if seconds is None and trial is not None:
+            seconds = trial.seconds
     cfg = StudyConfig(
         users=a.users,
         trials=a.trials,
-        seconds=a.seconds,
+        seconds=30.0 if seconds is None else seconds,
         seed=a.seed,
         record_rate=a.record_rate,
+        scene=None if a.scene is None else str(Path(a.scene).resolve()),
     )
     out = Path(a.out)
     if out.exists() and not out.is_dir():
@@ -477,8 +485,9 @@ def _version() -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="vfkit",
-        description="Virtual fixtures on a simulated PUMA 560: run the seed's tasks, measure "
-        "the station's safety and speed, export the model, validate scene files.",
+        description="Virtual fixtures on a simulated PUMA 560: the live station, the seed's "
+        "tasks and study in silico, the seed's statistics, safety and speed measurements, the "
+        "model's export, scene validation.",
         epilog="Exit status: 0 ok, 1 runtime failure, 2 usage error, 3 fault during a run.",
     )
     p.add_argument("--version", action="version", version=_version())
@@ -654,7 +663,17 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--out", required=True, metavar="DIR", help="the study folder (resumable)")
     sy.add_argument("--seed", type=_seed, default=0, help="study seed (0)")
     sy.add_argument(
-        "--seconds", type=_seconds(600.0), default=30.0, help="simulated seconds per trial (30)"
+        "--seconds",
+        type=_seconds(600.0),
+        default=None,
+        help="simulated seconds per trial (the scene's [trial] seconds, else 30)",
+    )
+    sy.add_argument(
+        "--scene",
+        metavar="FILE.toml",
+        default=None,
+        help="the tasks: plane 'table', closed curve 'circle', fixtures plane, curve and "
+        "within, [trial] seconds (default: the seed's tasks)",
     )
     sy.add_argument(
         "--record-rate",

@@ -358,12 +358,19 @@ def scene_spec_model() -> type[SceneSpec]:
     return model
 
 
+class TrialTable(_Model):
+    """A study's trial settings (``[trial]`` in a scene file)."""
+
+    seconds: Annotated[float, Field(gt=0.0, le=600.0)] = 30.0  # simulated seconds per trial
+
+
 class SceneSpec(_Model):
     planes: dict[str, PlaneSpec] = {}
     curves: dict[str, CurveSpec] = {}
     fixtures: dict[str, FixtureSpec] = {}
     controller: ControllerConfig | None = None  # station controller gains and limits
     plant: PlantConfig | None = None  # simulated plant settings
+    trial: TrialTable | None = None  # the study's trial length (vfkit study --scene)
 
     @model_validator(mode="after")
     def _same_period(self) -> SceneSpec:

@@ -41,6 +41,7 @@ class StudyConfig(ConfigModel):
     seconds: float = Field(30.0, gt=0.0, le=600.0)  # simulated seconds per trial
     seed: int = Field(0, ge=0)
     record_rate: float = Field(20.0, gt=0.0, le=1000.0)  # Hz, rows of each trial file
+    scene: str | None = None  # a scene .toml (None: the packaged seed tasks)
 
 
 def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
@@ -48,6 +49,21 @@ def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> i
     the numbers do not depend on which worker runs it, or when."""
     key = [seed, user, TASKS.index(task), CONDITIONS.index(condition), trial]
     return int(np.random.SeedSequence(key).generate_state(1)[0])
+
+
+def _scene_source(config: StudyConfig) -> tuple[str | None, str | None]:
+    """The scene file's text and folder (None, None: the packaged seed tasks), checked."""
+    if config.scene is None:
+        return None, None
+    from vfkit.study.trial import study_scene
+
+    p = Path(config.scene)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"cannot read scene file {p}: {e}") from None
+    study_scene(text, str(p.parent))  # refuses what the tasks cannot use, by name
+    return text, str(p.parent.resolve())
 
 
 def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> list[TrialSpec]:
@@ -60,6 +76,7 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
         params = population_users(config.users, config.seed)
     if len(params) < config.users:
         raise ValueError(f"{config.users} users need as many operators, got {len(params)}")
+    text, base = _scene_source(config)
     specs: list[TrialSpec] = []
     for user in range(1, config.users + 1):
         rng = np.random.default_rng([config.seed, user, 7])
@@ -79,18 +96,24 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
                         config.seconds,
                         params[user - 1],
                         order,
+                        text,
+                        base,
                     )
                 )
     return specs
 
 
 def _manifest(config: StudyConfig, specs: list[TrialSpec]) -> dict:
+    import hashlib
+
     from vfkit import __version__
 
+    text = specs[0].scene_text if specs else None
     return {
         "manifest_version": MANIFEST_VERSION,
         "vfkit_version": __version__,
         "config": config.model_dump(),
+        "scene_sha256": None if text is None else hashlib.sha256(text.encode()).hexdigest(),
         "trials": [
             {
                 "name": s.name,
@@ -158,7 +181,8 @@ def run_study(
     mpath = out / "study.json"
     if mpath.exists():
         old = json.loads(mpath.read_text())
-        if old.get("config") != manifest["config"] or old.get("trials") != manifest["trials"]:
+        same = all(old.get(k) == manifest[k] for k in ("config", "trials", "scene_sha256"))
+        if not same:
             raise ValueError(
                 f"{out} holds a study with other settings ({old.get('config')}); use another "
                 "folder, or the same settings to resume it"

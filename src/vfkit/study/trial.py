@@ -51,20 +51,43 @@ class TrialSpec:
     seconds: float = 30.0
     params: OperatorParams = field(default_factory=OperatorParams)
     order: int = 0  # its place in the user's randomised order
+    scene_text: str | None = None  # a scene file's TOML (None: the packaged seed tasks)
+    scene_base: str | None = None  # the folder its relative paths (csv curves) start from
 
     @property
     def name(self) -> str:
         return f"u{self.user:02d}-{self.task}-{self.condition}-t{self.trial:02d}"
 
 
-def study_scene() -> Scene:
-    """The seed's tasks (``seed_tasks``) with the station's force feedback on the fixtures
-    (``STATION_FORCE_STIFFNESS``, N/m), which the operator model's hand reacts to."""
-    scene = packaged_scene()
+def study_scene(text: str | None = None, base: str | None = None) -> Scene:
+    """A study's scene: the seed's tasks (``seed_tasks``), or a scene file's TOML ``text``,
+    checked for what the tasks need (a plane ``table``, a closed curve ``circle``, fixtures
+    ``plane``, ``curve`` and ``within``), with the station's force feedback on fixtures that
+    set none (``STATION_FORCE_STIFFNESS``, N/m), which the operator model's hand reacts to."""
+    from vfkit.scene import SceneError, loads_scene
+
+    if text is None:
+        scene = packaged_scene()
+    else:
+        scene = loads_scene(text, base=None if base is None else Path(base), source="scene")
+        missing = ["plane 'table'"] if "table" not in scene.planes else []
+        if "circle" not in scene.curves:
+            missing.append("curve 'circle'")
+        elif not scene.curves["circle"].closed:
+            missing.append("a closed curve 'circle' (the within task's contour)")
+        missing += [f"fixture {t!r}" for t in TABLE_METRIC if t not in scene.fixtures]
+        if missing:
+            raise SceneError(f"a study scene needs {', '.join(missing)}")
     for fx in scene.fixtures.values():
         if fx.force_stiffness == 0.0:
             fx.force_stiffness = STATION_FORCE_STIFFNESS
     return scene
+
+
+def _scene_of(spec: TrialSpec) -> Scene:
+    """The trial's scene, built fresh (a few ms): fixtures keep search hints between calls,
+    and a trial must not depend on which trials its worker ran before."""
+    return study_scene(spec.scene_text, spec.scene_base)
 
 
 def deviations(task: str, pts: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -112,7 +135,7 @@ def run_trial(
         raise ValueError(f"task must be one of {', '.join(TABLE_METRIC)}, got {spec.task!r}")
     if spec.condition not in CONDITIONS:
         raise ValueError(f"condition must be one of {CONDITIONS}, got {spec.condition!r}")
-    scene = scene or study_scene()
+    scene = scene or _scene_of(spec)
     seeds = np.random.SeedSequence(spec.seed).generate_state(3)
     pc = (scene.plant or PlantConfig()).model_copy(update={"seed": int(seeds[0])})
     cc = scene.controller or ControllerConfig()
