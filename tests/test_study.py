@@ -315,3 +315,24 @@ def test_a_scene_file_defines_the_tasks_and_the_trial_length(tmp_path):
         timeout=120,
     )
     assert r.returncode == 2 and "holds a study with other settings" in r.stderr
+
+
+def test_a_gain_sweep_reports_deviation_against_task_time(tmp_path):
+    from vfkit.study.sweep import SweepConfig, run_sweep
+
+    cfg = SweepConfig(
+        task="plane", gain="k_tau", values=[0.01, 1.0], users=1, trials=2, seconds=3.0
+    )
+    res = run_sweep(cfg, tmp_path / "sw", workers=2)
+    lo, hi = res["points"]
+    assert lo["value"] == 0.01 and hi["value"] == 1.0 and lo["trials"] == 2
+    # the non-preferred direction passed whole (k_tau = 1) lets the tool leave the plane
+    assert lo["table_mm"] < hi["table_mm"] < res["without_vf"]["table_mm"]
+    assert all(p["task_time_s"] > 0 for p in res["points"])
+    assert (tmp_path / "sw" / "sweep.png").stat().st_size > 10_000
+    again = run_sweep(cfg, tmp_path / "sw", workers=1)  # resumed: every trial is on disk
+    assert again == res
+    with pytest.raises(ValueError, match="has no gain 'k_nope'"):
+        run_sweep(cfg.model_copy(update={"gain": "k_nope"}), tmp_path / "x")
+    with pytest.raises(ValueError, match="k_tau = -1.0"):
+        run_sweep(cfg.model_copy(update={"values": [-1.0]}), tmp_path / "y")

@@ -386,6 +386,46 @@ def _cmd_study(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(a: argparse.Namespace) -> int:
+    from vfkit.study.sweep import SweepConfig, run_sweep
+
+    try:
+        values = [float(v) for v in a.values.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(
+            f"--values must be numbers separated by commas, got {a.values!r}"
+        ) from None
+    cfg = SweepConfig(
+        task=a.task,
+        gain=a.gain,
+        values=values,
+        users=a.users,
+        trials=a.trials,
+        seconds=a.seconds,
+        seed=a.seed,
+    )
+
+    def progress(done: int, total: int) -> None:
+        if not a.json:
+            print(f"\r{done}/{total} trials", end="", file=sys.stderr, flush=True)
+
+    res = run_sweep(cfg, a.out, workers=a.workers, ray_address=a.ray, progress=progress)
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    print(file=sys.stderr)
+    w = res["without_vf"]
+    print(
+        f"{cfg.task}: {cfg.gain} swept over {len(values)} values, {cfg.users} users x "
+        f"{cfg.trials} trials each; figure: {Path(a.out) / 'sweep.png'}"
+    )
+    print(f"{'value':>12}{'table (mm)':>12}{'task time (s)':>15}")
+    print(f"{'without VF':>12}{w['table_mm']:>12.3f}{w['task_time_s']:>15.2f}")
+    for p in res["points"]:
+        print(f"{p['value']:>12.6g}{p['table_mm']:>12.3f}{p['task_time_s']:>15.2f}")
+    return 0
+
+
 def _cmd_calibrate(a: argparse.Namespace) -> int:
     from vfkit.study.calibrate import calibrate
 
@@ -693,6 +733,19 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--no-report", dest="report", action="store_false", help="skip DIR/report.html")
     sy.add_argument("--json", action="store_true", help="print one JSON object")
     sy.set_defaults(func=_cmd_study)
+    sw = sub.add_parser("sweep", help="vary a fixture gain over the simulated population")
+    sw.add_argument("--task", choices=("plane", "curve", "within"), required=True)
+    sw.add_argument("--gain", required=True, help="a gain of the task's fixture, e.g. k_tau")
+    sw.add_argument("--values", required=True, help="comma-separated values, e.g. 0.01,0.1,1")
+    sw.add_argument("--out", required=True, metavar="DIR")
+    sw.add_argument("--users", type=_count, default=6)
+    sw.add_argument("--trials", type=_count, default=2, help="trials per user and value (2)")
+    sw.add_argument("--seconds", type=_seconds(600.0), default=30.0)
+    sw.add_argument("--seed", type=_seed, default=0)
+    sw.add_argument("--workers", type=_count, default=None)
+    sw.add_argument("--ray", metavar="ADDRESS", default=None)
+    sw.add_argument("--json", action="store_true")
+    sw.set_defaults(func=_cmd_sweep)
     cb = sub.add_parser(
         "calibrate", help="fit the operator population on the seed's without-VF columns"
     )

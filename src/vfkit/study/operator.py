@@ -136,6 +136,7 @@ class OperatorModel:
         self.target = np.ascontiguousarray(target + trem)
         self.vff = np.ascontiguousarray(vff + np.gradient(trem, dt, axis=0))
         self.start = ref[0].copy()
+        self.ref = ref  # the intended path (n, 3) m, without perception errors or tremor
         d = max(1, int(round(params.delay / dt)))
         self._hist = np.zeros((d + 1, 3))
         self._state = np.zeros(7)  # [k, f_prev (3), yield velocity (3)]

@@ -161,6 +161,27 @@ def _warm() -> None:
     study_scene()
 
 
+def execute(todo: list, workers: int | None = None, ray_address: str | None = None):
+    """Run trial jobs ``(spec, path, record_rate)``; yields ``(name, metrics)`` as they
+    finish: on Ray (``ray_address``), in this process (one worker or one job), or in a pool
+    of spawned local processes."""
+    if not todo:
+        return
+    if ray_address is not None:
+        yield from _run_ray(todo, ray_address)
+    elif (workers or os.cpu_count() or 1) <= 1 or len(todo) <= 1:
+        for job in todo:
+            yield _work(job)
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        n = min(workers or os.cpu_count() or 1, len(todo))
+        ctx = mp.get_context("spawn")  # no fork of a process holding threads and MuJoCo
+        with cf.ProcessPoolExecutor(n, mp_context=ctx, initializer=_warm) as pool:
+            yield from pool.map(_work, todo, chunksize=1)
+
+
 def run_study(
     config: StudyConfig,
     out: str | Path,
@@ -209,25 +230,9 @@ def run_study(
             progress(len(results), total, left)
 
     tick()
-    if ray_address is not None:
-        for name, m in _run_ray(todo, ray_address):
-            results[name] = m
-            tick()
-    elif (workers or os.cpu_count() or 1) <= 1 or len(todo) <= 1:
-        for job in todo:
-            name, m = _work(job)
-            results[name] = m
-            tick()
-    else:
-        import concurrent.futures as cf
-        import multiprocessing as mp
-
-        n = min(workers or os.cpu_count() or 1, len(todo))
-        ctx = mp.get_context("spawn")  # no fork of a process holding threads and MuJoCo
-        with cf.ProcessPoolExecutor(n, mp_context=ctx, initializer=_warm) as pool:
-            for name, m in pool.map(_work, todo, chunksize=1):
-                results[name] = m
-                tick()
+    for name, m in execute(todo, workers, ray_address):
+        results[name] = m
+        tick()
     res = summarise(specs, results)
     _write_json(out / "results.json", res)
     return res

@@ -53,10 +53,14 @@ class TrialSpec:
     order: int = 0  # its place in the user's randomised order
     scene_text: str | None = None  # a scene file's TOML (None: the packaged seed tasks)
     scene_base: str | None = None  # the folder its relative paths (csv curves) start from
+    gains: dict[str, float] | None = None  # the task fixture's gains to set (a sweep)
 
     @property
     def name(self) -> str:
-        return f"u{self.user:02d}-{self.task}-{self.condition}-t{self.trial:02d}"
+        base = f"u{self.user:02d}-{self.task}-{self.condition}-t{self.trial:02d}"
+        if self.gains:
+            base += "".join(f"-{k}={v:.6g}" for k, v in sorted(self.gains.items()))
+        return base
 
 
 def study_scene(text: str | None = None, base: str | None = None) -> Scene:
@@ -151,6 +155,8 @@ def run_trial(
         d = ctrl.fixture_on(spec.task)
         if not d.ok:
             raise RuntimeError(f"fixture {spec.task!r} refused: {d.reason}")
+    for g, v in (spec.gains or {}).items():
+        scene.fixtures[spec.task].set_gain(g, float(v))  # ValueError names a refused value
     n = int(round(spec.seconds / dt))
     every = max(1, int(round(1.0 / (record_rate * dt))))
     trk_every = max(1, int(round(1.0 / (VICRA_RATE_HZ * dt))))
@@ -205,6 +211,7 @@ def run_trial(
     out = {
         **metrics(spec.task, np.array(trk_pts), scene),
         **metrics(spec.task, tips[:k], scene, prefix="true_"),
+        **_task_time(tips[:k], op.ref[:k], plane, spec.seconds),
         "ticks": k,
         "fault": fault,
         "tracker_frames": len(trk_pts),
@@ -247,6 +254,23 @@ def run_trial(
             },
         )
     return out
+
+
+def _task_time(tips: np.ndarray, ref: np.ndarray, plane, seconds: float) -> dict:
+    """How far the tool got along the operator's intended path: ``progress`` = the tool's
+    travelled length in the plane / the intended path's, sampled at 10 Hz (tremor's 8-12 Hz
+    wiggle not counted), and ``task_time_s`` = the time the tool would need for the intended
+    path at that rate (seconds / progress)."""
+    if len(tips) < 200:
+        return {"progress": float("nan"), "task_time_s": float("nan")}
+
+    def length(p):
+        q = p[::100] - plane.normal * plane.signed_distance(p[::100])[:, None]
+        return float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
+
+    intended = length(ref)
+    prog = length(tips) / intended if intended > 0 else float("nan")
+    return {"progress": prog, "task_time_s": seconds / prog if prog > 0 else float("inf")}
 
 
 def _tool_pose(plant: PumaPlant) -> np.ndarray:
