@@ -18,24 +18,31 @@ IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
 @pytest.fixture(scope="module")
-def page_station():
+def browser():
+    """Debian's chromium driven by Playwright, shared by the module's tests."""
     assert CHROMIUM, "the page tests need Debian's chromium (.ci/run installs it)"
+    with sync_playwright() as p:
+        b = p.chromium.launch(
+            executable_path=CHROMIUM,
+            args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"],
+        )
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def page_station(browser):
     st = LiveStation(
         "plane", vf=True, master=MasterConfig(R_master_to_robot=IDENTITY, timeout=0.25)
     )
     page = st.serve_page(port=_free_port())  # its own process
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
-    with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"],
-        )
-        tab = browser.new_page(viewport={"width": 1280, "height": 800})
-        tab.goto(f"http://127.0.0.1:{page.port}/")
-        tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
-        yield st, page, tab
-        browser.close()
+    tab = browser.new_page(viewport={"width": 1280, "height": 800})
+    tab.goto(f"http://127.0.0.1:{page.port}/")
+    tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
+    yield st, page, tab
+    tab.close()
     st.stop()
     th.join(timeout=10)
     st.close()
@@ -249,3 +256,29 @@ def test_a_screenshot_shows_the_page(page_station):
     assert img.std() > 10  # not a blank page
     errors = page_station[1].errors()
     assert not errors, errors  # the view refreshed cleanly
+
+
+def test_a_live_study_is_prompted_and_started_from_the_page(browser, tmp_path):
+    from vfkit.study.live import LiveStudy
+    from vfkit.study.protocol import StudyConfig
+
+    st = LiveStation("plane", vf=False)
+    study = LiveStudy(st, StudyConfig(users=1, trials=2, seconds=0.3, seed=1), tmp_path / "s")
+    page = st.serve_page(port=_free_port())
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    try:
+        tab = browser.new_page(viewport={"width": 1280, "height": 800})
+        tab.goto(f"http://127.0.0.1:{page.port}/")
+        prompt = tab.locator("p", has_text="Next:").first
+        prompt.wait_for(timeout=60_000)
+        assert "trial 1 of 12" in prompt.inner_text()
+        tab.get_by_role("button", name="Start trial").click()
+        wait(lambda: len(study.results) == 1, timeout=20)
+        tab.locator("p", has_text="1/12 trials written").first.wait_for(timeout=10_000)
+        assert "trial 2 of 12" in tab.locator("p", has_text="Next:").first.inner_text()
+        tab.close()
+    finally:
+        st.stop()
+        th.join(timeout=10)
+        st.close()

@@ -336,3 +336,64 @@ def test_a_gain_sweep_reports_deviation_against_task_time(tmp_path):
         run_sweep(cfg.model_copy(update={"gain": "k_nope"}), tmp_path / "x")
     with pytest.raises(ValueError, match="k_tau = -1.0"):
         run_sweep(cfg.model_copy(update={"values": [-1.0]}), tmp_path / "y")
+
+
+def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
+    import threading
+
+    from vfkit.station.live import LiveStation
+    from vfkit.study.live import LiveStudy
+    from vfkit.teleop.netproc import Channel
+
+    st = LiveStation("plane", vf=False)
+    ch = Channel()
+    st.attach(ch)
+    cfg = StudyConfig(users=1, trials=2, seconds=0.3, seed=1)
+    study = LiveStudy(st, cfg, tmp_path / "live")
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+
+    def wait(pred, timeout=20.0):
+        t0 = time.monotonic()
+        while not pred():
+            assert time.monotonic() - t0 < timeout
+            time.sleep(0.02)
+
+    try:
+        y = st.status()["study"]
+        assert y["state"] == "waiting" and y["total"] == 12 and "trial 1 of 12" in y["prompt"]
+        first = y["name"]
+        ch.put_command({"cmd": "trial_start"})
+        wait(lambda: study.state == "running")
+        ch.put_command({"cmd": "trial_abort"})  # discarded: not counted, the same comes next
+        wait(lambda: study.state == "waiting")
+        assert study.status()["name"] == first and not list((tmp_path / "live/trials").iterdir())
+        ch.put_command({"cmd": "joint_space"})
+        ch.put_command({"cmd": "trial_start"})
+        wait(lambda: st.refused_total >= 1)
+        assert "must be in task space" in st.refused[-1][1]
+        wait(lambda: not st.ctrl.modes.moving)  # joint space settles first
+        ch.put_command({"cmd": "task_space"})
+        wait(lambda: st.ctrl.modes.mode.value == "task")
+        for k in range(12):
+            name = study.status()["name"]
+            cond = study.status()["condition"]
+            ch.put_command({"cmd": "trial_start"})
+            wait(lambda: study.state == "running")
+            want = study.current.task if cond == "vf" else None
+            assert st.ctrl.modes.fixture == want  # the condition's fixture, switched for it
+            wait(lambda k=k: len(study.results) == k + 1)
+            _, meta = read_recording(tmp_path / "live" / "trials" / f"{name}.parquet")
+            assert meta["live"] is True and meta["condition"] == cond
+        wait(lambda: study.state == "done")
+        assert (tmp_path / "live" / "results.json").exists()
+        assert (tmp_path / "live" / "report.html").exists()
+        ch.put_command({"cmd": "trial_start"})
+        wait(lambda: "every trial of the study is done" in st.refused[-1][1])
+    finally:
+        st.stop()
+        th.join(timeout=10)
+        st.close()
+        ch.close(unlink=True)
+    again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
+    assert again.state == "done" and len(again.results) == 12  # resumed from the files

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 #: Longest ``vfkit demo`` run per session (s of simulated time); six sessions run.
@@ -346,6 +347,8 @@ def _cmd_study(a: argparse.Namespace) -> int:
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file; give a folder")
+    if a.live:
+        return _study_live(a, cfg, out)
     width = 30
 
     def progress(done: int, total: int, eta: float) -> None:
@@ -383,6 +386,64 @@ def _cmd_study(a: argparse.Namespace) -> int:
                 f"{t['task']:7}{t['user']:>5}{t['mean_without_mm']:>14.3f}"
                 f"{t['mean_with_mm']:>11.3f}{t['p_seed_test']:>11.6f}{t['p_paired']:>12.6f}"
             )
+    return 0
+
+
+def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
+    """vfkit study --live: the protocol with real participants at the station's page."""
+    import threading
+
+    from vfkit.scene import load_scene
+    from vfkit.station.live import LiveStation
+    from vfkit.study.live import LiveStudy, TrackerThread
+
+    tracker = None
+    if a.tracker == "ndi":
+        if not a.rom:
+            raise ValueError("--tracker ndi needs --rom FILE.rom (the tool's NDI ROM file)")
+        from vfkit.study.tracker import ndi_tracker
+
+        tracker = TrackerThread(ndi_tracker(a.rom, a.tracker_port))
+    scene = load_scene(a.scene) if a.scene else None
+    st = LiveStation("plane", vf=False, scene=scene, master_source="page")
+    try:
+        study = LiveStudy(st, cfg, out, tracker=tracker)
+        page = st.serve_page(host=a.host, port=a.port)
+        net = st.serve_igtl(port=a.igtl_port)
+    except BaseException:
+        st.close()
+        raise
+    print(
+        f"study page: http://{a.host}:{page.port}/  (OpenIGTLink on {net.port}); "
+        f"{study.status()['done']}/{len(study.specs)} trials already written; "
+        "Ctrl-C stops",
+        file=sys.stderr,
+        flush=True,
+    )
+    if page.token:
+        print(f"page token: {page.token}", flush=True)
+
+    def stop_when_done() -> None:
+        while study.state != "done" and not st._stop.is_set():
+            time.sleep(0.2)
+        time.sleep(2.0)
+        st.stop()
+
+    threading.Thread(target=stop_when_done, daemon=True).start()
+    try:
+        st.run(None, realtime="auto")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        st.close()
+        if tracker is not None:
+            tracker.close()
+    y = study.status()
+    msg = f"{y['done']}/{y['total']} trials written to {out}"
+    if a.json:
+        print(json.dumps({"done": y["done"], "total": y["total"], "out": str(out)}))
+    else:
+        print(msg + ("; results.json and report.html too" if y["state"] == "done" else ""))
     return 0
 
 
@@ -732,6 +793,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sy.add_argument("--no-report", dest="report", action="store_false", help="skip DIR/report.html")
     sy.add_argument("--json", action="store_true", help="print one JSON object")
+    sy.add_argument(
+        "--live",
+        action="store_true",
+        help="real participants at the station: the page prompts each trial",
+    )
+    sy.add_argument("--host", default="127.0.0.1", help="--live: the page's host")
+    sy.add_argument("--port", type=_port, default=8080, help="--live: the page's port")
+    sy.add_argument("--igtl-port", type=_port, default=18944, help="--live: OpenIGTLink port")
+    sy.add_argument(
+        "--tracker",
+        choices=("sim", "ndi"),
+        default="sim",
+        help="--live: the simulated Vicra (sim) or a real NDI tracker (ndi)",
+    )
+    sy.add_argument("--rom", metavar="FILE.rom", help="--tracker ndi: the tool's ROM file")
+    sy.add_argument("--tracker-port", default=None, help="--tracker ndi: its serial port")
     sy.set_defaults(func=_cmd_study)
     sw = sub.add_parser("sweep", help="vary a fixture gain over the simulated population")
     sw.add_argument("--task", choices=("plane", "curve", "within"), required=True)

@@ -136,6 +136,8 @@ class LiveStation:
         self._stop = threading.Event()
         self.refused: deque = deque(maxlen=100)  # (request name, reason)
         self.realtime = False  # whether the loop runs in the FIFO real-time class
+        self.study = None  # a vfkit.study.live.LiveStudy driven from the page
+        self.tick_hook: Callable | None = None  # called (t, plant, ctrl) after each tick
         if master_source not in MASTER_SOURCES:
             raise ValueError(
                 f"master source must be one of {', '.join(MASTER_SOURCES)}, got {master_source!r}"
@@ -208,6 +210,8 @@ class LiveStation:
         "hand": "position: [x, y, z] m or null (the simulated hand lets go)",
         "scale": "value: the master's motion scaling, (0, 10]",
         "master": "source: page, igtl, device or any",
+        "trial_start": "(vfkit study --live) start the next trial",
+        "trial_abort": "(vfkit study --live) discard the running trial",
         "motors_off": "",
     }
 
@@ -247,6 +251,16 @@ class LiveStation:
 
     def _cmd_motors_on(self, c):
         return self.ctrl.enable_motors()
+
+    def _cmd_trial_start(self, c):
+        if self.study is None:
+            raise ValueError("no study is running (start one with vfkit study --live)")
+        return self.study.start()
+
+    def _cmd_trial_abort(self, c):
+        if self.study is None:
+            raise ValueError("no study is running (start one with vfkit study --live)")
+        return self.study.abort()
 
     def _cmd_motors_off(self, c):
         return self.ctrl.disable_motors()
@@ -568,6 +582,9 @@ class LiveStation:
             self._win_max = dt
         q = plant.data.qpos[:6]
         self._snap = (now, q.copy(), f, self._snap[3] + 1)
+        hook = self.tick_hook
+        if hook is not None:
+            hook(t, plant, ctrl)
         rec = self._recorder
         if rec is not None:
             if self._rec_t0 is None:
@@ -689,6 +706,7 @@ class LiveStation:
             "refused_total": self.refused_total,
             "realtime": self.realtime,
             "master": self.master_source,
+            "study": None if self.study is None else self.study.status(),
             "force": [float(x) for x in self._snap[2]],
             "admittance": self.ctrl.modes.admittance,
             "hand_force": [float(x) for x in self.hand_force],

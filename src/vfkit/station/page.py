@@ -398,6 +398,13 @@ class StationPage:
         status = gui.add_markdown("…")
         refused = gui.add_markdown("")
         state.update(status=status, refused=refused, refused_seen=s["refused_total"])
+        if s.get("study") is not None:  # vfkit study --live: the next trial's prompt
+            with gui.add_folder("Study"):
+                state["study"] = gui.add_markdown("…")
+                start_trial = gui.add_button("Start trial", color="green")
+                abort_trial = gui.add_button("Abort trial")
+            start_trial.on_click(lambda _e: st.send("trial_start", label="start trial"))
+            abort_trial.on_click(lambda _e: st.send("trial_abort", label="abort trial"))
         with gui.add_folder("Safety"):
             estop = gui.add_button("Emergency stop", color="red")
             ack = gui.add_button("Acknowledge")
@@ -615,6 +622,8 @@ class StationPage:
                 continue
             if state["status"].content != text:
                 state["status"].content = text
+            if "study" in state and s.get("study") is not None:
+                state["study"].content = _study_text(s["study"])
             for i, b in enumerate(state.get("targets", ())):
                 if not state["edited"][i] and float(b.value) != float(q_deg[i]):
                     state["targets_shown"][i] = float(q_deg[i])
@@ -631,6 +640,21 @@ class StationPage:
     def close(self) -> None:
         self._stop.set()
         self.server.stop()
+
+
+def _study_text(y: dict) -> str:
+    """The live study's prompt for the page (markdown)."""
+    head = f"**Study** {y['done']}/{y['total']} trials written"
+    if y.get("last_mm") is not None:
+        head += f" · last trial {y['last_mm']:.2f} mm"
+    if y["state"] == "done":
+        return head + "\n\n**Every trial is done.** The results and report are written."
+    line = y.get("prompt", "")
+    if y["state"] == "running":
+        return head + f"\n\n**Recording:** {line} — {y['left_s']:.1f} s left"
+    if y["state"] == "writing":
+        return head + "\n\nWriting the trial…"
+    return head + f"\n\n**Next:** {line}. Press *Start trial* when ready."
 
 
 def _plane_axes(plane) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,318 @@
+"""The seed's protocol with real participants at the live station (``vfkit study --live``).
+
+The station (:class:`~vfkit.station.live.LiveStation`, its page and masters) runs as usual; a
+:class:`LiveStudy` attached to it walks the same plan as the in-silico study (users, tasks and
+conditions in their randomised, recorded order). The page shows the next trial — task,
+condition, its number — and the participant's "Start trial". Starting it switches the
+task's fixture on or off through the mode machine (a refusal is shown with its reason), then
+records ``seconds`` of the loop: rows at 20 Hz in the recording schema and the tracker's
+frames (the simulated Vicra on the true tool by default; a real NDI tracker polled by a
+thread of its own when one is given). The finished trial is scored and written in a thread
+(same file, same metadata as in silico, with ``"live": true``); "Abort trial" discards it,
+so an interrupted trial is never counted. When every trial is written, ``results.json`` and
+the report follow. Run again on the same folder, the study resumes with the first trial not
+yet written.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vfkit.station.recording import COLUMNS
+from vfkit.study.protocol import StudyConfig, _done, _manifest, _write_json, plan, summarise
+from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
+from vfkit.study.trial import metrics
+
+TASK_PROMPTS = {
+    "plane": "follow the plane",
+    "curve": "follow the curve on the plane",
+    "within": "stay within the curve, on the plane",
+}
+
+
+class TrackerThread:
+    """A real tracker polled at its own pace by a thread (``get_frame()`` blocks on the
+    device); :meth:`latest` gives the newest tool position (3,) m, robot frame, or NaN."""
+
+    def __init__(self, tracker, T_tracker_robot: np.ndarray | None = None) -> None:
+        self.tracker, self.T = tracker, T_tracker_robot
+        self._latest = np.full(3, np.nan)
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="tracker", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                _, _, _, tracking, _ = self.tracker.get_frame()
+                self._latest = tool_position(tracking[0], self.T)
+        except BaseException as e:  # reported in the status; the loop never sees it
+            self.error = e
+
+    def latest(self) -> np.ndarray:
+        return self._latest.copy()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+
+class LiveStudy:
+    """The protocol driven from the station's page (see the module docstring)."""
+
+    def __init__(self, station, config: StudyConfig, out: str | Path, tracker=None) -> None:
+        self.st = station
+        self.config = config
+        self.out = Path(out)
+        (self.out / "trials").mkdir(parents=True, exist_ok=True)
+        self.specs = plan(config)
+        manifest = {**_manifest(config, self.specs), "live": True}
+        for t in manifest["trials"]:
+            t["operator"] = None  # real participants: no simulated operator
+        mpath = self.out / "study.json"
+        if mpath.exists():
+            old = json.loads(mpath.read_text())
+            if old.get("config") != manifest["config"] or old.get("trials") != manifest["trials"]:
+                raise ValueError(f"{self.out} holds a study with other settings")
+        else:
+            _write_json(mpath, manifest)
+        self.results: dict[str, dict] = {}
+        for s in self.specs:
+            m = _done(self._path(s))
+            if m is not None:
+                self.results[s.name] = m
+        self.tracker = tracker  # a TrackerThread, or None for the simulated Vicra
+        self.state = "waiting"  # waiting, running, writing, done
+        self.current = None
+        self.last = None  # the last finished trial's table metric (mm)
+        self._k = 0
+        self._lock = threading.Lock()
+        if self._next() is None:
+            self.state = "done"
+        station.study = self
+
+    def _path(self, spec) -> Path:
+        return self.out / "trials" / f"{spec.name}.parquet"
+
+    def _next(self):
+        return next((s for s in self.specs if s.name not in self.results), None)
+
+    # ------------------------------------------------------------- loop thread
+    def start(self):
+        """Start the next trial (loop thread, the page's "Start trial")."""
+        from vfkit.control.modes import Decision
+
+        if self.state != "waiting":
+            return Decision(
+                False,
+                f"a trial is {self.state}"
+                if self.state != "done"
+                else "every trial of the study is done",
+            )
+        spec = self._next()
+        ctrl = self.st.ctrl
+        if ctrl.modes.mode.value != "task" or ctrl.modes.fault is not None:
+            return Decision(
+                False, "the station must be in task space, without a fault, to start a trial"
+            )
+        if spec.condition == "vf":
+            if ctrl.modes.fixture != spec.task:
+                if ctrl.modes.fixture is not None:
+                    ctrl.fixture_off()
+                d = ctrl.fixture_on(spec.task)
+                if not d.ok:
+                    return d
+        elif ctrl.modes.fixture is not None:
+            d = ctrl.fixture_off()
+            if not d.ok:
+                return d
+        dt = self.st.plant.config.timestep
+        n = int(round(spec.seconds / dt))
+        self._every = max(1, int(round(1.0 / (VICRA_RATE_HZ * dt))))
+        rows = (n + self._every - 1) // self._every
+        self._n = n
+        self._tips = np.empty((n, 3))
+        self._num = np.full((rows, len(COLUMNS)), np.nan)
+        self._status = np.full(rows, -1, dtype=np.int8)
+        self._trk = np.full((rows, 3), np.nan)
+        self._k = 0
+        self._t0 = None
+        if self.tracker is None:
+            self._vicra = SimulatedVicra(
+                lambda: _pose(self.st.plant.tip()), lambda: self.st.plant.t, seed=spec.seed
+            )
+        self.current = spec
+        self.state = "running"
+        self.st.tick_hook = self.tick
+        return Decision(True)
+
+    def abort(self):
+        """Discard the running trial (it is not counted; the same trial comes next)."""
+        from vfkit.control.modes import Decision
+
+        if self.state != "running":
+            return Decision(False, "no trial is running")
+        self.st.tick_hook = None
+        self.state = "waiting"
+        self.current = None
+        return Decision(True)
+
+    def tick(self, t: float, plant, ctrl) -> None:
+        """One control tick of a running trial (loop thread): a few array writes."""
+        k = self._k
+        if self._t0 is None:
+            self._t0 = t
+        tip = plant.tip()
+        self._tips[k] = tip
+        if k % self._every == 0:
+            i = k // self._every
+            r = self._num[i]
+            d = plant.data
+            r[0] = t - self._t0
+            r[1:7] = d.qpos[:6]
+            r[7:13] = d.qvel[:6]
+            r[13:16] = tip
+            r[16:22] = ctrl.commanded_twist
+            r[22:28] = ctrl.desired_twist
+            r[28:31] = ctrl.force_feedback
+            diag = ctrl.fixture_diag
+            r[31:34] = diag[1:4]
+            s = diag[0]
+            self._status[i] = int(s) if s == s else -1
+            if self.tracker is None:
+                _, _, _, tracking, _ = self._vicra.get_frame()
+                self._trk[i] = tool_position(tracking[0])
+            else:
+                self._trk[i] = self.tracker.latest()
+        self._k = k + 1
+        if self._k >= self._n or ctrl.modes.fault is not None:
+            self.st.tick_hook = None
+            faulted = ctrl.modes.fault is not None
+            if faulted:  # a fault ends the trial: not counted, the same trial comes next
+                self.state = "waiting"
+                self.st.refuse("trial", f"aborted by a fault: {ctrl.modes.fault}")
+                self.current = None
+                return
+            self.state = "writing"
+            threading.Thread(target=self._finish, name="trial-write", daemon=True).start()
+
+    # ------------------------------------------------------------ writer thread
+    def _finish(self) -> None:
+        from vfkit import __version__
+        from vfkit.station.recording import write_recording
+
+        spec = self.current
+        scene = self.st.scene
+        try:
+            trk = self._trk
+            m = {
+                **metrics(spec.task, trk, scene),
+                **metrics(spec.task, self._tips[: self._k], scene, prefix="true_"),
+                "ticks": self._k,
+                "fault": None,
+                "tracker_frames": int(np.isfinite(trk).all(axis=1).sum()),
+            }
+            fx = scene.fixtures.get(spec.task)
+            meta = {
+                "task": spec.task,
+                "user": spec.user,
+                "trial": spec.trial,
+                "condition": spec.condition,
+                "order": spec.order,
+                "seed": spec.seed,
+                "seconds": spec.seconds,
+                "record_rate_hz": VICRA_RATE_HZ,
+                "live": True,
+                "tracker": {
+                    "model": "simulated NDI Polaris Vicra"
+                    if self.tracker is None
+                    else "NDI tracker (scikit-surgerynditracker)",
+                    "rate_hz": VICRA_RATE_HZ,
+                },
+                "gains": fx.gains() if fx is not None else {},
+                "vfkit_version": __version__,
+                "metrics": m,
+            }
+            rows = len(self._num)
+            write_recording(
+                self._path(spec),
+                self._num,
+                self._status,
+                ["task"] * rows,
+                [spec.task if spec.condition == "vf" else ""] * rows,
+                np.ones(rows, dtype=bool),
+                meta,
+                {"trk_x": (trk[:, 0], "m"), "trk_y": (trk[:, 1], "m"), "trk_z": (trk[:, 2], "m")},
+            )
+        except Exception as e:  # noqa: BLE001 - the trial is not counted; reported
+            self.st.refuse("trial", f"could not be written: {type(e).__name__}: {e}")
+            self.state, self.current = "waiting", None
+            return
+        with self._lock:
+            self.results[spec.name] = m
+            self.last = m["table_mm"]
+        self.current = None
+        if self._next() is None:
+            res = summarise(self.specs, self.results)
+            _write_json(self.out / "results.json", res)
+            try:
+                from vfkit.study.report import write_report
+
+                write_report(self.out, res)
+            except Exception as e:  # noqa: BLE001 - the results stand without the report
+                self.st.refuse("report", f"{type(e).__name__}: {e}")
+            self.state = "done"
+        else:
+            self.state = "waiting"
+
+    # ------------------------------------------------------------------ status
+    def status(self) -> dict:
+        """What the page shows: the next (or running) trial and the progress."""
+        spec = self.current or self._next()
+        left = None
+        if self.state == "running" and self.current is not None:
+            left = max(0.0, self.current.seconds - self._k * self.st.plant.config.timestep)
+        out = {
+            "state": self.state,
+            "done": len(self.results),
+            "total": len(self.specs),
+            "last_mm": self.last,
+            "left_s": left,
+            "tracker_error": None
+            if self.tracker is None or self.tracker.error is None
+            else str(self.tracker.error),
+        }
+        if spec is not None:
+            out.update(
+                name=spec.name,
+                user=spec.user,
+                task=spec.task,
+                condition=spec.condition,
+                prompt=f"User {spec.user}, trial {len(self.results) + 1} of {len(self.specs)}: "
+                f"{TASK_PROMPTS[spec.task]}, "
+                + ("with the virtual fixture" if spec.condition == "vf" else "without assistance")
+                + f" ({spec.seconds:g} s)",
+            )
+        return out
+
+
+def _pose(p: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T
+
+
+def wait_done(study: LiveStudy, timeout: float) -> bool:
+    """Block until the study is done (tests, scripts); False on timeout."""
+    t0 = time.monotonic()
+    while study.state != "done":
+        if time.monotonic() - t0 > timeout:
+            return False
+        time.sleep(0.05)
+    return True
