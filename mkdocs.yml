@@ -24,6 +24,7 @@ nav:
       - Command line: guide/cli.md
   - Theory: theory.md
   - Telemanipulation: teleop.md
+  - The seed's study: study.md
   - Recordings: recording.md
   - Safety: safety.md
   - Benchmarks: benchmarks.md
@@ -36,6 +37,7 @@ nav:
       - vfkit.station: api/station.md
       - vfkit.teleop: api/teleop.md
       - vfkit.scene: api/scene.md
+      - vfkit.study: api/study.md
 
 plugins:
   - search

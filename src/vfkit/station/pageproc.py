@@ -88,9 +88,13 @@ class PageProcess:
         )
         self._lock = threading.Lock()
         self._closed = False
-        self.proc.stdin.write(json.dumps(config) + "\n")
-        self.proc.stdin.flush()
-        line = self._readline(start_timeout)
+        try:
+            self.proc.stdin.write(json.dumps(config) + "\n")
+            self.proc.stdin.flush()
+            line = self._readline(start_timeout)
+        except BaseException:  # interrupted while starting: leave nothing behind
+            self._kill()
+            raise
         if not line.startswith("ready "):
             self._kill()
             why = line.removeprefix("error ") or "it exited without a word"
@@ -206,8 +210,11 @@ class RemoteStation:
 
 
 def _serve(name: str) -> None:
+    import signal
+
     from vfkit.station.page import StationPage
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
     out, sys.stdout = sys.stdout, sys.stderr  # viser's banner must not reach the parent
     ch = Channel(name)
     page = None

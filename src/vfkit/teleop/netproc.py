@@ -188,6 +188,7 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
     its parent over stdin/stdout: one line "ready PORT" (or "error MESSAGE"), then it runs
     until stdin says "stop" or closes, and answers with a line of JSON force latencies."""
     import select
+    import signal
     import sys
     import threading
 
@@ -201,6 +202,7 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
         transform_message,
     )
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
     ch = Channel(name)
     lock = threading.Lock()
 
@@ -277,7 +279,13 @@ class NetProcess:
         self.proc = subprocess.Popen(
             args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
         )
-        line = self.proc.stdout.readline().strip()
+        try:
+            line = self.proc.stdout.readline().strip()
+        except BaseException:  # interrupted while starting: leave nothing behind
+            self.proc.kill()
+            self.proc.wait(10)
+            self.channel.close(unlink=True)
+            raise
         if not line.startswith("ready "):
             self.proc.kill()
             self.proc.wait(10)
