@@ -39,6 +39,7 @@ KERNEL_SOURCES = (
     "control/_layout.py",
     "robot/resolved_rates.py",
     "sim/plant.py",
+    "study/operator.py",
 )
 #: Cache folders of other keys older than this are pruned (days).
 PRUNE_DAYS = 14

@@ -811,27 +811,43 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--tracker-port", default=None, help="--tracker ndi: its serial port")
     sy.set_defaults(func=_cmd_study)
     sw = sub.add_parser("sweep", help="vary a fixture gain over the simulated population")
-    sw.add_argument("--task", choices=("plane", "curve", "within"), required=True)
+    sw.add_argument(
+        "--task",
+        choices=("plane", "curve", "within"),
+        required=True,
+        help="the task whose fixture is swept",
+    )
     sw.add_argument("--gain", required=True, help="a gain of the task's fixture, e.g. k_tau")
     sw.add_argument("--values", required=True, help="comma-separated values, e.g. 0.01,0.1,1")
-    sw.add_argument("--out", required=True, metavar="DIR")
-    sw.add_argument("--users", type=_count, default=6)
+    sw.add_argument("--out", required=True, metavar="DIR", help="the sweep folder (resumable)")
+    sw.add_argument("--users", type=_count, default=6, help="simulated users (6)")
     sw.add_argument("--trials", type=_count, default=2, help="trials per user and value (2)")
-    sw.add_argument("--seconds", type=_seconds(600.0), default=30.0)
-    sw.add_argument("--seed", type=_seed, default=0)
-    sw.add_argument("--workers", type=_count, default=None)
-    sw.add_argument("--ray", metavar="ADDRESS", default=None)
-    sw.add_argument("--json", action="store_true")
+    sw.add_argument(
+        "--seconds", type=_seconds(600.0), default=30.0, help="simulated seconds per trial (30)"
+    )
+    sw.add_argument("--seed", type=_seed, default=0, help="sweep seed (0)")
+    sw.add_argument(
+        "--workers", type=_count, default=None, help="local processes (default: one per core)"
+    )
+    sw.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="run on a Ray cluster: its address, 'auto', or 'local'",
+    )
+    sw.add_argument("--json", action="store_true", help="print the results as JSON")
     sw.set_defaults(func=_cmd_sweep)
     cb = sub.add_parser(
         "calibrate", help="fit the operator population on the seed's without-VF columns"
     )
-    cb.add_argument("--out", required=True, metavar="FILE.json")
-    cb.add_argument("--rounds", type=_count, default=5)
+    cb.add_argument("--out", required=True, metavar="FILE.json", help="the calibration file")
+    cb.add_argument("--rounds", type=_count, default=5, help="fixed-point rounds (5)")
     cb.add_argument("--trials", type=_count, default=3, help="trials per task and round")
-    cb.add_argument("--seconds", type=_seconds(600.0), default=30.0)
-    cb.add_argument("--seed", type=_seed, default=0)
-    cb.add_argument("--json", action="store_true")
+    cb.add_argument(
+        "--seconds", type=_seconds(600.0), default=30.0, help="simulated seconds per trial (30)"
+    )
+    cb.add_argument("--seed", type=_seed, default=0, help="calibration seed (0)")
+    cb.add_argument("--json", action="store_true", help="print the calibration as JSON")
     cb.set_defaults(func=_cmd_calibrate)
     tb = sub.add_parser(
         "tables", help="recompute the seed's Tables IV.2-IV.4 and name the test it ran"
