@@ -8,7 +8,7 @@ STAMP := $(VENV)/.vfkit-installed
 $(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PIP) install --quiet -c constraints.txt --upgrade pip
-	$(PIP) install --quiet -c constraints.txt -e '.[test,bench,docs,ray]'
+	$(PIP) install --quiet -c constraints.txt -e '.[test,bench,docs,ray,ndi]'
 	touch $(STAMP)
 
 run: $(STAMP)

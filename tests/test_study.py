@@ -397,3 +397,20 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         ch.close(unlink=True)
     again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
     assert again.state == "done" and len(again.results) == 12  # resumed from the files
+
+
+def test_the_real_ndi_interface_and_the_simulated_vicra_answer_alike(tmp_path):
+    from vfkit.study.live import TrackerThread
+    from vfkit.study.tracker import ndi_tracker
+
+    rom = tmp_path / "tool.rom"
+    rom.write_bytes(b"")
+    real = ndi_tracker(str(rom), tracker_type="dummy")  # scikit-surgerynditracker, no device
+    sim = SimulatedVicra(lambda: np.eye(4), lambda: 0.0)
+    a, b = real.get_frame(), sim.get_frame()
+    assert len(a) == len(b) == 5 and all(len(x) == 1 for x in (*a, *b))
+    assert np.asarray(a[3][0]).shape == np.asarray(b[3][0]).shape == (4, 4)
+    th = TrackerThread(real)  # polled by its own thread, as in a live study
+    time.sleep(0.2)
+    assert th.error is None and np.isnan(th.latest()).all()  # the dummy never sees a tool
+    th.close()

@@ -39,8 +39,11 @@ class TrackerThread:
     """A real tracker polled at its own pace by a thread (``get_frame()`` blocks on the
     device); :meth:`latest` gives the newest tool position (3,) m, robot frame, or NaN."""
 
-    def __init__(self, tracker, T_tracker_robot: np.ndarray | None = None) -> None:
+    def __init__(
+        self, tracker, T_tracker_robot: np.ndarray | None = None, rate: float = 60.0
+    ) -> None:
         self.tracker, self.T = tracker, T_tracker_robot
+        self.period = 1.0 / rate  # at most this often, so it never spins on the lock
         self._latest = np.full(3, np.nan)
         self._stop = threading.Event()
         self.error: BaseException | None = None
@@ -50,8 +53,10 @@ class TrackerThread:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
+                t0 = time.monotonic()
                 _, _, _, tracking, _ = self.tracker.get_frame()
                 self._latest = tool_position(tracking[0], self.T)
+                self._stop.wait(max(0.0, self.period - (time.monotonic() - t0)))
         except BaseException as e:  # reported in the status; the loop never sees it
             self.error = e
 

@@ -72,20 +72,22 @@ def tool_position(tracking: np.ndarray, T_tracker_robot: np.ndarray | None = Non
     return Ti[:3, :3] @ p + Ti[:3, 3]
 
 
-def ndi_tracker(rom_file: str, port: str | None = None):
+def ndi_tracker(rom_file: str, port: str | None = None, tracker_type: str = "polaris"):
     """A real Polaris (Vicra) through scikit-surgerynditracker, tracking the tool of
     ``rom_file``; ``port``: its serial port (None: found by the library). Its
-    ``get_frame()`` answers as :meth:`SimulatedVicra.get_frame` does."""
+    ``get_frame()`` answers as :meth:`SimulatedVicra.get_frame` does. ``tracker_type``
+    "dummy" is the library's device-free stand-in (a tool never seen: NaN matrices)."""
     try:
         from sksurgerynditracker.nditracker import NDITracker
     except ImportError:
         raise RuntimeError(
             "a real NDI tracker needs scikit-surgerynditracker: pip install "
-            "scikit-surgerynditracker"
+            "scikit-surgerynditracker (or make, which installs the ndi extra)"
         ) from None
-    settings = {"tracker type": "polaris", "romfiles": [rom_file]}
+    settings = {"tracker type": tracker_type, "romfiles": [rom_file]}
     if port is not None:
         settings["serial port"] = port
     tracker = NDITracker(settings)
-    tracker.start_tracking()
+    if tracker_type != "dummy":
+        tracker.start_tracking()
     return tracker
