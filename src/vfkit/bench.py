@@ -35,6 +35,12 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "paced loop period p99, a 1 kHz OpenIGTLink master streaming (vfkit master-sim), "
         "the page open in chromium, real-time class when granted",
     ),
+    "trace_contour_10k_s": (
+        1.0,
+        "max",
+        "s",
+        "vfkit.specify.trace_to_contour of a 10,000-point noisy trace with outliers",
+    ),
     "study_wall_s": (
         120.0,
         "max",
@@ -170,6 +176,8 @@ def run(
     res["vector_samples_per_s_plane"] = rates["plane"]
     res["vector_samples_per_s_within"] = rates["within"]
 
+    say("trace to contour (10,000 points)")
+    res.update(_trace_contour())
     say("closed loop")
     res.update(_closed_loop(seconds=2.0 if quick else 10.0))
     say(f"paced 1 kHz loop ({5 if quick else 60} s)")
@@ -281,6 +289,30 @@ def _references(robot, Q: np.ndarray, calls: int) -> dict:
         lambda i: (dh.fkine(Q[i]), dh.jacob0(Q[i])), max(100, n // 10)
     )
     return out
+
+
+def _trace_contour() -> dict:
+    """Median time of trace → contour for a 10,000-point drawing: a 4 × 2.5 cm ellipse on a
+    tilted plane, 0.3 mm noise, 2 % outliers, uneven speed, 10 % overlap."""
+    from vfkit.specify import trace_to_contour
+
+    rng = np.random.default_rng(0)
+    n = 10_000
+    u = np.linspace(0.0, 1.1, n)
+    u = u + 0.03 * np.sin(6 * np.pi * u)
+    th = 2 * np.pi * u
+    c, s = np.cos(0.3), np.sin(0.3)
+    xy = np.column_stack([0.04 * np.cos(th), 0.025 * np.sin(th)])
+    P = np.column_stack([xy[:, 0], c * xy[:, 1], -s * xy[:, 1]]) + [0.52, -0.15, 0.40]
+    P += rng.normal(0.0, 0.3e-3, P.shape)
+    k = rng.choice(n, n // 50, replace=False)
+    P[k] += rng.normal(0.0, 0.01, (len(k), 3))
+    times = []
+    for _ in range(7):
+        t0 = time.perf_counter()
+        trace_to_contour(P)
+        times.append(time.perf_counter() - t0)
+    return {"trace_contour_10k_s": float(np.median(times))}
 
 
 def _study() -> dict:

@@ -115,11 +115,70 @@ def _cmd_scene(a: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_run(a: argparse.Namespace) -> int:
+def _scene_and_contour(a: argparse.Namespace):
+    """The scene of --scene (None: the packaged one), with --contour's drawn region as its
+    plane 'table' and curve 'circle' when given."""
     from vfkit.scene import load_scene
+
+    scene = load_scene(a.scene) if getattr(a, "scene", None) else None
+    if getattr(a, "contour", None):
+        from vfkit.specify import load_contour, scene_with_contour
+
+        scene = scene_with_contour(load_contour(a.contour), scene)
+    return scene
+
+
+def _station_scene(a: argparse.Namespace):
+    """The live station's scene: --scene, else the station's default (the seed's tasks and
+    the other primitives), with --contour's region as its plane and curve when given."""
+    from vfkit.scene import load_scene
+    from vfkit.station.live import station_scene
+
+    scene = load_scene(a.scene) if a.scene else station_scene()
+    if getattr(a, "contour", None):
+        from vfkit.specify import load_contour, scene_with_contour
+
+        scene = scene_with_contour(load_contour(a.contour), scene)
+    return scene
+
+
+def _cmd_specify(a: argparse.Namespace) -> int:
+    from vfkit.specify import TraceParams, read_trace_csv, trace_to_contour
+
+    out = Path(a.out)
+    if out.is_dir() or not out.parent.is_dir():
+        raise ValueError(f"--out {out}: give a file in an existing folder")
+    pts, t = read_trace_csv(a.trace)
+    c = trace_to_contour(pts, t, TraceParams(spacing_mm=a.spacing))
+    data = c.to_json()
+    tmp = out.with_name(out.name + ".partial")
+    tmp.write_text(json.dumps(data))
+    os.replace(tmp, out)
+    summary = {
+        "points": len(c.points),
+        "length_mm": data["length_mm"],
+        "residual_mm": c.residual_mm,
+        "outliers": c.outliers,
+        "gap_mm": c.gap_mm,
+        "overlap_points": c.overlap_points,
+        "out": str(out),
+    }
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"contour: {len(c.points)} points, {data['length_mm']:.1f} mm long, plane residual "
+            f"{c.residual_mm:.3f} mm, {c.outliers} outliers dropped"
+            + (f", a {c.gap_mm:.1f} mm gap closed" if c.gap_mm else "")
+            + f" -> {out}"
+        )
+    return 0
+
+
+def _cmd_run(a: argparse.Namespace) -> int:
     from vfkit.station import run_task
 
-    scene = load_scene(a.scene) if a.scene else None
+    scene = _scene_and_contour(a)
     record = _record_file(a.record)
     if not a.json:
         print(f"… {a.task} task, fixtures {a.vf}, {a.seconds:g} s simulated", file=sys.stderr)
@@ -196,11 +255,10 @@ def _cmd_station(a: argparse.Namespace) -> int:
     a.master = a.master or ("igtl" if a.headless else "browser")
     if a.headless and a.master == "browser":
         raise ValueError("--master browser needs the page: leave out --headless")
-    from vfkit.scene import load_scene
     from vfkit.station.live import LiveStation
     from vfkit.teleop import MasterConfig
 
-    scene = load_scene(a.scene) if a.scene else None
+    scene = _station_scene(a)
     record = _record_file(a.record)  # checked before the station starts
     if a.master == "browser":  # the handle is drawn in the robot's frame; updates at 30 Hz
         timeout = 0.25 if a.timeout is None else a.timeout
@@ -343,6 +401,7 @@ def _cmd_study(a: argparse.Namespace) -> int:
         seed=a.seed,
         record_rate=a.record_rate,
         scene=None if a.scene is None else str(Path(a.scene).resolve()),
+        contour=None if a.contour is None else str(Path(a.contour).resolve()),
     )
     out = Path(a.out)
     if out.exists() and not out.is_dir():
@@ -393,7 +452,6 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
     """vfkit study --live: the protocol with real participants at the station's page."""
     import threading
 
-    from vfkit.scene import load_scene
     from vfkit.station.live import LiveStation
     from vfkit.study.live import LiveStudy, TrackerThread
 
@@ -404,7 +462,7 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
         from vfkit.study.tracker import ndi_tracker
 
         tracker = TrackerThread(ndi_tracker(a.rom, a.tracker_port))
-    scene = load_scene(a.scene) if a.scene else None
+    scene = _station_scene(a)
     st = LiveStation("plane", vf=False, scene=scene, master_source="page")
     try:
         study = LiveStudy(st, cfg, out, tracker=tracker)
@@ -643,6 +701,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="scene TOML with a plane 'table', a curve 'circle' and a fixture named like the "
         "task; its [plant] and [controller] tables apply (default: the packaged seed scene)",
     )
+    r.add_argument(
+        "--contour",
+        metavar="FILE.json",
+        help="a drawn region (vfkit specify's contour.json) as the plane 'table' and curve "
+        "'circle': the within (and curve) fixture keeps the tool in it",
+    )
     r.add_argument("--paced", action="store_true", help="pace the loop to the wall clock")
     r.add_argument("--record", metavar="FILE.parquet", help="record every tick (docs/recording.md)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
@@ -691,6 +755,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument("--vf", choices=("on", "off"), default="on", help="the task's fixture")
     st.add_argument("--scene", metavar="FILE", help="scene TOML (as for vfkit run)")
+    st.add_argument(
+        "--contour", metavar="FILE.json", help="a drawn region as the plane and curve (vfkit run)"
+    )
     st.add_argument(
         "--master",
         choices=("browser", "igtl", "keyboard", "gamepad", "spacemouse"),
@@ -794,6 +861,9 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--no-report", dest="report", action="store_false", help="skip DIR/report.html")
     sy.add_argument("--json", action="store_true", help="print one JSON object")
     sy.add_argument(
+        "--contour", metavar="FILE.json", help="a drawn region as the tasks' plane and curve"
+    )
+    sy.add_argument(
         "--live",
         action="store_true",
         help="real participants at the station: the page prompts each trial",
@@ -849,6 +919,19 @@ def build_parser() -> argparse.ArgumentParser:
     cb.add_argument("--seed", type=_seed, default=0, help="calibration seed (0)")
     cb.add_argument("--json", action="store_true", help="print the calibration as JSON")
     cb.set_defaults(func=_cmd_calibrate)
+    sp = sub.add_parser("specify", help="a traced stream of points -> a closed contour")
+    sp.add_argument(
+        "--trace",
+        required=True,
+        metavar="FILE.csv",
+        help="columns x,y,z in metres (robot base frame), t optional",
+    )
+    sp.add_argument("--out", required=True, metavar="contour.json", help="the contour file")
+    sp.add_argument(
+        "--spacing", type=float, default=1.0, help="the contour's point spacing, mm (1)"
+    )
+    sp.add_argument("--json", action="store_true", help="print a JSON summary")
+    sp.set_defaults(func=_cmd_specify)
     tb = sub.add_parser(
         "tables", help="recompute the seed's Tables IV.2-IV.4 and name the test it ran"
     )

@@ -229,6 +229,8 @@ class Curve:
         tck, _ = splprep(pts.T, u=u, s=smoothing, per=int(self.closed), k=k)
         m = n or len(self.points)
         dense = np.column_stack(splev(np.linspace(0, 1, 8 * m + 1), tck))
+        if self.closed:
+            dense = dense[:-1]  # u = 1 is u = 0 again: no zero-length closing segment
         return Curve(dense, closed=self.closed).resample(n=m)
 
     # ---------------------------------------------------------- inside tests

@@ -42,6 +42,7 @@ class StudyConfig(ConfigModel):
     seed: int = Field(0, ge=0)
     record_rate: float = Field(20.0, gt=0.0, le=1000.0)  # Hz, rows of each trial file
     scene: str | None = None  # a scene .toml (None: the packaged seed tasks)
+    contour: str | None = None  # a contour.json: the drawn region as plane and curve
 
 
 def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
@@ -52,18 +53,27 @@ def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> i
 
 
 def _scene_source(config: StudyConfig) -> tuple[str | None, str | None]:
-    """The scene file's text and folder (None, None: the packaged seed tasks), checked."""
-    if config.scene is None:
+    """The scene's source for the trials: (TOML or JSON text, its folder), (None, None) for
+    the packaged seed tasks; checked for what the tasks need."""
+    if config.scene is None and config.contour is None:
         return None, None
     from vfkit.study.trial import study_scene
 
-    p = Path(config.scene)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"cannot read scene file {p}: {e}") from None
-    study_scene(text, str(p.parent))  # refuses what the tasks cannot use, by name
-    return text, str(p.parent.resolve())
+    text, base = None, None
+    if config.scene is not None:
+        p = Path(config.scene)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"cannot read scene file {p}: {e}") from None
+        base = str(p.parent.resolve())
+    if config.contour is not None:  # the drawn region replaces the plane and the curve
+        from vfkit.specify import load_contour, scene_data_with_contour
+
+        spec = study_scene(text, base).spec.model_dump(mode="json", exclude_none=True)
+        text = json.dumps(scene_data_with_contour(spec, load_contour(config.contour)))
+    study_scene(text, base)  # refuses what the tasks cannot use, by name
+    return text, base
 
 
 def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> list[TrialSpec]:

@@ -12,6 +12,7 @@ written whole and atomically (``.partial``, then renamed), its metadata carrying
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,7 +52,7 @@ class TrialSpec:
     seconds: float = 30.0
     params: OperatorParams = field(default_factory=OperatorParams)
     order: int = 0  # its place in the user's randomised order
-    scene_text: str | None = None  # a scene file's TOML (None: the packaged seed tasks)
+    scene_text: str | None = None  # a scene's TOML or JSON (None: the packaged seed tasks)
     scene_base: str | None = None  # the folder its relative paths (csv curves) start from
     gains: dict[str, float] | None = None  # the task fixture's gains to set (a sweep)
 
@@ -72,6 +73,11 @@ def study_scene(text: str | None = None, base: str | None = None) -> Scene:
 
     if text is None:
         scene = packaged_scene()
+    elif text.lstrip().startswith("{"):  # a scene mapping as JSON (a drawn contour's)
+        from vfkit.scene import build_scene
+
+        folder = None if base is None else Path(base)
+        scene = build_scene(json.loads(text), base=folder, source="scene")
     else:
         scene = loads_scene(text, base=None if base is None else Path(base), source="scene")
         missing = ["plane 'table'"] if "table" not in scene.planes else []
