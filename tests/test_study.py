@@ -365,14 +365,29 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         first = y["name"]
         ch.put_command({"cmd": "trial_start"})
         wait(lambda: study.state == "running")
+        ch.put_command({"cmd": "fixture", "name": "curve"})  # would change the condition
+        wait(lambda: st.refused_total >= 1)
+        assert "a trial is running" in st.refused[-1][1]
         ch.put_command({"cmd": "trial_abort"})  # discarded: not counted, the same comes next
         wait(lambda: study.state == "waiting")
         assert study.status()["name"] == first and not list((tmp_path / "live/trials").iterdir())
+        n0 = st.refused_total
         ch.put_command({"cmd": "joint_space"})
         ch.put_command({"cmd": "trial_start"})
-        wait(lambda: st.refused_total >= 1)
+        wait(lambda: st.refused_total >= n0 + 1)
         assert "must be in task space" in st.refused[-1][1]
         wait(lambda: not st.ctrl.modes.moving)  # joint space settles first
+        ch.put_command({"cmd": "task_space"})
+        wait(lambda: st.ctrl.modes.mode.value == "task")
+        ch.put_command({"cmd": "trial_start"})  # an emergency stop ends a trial uncounted
+        wait(lambda: study.state == "running")
+        ch.put_command({"cmd": "estop"})
+        wait(lambda: study.state == "waiting")
+        assert "aborted by a fault" in st.refused[-1][1] and study.status()["name"] == first
+        ch.put_command({"cmd": "ack"})
+        wait(lambda: st.ctrl.modes.fault is None)
+        ch.put_command({"cmd": "motors_on"})
+        wait(lambda: st.ctrl.modes.motors.all() and st.ctrl.modes.ready.all())
         ch.put_command({"cmd": "task_space"})
         wait(lambda: st.ctrl.modes.mode.value == "task")
         for k in range(12):
@@ -414,3 +429,86 @@ def test_the_real_ndi_interface_and_the_simulated_vicra_answer_alike(tmp_path):
     time.sleep(0.2)
     assert th.error is None and np.isnan(th.latest()).all()  # the dummy never sees a tool
     th.close()
+
+
+def test_the_seeds_metrics_weight_the_plane_and_count_only_outside_the_contour():
+    plane, circle = SCENE.planes["table"], SCENE.curves["circle"]
+    c = plane.origin  # the circle's centre (r = 5 cm) on the plane
+    n = plane.normal
+    out2 = c + np.array([0.052, 0.0, 0.0]) + 0.001 * n  # 2 mm outside, 1 mm above
+    in2 = c + np.array([0.048, 0.0, 0.0]) + 0.001 * n  # 2 mm inside, 1 mm above
+    m = metrics("within", np.array([out2, in2]), SCENE)
+    assert m["mean_dev_plane_mm"] == pytest.approx(1.0, abs=1e-6)
+    assert m["mean_dev_curve_mm"] == pytest.approx(1.0, abs=1e-3)  # (2 + 0) / 2: outside only
+    assert m["weighted_dev_mm"] == pytest.approx(1.0 + 0.75 * 1.0, abs=1e-3)
+    assert m["table_mm"] == m["weighted_dev_mm"]
+    m = metrics("curve", np.array([out2, in2]), SCENE)
+    assert m["mean_dev_curve_mm"] == pytest.approx(2.0, abs=1e-3)  # in the plane: not √5
+    assert m["weighted_dev_mm"] == pytest.approx(2.0 + 0.75, abs=1e-3)
+    assert metrics("plane", np.array([out2]), SCENE)["table_mm"] == pytest.approx(1.0)
+    del circle
+
+
+def test_the_two_conditions_of_a_trial_share_their_draws():
+    cfg = StudyConfig(users=1, trials=2, seconds=1.0, seed=5)
+    by = {(s.task, s.trial, s.condition): s.seed for s in plan(cfg)}
+    for task in ("plane", "curve", "within"):
+        assert by[task, 1, "no_vf"] == by[task, 1, "vf"] != by[task, 2, "vf"]
+
+
+def test_damaged_or_foreign_trial_files_are_rerun_never_trusted(tmp_path):
+    cfg, ref_dir = _small(tmp_path, "ref")
+    ref = run_study(cfg, ref_dir, workers=1)
+    other = run_study(cfg.model_copy(update={"seed": 9}), tmp_path / "other", workers=1)
+    assert other != ref
+    d = tmp_path / "mixed"
+    d.mkdir()
+    import shutil
+
+    shutil.copytree(ref_dir / "trials", d / "trials")
+    names = sorted(p.name for p in (d / "trials").glob("*.parquet"))
+    (d / "trials" / names[0]).write_bytes(b"not a parquet file")  # damaged
+    shutil.copy(tmp_path / "other" / "trials" / names[1], d / "trials" / names[1])  # foreign
+    (d / "trials" / names[2]).unlink()  # missing
+    assert run_study(cfg, d, workers=1) == ref  # the three are rerun, the rest kept
+
+
+def test_a_sweep_names_its_files_apart_and_refuses_a_repeated_value(tmp_path):
+    from vfkit.study.sweep import SweepConfig, plan_sweep
+
+    cfg = SweepConfig(task="plane", gain="k_tau", values=[0.1, 0.1000001], users=1, trials=1)
+    names = [s.name for s in plan_sweep(cfg)]
+    assert all(n.startswith("sweep-") for n in names) and len(set(names)) == len(names)
+    with pytest.raises(ValueError, match="a value twice"):
+        plan_sweep(cfg.model_copy(update={"values": [0.1, 0.1]}))
+
+
+def test_a_tracker_that_fails_or_stalls_gives_no_positions():
+    from vfkit.study.live import TrackerThread
+
+    class Flaky:
+        """A tracker that sees the tool at (500, 0, 0) mm for 5 frames, then fails."""
+
+        def __init__(self):
+            self.n = 0
+
+        def get_frame(self):
+            self.n += 1
+            if self.n > 5:
+                raise OSError("serial port gone")
+            M = np.eye(4)
+            M[:3, 3] = [500.0, 0.0, 0.0]
+            return [1], [0.0], [self.n], [M], [0.1]
+
+    Tr = np.eye(4)
+    th = TrackerThread(Flaky(), Tr, tip_mm=np.array([0.0, 0.0, 100.0]), rate=200.0)
+    t0 = time.monotonic()
+    while th.error is None and time.monotonic() - t0 < 5:
+        time.sleep(0.01)
+    assert isinstance(th.error, OSError) and np.isnan(th.latest()).all()
+    th.close()
+    # the tip offset in the marker's frame is applied before the registration
+    M = np.eye(4)
+    M[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]
+    M[:3, 3] = [500.0, 0.0, 0.0]
+    assert np.allclose(tool_position(M, None, np.array([0.0, 0.0, 100.0])), [0.6, 0.0, 0.0])

@@ -426,9 +426,11 @@ def _cmd_study(a: argparse.Namespace) -> int:
     if not a.json:
         print(file=sys.stderr)
     if a.report:
+        from vfkit.study.protocol import _scene_source
         from vfkit.study.report import write_report
+        from vfkit.study.trial import study_scene
 
-        path = write_report(out, res)
+        path = write_report(out, res, study_scene(*_scene_source(cfg)))
         if not a.json:
             print(f"report: {path}", file=sys.stderr)
     keys = ("task", "user", "mean_without_mm", "mean_with_mm", "p_seed_test", "p_paired")
@@ -448,6 +450,25 @@ def _cmd_study(a: argparse.Namespace) -> int:
     return 0
 
 
+def _registration(path: str):
+    """A tracker registration file: (T_tracker_robot (4, 4) m, tip_mm (3,))."""
+    import numpy as np
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        T = np.asarray(data["T_tracker_robot"], dtype=float)
+        tip = np.asarray(data.get("tip_mm", [0.0, 0.0, 0.0]), dtype=float)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"--registration {path}: {e}") from None
+    R = T[:3, :3] if T.shape == (4, 4) else None
+    rigid = R is not None and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+    if not (rigid and np.isfinite(T).all() and np.allclose(T[3], [0, 0, 0, 1])):
+        raise ValueError(f"--registration {path}: T_tracker_robot must be a rigid 4x4 transform")
+    if tip.shape != (3,) or not np.isfinite(tip).all():
+        raise ValueError(f"--registration {path}: tip_mm must be [x, y, z]")
+    return T, tip
+
+
 def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
     """vfkit study --live: the protocol with real participants at the station's page."""
     import threading
@@ -459,9 +480,17 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
     if a.tracker == "ndi":
         if not a.rom:
             raise ValueError("--tracker ndi needs --rom FILE.rom (the tool's NDI ROM file)")
+        if not a.registration:
+            raise ValueError(
+                '--tracker ndi needs --registration FILE.json: {"T_tracker_robot": 4x4 '
+                '(the robot base in the tracker\'s frame, m), "tip_mm": [x, y, z] (the tool '
+                "tip in the marker's frame)}; without it the tracker's positions are not in "
+                "the robot's frame"
+            )
+        T, tip = _registration(a.registration)
         from vfkit.study.tracker import ndi_tracker
 
-        tracker = TrackerThread(ndi_tracker(a.rom, a.tracker_port))
+        tracker = TrackerThread(ndi_tracker(a.rom, a.tracker_port), T, tip)
     scene = _station_scene(a)
     st = LiveStation("plane", vf=False, scene=scene, master_source="page")
     try:
@@ -879,6 +908,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sy.add_argument("--rom", metavar="FILE.rom", help="--tracker ndi: the tool's ROM file")
     sy.add_argument("--tracker-port", default=None, help="--tracker ndi: its serial port")
+    sy.add_argument(
+        "--registration",
+        metavar="FILE.json",
+        help="--tracker ndi: {T_tracker_robot: 4x4 m, tip_mm: [x, y, z]} (required)",
+    )
     sy.set_defaults(func=_cmd_study)
     sw = sub.add_parser("sweep", help="vary a fixture gain over the simulated population")
     sw.add_argument(

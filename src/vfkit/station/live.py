@@ -50,6 +50,24 @@ STATION_FORCE_STIFFNESS = 500.0
 HAND_STIFFNESS, HAND_FORCE_MAX, HAND_TIMEOUT = 300.0, 20.0, 0.25
 
 
+#: Commands refused while a live study's trial runs: they would change its condition.
+_LOCKED_DURING_TRIAL = frozenset(
+    (
+        "fixture",
+        "gain",
+        "load_scene",
+        "admittance",
+        "scale",
+        "master",
+        "motors_off",
+        "motor_enables",
+        "joint_space",
+        "move_joints",
+        "gravity",
+        "task_space",
+    )
+)
+
 #: Where master samples may come from: the page's handle, OpenIGTLink, a rate device of the
 #: station's host (keyboard, gamepad, SpaceMouse), or any of them (last sample wins).
 MASTER_SOURCES = ("page", "igtl", "device", "any")
@@ -227,6 +245,10 @@ class LiveStation:
             self.refuse(shown, f"unknown command (accepted: {accepted})")
             return
         label = c.get("label") if isinstance(c.get("label"), str) else name.replace("_", " ")
+        running = self.study is not None and self.study.state == "running"
+        if running and name in _LOCKED_DURING_TRIAL:
+            self.refuse(label, "a trial is running: abort it first (its condition is fixed)")
+            return
         try:
             d = fn(c)
         except Exception as e:  # noqa: BLE001 - a bad command must not stop the loop
@@ -584,7 +606,13 @@ class LiveStation:
         self._snap = (now, q.copy(), f, self._snap[3] + 1)
         hook = self.tick_hook
         if hook is not None:
-            hook(t, plant, ctrl)
+            try:
+                hook(t, plant, ctrl)
+            except Exception as e:  # noqa: BLE001 - a failing hook must not stop the loop
+                self.tick_hook = None
+                if self.study is not None:
+                    self.study.state, self.study.current = "waiting", None
+                self.refuse("trial", f"aborted, not counted: {type(e).__name__}: {e}")
         rec = self._recorder
         if rec is not None:
             if self._rec_t0 is None:

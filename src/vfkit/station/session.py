@@ -224,7 +224,7 @@ class TrackScore:
             self._k = 0
 
     def _consume(self, pts: np.ndarray) -> None:
-        dp, dc = _deviations(self.task, pts, self.scene)
+        dp, dc = deviations(self.task, pts, self.scene)
         self._sums += (dp.sum(), (dp * dp).sum(), dc.sum(), (dc * dc).sum())
         self._max_dp = max(self._max_dp, float(dp.max()))
         self._n += len(pts)
@@ -252,14 +252,20 @@ class TrackScore:
         return np.vstack(self._kept) if self._kept else np.empty((0, 3))
 
 
-def _deviations(task: str, track: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+def deviations(task: str, track: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """The seed's deviations (Chapter IV) of tool positions (n, 3) m, in mm: from the plane
+    ``table`` (|signed distance|), and from the curve ``circle`` **in the plane** (the
+    distance of the position's projection onto the plane from the curve), so that the
+    weighted deviation, curve + 0.75 × plane, counts the plane deviation once. The seed
+    does not say which; it measured both against the plane it drew the curve on. The within
+    task counts only deviations outside the contour."""
     plane, curve = scene.planes["table"], scene.curves["circle"]
     dp = np.abs(plane.signed_distance(track)) * 1e3
     if task == "within":  # only deviations outside the contour count (Chapter IV)
         view = curve.planar_view(plane)
         dc = np.array([max(0.0, -view.signed_distance(p)) for p in track]) * 1e3
     else:
-        _, d, _ = curve.closest_points(track)
+        _, d, _ = curve.closest_points(plane.closest_point(track))
         dc = d * 1e3
     return dp, dc
 

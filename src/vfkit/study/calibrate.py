@@ -1,6 +1,8 @@
 """Calibration of the operator population on the seed's **without-VF** columns only.
 
-Each of the seed's six users gets three perception parameters fitted so that the simulated
+Each of the seed's six users has skill parameters drawn once from the population and frozen
+(speed, visual delay, correction gain, tremor, depth bias: :func:`skill_of`), and three
+perception parameters fitted so that the simulated
 without-VF table metric of each task matches that user's mean in Tables IV.2–IV.4:
 
 - ``depth_sd`` (the depth error's drift) to the plane task's mean plane deviation;
@@ -78,8 +80,10 @@ def calibrate_user(
     returns the parameters and the last round's simulated means."""
     p = start or OperatorParams()
     sim: dict = {}
-    for r in range(rounds):
+    for r in range(rounds + 1):
         sim = _simulate(p, trials, seconds, seed)  # common random numbers across rounds
+        if r == rounds:  # the fit's own result, after the last update
+            break
         plane_sim = sim["plane"]["mean_dev_plane_mm"]
         depth = p.depth_sd * _ratio(target["plane"], plane_sim)
         # the curve and within tasks: what the plane part leaves to the curve part
@@ -92,9 +96,9 @@ def calibrate_user(
         within = w * _ratio(max(out_goal, 0.02), max(out_part, 0.02))
         p = p.model_copy(
             update={
-                "depth_sd": float(np.clip(depth, 1e-5, 0.05)),
-                "lateral_sd": float(np.clip(lateral, 1e-5, 0.05)),
-                "within_lateral_sd": float(np.clip(within, 1e-5, 0.05)),
+                "depth_sd": float(np.clip(depth, 1e-4, 0.05)),
+                "lateral_sd": float(np.clip(lateral, 1e-4, 0.05)),
+                "within_lateral_sd": float(np.clip(within, 1e-4, 0.05)),
             }
         )
         if progress is not None:
@@ -112,9 +116,17 @@ def _ratio(goal: float, now: float) -> float:
     return float(np.clip(max(goal, 1e-6) / max(now, 1e-6), 0.25, 4.0))
 
 
+def skill_of(user: int) -> OperatorParams:
+    """Seed user ``user``'s skill parameters: a frozen draw from the population
+    (:func:`~vfkit.study.operator.draw_skill`), before the perception parameters are fitted."""
+    from vfkit.study.operator import draw_skill
+
+    return OperatorParams(**draw_skill(np.random.default_rng([user, 13])))
+
+
 def _fit(job: tuple) -> tuple[OperatorParams, dict]:
-    target, rounds, trials, seconds, seed = job
-    return calibrate_user(target, rounds, trials, seconds, seed)
+    target, rounds, trials, seconds, seed, user = job
+    return calibrate_user(target, rounds, trials, seconds, seed, start=skill_of(user))
 
 
 def calibrate(
@@ -132,7 +144,7 @@ def calibrate(
 
     targets = seed_targets()
     users = {}
-    jobs = [(targets[u], rounds, trials, seconds, seed + u) for u in sorted(targets)]
+    jobs = [(targets[u], rounds, trials, seconds, seed + u, u) for u in sorted(targets)]
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
         fitted = list(pool.map(_fit, jobs))
@@ -179,8 +191,10 @@ def population_users(n: int, seed: int = 0, calibration: dict | None = None) -> 
         rng = np.random.default_rng([seed, 11])
         logs = np.log([[getattr(b, k) for k in FITTED] for b in base])  # (6, 3)
         mu, cov = logs.mean(axis=0), np.cov(logs, rowvar=False)
+        from vfkit.study.operator import draw_skill
+
         for _ in range(n - len(base)):
             draw = np.exp(rng.multivariate_normal(mu, cov))
             upd = {k: float(v) for k, v in zip(FITTED, draw, strict=True)}
-            out.append(base[0].model_copy(update=upd))
+            out.append(OperatorParams(**draw_skill(rng), **upd))
     return out

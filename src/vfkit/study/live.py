@@ -37,14 +37,24 @@ TASK_PROMPTS = {
 
 class TrackerThread:
     """A real tracker polled at its own pace by a thread (``get_frame()`` blocks on the
-    device); :meth:`latest` gives the newest tool position (3,) m, robot frame, or NaN."""
+    device); :meth:`latest` gives the newest tool position (3,) m in the robot frame, or NaN
+    when the tool is not seen, the newest frame is older than ``stale`` s, or the tracker
+    failed (:attr:`error`). ``T_tracker_robot`` (4×4, m: the robot base in the tracker's
+    frame) and ``tip_mm`` (the tool tip in the marker's frame) place the tip."""
 
     def __init__(
-        self, tracker, T_tracker_robot: np.ndarray | None = None, rate: float = 60.0
+        self,
+        tracker,
+        T_tracker_robot: np.ndarray | None = None,
+        tip_mm: np.ndarray | None = None,
+        rate: float = 60.0,
+        stale: float = 0.25,
     ) -> None:
-        self.tracker, self.T = tracker, T_tracker_robot
+        self.tracker, self.T, self.tip = tracker, T_tracker_robot, tip_mm
         self.period = 1.0 / rate  # at most this often, so it never spins on the lock
+        self.stale = stale
         self._latest = np.full(3, np.nan)
+        self._when = -np.inf
         self._stop = threading.Event()
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="tracker", daemon=True)
@@ -55,12 +65,15 @@ class TrackerThread:
             while not self._stop.is_set():
                 t0 = time.monotonic()
                 _, _, _, tracking, _ = self.tracker.get_frame()
-                self._latest = tool_position(tracking[0], self.T)
+                self._latest = tool_position(tracking[0], self.T, self.tip)
+                self._when = time.monotonic()
                 self._stop.wait(max(0.0, self.period - (time.monotonic() - t0)))
         except BaseException as e:  # reported in the status; the loop never sees it
             self.error = e
 
     def latest(self) -> np.ndarray:
+        if self.error is not None or time.monotonic() - self._when > self.stale:
+            return np.full(3, np.nan)
         return self._latest.copy()
 
     def close(self) -> None:
@@ -83,13 +96,18 @@ class LiveStudy:
         mpath = self.out / "study.json"
         if mpath.exists():
             old = json.loads(mpath.read_text())
-            if old.get("config") != manifest["config"] or old.get("trials") != manifest["trials"]:
-                raise ValueError(f"{self.out} holds a study with other settings")
+            keys = ("config", "trials", "scene_sha256", "vfkit_version")
+            if any(old.get(k) != manifest.get(k) for k in keys):
+                raise ValueError(
+                    f"{self.out} holds a study with other settings or another vfkit version"
+                )
         else:
             _write_json(mpath, manifest)
+        for spec in self.specs:
+            spec.params = None  # a person, not the operator model
         self.results: dict[str, dict] = {}
         for s in self.specs:
-            m = _done(self._path(s))
+            m = _done(self._path(s), s)
             if m is not None:
                 self.results[s.name] = m
         self.tracker = tracker  # a TrackerThread, or None for the simulated Vicra
@@ -140,6 +158,13 @@ class LiveStudy:
         dt = self.st.plant.config.timestep
         n = int(round(spec.seconds / dt))
         self._every = max(1, int(round(1.0 / (VICRA_RATE_HZ * dt))))
+        if n < 2 * self._every:
+            return Decision(False, f"a trial of {spec.seconds:g} s is shorter than two frames")
+        self._scene = self.st.scene  # what the trial is scored against, fixed at its start
+        fx = self._scene.fixtures.get(spec.task)
+        self._gains = fx.gains() if fx is not None else {}
+        self._mode: list[str] = []
+        self._fixture: list[str] = []
         rows = (n + self._every - 1) // self._every
         self._n = n
         self._tips = np.empty((n, 3))
@@ -190,6 +215,8 @@ class LiveStudy:
             r[31:34] = diag[1:4]
             s = diag[0]
             self._status[i] = int(s) if s == s else -1
+            self._mode.append(ctrl.modes.mode.value)  # what happened, not what was planned
+            self._fixture.append(ctrl.modes.fixture or "")
             if self.tracker is None:
                 _, _, _, tracking, _ = self._vicra.get_frame()
                 self._trk[i] = tool_position(tracking[0])
@@ -213,17 +240,28 @@ class LiveStudy:
         from vfkit.station.recording import write_recording
 
         spec = self.current
-        scene = self.st.scene
+        scene = self._scene
         try:
-            trk = self._trk
+            rows = len(self._mode)
+            trk = self._trk[:rows]
+            seen = np.isfinite(trk).all(axis=1)
+            if seen.mean() < 0.8:
+                raise ValueError(
+                    f"the tracker saw the tool on {100 * seen.mean():.0f} % of the frames "
+                    "(at least 80 %)"
+                )
             m = {
                 **metrics(spec.task, trk, scene),
                 **metrics(spec.task, self._tips[: self._k], scene, prefix="true_"),
                 "ticks": self._k,
                 "fault": None,
-                "tracker_frames": int(np.isfinite(trk).all(axis=1).sum()),
+                "tracker_frames": int(seen.sum()),
             }
-            fx = scene.fixtures.get(spec.task)
+            model = (
+                "simulated NDI Polaris Vicra"
+                if self.tracker is None
+                else ("NDI tracker (scikit-surgerynditracker)")
+            )
             meta = {
                 "task": spec.task,
                 "user": spec.user,
@@ -234,29 +272,25 @@ class LiveStudy:
                 "seconds": spec.seconds,
                 "record_rate_hz": VICRA_RATE_HZ,
                 "live": True,
-                "tracker": {
-                    "model": "simulated NDI Polaris Vicra"
-                    if self.tracker is None
-                    else "NDI tracker (scikit-surgerynditracker)",
-                    "rate_hz": VICRA_RATE_HZ,
-                },
-                "gains": fx.gains() if fx is not None else {},
+                "tracker": {"model": model, "rate_hz": VICRA_RATE_HZ},
+                "gains": self._gains,  # as they were when the trial started
+                "operator": None,
                 "vfkit_version": __version__,
                 "metrics": m,
             }
-            rows = len(self._num)
             write_recording(
                 self._path(spec),
-                self._num,
-                self._status,
-                ["task"] * rows,
-                [spec.task if spec.condition == "vf" else ""] * rows,
+                self._num[:rows],
+                self._status[:rows],
+                self._mode,  # recorded per row: what happened, not what was planned
+                self._fixture,
                 np.ones(rows, dtype=bool),
                 meta,
                 {"trk_x": (trk[:, 0], "m"), "trk_y": (trk[:, 1], "m"), "trk_z": (trk[:, 2], "m")},
             )
         except Exception as e:  # noqa: BLE001 - the trial is not counted; reported
-            self.st.refuse("trial", f"could not be written: {type(e).__name__}: {e}")
+            why = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"
+            self.st.refuse("trial", f"not counted: {why}")
             self.state, self.current = "waiting", None
             return
         with self._lock:
@@ -269,7 +303,7 @@ class LiveStudy:
             try:
                 from vfkit.study.report import write_report
 
-                write_report(self.out, res)
+                write_report(self.out, res, self._scene)
             except Exception as e:  # noqa: BLE001 - the results stand without the report
                 self.st.refuse("report", f"{type(e).__name__}: {e}")
             self.state = "done"

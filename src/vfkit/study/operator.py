@@ -65,6 +65,20 @@ class OperatorParams(ConfigModel):
     force_filter: float = Field(0.02, gt=0.0, le=1.0)  # s, low-pass of the yield
 
 
+def draw_skill(rng: np.random.Generator) -> dict[str, float]:
+    """One person's skill parameters, drawn from the population (frozen, never fitted): the
+    tracing speed (log-normal about 2 cm/s, 25 %), the visual delay (uniform 100–200 ms), the
+    correction gain (log-normal about 3 /s, 20 %), the tremor (log-uniform 50–300 µm RMS) and
+    a depth bias (normal, 0.5 mm)."""
+    return {
+        "speed": float(0.02 * np.exp(rng.normal(0.0, 0.25))),
+        "delay": float(rng.uniform(0.10, 0.20)),
+        "gain": float(3.0 * np.exp(rng.normal(0.0, 0.2))),
+        "tremor_rms": float(np.exp(rng.uniform(np.log(50e-6), np.log(300e-6)))),
+        "depth_bias": float(rng.normal(0.0, 0.5e-3)),
+    }
+
+
 def _ou(rng: np.random.Generator, n: int, dt: float, sd: float, tau: float) -> np.ndarray:
     """An Ornstein–Uhlenbeck path (n,) with stationary standard deviation ``sd``."""
     if sd == 0.0:

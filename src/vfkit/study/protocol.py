@@ -47,8 +47,12 @@ class StudyConfig(ConfigModel):
 
 def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
     """The trial's own seed: a function of the study seed and the trial's identity only, so
-    the numbers do not depend on which worker runs it, or when."""
-    key = [seed, user, TASKS.index(task), CONDITIONS.index(condition), trial]
+    the numbers do not depend on which worker runs it, or when. Trial k without and trial k
+    with the fixture share it (the same operator draws: common random numbers), which is
+    what makes the paired test's pairing meaningful; ``condition`` is taken for the record."""
+    if condition not in CONDITIONS:
+        raise ValueError(f"condition must be one of {CONDITIONS}, got {condition!r}")
+    key = [seed, user, TASKS.index(task), trial]
     return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
@@ -146,17 +150,37 @@ def _write_json(path: Path, data: object) -> None:
     os.replace(tmp, path)
 
 
-def _done(path: Path) -> dict | None:
-    """The metrics of a finished trial file, or None if it is missing or unreadable."""
+def _done(path: Path, spec: TrialSpec | None = None) -> dict | None:
+    """The metrics of a finished trial file, or None if it is missing, unreadable, faulted,
+    or not the trial ``spec`` describes (another seed, length, gains or operator): such a
+    file is rerun, never trusted."""
     if not path.is_file():
         return None
     try:
         from vfkit.station.recording import read_recording
 
         _, meta = read_recording(path)
-        return meta.get("metrics")
     except Exception:  # noqa: BLE001 - a damaged file is rerun, never trusted
         return None
+    m = meta.get("metrics")
+    if not isinstance(m, dict) or m.get("fault") is not None:
+        return None
+    if spec is not None:
+        want = {
+            "task": spec.task,
+            "user": spec.user,
+            "trial": spec.trial,
+            "condition": spec.condition,
+            "seed": spec.seed,
+            "seconds": spec.seconds,
+        }
+        if any(meta.get(k) != v for k, v in want.items()):
+            return None
+        if (meta.get("operator") or None) != (spec.params.model_dump() if spec.params else None):
+            return None
+        if spec.gains and any(meta.get("gains", {}).get(g) != v for g, v in spec.gains.items()):
+            return None
+    return m
 
 
 def _work(args: tuple) -> tuple[str, dict]:
@@ -212,6 +236,12 @@ def run_study(
     mpath = out / "study.json"
     if mpath.exists():
         old = json.loads(mpath.read_text())
+        if old.get("vfkit_version") != manifest["vfkit_version"]:
+            raise ValueError(
+                f"{out} was started with vfkit {old.get('vfkit_version')}; this is vfkit "
+                f"{manifest['vfkit_version']}: its trials would mix two versions of the models. "
+                "Use another folder (or that version to resume it)"
+            )
         same = all(old.get(k) == manifest[k] for k in ("config", "trials", "scene_sha256"))
         if not same:
             raise ValueError(
@@ -224,7 +254,7 @@ def run_study(
     todo = []
     for s in specs:
         path = out / "trials" / f"{s.name}.parquet"
-        m = _done(path)
+        m = _done(path, s)
         if m is not None:
             results[s.name] = m
         else:
@@ -240,9 +270,18 @@ def run_study(
             progress(len(results), total, left)
 
     tick()
+    faulted = []
     for name, m in execute(todo, workers, ray_address):
+        if m.get("fault") is not None:  # not counted, no file kept
+            faulted.append(f"{name}: {m['fault']}")
+            continue
         results[name] = m
         tick()
+    if faulted:
+        raise RuntimeError(
+            f"{len(faulted)} trial(s) faulted and were not counted (the study is resumable "
+            "once the cause is fixed): " + "; ".join(faulted[:5])
+        )
     res = summarise(specs, results)
     _write_json(out / "results.json", res)
     return res

@@ -29,13 +29,12 @@ def _fig_to_png(fig) -> bytes:
     return buf.getvalue()
 
 
-def _deviation_over_time(out: Path, res: dict, task: str):
+def _deviation_over_time(out: Path, res: dict, task: str, scene):
     from matplotlib.figure import Figure
 
     from vfkit.station.recording import read_recording
-    from vfkit.study.trial import deviations, study_scene
+    from vfkit.study.trial import deviations
 
-    scene = study_scene()
     users = sorted({t["user"] for t in res["trials"]})[:6]
     fig = Figure(figsize=(10, 1.9 * len(users) + 0.6))
     axes = fig.subplots(len(users), 1, sharex=True, squeeze=False)[:, 0]
@@ -142,16 +141,20 @@ def _table_html(res: dict) -> str:
     return f"<table>{head}{''.join(rows)}</table>"
 
 
-def write_report(out: str | Path, res: dict) -> Path:
+def write_report(out: str | Path, res: dict, scene=None) -> Path:
     """Write ``out/report.html`` and ``out/figures/*.png`` for the study results ``res``
-    (:func:`vfkit.study.protocol.run_study`'s); returns the report's path."""
+    (:func:`vfkit.study.protocol.run_study`'s) of a study on ``scene`` (default: the seed's
+    tasks); returns the report's path."""
+    from vfkit.study.trial import study_scene
+
     out = Path(out)
+    scene = scene or study_scene()
     figdir = out / "figures"
     figdir.mkdir(exist_ok=True)
     figs = {}
     for task in ("plane", "curve", "within"):
         if any(t["task"] == task for t in res["trials"]):
-            figs[f"deviation_{task}"] = _deviation_over_time(out, res, task)
+            figs[f"deviation_{task}"] = _deviation_over_time(out, res, task, scene)
     figs["predicted_vs_seed"] = _predicted_vs_seed(res)
     parts = []
     for name, fig in figs.items():

@@ -67,7 +67,7 @@ def seed_test(x: object, y: object, confidence: float = 0.95) -> TestResult:
     a, b = _vectors(x, y, paired=False)
     r = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
     ci = stats.ttest_ind(a, b, equal_var=False).confidence_interval(confidence)
-    s_av = math.sqrt((a.var(ddof=1) + b.var(ddof=1)) / 2.0)
+    s_av = (a.std(ddof=1) + b.std(ddof=1)) / 2.0  # Cohen's d_av: the mean of the two SDs
     diff = float(a.mean() - b.mean())
     return TestResult(
         "welch",

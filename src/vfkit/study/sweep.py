@@ -40,6 +40,8 @@ class SweepConfig(ConfigModel):
 def _check(cfg: SweepConfig) -> None:
     if cfg.task not in TASKS:
         raise ValueError(f"task must be one of {', '.join(TASKS)}, got {cfg.task!r}")
+    if len(set(map(float, cfg.values))) != len(cfg.values):
+        raise ValueError(f"--values has a value twice: {cfg.values}")
     fx = study_scene().fixtures[cfg.task]
     have = fx.gains()
     if cfg.gain not in have:
@@ -63,7 +65,11 @@ def plan_sweep(cfg: SweepConfig) -> list[TrialSpec]:
     for user in range(1, cfg.users + 1):
         for k in range(1, cfg.trials + 1):
             seed = trial_seed(cfg.seed, user, cfg.task, "vf", k)
-            specs.append(TrialSpec(cfg.task, user, k, "no_vf", seed, cfg.seconds, params[user - 1]))
+            specs.append(
+                TrialSpec(
+                    cfg.task, user, k, "no_vf", seed, cfg.seconds, params[user - 1], kind="sweep"
+                )
+            )
             for v in cfg.values:
                 specs.append(
                     TrialSpec(
@@ -75,6 +81,7 @@ def plan_sweep(cfg: SweepConfig) -> list[TrialSpec]:
                         cfg.seconds,
                         params[user - 1],
                         gains={cfg.gain: float(v)},
+                        kind="sweep",
                     )
                 )
     return specs
@@ -99,19 +106,21 @@ def run_sweep(
     todo = []
     for s in specs:
         path = out / "trials" / f"{s.name}.parquet"
-        m = _done(path)
+        m = _done(path, s)
         if m is not None:
             results[s.name] = m
         else:
             todo.append((s, str(path), 20.0))
     for name, m in execute(todo, workers, ray_address):
+        if m.get("fault") is not None:
+            raise RuntimeError(f"sweep trial {name} faulted ({m['fault']}); it is not counted")
         results[name] = m
         if progress is not None:
             progress(len(results), len(specs))
 
     def summary(rows: list[dict]) -> dict:
         dev = np.array([r["table_mm"] for r in rows])
-        tt = np.array([r["task_time_s"] for r in rows])
+        tt = np.array([np.nan if r["task_time_s"] is None else r["task_time_s"] for r in rows])
         return {
             "table_mm": float(dev.mean()),
             "table_mm_sd": float(dev.std(ddof=1)) if len(dev) > 1 else 0.0,

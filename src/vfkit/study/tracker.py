@@ -59,13 +59,20 @@ class SimulatedVicra:
         return [self.port_handle], [float(self.clock())], [self.frame], [T], [q]
 
 
-def tool_position(tracking: np.ndarray, T_tracker_robot: np.ndarray | None = None) -> np.ndarray:
+def tool_position(
+    tracking: np.ndarray,
+    T_tracker_robot: np.ndarray | None = None,
+    tip_mm: np.ndarray | None = None,
+) -> np.ndarray:
     """The tool position (3,) m in the robot frame from one tracking matrix (4×4, mm, the
-    tracker's frame); NaN (3,) when the tool was not seen (NDI reports NaN)."""
+    tracker's frame): the marker's origin, or the point ``tip_mm`` (3,) mm of the marker's
+    frame (the tool tip's offset from the marker, a pivot calibration's result); NaN (3,)
+    when the tool was not seen (NDI reports NaN)."""
     M = np.asarray(tracking, dtype=float)
     if M.shape != (4, 4) or not np.isfinite(M).all():
         return np.full(3, np.nan)
-    p = M[:3, 3] * 1e-3
+    p = M[:3, 3] if tip_mm is None else M[:3, :3] @ np.asarray(tip_mm, float) + M[:3, 3]
+    p = p * 1e-3
     if T_tracker_robot is None:
         return p
     Ti = np.linalg.inv(np.asarray(T_tracker_robot, dtype=float))

@@ -25,7 +25,7 @@ from vfkit.station.config import Q_START, station_arm
 from vfkit.station.live import STATION_FORCE_STIFFNESS
 from vfkit.station.loop import LoopRunner
 from vfkit.station.recording import COLUMNS
-from vfkit.station.session import start_task_space
+from vfkit.station.session import deviations, start_task_space
 from vfkit.study.operator import OperatorModel, OperatorParams
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
 
@@ -55,12 +55,15 @@ class TrialSpec:
     scene_text: str | None = None  # a scene's TOML or JSON (None: the packaged seed tasks)
     scene_base: str | None = None  # the folder its relative paths (csv curves) start from
     gains: dict[str, float] | None = None  # the task fixture's gains to set (a sweep)
+    kind: str = "study"  # "study" or "sweep": part of the file name
 
     @property
     def name(self) -> str:
         base = f"u{self.user:02d}-{self.task}-{self.condition}-t{self.trial:02d}"
+        if self.kind != "study":
+            base = f"{self.kind}-{base}"
         if self.gains:
-            base += "".join(f"-{k}={v:.6g}" for k, v in sorted(self.gains.items()))
+            base += "".join(f"-{k}={v!r}" for k, v in sorted(self.gains.items()))
         return base
 
 
@@ -98,19 +101,6 @@ def _scene_of(spec: TrialSpec) -> Scene:
     """The trial's scene, built fresh (a few ms): fixtures keep search hints between calls,
     and a trial must not depend on which trials its worker ran before."""
     return study_scene(spec.scene_text, spec.scene_base)
-
-
-def deviations(task: str, pts: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Plane and curve deviations (n,) mm of tool positions (n, 3) m, the seed's way: the
-    within task counts only deviations outside the contour."""
-    plane, curve = scene.planes["table"], scene.curves["circle"]
-    dp = np.abs(plane.signed_distance(pts)) * 1e3
-    if task == "within":
-        view = curve.planar_view(plane)
-        dc = np.array([max(0.0, -view.signed_distance(p)) for p in pts]) * 1e3
-    else:
-        dc = curve.closest_points(pts)[1] * 1e3
-    return dp, dc
 
 
 def metrics(task: str, pts: np.ndarray, scene: Scene, prefix: str = "") -> dict[str, float]:
@@ -222,7 +212,7 @@ def run_trial(
         "fault": fault,
         "tracker_frames": len(trk_pts),
     }
-    if path is not None:
+    if path is not None and fault is None:  # a faulted trial is never kept
         from vfkit import __version__
         from vfkit.station.recording import write_recording
 
@@ -264,19 +254,20 @@ def run_trial(
 
 def _task_time(tips: np.ndarray, ref: np.ndarray, plane, seconds: float) -> dict:
     """How far the tool got along the operator's intended path: ``progress`` = the tool's
-    travelled length in the plane / the intended path's, sampled at 10 Hz (tremor's 8-12 Hz
-    wiggle not counted), and ``task_time_s`` = the time the tool would need for the intended
-    path at that rate (seconds / progress)."""
-    if len(tips) < 200:
-        return {"progress": float("nan"), "task_time_s": float("nan")}
+    travelled length in the plane / the intended path's, both through a 0.5 s running mean
+    (tremor and the drift's small corrections not counted), and ``task_time_s`` = the time the
+    tool would need for the intended path at that pace (seconds / progress)."""
+    if len(tips) < 1000:  # under a second: no pace to speak of
+        return {"progress": None, "task_time_s": None}
+    from scipy.ndimage import uniform_filter1d
 
     def length(p):
-        q = p[::100] - plane.normal * plane.signed_distance(p[::100])[:, None]
+        q = uniform_filter1d(plane.closest_point(p), size=500, axis=0, mode="nearest")[::50]
         return float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
 
     intended = length(ref)
-    prog = length(tips) / intended if intended > 0 else float("nan")
-    return {"progress": prog, "task_time_s": seconds / prog if prog > 0 else float("inf")}
+    prog = length(tips) / intended if intended > 0 else 0.0
+    return {"progress": prog, "task_time_s": seconds / prog if prog > 0 else None}
 
 
 def _tool_pose(plant: PumaPlant) -> np.ndarray:
