@@ -295,7 +295,7 @@ def test_plant_reports_mujoco_warnings(tmp_path, monkeypatch):
 
 
 def test_track_score_streams_in_constant_memory_and_matches_the_whole_track():
-    from vfkit.station.session import TrackScore, _deviations
+    from vfkit.station.session import TrackScore, deviations
 
     scene = seed_scene()
     rng = np.random.default_rng(3)
@@ -307,7 +307,7 @@ def test_track_score_streams_in_constant_memory_and_matches_the_whole_track():
             sc.add(p)
         assert sc._buf.shape == (TrackScore.CHUNK, 3) and not sc._kept  # nothing grows
         got = sc.result()
-        dp, dc = _deviations(task, track, scene)
+        dp, dc = deviations(task, track, scene)
         assert got["mean_dev_plane_mm"] == pytest.approx(dp.mean(), rel=1e-12)
         assert got["rms_dev_curve_mm"] == pytest.approx(np.sqrt(np.mean(dc**2)), rel=1e-12)
         assert got["max_dev_plane_mm"] == dp.max()
