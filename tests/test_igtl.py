@@ -283,3 +283,35 @@ def test_the_station_records_a_telemanipulated_trial(station, tmp_path):
     assert table.num_rows > 500 and any(d["engaged"]) and not all(d["engaged"])
     assert max(abs(v) for v in d["cmd_vy"]) > 0.005  # the hand's motion, commanded
     assert path in st.recordings
+
+
+def test_a_contour_from_slicer_arrives_as_a_point_message_and_waits_for_the_accept(station):
+    """A Markups closed curve sent as POINT ``Contour`` (mm, robot base frame) is checked as a
+    trace and staged: the station's geometry changes only when the operator accepts it."""
+    st, port = station
+    c = st.scene.planes["table"].origin * 1e3  # mm
+    th = np.linspace(0.0, 2.1 * np.pi, 300)
+    pts = np.column_stack([c[0] + 30 * np.cos(th), c[1] + 20 * np.sin(th), np.full(300, c[2])])
+    cli = IGTLClient("127.0.0.1", port)
+    try:
+        before = st.scene_version
+        cli.send(pyigtl.PointMessage(positions=pts.tolist(), device_name="Contour").pack())
+        wait_for(lambda: st.pending_contour is not None)
+        contour, source = st.pending_contour
+        assert source == "OpenIGTLink" and st.scene_version == before  # not applied
+        r = np.linalg.norm(contour.points - c * 1e-3, axis=1)
+        assert 0.019 < r.min() and r.max() < 0.031  # the drawn ellipse, in metres
+        line = np.column_stack([np.linspace(0, 50, 100), np.zeros(100), np.zeros(100)]) + c
+        n0 = st.refused_total
+        cli.send(pyigtl.PointMessage(positions=line.tolist(), device_name="Contour").pack())
+        wait_for(lambda: st.refused_total > n0)
+        assert "collinear" in st.refused[-1][1]  # the checks of vfkit specify, with the reason
+    finally:
+        cli.close()
+
+
+def wait_for(pred, timeout=5.0):
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, "condition not reached"
+        time.sleep(0.02)

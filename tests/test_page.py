@@ -282,3 +282,30 @@ def test_a_live_study_is_prompted_and_started_from_the_page(browser, tmp_path):
         st.stop()
         th.join(timeout=10)
         st.close()
+
+
+def test_a_contour_is_drawn_on_the_plane_shown_and_accepted(page_station):
+    st, _, tab = page_station
+    wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
+    tab.get_by_text("Contour (draw the region)").click()
+    tab.get_by_role("button", name="Draw on the plane").click()
+    time.sleep(0.5)
+    box = tab.locator("canvas").first.bounding_box()
+    cx, cy = box["x"] + box["width"] * 0.35, box["y"] + box["height"] * 0.55
+    for k in range(10):  # a ring of clicks about the tool, on the plane
+        a = 2 * np.pi * k / 10
+        tab.mouse.click(cx + 70 * np.cos(a), cy + 40 * np.sin(a))
+        time.sleep(0.15)
+    tab.get_by_role("button", name="Finish drawing").click()
+    wait(lambda: st.pending_contour is not None, timeout=10)
+    tab.locator("p", has_text="New contour").first.wait_for(timeout=5000)
+    contour, source = st.pending_contour
+    plane = st.scene.planes["table"]
+    assert source == "the page" and np.abs(plane.signed_distance(contour.points)).max() < 1e-6
+    fx_before = st.ctrl.modes.fixture
+    st.execute({"cmd": "fixture", "name": None}) if fx_before else None
+    version = st.scene_version
+    tab.get_by_role("button", name="Accept new contour").click()
+    wait(lambda: st.scene_version == version + 1, timeout=10)
+    assert np.allclose(st.scene.curves["circle"].points, contour.points)
+    tab.locator("p", has_text="watchdog").first.wait_for(timeout=10_000)  # panel rebuilt

@@ -228,13 +228,13 @@ def test_the_command_ring_keeps_order_and_counts_what_it_cannot_read():
             ch.put_command({"cmd": "x", "i": i})
         assert [c["i"] for c in ch.commands()] == list(range(5))
         assert list(ch.commands()) == []
-        with pytest.raises(ValueError, match="at most 2048 bytes"):
-            ch.put_command({"cmd": "x", "pad": "a" * 3000})
-        for i in range(300):  # more than the ring holds before the reader comes
+        with pytest.raises(ValueError, match="at most 65536 bytes"):
+            ch.put_command({"cmd": "x", "pad": "a" * 70_000})
+        for i in range(100):  # more than the ring holds before the reader comes
             ch.put_command({"cmd": "x", "i": i})
         got = [c["i"] for c in ch.commands()]
-        assert got == list(range(300 - 256, 300))
-        assert ch.drops[NET_DROPS.index("ring overflow")] == 300 - 256  # counted
+        assert got == list(range(100 - 64, 100))
+        assert ch.drops[NET_DROPS.index("ring overflow")] == 100 - 64  # counted
     finally:
         ch.close(unlink=True)
 
@@ -314,3 +314,40 @@ def test_the_station_command_line_prints_strict_json():
     out = json.loads(r.stdout, parse_constant=no_nan)
     assert out["ticks"] == 1000 and out["master"] == "igtl" and out["realtime"] is False
     assert out["pose_to_twist_us_p50"] is None  # no master sent anything: nothing measured
+
+
+def test_a_new_contour_replaces_the_active_one_only_when_accepted(running):
+    st, ch = running
+    c = st.scene.planes["table"].origin
+    th = np.linspace(0.0, 2.1 * np.pi, 400)
+    pts = np.column_stack([c[0] + 0.03 * np.cos(th), c[1] + 0.02 * np.sin(th), np.full(400, c[2])])
+    ch.put_command({"cmd": "contour_accept"})  # nothing waits yet
+    wait(lambda: st.refused_total == 1)
+    assert "no contour is waiting" in st.refused[-1][1]
+    ch.put_command({"cmd": "contour_propose", "points": pts.tolist(), "source": "a test"})
+    wait(lambda: st.pending_contour is not None)
+    view = st.status()["contour"]["pending"]
+    assert view["source"] == "a test" and len(view["points"]) <= 150
+    old = st.scene.curves["circle"]
+    ch.put_command({"cmd": "fixture", "name": "within"})
+    wait(lambda: st.ctrl.modes.fixture == "within")
+    ch.put_command({"cmd": "contour_accept"})  # refused while the fixture acts
+    wait(lambda: st.refused_total == 2)
+    assert "off before the contour changes" in st.refused[-1][1]
+    assert st.scene.curves["circle"] is old
+    ch.put_command({"cmd": "fixture", "name": None})
+    ch.put_command({"cmd": "contour_accept"})
+    wait(lambda: st.scene_version == 1)
+    new = st.scene.curves["circle"]
+    r = np.linalg.norm(new.points - c, axis=1)
+    assert 0.019 < r.min() and r.max() < 0.031 and st.pending_contour is None
+    assert st.ctrl.fixtures["within"] is st.scene.fixtures["within"]
+    assert st.status()["scene"]["contour"]["source"] == "a test"
+    ch.put_command({"cmd": "fixture", "name": "within"})  # the drawn region as the fixture
+    wait(lambda: st.ctrl.modes.fixture == "within")
+    ch.put_command({"cmd": "contour_propose", "points": [[0, 0, 0]] * 5})
+    wait(lambda: st.refused_total == 3)
+    assert "too short" in st.refused[-1][1]
+    ch.put_command({"cmd": "contour_reject"})
+    wait(lambda: st.refused_total == 4)
+    assert "no contour is waiting" in st.refused[-1][1]

@@ -65,6 +65,7 @@ _LOCKED_DURING_TRIAL = frozenset(
         "move_joints",
         "gravity",
         "task_space",
+        "contour_accept",
     )
 )
 
@@ -155,6 +156,9 @@ class LiveStation:
         self.refused: deque = deque(maxlen=100)  # (request name, reason)
         self.realtime = False  # whether the loop runs in the FIFO real-time class
         self.study = None  # a vfkit.study.live.LiveStudy driven from the page
+        self.pending_contour = None  # (Contour, source) waiting for the operator's accept
+        self.contour_version = 0
+        self._active_contour_view = None  # the accepted contour, as the page draws it
         self.tick_hook: Callable | None = None  # called (t, plant, ctrl) after each tick
         if master_source not in MASTER_SOURCES:
             raise ValueError(
@@ -228,6 +232,10 @@ class LiveStation:
         "hand": "position: [x, y, z] m or null (the simulated hand lets go)",
         "scale": "value: the master's motion scaling, (0, 10]",
         "master": "source: page, igtl, device or any",
+        "contour_propose": "points: [[x, y, z] m, ...] in drawing order; source: who drew it",
+        "contour_load": "path: a contour.json (vfkit specify)",
+        "contour_accept": "the proposed contour becomes the plane and curve of the tasks",
+        "contour_reject": "forget the proposed contour",
         "trial_start": "(vfkit study --live) start the next trial",
         "trial_abort": "(vfkit study --live) discard the running trial",
         "motors_off": "",
@@ -283,6 +291,104 @@ class LiveStation:
         if self.study is None:
             raise ValueError("no study is running (start one with vfkit study --live)")
         return self.study.abort()
+
+    def _cmd_contour_propose(self, c):
+        pts = c.get("points")
+        if not isinstance(pts, list) or len(pts) > 20_000:
+            raise ValueError("'points' must be a list of at most 20,000 [x, y, z] (m)")
+        source = str(c.get("source") or "the page")[:40]
+        threading.Thread(  # the checks of vfkit specify, off the loop thread
+            target=self._propose, args=(pts, source), name="contour", daemon=True
+        ).start()
+
+    def _cmd_contour_load(self, c):
+        path = c.get("path")
+        if not isinstance(path, str) or not path:
+            raise ValueError(f"'path' must be a contour.json file, got {path!r}")
+
+        def load() -> None:
+            from vfkit.specify import load_contour
+
+            try:
+                self._stage(load_contour(path), f"file {path}")
+            except ValueError as e:
+                self.refuse("contour", str(e))
+
+        threading.Thread(target=load, name="contour", daemon=True).start()
+
+    def _propose(self, pts: list, source: str) -> None:
+        from vfkit.specify import TraceError, trace_to_contour
+
+        try:
+            contour = trace_to_contour(np.asarray(pts, dtype=float))
+        except (TraceError, ValueError, TypeError) as e:
+            self.refuse("contour", f"from {source} refused: {e}")
+            return
+        self._stage(contour, source)
+
+    def _stage(self, contour, source: str) -> None:
+        """A checked contour waits for the operator's accept (the page shows it: at most
+        150 of its points, prepared here, off the loop)."""
+        step = max(1, -(-len(contour.points) // 150))  # ceil: at most 150 points
+        self._pending_view = {
+            "points": [[round(float(v), 5) for v in p] for p in contour.points[::step]],
+            "source": source,
+            "residual_mm": round(contour.residual_mm, 4),
+            "length_mm": round(1e3 * contour.curve.length, 2),
+            "origin": [float(v) for v in contour.origin],
+            "normal": [float(v) for v in contour.normal],
+        }
+        self.pending_contour = (contour, source)
+        self.contour_version += 1
+
+    def _cmd_contour_reject(self, c):
+        from vfkit.control.modes import Decision
+
+        if self.pending_contour is None:
+            return Decision(False, "no contour is waiting")
+        self.pending_contour = None
+        self.contour_version += 1
+        return None
+
+    def _cmd_contour_accept(self, c):
+        from vfkit.control.modes import Decision
+
+        if self.pending_contour is None:
+            return Decision(False, "no contour is waiting")
+        if self.ctrl.modes.fixture is not None:
+            return Decision(
+                False,
+                f"switch the fixture {self.ctrl.modes.fixture!r} off before the contour changes",
+            )
+        contour, source = self.pending_contour
+
+        def build() -> None:
+            from vfkit.specify import scene_with_contour
+
+            try:
+                scene = scene_with_contour(contour, self.scene)
+                self._prepare(scene)
+                for fx in scene.fixtures.values():
+                    self.ctrl.warm_up(fx)
+            except ValueError as e:
+                self.refuse("contour", str(e))
+                return
+
+            def swap():
+                d = self.ctrl.set_fixtures(scene.fixtures)  # refused if a fixture went on
+                if d.ok:
+                    self.scene, self.scene_path = scene, None
+                    self._active_contour_view = self._pending_view  # for the page's drawing
+                    self.scene_version += 1
+                    self._gains = self._read_gains()
+                    self.pending_contour = None
+                    self.contour_version += 1
+                return d
+
+            self.request("contour accept", swap)
+
+        threading.Thread(target=build, name="contour-accept", daemon=True).start()
+        return None
 
     def _cmd_motors_off(self, c):
         return self.ctrl.disable_motors()
@@ -404,6 +510,7 @@ class LiveStation:
             d = self.ctrl.set_fixtures(scene.fixtures)
             if d.ok:
                 self.scene, self.scene_path = scene, path
+                self._active_contour_view = None
                 self.scene_version += 1
                 self._gains = self._read_gains()
             return d
@@ -541,6 +648,11 @@ class LiveStation:
                 self._requests.put(("estop", self.ctrl.estop))
             elif kind == ACK:
                 self._requests.put(("acknowledge", self.ctrl.acknowledge))
+        for c in self._net.channel.commands():  # the network may only propose a contour
+            if isinstance(c, dict) and c.get("cmd") == "contour_propose":
+                self.execute(c)
+            else:
+                self.link.drop("bad StationCommand")
 
     def _poll_pages(self) -> None:
         from vfkit.teleop.master import MasterSample
@@ -735,11 +847,16 @@ class LiveStation:
             "realtime": self.realtime,
             "master": self.master_source,
             "study": None if self.study is None else self.study.status(),
+            "contour": self._contour_status(),
             "force": [float(x) for x in self._snap[2]],
             "admittance": self.ctrl.modes.admittance,
             "hand_force": [float(x) for x in self.hand_force],
             "gains": self._gains,
-            "scene": {"version": self.scene_version, "path": self.scene_path},
+            "scene": {
+                "version": self.scene_version,
+                "path": self.scene_path,
+                "contour": self._active_contour_view,
+            },
             "recording": None if self._recorder is None else str(self._recorder.path),
             "loop": {
                 "ticks": self.ticks,
@@ -747,6 +864,11 @@ class LiveStation:
                 "period_max_us_1s": 1e6 * max(self._win_maxes, default=0.0),
             },
         }
+
+    def _contour_status(self) -> dict:
+        """The waiting contour's view for the page, and its version."""
+        pending = None if self.pending_contour is None else self._pending_view
+        return {"version": self.contour_version, "pending": pending}
 
     def stream_to(self, send: Callable[[bytes], object], rate: float = 250.0) -> None:
         """Start the streamer thread: ``ToolToBase``, ``MasterForce``, ``StationStatus`` at

@@ -228,9 +228,13 @@ class StationPage:
             )
             self._geometry_nodes.append(h)
 
-    def _redraw_scene(self, path: str) -> None:
-        """A new scene went live: draw its geometry, rebuild every panel."""
-        self.st.load_scene(path)
+    def _redraw_scene(self, path: str | None, contour: dict | None = None) -> None:
+        """A new scene went live (a file, or an accepted contour): draw its geometry, rebuild
+        every panel."""
+        if contour is not None:
+            self.st.set_contour(contour)
+        else:
+            self.st.load_scene(path)
         for h in self._geometry_nodes:
             h.remove()
         self._draw_geometry()
@@ -292,9 +296,10 @@ class StationPage:
         st = self.st
         q, f = st.snapshot()
         s = st.status()
-        if s["scene"]["version"] != self._scene_version and s["scene"]["path"]:
-            self._scene_version = s["scene"]["version"]
-            self._redraw_scene(s["scene"]["path"])
+        sc = s["scene"]
+        if sc["version"] != self._scene_version and (sc["path"] or sc.get("contour")):
+            self._scene_version = sc["version"]
+            self._redraw_scene(sc["path"], sc.get("contour"))
         T = st.arm.fk(q)
         tip = T[:3, 3]
         self.robot.update(q)
@@ -326,6 +331,7 @@ class StationPage:
             if g is not None and g.visible != bool(s["admittance"]):
                 g.visible = bool(s["admittance"])
         self._refresh_panels(s, q)
+        self._show_contour(s)
         if plot and len(self._trace) >= 2:
             img = self._plot_image(s)
             for state in list(self._clients.values()):
@@ -465,6 +471,21 @@ class StationPage:
         with gui.add_folder("Scene", expand_by_default=False):
             scene_path = gui.add_text("Scene file (.toml)", initial_value="")
             load = gui.add_button("Load scene")
+        with gui.add_folder("Contour (draw the region)", expand_by_default=False):
+            state["contour"] = gui.add_markdown("No new contour.")
+            draw = gui.add_button("Draw on the plane")
+            finish = gui.add_button("Finish drawing")
+            contour_path = gui.add_text("Contour file (.json)", initial_value="")
+            load_contour = gui.add_button("Load contour")
+            accept = gui.add_button("Accept new contour", color="green")
+            reject = gui.add_button("Reject new contour")
+        draw.on_click(lambda _e: self._start_drawing())
+        finish.on_click(lambda _e: self._finish_drawing())
+        load_contour.on_click(
+            lambda _e: st.send("contour_load", label="load contour", path=contour_path.value)
+        )
+        accept.on_click(lambda _e: st.send("contour_accept", label="accept contour"))
+        reject.on_click(lambda _e: st.send("contour_reject", label="reject contour"))
         with gui.add_folder("Master"):
             source = gui.add_dropdown(
                 "Master device",
@@ -585,6 +606,90 @@ class StationPage:
             if st.status()["admittance"]:
                 with self._lock:
                     self._hand = np.array(hand.position, dtype=float)
+
+    # ------------------------------------------------------------ drawing a contour
+    def _start_drawing(self) -> None:
+        """Clicks in the 3D view now add points where they hit the plane ``table``."""
+        sc = self.server.scene
+        self._clicked: list[np.ndarray] = []
+        try:
+            sc.remove_pointer_callback()
+        except Exception:  # noqa: BLE001 - none registered yet
+            pass
+
+        @sc.on_pointer_event("click")
+        def _(e) -> None:
+            plane = self.st.scene.planes.get("table") or next(iter(self.st.scene.planes.values()))
+            o, d = np.asarray(e.ray_origin, float), np.asarray(e.ray_direction, float)
+            den = float(d @ plane.normal)
+            if abs(den) < 1e-9:
+                return
+            t = float((plane.origin - o) @ plane.normal) / den
+            if t <= 0:
+                return
+            self._clicked.append(o + t * d)
+            pts = np.array(self._clicked)
+            self._drawn = self.server.scene.add_point_cloud(
+                "/drawing", pts, colors=(230, 60, 200), point_size=0.006
+            )
+
+    def _finish_drawing(self) -> None:
+        """Close the clicked polygon, densify it every 0.5 mm and propose it: the station
+        checks it as any trace (vfkit.specify) before the operator accepts it."""
+        try:
+            self.server.scene.remove_pointer_callback()
+        except Exception:  # noqa: BLE001 - not drawing
+            pass
+        pts = getattr(self, "_clicked", [])
+        if len(pts) < 3:
+            self.errors.append("a drawing needs at least 3 clicked points")
+            return
+        P = np.vstack([pts, pts[:2]])  # closed, with a little overlap, as a hand would draw
+        dense = []
+        for a, b in zip(P[:-1], P[1:], strict=True):
+            k = max(1, int(np.linalg.norm(b - a) / 5e-4))
+            dense.extend(a + (b - a) * u for u in np.linspace(0.0, 1.0, k, endpoint=False))
+        dense = np.array(dense)[:: max(1, len(dense) // 900)]  # one command: <= ~1000 points
+        self.st.send(
+            "contour_propose",
+            label="drawn contour",
+            points=[[round(float(v), 6) for v in p] for p in dense],
+            source="the page",
+        )
+        self._clicked = []
+
+    def _show_contour(self, s: dict) -> None:
+        c = s.get("contour") or {}
+        if c.get("version") == getattr(self, "_contour_seen", None):
+            return
+        self._contour_seen = c.get("version")
+        pend = c.get("pending")
+        old = getattr(self, "_pending_node", None)
+        if old is not None:
+            old.remove()
+            self._pending_node = None
+        if pend:
+            self._pending_node = self.server.scene.add_spline_catmull_rom(
+                "/contour_pending",
+                np.array(pend["points"]),
+                closed=True,
+                line_width=4.0,
+                color=(240, 140, 0),
+            )
+            text = (
+                f"**New contour** from {pend['source']}: {pend['length_mm']:.0f} mm long, plane "
+                f"residual {pend['residual_mm']:.2f} mm (orange; the active one is blue). "
+                "*Accept* makes it the tasks' plane and curve (the fixture must be off)."
+            )
+        else:
+            text = "No new contour."
+        drawn = getattr(self, "_drawn", None)
+        if drawn is not None:
+            drawn.remove()
+            self._drawn = None
+        for state in list(self._clients.values()):
+            if "contour" in state:
+                state["contour"].content = text
 
     def _release_hand(self) -> None:
         with self._lock:

@@ -200,6 +200,19 @@ class RemoteStation:
         with self._lock:
             self.ch.put(POSE, time.perf_counter(), time.monotonic(), engage, clutch, pose)
 
+    def set_contour(self, view: dict) -> None:
+        """The accepted contour (the status's view: points, origin, normal) as the drawn
+        plane ``table`` and curve ``circle``."""
+        from vfkit.specify import Contour, scene_with_contour
+
+        c = Contour(
+            np.array(view["points"]),
+            np.array(view["origin"]),
+            np.array(view["normal"]),
+            float(view.get("residual_mm", 0.0)),
+        )
+        self.scene = scene_with_contour(c, self.scene)
+
     def load_scene(self, path: str) -> None:
         """Reload the drawn geometry from a scene file the loop has just swapped in."""
         from vfkit.scene import load_scene

@@ -40,7 +40,7 @@ NET_DROPS = (
 _STATUS_BYTES = 16384
 # snapshot layout (float64): seq, t_snap, q (6), force (3), status length, connected
 _SNAP = 13
-_CMD_SLOTS, _CMD_BYTES = 256, 2048  # the command ring: JSON texts, one per slot
+_CMD_SLOTS, _CMD_BYTES = 64, 65536  # the command ring: JSON texts (a contour fits), one per slot
 
 
 class Channel:
@@ -102,7 +102,7 @@ class Channel:
         self.head[0] = k + 1  # published after the record (x86 stores keep their order)
 
     def put_command(self, payload: dict) -> None:
-        """Append one command, a JSON-able mapping of at most 2 KiB once encoded (producer
+        """Append one command, a JSON-able mapping of at most 64 KiB once encoded (producer
         process; callers serialise with a lock). ValueError if it is larger."""
         b = json.dumps(payload).encode()
         if len(b) > _CMD_BYTES:
@@ -209,8 +209,18 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
     def on_command(payload: dict, arrival: float) -> None:
         ch.put(ESTOP if payload == {"estop": True} else ACK, arrival)
 
+    def on_contour(points_m: np.ndarray) -> None:  # a drawn contour: proposed, not applied
+        try:
+            pts = [[round(float(v), 7) for v in p] for p in np.asarray(points_m).reshape(-1, 3)]
+            ch.put_command({"cmd": "contour_propose", "points": pts, "source": "OpenIGTLink"})
+        except ValueError:  # too many points for one command, or not numbers
+            ch.drop("malformed body")
+
     protocol = MasterProtocol(
-        lambda t, T, e, c, arrival: ch.put(POSE, arrival, t, e, c, T), on_command, ch.drop
+        lambda t, T, e, c, arrival: ch.put(POSE, arrival, t, e, c, T),
+        on_command,
+        ch.drop,
+        on_contour,
     )
 
     def on_message(msg, arrival):
