@@ -25,6 +25,7 @@ nav:
   - Theory: theory.md
   - Telemanipulation: teleop.md
   - The seed's study: study.md
+  - User-specified fixtures: specify.md
   - Recordings: recording.md
   - Safety: safety.md
   - Benchmarks: benchmarks.md
@@ -38,6 +39,7 @@ nav:
       - vfkit.teleop: api/teleop.md
       - vfkit.scene: api/scene.md
       - vfkit.study: api/study.md
+      - vfkit.specify: api/specify.md
 
 plugins:
   - search
