@@ -195,7 +195,7 @@ def test_a_scene_is_loaded_live_only_with_the_fixture_off(running, tmp_path):
     r = np.linalg.norm(st.scene.curves["circle"].points - st.scene.planes["table"].origin, axis=1)
     assert np.allclose(r, 0.07) and st.ctrl.fixtures is not None
     assert st.ctrl.fixtures["curve"] is st.scene.fixtures["curve"]
-    assert st.status()["scene"] == {"version": 1, "path": str(path)}
+    assert st.status()["scene"] == {"version": 1, "path": str(path), "contour": None}
     ch.put_command({"cmd": "fixture", "name": "curve"})  # the new fixture goes live
     wait(lambda: st.ctrl.modes.fixture == "curve")
     bad = tmp_path / "bad.toml"
