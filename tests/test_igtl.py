@@ -191,8 +191,10 @@ def test_bad_messages_are_counted_and_never_move_the_robot(station):
         # a header announcing a huge body closes that connection only
         raw = socket.create_connection(("127.0.0.1", port))
         raw.sendall(struct.pack(">H12s20sIIQQ", 1, b"STRING", b"X", 0, 0, 1 << 30, 0))
-        time.sleep(0.2)
-        assert raw.recv(1) == b""  # closed by the station
+        raw.settimeout(3.0)
+        t0 = time.monotonic()
+        while raw.recv(65536):  # what the streamer sent before the close, then the close
+            assert time.monotonic() - t0 < 3.0, "the station kept the connection open"
         raw.close()
         assert hand.cli.status()["watchdog"] == "ok"  # the real master is unaffected
     finally:
