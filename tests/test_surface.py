@@ -1,0 +1,52 @@
+"""Curved tissue: the quadric fit, its closest point, normal and tangent plane on a dome."""
+
+import numpy as np
+import pytest
+
+from vfkit.specify.surface import QuadricSurface, dome_points
+
+TOP = np.array([0.52, -0.15, 0.40])
+R = 0.10  # a 10 cm sphere; the cap's half-angle 0.3 rad: 3 cm across the patch
+
+
+def sphere_foot(p):
+    """The exact closest point and outward normal on the sphere of the dome."""
+    c = TOP - [0.0, 0.0, R]
+    n = (p - c) / np.linalg.norm(p - c)
+    return c + R * n, n
+
+
+def test_a_dome_is_fitted_within_its_noise_and_the_quadric_limit():
+    surf = QuadricSurface.fit(dome_points(TOP, R, 0.3, noise=0.1e-3))
+    assert surf.residual_mm < 0.15  # 0.1 mm noise + the sphere's 4th-order term
+    assert np.allclose(surf.E[:, 2], [0, 0, 1], atol=1e-2)  # the frame's normal is up
+
+
+@pytest.mark.parametrize("off", [-0.005, 0.0, 0.002, 0.01])
+def test_closest_point_normal_and_tangent_plane_on_the_dome(off):
+    surf = QuadricSurface.fit(dome_points(TOP, R, 0.3))
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        foot, n = sphere_foot(dome_points(TOP, R, 0.25, n=1, seed=int(rng.integers(1e9)))[0])
+        p = foot + off * n  # above (off > 0) or below the tissue
+        q, m, d = surf.closest_point(p)
+        assert np.linalg.norm(q - foot) < 0.3e-3  # the quadric is 0.1 mm off the sphere
+        assert np.degrees(np.arccos(min(1.0, m @ n))) < 1.0
+        assert d == pytest.approx(off, abs=0.3e-3)
+        plane = surf.tangent_plane(p)
+        assert abs(plane.signed_distance(p)) == pytest.approx(abs(d), abs=1e-9)
+        assert abs(plane.signed_distance(q)) < 1e-9
+
+
+def test_the_surface_round_trips_through_json_and_refuses_bad_input():
+    surf = QuadricSurface.fit(dome_points(TOP, R, 0.3))
+    back = QuadricSurface.from_json(surf.to_json())
+    uv = np.array([[0.01, -0.02], [0.0, 0.0]])
+    assert np.allclose(back.point(uv), surf.point(uv), atol=1e-15)
+    with pytest.raises(ValueError, match="at least 6"):
+        QuadricSurface.fit(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="collinear"):
+        QuadricSurface.fit(np.column_stack([np.linspace(0, 1, 20), np.zeros(20), np.zeros(20)]))
+    bad = surf.to_json() | {"frame": np.eye(3).tolist()[:2]}
+    with pytest.raises(ValueError, match="frame"):
+        QuadricSurface.from_json(bad)
