@@ -50,3 +50,53 @@ def test_the_surface_round_trips_through_json_and_refuses_bad_input():
     bad = surf.to_json() | {"frame": np.eye(3).tolist()[:2]}
     with pytest.raises(ValueError, match="frame"):
         QuadricSurface.from_json(bad)
+
+
+def test_the_plane_law_on_the_dome_passes_the_tangent_and_resists_the_normal():
+    from vfkit.specify.surface import surface_fixture
+
+    surf = QuadricSurface.fit(dome_points(TOP, R, 0.3))
+    fx = surface_fixture(surf, k_tau=0.1, kp=0.01)
+    foot, n = sphere_foot(TOP + [0.015, 0.01, 0.0])
+    t = np.cross(n, [0.0, 1.0, 0.0])
+    t /= np.linalg.norm(t)
+    out = fx.filter(foot, np.concatenate([0.02 * t, np.zeros(3)])).twist[:3]
+    assert np.allclose(out, 0.02 * t, atol=2e-4)  # along the tissue: passes
+    out = fx.filter(foot, np.concatenate([-0.02 * n, np.zeros(3)])).twist[:3]
+    assert out @ -n == pytest.approx(0.1 * 0.02, rel=0.05)  # into it: k_tau of it
+    above = foot + 0.003 * n
+    out = fx.filter(above, np.zeros(6)).twist[:3]
+    assert out @ n < 0  # 3 mm above: pulled back onto the surface
+    assert fx.gains()["k_tau"] == 0.1
+
+
+def test_on_a_dome_the_true_tool_stays_on_the_tissue_in_the_closed_loop():
+    from vfkit.control import Controller, ControllerConfig
+    from vfkit.sim import PlantConfig, PumaPlant
+    from vfkit.specify.surface import surface_fixture
+    from vfkit.station.config import Q_START, station_arm
+    from vfkit.station.loop import LoopRunner
+    from vfkit.station.session import start_task_space
+
+    top = np.array([0.52008, -0.1501, 0.40436])  # the station's start point
+    surf = QuadricSurface.fit(dome_points(top, 0.10, 0.4))
+    pc = PlantConfig()
+    cc = ControllerConfig().model_copy(update={"tool_mass": pc.tool_mass})
+    result = {}
+    for on in (False, True):
+        plant = PumaPlant(pc, q0=Q_START)
+        ctrl = Controller(station_arm(plant=pc), cc, fixtures={"dome": surface_fixture(surf)})
+        start_task_space(plant, ctrl, top)
+        if on:
+            assert ctrl.fixture_on("dome").ok
+        d = []
+        LoopRunner(
+            plant,
+            ctrl,
+            source=lambda t, c: np.array([0.02, 0.0, -0.01, 0.0, 0.0, 0.0]),  # across and in
+            on_tick=lambda t, pl, c, d=d: d.append(surf.closest_point(pl.tip())[2]),
+        ).run(2.0)
+        assert not ctrl.fault_log
+        result[on] = 1e3 * np.abs(np.array(d))
+    assert result[False].mean() > 5.0  # without it the push goes into the tissue
+    assert result[True].max() < 0.6  # with it the true tool stays on the dome (mm)

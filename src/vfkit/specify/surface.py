@@ -162,3 +162,29 @@ def dome_points(
     s = np.sqrt(1 - z * z)
     unit = np.column_stack([s * np.cos(phi), s * np.sin(phi), z])
     return np.asarray(center) + radius * (unit - [0, 0, 1]) + rng.normal(0, noise, (n, 3))
+
+
+def surface_fixture(surface: QuadricSurface, k_tau: float = 0.1, kp: float = 0.01, **options):
+    """The plane law (eq. II.30) generalised to curved tissue: at each tool position p the
+    plane is the tangent plane at the closest surface point q — motion along it passes,
+    motion along the normal n is admitted with ``k_tau``, and the drift off the surface is
+    pulled back with ``kp`` (m/s) along q − p. A :class:`vfkit.fixtures.ProjectionFixture`
+    (the library's generic law); ``options`` as every fixture's (ka, activation_distance,
+    force_stiffness, R_master)."""
+    from vfkit.fixtures import Param, ProjectionFixture, Terms
+
+    class SurfaceFixture(ProjectionFixture):
+        k_tau = Param("soft gain along the surface normal (dimensionless)")
+        kp = Param("speed of the pull back onto the surface (m/s)")
+
+        def __init__(self) -> None:
+            super().__init__(**options)
+            self.surface = surface
+            self.k_tau, self.kp = k_tau, kp
+
+        def terms(self, p: np.ndarray, v: np.ndarray) -> Terms:
+            q, n, d = self.surface.closest_point(p)
+            N = np.outer(n, n)
+            return Terms(np.eye(3) - N, N, self.k_tau, [(self.kp, q - p, 1e-4)], d, n)
+
+    return SurfaceFixture()
