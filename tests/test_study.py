@@ -432,7 +432,7 @@ def test_the_real_ndi_interface_and_the_simulated_vicra_answer_alike(tmp_path):
 
 
 def test_the_seeds_metrics_weight_the_plane_and_count_only_outside_the_contour():
-    plane, circle = SCENE.planes["table"], SCENE.curves["circle"]
+    plane = SCENE.planes["table"]
     c = plane.origin  # the circle's centre (r = 5 cm) on the plane
     n = plane.normal
     out2 = c + np.array([0.052, 0.0, 0.0]) + 0.001 * n  # 2 mm outside, 1 mm above
@@ -446,7 +446,6 @@ def test_the_seeds_metrics_weight_the_plane_and_count_only_outside_the_contour()
     assert m["mean_dev_curve_mm"] == pytest.approx(2.0, abs=1e-3)  # in the plane: not √5
     assert m["weighted_dev_mm"] == pytest.approx(2.0 + 0.75, abs=1e-3)
     assert metrics("plane", np.array([out2]), SCENE)["table_mm"] == pytest.approx(1.0)
-    del circle
 
 
 def test_the_two_conditions_of_a_trial_share_their_draws():

@@ -178,6 +178,24 @@ class Recorder:
         return self.path
 
 
+def fill_row(r: np.ndarray, t: float, plant, ctrl) -> int:
+    """Write one tick of the simulator's true state and the controller's twists, force and
+    fixture diagnostics into ``r`` (len(COLUMNS),), in :data:`COLUMNS` order; returns the
+    fixture status (−1: no fixture)."""
+    d = plant.data
+    r[0] = t
+    r[1:7] = d.qpos[:6]
+    r[7:13] = d.qvel[:6]
+    r[13:16] = plant.tip()
+    r[16:22] = ctrl.commanded_twist
+    r[22:28] = ctrl.desired_twist
+    r[28:31] = ctrl.force_feedback
+    diag = ctrl.fixture_diag
+    r[31:34] = diag[1:4]
+    s = diag[0]
+    return int(s) if s == s else -1
+
+
 def _schema(metadata: dict, extra: tuple[tuple[str, str], ...] = ()):
     """The recording schema; ``extra``: further float64 columns (name, unit) at the end."""
     import pyarrow as pa

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vfkit.station.recording import COLUMNS
+from vfkit.station.recording import COLUMNS, fill_row
 from vfkit.study.protocol import StudyConfig, _done, _manifest, _write_json, plan, summarise
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
 from vfkit.study.trial import metrics
@@ -202,19 +202,7 @@ class LiveStudy:
         self._tips[k] = tip
         if k % self._every == 0:
             i = k // self._every
-            r = self._num[i]
-            d = plant.data
-            r[0] = t - self._t0
-            r[1:7] = d.qpos[:6]
-            r[7:13] = d.qvel[:6]
-            r[13:16] = tip
-            r[16:22] = ctrl.commanded_twist
-            r[22:28] = ctrl.desired_twist
-            r[28:31] = ctrl.force_feedback
-            diag = ctrl.fixture_diag
-            r[31:34] = diag[1:4]
-            s = diag[0]
-            self._status[i] = int(s) if s == s else -1
+            self._status[i] = fill_row(self._num[i], t - self._t0, plant, ctrl)
             self._mode.append(ctrl.modes.mode.value)  # what happened, not what was planned
             self._fixture.append(ctrl.modes.fixture or "")
             if self.tracker is None:

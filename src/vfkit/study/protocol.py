@@ -128,19 +128,7 @@ def _manifest(config: StudyConfig, specs: list[TrialSpec]) -> dict:
         "vfkit_version": __version__,
         "config": config.model_dump(),
         "scene_sha256": None if text is None else hashlib.sha256(text.encode()).hexdigest(),
-        "trials": [
-            {
-                "name": s.name,
-                "task": s.task,
-                "user": s.user,
-                "trial": s.trial,
-                "condition": s.condition,
-                "order": s.order,
-                "seed": s.seed,
-                "operator": s.params.model_dump(),
-            }
-            for s in specs
-        ],
+        "trials": [{**s.identity(), "operator": s.params.model_dump()} for s in specs],
     }
 
 
@@ -181,6 +169,21 @@ def _done(path: Path, spec: TrialSpec | None = None) -> dict | None:
         if spec.gains and any(meta.get("gains", {}).get(g) != v for g, v in spec.gains.items()):
             return None
     return m
+
+
+def pending(specs: list[TrialSpec], out: Path, record_rate: float) -> tuple[dict, list]:
+    """The metrics of the trials already written in ``out/trials`` (and trusted, see
+    :func:`_done`), and the jobs ``(spec, path, record_rate)`` of the others."""
+    results: dict[str, dict] = {}
+    todo = []
+    for s in specs:
+        path = out / "trials" / f"{s.name}.parquet"
+        m = _done(path, s)
+        if m is not None:
+            results[s.name] = m
+        else:
+            todo.append((s, str(path), record_rate))
+    return results, todo
 
 
 def _work(args: tuple) -> tuple[str, dict]:
@@ -250,15 +253,7 @@ def run_study(
             )
     else:
         _write_json(mpath, manifest)
-    results: dict[str, dict] = {}
-    todo = []
-    for s in specs:
-        path = out / "trials" / f"{s.name}.parquet"
-        m = _done(path, s)
-        if m is not None:
-            results[s.name] = m
-        else:
-            todo.append((s, str(path), config.record_rate))
+    results, todo = pending(specs, out, config.record_rate)
     total, t0 = len(specs), time.monotonic()
     done0 = len(results)
 
@@ -317,18 +312,7 @@ def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
     trials = []
     for s in specs:
         m = results[s.name]
-        trials.append(
-            {
-                "name": s.name,
-                "task": s.task,
-                "user": s.user,
-                "trial": s.trial,
-                "condition": s.condition,
-                "order": s.order,
-                "seed": s.seed,
-                **m,
-            }
-        )
+        trials.append({**s.identity(), **m})
     tests = []
     users = sorted({s.user for s in specs})
     for task in TASKS:

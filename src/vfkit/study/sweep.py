@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field
 
 from vfkit._config import ConfigModel
-from vfkit.study.protocol import TASKS, _done, execute, trial_seed
+from vfkit.study.protocol import TASKS, execute, pending, trial_seed
 from vfkit.study.trial import TrialSpec, study_scene
 
 
@@ -102,15 +102,7 @@ def run_sweep(
     if manifest.exists() and json.loads(manifest.read_text()) != cfg.model_dump():
         raise ValueError(f"{out} holds a sweep with other settings; use another folder")
     manifest.write_text(json.dumps(cfg.model_dump()))
-    results: dict[str, dict] = {}
-    todo = []
-    for s in specs:
-        path = out / "trials" / f"{s.name}.parquet"
-        m = _done(path, s)
-        if m is not None:
-            results[s.name] = m
-        else:
-            todo.append((s, str(path), 20.0))
+    results, todo = pending(specs, out, 20.0)
     for name, m in execute(todo, workers, ray_address):
         if m.get("fault") is not None:
             raise RuntimeError(f"sweep trial {name} faulted ({m['fault']}); it is not counted")

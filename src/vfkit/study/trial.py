@@ -24,7 +24,7 @@ from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
 from vfkit.station.live import STATION_FORCE_STIFFNESS
 from vfkit.station.loop import LoopRunner
-from vfkit.station.recording import COLUMNS
+from vfkit.station.recording import COLUMNS, fill_row
 from vfkit.station.session import deviations, start_task_space
 from vfkit.study.operator import OperatorModel, OperatorParams
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
@@ -56,6 +56,19 @@ class TrialSpec:
     scene_base: str | None = None  # the folder its relative paths (csv curves) start from
     gains: dict[str, float] | None = None  # the task fixture's gains to set (a sweep)
     kind: str = "study"  # "study" or "sweep": part of the file name
+
+    def identity(self) -> dict:
+        """The trial's name and identity (task, user, trial, condition, order, seed), as
+        the manifest and the results list it."""
+        return {
+            "name": self.name,
+            "task": self.task,
+            "user": self.user,
+            "trial": self.trial,
+            "condition": self.condition,
+            "order": self.order,
+            "seed": self.seed,
+        }
 
     @property
     def name(self) -> str:
@@ -180,19 +193,7 @@ def run_trial(
         tips[k] = tip
         if k % every == 0:
             i = k // every
-            r = num[i]
-            d = pl.data
-            r[0] = t - t0
-            r[1:7] = d.qpos[:6]
-            r[7:13] = d.qvel[:6]
-            r[13:16] = tip
-            r[16:22] = c.commanded_twist
-            r[22:28] = c.desired_twist
-            r[28:31] = c.force_feedback
-            diag = c.fixture_diag
-            r[31:34] = diag[1:4]
-            s = diag[0]
-            status[i] = int(s) if s == s else -1
+            status[i] = fill_row(num[i], t - t0, pl, c)
         if k % trk_every == 0:  # a tracker frame (on a row: trk_every is a multiple)
             _, _, _, tracking, _ = tracker.get_frame()
             p = tool_position(tracking[0])
