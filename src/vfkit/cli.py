@@ -142,6 +142,35 @@ def _station_scene(a: argparse.Namespace):
     return scene
 
 
+def _cmd_dome(a: argparse.Namespace) -> int:
+    from vfkit.specify.dome import run_dome
+
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; give a folder")
+
+    def progress(done: int, total: int) -> None:
+        if not a.json:
+            k = int(30 * done / max(total, 1))
+            print(
+                f"\r[{'#' * k}{'.' * (30 - k)}] {done}/{total} trials   ",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    res = run_dome(out, a.users, a.seconds, a.seed, a.workers, progress)
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    print(file=sys.stderr)
+    print("task      deviation (mm, mean over users)   without    with")
+    for r in res["tasks"]:
+        print(f"{r['task']:<9} {'':<33} {r['none_mm']:7.2f} {r['vf_mm']:7.2f}")
+    print(f"figure: {out / 'dome.png'}   results: {out / 'dome.json'}")
+    return 0
+
+
 def _cmd_specify(a: argparse.Namespace) -> int:
     from vfkit.specify import TraceParams, read_trace_csv, trace_to_contour
 
@@ -149,7 +178,14 @@ def _cmd_specify(a: argparse.Namespace) -> int:
     if out.is_dir() or not out.parent.is_dir():
         raise ValueError(f"--out {out}: give a file in an existing folder")
     pts, t = read_trace_csv(a.trace)
-    c = trace_to_contour(pts, t, TraceParams(spacing_mm=a.spacing))
+    params = TraceParams(spacing_mm=a.spacing)
+    if a.surface_points is not None:  # curved tissue: the contour on the fitted surface
+        from vfkit.specify.surface import QuadricSurface, trace_to_surface_contour
+
+        sp, _ = read_trace_csv(a.surface_points)
+        c, _ = trace_to_surface_contour(pts, QuadricSurface.fit(sp), t, params)
+    else:
+        c = trace_to_contour(pts, t, params)
     data = c.to_json()
     tmp = out.with_name(out.name + ".partial")
     tmp.write_text(json.dumps(data))
@@ -166,8 +202,9 @@ def _cmd_specify(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(summary))
     else:
+        what = "surface" if c.surface is not None else "plane"
         print(
-            f"contour: {len(c.points)} points, {data['length_mm']:.1f} mm long, plane residual "
+            f"contour: {len(c.points)} points, {data['length_mm']:.1f} mm long, {what} residual "
             f"{c.residual_mm:.3f} mm, {c.outliers} outliers dropped"
             + (f", a {c.gap_mm:.1f} mm gap closed" if c.gap_mm else "")
             + f" -> {out}"
@@ -964,8 +1001,26 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--spacing", type=float, default=1.0, help="the contour's point spacing, mm (1)"
     )
+    sp.add_argument(
+        "--surface-points",
+        metavar="FILE.csv",
+        help="registered points on curved tissue (x,y,z in m): the contour lies on the "
+        "quadric fitted to them and contour.json gets its 'surface'",
+    )
     sp.add_argument("--json", action="store_true", help="print a JSON summary")
     sp.set_defaults(func=_cmd_specify)
+    dm = sub.add_parser(
+        "dome", help="the three tasks on a curved phantom, fixtures off and on: table + figure"
+    )
+    dm.add_argument("--out", default="out/dome", metavar="DIR", help="results folder (out/dome)")
+    dm.add_argument("--users", type=_count, default=3, help="simulated operators (3)")
+    dm.add_argument(
+        "--seconds", type=_seconds(600.0), default=20.0, help="simulated seconds per trial (20)"
+    )
+    dm.add_argument("--seed", type=_seed, default=0, help="the operators' seed (0)")
+    dm.add_argument("--workers", type=_count, default=None, help="local processes (CPUs)")
+    dm.add_argument("--json", action="store_true", help="print the summary as JSON")
+    dm.set_defaults(func=_cmd_dome)
     tb = sub.add_parser(
         "tables", help="recompute the seed's Tables IV.2-IV.4 and name the test it ran"
     )

@@ -1,5 +1,21 @@
 """Simulated plant (MuJoCo): the PUMA 560 with sensors, tool and phantom surfaces."""
 
-from vfkit.sim.plant import BoxPhantom, MeshPhantom, PlanePhantom, PlantConfig, PumaPlant, Sensors
+from vfkit.sim.plant import (
+    BoxPhantom,
+    DomePhantom,
+    MeshPhantom,
+    PlanePhantom,
+    PlantConfig,
+    PumaPlant,
+    Sensors,
+)
 
-__all__ = ["BoxPhantom", "MeshPhantom", "PlanePhantom", "PlantConfig", "PumaPlant", "Sensors"]
+__all__ = [
+    "BoxPhantom",
+    "DomePhantom",
+    "MeshPhantom",
+    "PlanePhantom",
+    "PlantConfig",
+    "PumaPlant",
+    "Sensors",
+]

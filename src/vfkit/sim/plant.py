@@ -61,6 +61,19 @@ class BoxPhantom(ConfigModel):
     half_size: tuple[HalfSize, HalfSize, HalfSize]  # m
 
 
+class DomePhantom(ConfigModel):
+    """A curved rigid phantom: the cap of a sphere of ``radius`` (m) whose top is ``top``
+    (a sphere geom centred ``radius`` below it; the table, if any, hides the rest)."""
+
+    kind: Literal["dome"] = "dome"
+    top: tuple[Coord, Coord, Coord]
+    radius: float = Field(0.10, gt=0.0, le=10.0)
+
+    @property
+    def center(self) -> np.ndarray:
+        return np.asarray(self.top, dtype=float) - [0.0, 0.0, self.radius]
+
+
 class MeshPhantom(ConfigModel):
     """A rigid triangle mesh (vertices in m, faces as vertex indices)."""
 
@@ -106,8 +119,11 @@ class PlantConfig(ConfigModel):
     friction: Literal["asymmetric", "symmetric"] = "asymmetric"
     friction_speed: float = Field(0.01, gt=0.0, le=1.0)  # rad/s over which the bias builds
     phantom: (
-        Annotated[PlanePhantom | BoxPhantom | MeshPhantom, Field(discriminator="kind")] | None
-    ) = None  # in TOML a table with kind = "plane" | "box" | "mesh"
+        Annotated[
+            PlanePhantom | BoxPhantom | DomePhantom | MeshPhantom, Field(discriminator="kind")
+        ]
+        | None
+    ) = None  # in TOML a table with kind = "plane" | "box" | "dome" | "mesh"
     seed: int = Field(0, ge=0)
 
 
@@ -226,6 +242,11 @@ class PumaPlant:
             return (
                 f'<geom name="phantom" type="plane" pos="{_f(ph.center)}" quat="{_f(q)}" '
                 f'size="{ph.size:.6g} {ph.size:.6g} 0.01" {common}/>'
+            ), ""
+        if isinstance(ph, DomePhantom):
+            return (
+                f'<geom name="phantom" type="sphere" pos="{_f(ph.center)}" '
+                f'size="{ph.radius:.6g}" {common}/>'
             ), ""
         if isinstance(ph, BoxPhantom):
             return (

@@ -92,7 +92,7 @@ class Contour:
             "units": "m (robot base frame)",
         }
         if self.surface is not None:
-            out["surface"] = self.surface
+            out["surface"] = json.loads(json.dumps(self.surface))  # a copy, not an alias
         return out
 
 
@@ -346,14 +346,44 @@ def load_contour(path: str | Path) -> Contour:
         float(data.get("residual_mm", 0.0)),
         surface=data.get("surface"),
     )
+    if c.surface is not None:  # on curved tissue: simple in the surface's (u, v)
+        from vfkit.specify.surface import QuadricSurface, SurfaceContour
+
+        try:
+            surf = QuadricSurface.from_json(c.surface)
+            SurfaceContour.from_points(surf, pts)
+        except ValueError as e:
+            raise TraceError(f"{p}: its surface contour is refused: {e}") from None
+        return c
     c.curve.planar_view(c.plane, tol=max(1e-3, 3e-3 * c.curve.length))  # simple and planar
     return c
+
+
+def flat_contour(contour: Contour) -> Contour:
+    """A contour on curved tissue as its planar view: the points projected into the
+    surface's frame plane (the plane ``contour.plane``). A planar contour is returned as is."""
+    if contour.surface is None:
+        return contour
+    plane = contour.plane
+    return Contour(
+        plane.closest_point(contour.points),
+        contour.origin,
+        contour.normal,
+        contour.residual_mm,
+        contour.outliers,
+        contour.gap_mm,
+        contour.overlap_points,
+        None,
+        dict(contour.extra),
+    )
 
 
 def scene_data_with_contour(spec: dict, contour: Contour) -> dict:
     """A scene mapping (as parsed from TOML, or ``Scene.spec.model_dump()``) with its plane
     ``table`` and curve ``circle`` replaced by the contour's plane and points: the tasks'
-    fixtures (plane, curve, within) keep their gains and use the drawn region."""
+    fixtures (plane, curve, within) keep their gains and use the drawn region. A contour on
+    curved tissue enters as its planar view (:func:`flat_contour`)."""
+    contour = flat_contour(contour)
     data = json.loads(json.dumps(spec))  # a deep copy of plain data
     data.setdefault("planes", {})["table"] = {
         "origin": contour.origin.tolist(),
@@ -370,4 +400,9 @@ def scene_with_contour(contour: Contour, scene=None):
 
     scene = scene or packaged_scene()
     spec = scene.spec.model_dump(mode="json", exclude_none=True)
-    return build_scene(scene_data_with_contour(spec, contour), source="scene with contour")
+    out = build_scene(scene_data_with_contour(spec, contour), source="scene with contour")
+    if contour.surface is not None:  # curved tissue: the tasks' laws on the surface
+        from vfkit.specify.surface import surface_scene_fixtures
+
+        out.fixtures.update(surface_scene_fixtures(out.fixtures, contour))
+    return out

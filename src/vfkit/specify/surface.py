@@ -18,7 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vfkit.geometry import Plane
+from vfkit._jit import jit
+from vfkit.fixtures import Param, ProjectionFixture, Terms
+from vfkit.geometry import Curve, Plane
 
 
 @dataclass(frozen=True)
@@ -31,19 +33,33 @@ class QuadricSurface:
     residual_mm: float = 0.0
 
     @classmethod
-    def fit(cls, points: object) -> QuadricSurface:
-        """Least-squares fit to surface points (n, 3) m, n ≥ 6 and not collinear."""
+    def fit(
+        cls, points: object, frame: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> QuadricSurface:
+        """Least-squares fit to surface points (n, 3) m, n ≥ 6 and not collinear.
+
+        ``frame`` = (origin (3,), E (3, 3)) keeps a given frame and refits only the
+        heights: a re-registration of moving tissue in the frame its contour was drawn in,
+        so the contour's (u, v) stay where they were drawn."""
         P = np.asarray(points, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or len(P) < 6 or not np.isfinite(P).all():
             raise ValueError("a surface fit needs at least 6 finite [x, y, z] points (m)")
-        o = P.mean(axis=0)
-        _, s, Vt = np.linalg.svd(P - o, full_matrices=False)
-        if s[1] <= 1e-3 * s[0]:
-            raise ValueError("the surface points are collinear: they span no surface")
-        n = Vt[2] if Vt[2][2] >= 0 else -Vt[2]  # the normal points up, as for planes
-        e1 = Vt[0] - (Vt[0] @ n) * n
-        e1 /= np.linalg.norm(e1)
-        E = np.column_stack([e1, np.cross(n, e1), n])
+        if frame is None:
+            o = P.mean(axis=0)
+            _, s, Vt = np.linalg.svd(P - o, full_matrices=False)
+            if s[1] <= 1e-3 * s[0]:
+                raise ValueError("the surface points are collinear: they span no surface")
+            n = Vt[2] if Vt[2][2] >= 0 else -Vt[2]  # the normal points up, as for planes
+            e1 = Vt[0] - (Vt[0] @ n) * n
+            e1 /= np.linalg.norm(e1)
+            E = np.column_stack([e1, np.cross(n, e1), n])
+        else:
+            o, E = np.asarray(frame[0], dtype=float), np.asarray(frame[1], dtype=float)
+            if o.shape != (3,) or E.shape != (3, 3) or not np.allclose(E.T @ E, np.eye(3)):
+                raise ValueError("frame must be (origin (3,), orthonormal E (3, 3))")
+            uv = (P - o) @ E[:, :2]
+            if np.linalg.matrix_rank(uv - uv.mean(axis=0), tol=1e-6) < 2:
+                raise ValueError("the surface points are collinear: they span no surface")
         L = (P - o) @ E
         u, v, w = L[:, 0], L[:, 1], L[:, 2]
         A = np.column_stack([u * u, u * v, v * v, u, v, np.ones_like(u)])
@@ -51,7 +67,56 @@ class QuadricSurface:
         res = w - A @ c
         return cls(o, E, c, float(1e3 * np.sqrt(np.mean(res**2))))
 
+    def with_coefficients(self, c: np.ndarray) -> QuadricSurface:
+        """The same frame with heights c (6,): a moving surface's state at one instant."""
+        return QuadricSurface(self.origin, self.E, np.asarray(c, dtype=float), self.residual_mm)
+
+    @property
+    def frame_plane(self) -> Plane:
+        """The frame's (u, v) plane (through origin, normal n): where contours are drawn."""
+        return Plane(self.origin, self.E[:, :2])
+
     # ------------------------------------------------------------------ the field
+    def uv(self, p: object) -> np.ndarray:
+        """Local coordinates (..., 2) m of points p (..., 3): the surface point over them is
+        :meth:`point` (a height field: every (u, v) has one surface point)."""
+        return (np.asarray(p, dtype=float) - self.origin) @ self.E[:, :2]
+
+    def height_rate(self, uv: np.ndarray, c_dot: np.ndarray) -> np.ndarray:
+        """dh/dt (...,) m/s at fixed uv (..., 2) for coefficient rates c_dot (6,)."""
+        return self.with_coefficients(c_dot).height(np.asarray(uv, dtype=float))
+
+    def intersect_ray(self, origin: object, direction: object) -> np.ndarray | None:
+        """The first point (3,) m where the ray origin + s·direction (s > 0) meets the
+        surface, or None: h is quadratic in (u, v) and (u, v, w) linear in s, so this is a
+        quadratic in s, solved exactly."""
+        o = (np.asarray(origin, dtype=float) - self.origin) @ self.E
+        d = np.asarray(direction, dtype=float) @ self.E
+        c = self.c
+        # w(s) − h(u(s), v(s)) = a s² + b s + k
+        a = -(c[0] * d[0] ** 2 + c[1] * d[0] * d[1] + c[2] * d[1] ** 2)
+        b = d[2] - (
+            2 * c[0] * o[0] * d[0]
+            + c[1] * (o[0] * d[1] + o[1] * d[0])
+            + 2 * c[2] * o[1] * d[1]
+            + c[3] * d[0]
+            + c[4] * d[1]
+        )
+        k = o[2] - float(self.height(o[:2]))
+        if abs(a) < 1e-12 * max(abs(b), 1e-300):
+            roots = [-k / b] if b != 0 else []
+        else:
+            disc = b * b - 4 * a * k
+            if disc < 0:
+                return None
+            r = math.sqrt(disc)
+            q = -0.5 * (b + math.copysign(r, b))  # the stable quadratic formula
+            roots = [q / a, k / q] if q != 0 else [0.0]
+        pos = [x for x in roots if x > 0 and math.isfinite(x)]
+        if not pos:
+            return None
+        return np.asarray(origin, dtype=float) + min(pos) * np.asarray(direction, dtype=float)
+
     def height(self, uv: np.ndarray) -> np.ndarray:
         """h at local coordinates uv (..., 2) m."""
         u, v = uv[..., 0], uv[..., 1]
@@ -77,40 +142,17 @@ class QuadricSurface:
         m = m / np.linalg.norm(m, axis=-1, keepdims=True)
         return m @ self.E.T
 
-    def closest_point(
-        self, p: object, iterations: int = 12
-    ) -> tuple[np.ndarray, np.ndarray, float]:
+    def closest_point(self, p: object) -> tuple[np.ndarray, np.ndarray, float]:
         """The closest surface point q (3,) to p (3,) m, the unit normal there (3,) and p's
-        signed distance along it (m), by Newton steps on the foot point's (u, v) from p's
-        own (u, v)."""
-        pl = (np.asarray(p, dtype=float) - self.origin) @ self.E
-        uv = pl[:2].copy()
-        c = self.c
-        huu, huv, hvv = 2 * c[0], c[1], 2 * c[2]
-        for _ in range(iterations):
-            h = float(self.height(uv))
-            hu, hv = (float(x) for x in self._grad(uv))
-            r = np.array([uv[0] - pl[0], uv[1] - pl[1], h - pl[2]])  # q − p, local
-            # gradient and Hessian of ½|q(u, v) − p|²
-            g = np.array([r[0] + r[2] * hu, r[1] + r[2] * hv])
-            H = np.array(
-                [
-                    [1 + hu * hu + r[2] * huu, hu * hv + r[2] * huv],
-                    [hu * hv + r[2] * huv, 1 + hv * hv + r[2] * hvv],
-                ]
-            )
-            try:
-                step = np.linalg.solve(H, g)
-            except np.linalg.LinAlgError:
-                step = g
-            if not np.all(np.isfinite(step)):
-                break
-            uv -= step
-            if float(np.hypot(*step)) < 1e-12:
-                break
+        signed distance along it (m): Newton steps on the foot point's (u, v) from p's own
+        (u, v) (a compiled kernel, a few µs)."""
+        p = np.asarray(p, dtype=float)
+        pl = (p - self.origin) @ self.E
+        uv = np.empty(2)
+        _foot(pl, self.c, uv)
         q = self.point(uv)
         nrm = self.normal(uv)
-        return q, nrm, float((np.asarray(p, dtype=float) - q) @ nrm)
+        return q, nrm, float((p - q) @ nrm)
 
     def tangent_plane(self, p: object) -> Plane:
         """The tangent plane at the surface point closest to p: the plane law's plane on
@@ -164,27 +206,325 @@ def dome_points(
     return np.asarray(center) + radius * (unit - [0, 0, 1]) + rng.normal(0, noise, (n, 3))
 
 
+@jit
+def _foot(pl, c, uv):  # pragma: no cover
+    """Newton on ½|q(u, v) − p|² for the foot point's uv (2,) of local p (3,)."""
+    u, v = pl[0], pl[1]
+    huu, huv, hvv = 2 * c[0], c[1], 2 * c[2]
+    for _ in range(20):
+        h = c[0] * u * u + c[1] * u * v + c[2] * v * v + c[3] * u + c[4] * v + c[5]
+        hu = 2 * c[0] * u + c[1] * v + c[3]
+        hv = c[1] * u + 2 * c[2] * v + c[4]
+        r0, r1, r2 = u - pl[0], v - pl[1], h - pl[2]
+        g0 = r0 + r2 * hu
+        g1 = r1 + r2 * hv
+        a = 1 + hu * hu + r2 * huu
+        b = hu * hv + r2 * huv
+        d = 1 + hv * hv + r2 * hvv
+        det = a * d - b * b
+        if abs(det) < 1e-18:
+            s0, s1 = g0, g1  # a gradient step where the Hessian is singular
+        else:
+            s0 = (d * g0 - b * g1) / det
+            s1 = (a * g1 - b * g0) / det
+        if not (math.isfinite(s0) and math.isfinite(s1)):
+            break
+        u -= s0
+        v -= s1
+        if s0 * s0 + s1 * s1 < 1e-24:
+            break
+    uv[0] = u
+    uv[1] = v
+
+
+class SurfaceContour:
+    """A closed contour drawn on a surface, held in the surface's (u, v) coordinates.
+
+    ``uv`` (m, 2) m are the contour's points in ``surface``'s frame; its points in space are
+    ``surface.point(uv)``. Holding the contour where it was drawn on the tissue (not where it
+    was in space) lets it follow the tissue when the surface is re-registered in the same
+    frame (:meth:`QuadricSurface.fit` with ``frame``). The contour must be simple and enclose
+    an area (checked in the (u, v) plane, where inside tests are exact for a height field).
+    """
+
+    def __init__(self, surface: QuadricSurface, uv: object) -> None:
+        UV = np.asarray(uv, dtype=float)
+        if UV.ndim != 2 or UV.shape[1] != 2 or len(UV) < 3 or not np.isfinite(UV).all():
+            raise ValueError("a surface contour's uv is an (m, 2) array of finite numbers, m ≥ 3")
+        self.surface = surface
+        self.uv = UV
+        plane = surface.frame_plane
+        self.flat = Curve(surface.origin + UV @ surface.E[:, :2].T, closed=True)
+        self.view = self.flat.planar_view(plane, 1e-9)  # simple and closed, or ValueError
+
+    @classmethod
+    def from_points(cls, surface: QuadricSurface, points: object) -> SurfaceContour:
+        """The contour through points (m, 3) m on (or near) the surface."""
+        return cls(surface, surface.uv(np.asarray(points, dtype=float)))
+
+    def points(self, surface: QuadricSurface | None = None) -> np.ndarray:
+        """The contour in space (m, 3) m on ``surface`` (default: its own)."""
+        return (surface or self.surface).point(self.uv)
+
+    def geometry(
+        self, q: np.ndarray, n: np.ndarray, surface: QuadricSurface | None = None
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """At the foot point q (3,) with normal n (3,): the contour's closest point c (3,)
+        on the surface, its unit tangent t (3,) in q's tangent plane, and q's signed
+        distance from the contour along the surface (m, positive inside).
+
+        The closest point is found in (u, v) (a compiled query on the flat contour) and
+        lifted onto the surface; the distance is |c − q| signed by the exact inside test."""
+        S = surface or self.surface
+        qf = self.view.plane.closest_point(q)
+        k, t, d2 = self.flat.query(qf)
+        ix = self.flat.index
+        cf = ix.A[k] + t * ix.D[k]
+        c_uv = (cf - S.origin) @ S.E[:, :2]
+        c = S.point(c_uv)
+        tf = self.flat.tangent_at(k, t) @ S.E[:, :2]  # the tangent in (u, v)
+        hu, hv = (float(x) for x in S._grad(c_uv))
+        t3 = S.E[:, :2] @ tf + (hu * tf[0] + hv * tf[1]) * S.E[:, 2]
+        t3 = t3 - (t3 @ n) * n
+        t3 /= max(float(np.linalg.norm(t3)), 1e-12)
+        inside = self.view.signed_distance(qf) >= 0.0
+        dist = float(np.linalg.norm(c - q))
+        return c, t3, dist if inside else -dist
+
+
+def trace_to_surface_contour(
+    points: object, surface: QuadricSurface, t: object | None = None, params=None
+):
+    """A traced stream of points (n, 3) m on curved tissue → (Contour, SurfaceContour).
+
+    The trace is flattened into the surface's (u, v) plane, made a contour there by
+    :func:`vfkit.specify.trace_to_contour` (outliers, ordering, closure, smoothing, checks)
+    and lifted back onto the surface: the Contour's points lie on the surface, its plane is
+    the frame's and its ``surface`` the fit's parameters."""
+    from vfkit.specify import TraceError, _check_points, trace_to_contour
+
+    P = _check_points(points)
+    uv = surface.uv(P)
+    flat = surface.origin + uv @ surface.E[:, :2].T
+    c = trace_to_contour(flat, t, params)
+    sc = SurfaceContour(surface, surface.uv(c.points))
+    lifted = sc.points()
+    off = (P - surface.point(uv)) @ surface.E[:, 2]
+    mad = float(np.median(np.abs(off - np.median(off))))
+    keep = np.abs(off - np.median(off)) <= max(2e-3, 6 * 1.4826 * mad)  # as the plane fit's
+    c.points = lifted
+    c.origin, c.normal = surface.origin.copy(), surface.E[:, 2].copy()
+    c.residual_mm = float(1e3 * np.sqrt(np.mean(off[keep] ** 2)))  # inliers' RMS off it
+    c.surface = surface.to_json()
+    if not np.isfinite(lifted).all():
+        raise TraceError("the contour leaves the fitted surface")
+    return c, sc
+
+
+# ----------------------------------------------------------------------- the laws
+
+
+class _OnSurface:
+    """Shared state of the laws on a surface: the surface (replaceable live) and its rate."""
+
+    def _init_surface(self, surface: QuadricSurface) -> None:
+        if not isinstance(surface, QuadricSurface):
+            raise ValueError(f"surface must be a QuadricSurface, got {type(surface).__name__}")
+        self.surface = surface
+        self.c_dot = np.zeros(6)
+
+    def set_surface(self, surface: QuadricSurface, c_dot: object | None = None) -> None:
+        """Replace the surface (moving tissue, re-registered) and, optionally, the rate of
+        its coefficients c_dot (6,) per s, fed forward so the tool moves with the tissue.
+        The frame must be the one the fixture was built with (a contour's (u, v) live in
+        it)."""
+        if not isinstance(surface, QuadricSurface):
+            raise ValueError(f"surface must be a QuadricSurface, got {type(surface).__name__}")
+        if not (
+            np.allclose(surface.origin, self.surface.origin)
+            and np.allclose(surface.E, self.surface.E)
+        ):
+            raise ValueError("a new surface must keep the fixture's frame (fit with frame=)")
+        cd = np.zeros(6) if c_dot is None else np.asarray(c_dot, dtype=float)
+        if cd.shape != (6,) or not np.isfinite(cd).all() or not np.isfinite(surface.c).all():
+            raise ValueError("c_dot is 6 finite coefficient rates and the surface finite")
+        self.surface, self.c_dot = surface, cd
+
+    def _foot(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, list]:
+        q, n, d = self.surface.closest_point(p)
+        ff = []
+        if self.c_dot.any():  # the tissue's own motion along its normal, fed forward
+            uv = self.surface.uv(q)
+            w = float(self.surface.height_rate(uv, self.c_dot)) * (self.surface.E[:, 2] @ n)
+            ff.append((abs(w), w * n, 0.0))
+        return q, n, d, ff
+
+
+class SurfaceFixture(_OnSurface, ProjectionFixture):
+    """The plane law (eq. II.30) on curved tissue: at each tool position p the plane is the
+    tangent plane at the closest surface point q — motion along it passes, motion along the
+    normal n is admitted with ``k_tau``, and the drift off the surface is pulled back with
+    ``kp`` (m/s) along q − p."""
+
+    k_tau = Param("soft gain along the surface normal (dimensionless)")
+    kp = Param("speed of the pull back onto the surface (m/s)")
+    eps = Param("deadband on the distance to the surface (m)")
+
+    def __init__(
+        self,
+        surface: QuadricSurface,
+        k_tau: float = 0.1,
+        kp: float = 0.01,
+        eps: float = 1e-4,
+        **options,
+    ) -> None:
+        super().__init__(**options)
+        self._init_surface(surface)
+        self.k_tau, self.kp, self.eps = k_tau, kp, eps
+
+    def terms(self, p: np.ndarray, v: np.ndarray) -> Terms:
+        q, n, d, ff = self._foot(p)
+        N = np.outer(n, n)
+        return Terms(_EYE3 - N, N, self.k_tau, [(self.kp, q - p, self.eps), *ff], d, n)
+
+
+class SurfaceCurveFixture(_OnSurface, ProjectionFixture):
+    """Motion along a contour drawn on curved tissue (eq. II.32 on a surface): the plane is
+    the tangent plane at the foot point q, P_c = t̂t̂ᵀ with t̂ the contour's tangent (in that
+    plane) at its closest point c; motion across the contour within the tangent plane is
+    admitted with ``k_tau``, along the normal with ``plane_k_tau`` (0: none, as in eq.
+    II.32); K_pπ pulls onto the surface and K_pc towards c within the tangent plane."""
+
+    k_tau = Param("K_τ, soft gain across the contour within the tangent plane")
+    plane_k_tau = Param("soft gain along the surface normal (0 in eq. II.32)")
+    kp_plane = Param("K_pπ, speed of the pull onto the surface (m/s)")
+    kp_curve = Param("K_pc, speed of the pull onto the contour (m/s)")
+    eps_plane = Param("deadband on the distance to the surface (m)")
+    eps_curve = Param("deadband on the distance to the contour (m)")
+
+    def __init__(
+        self,
+        contour: SurfaceContour,
+        k_tau: float = 0.1,
+        kp_plane: float = 0.01,
+        kp_curve: float = 0.01,
+        *,
+        plane_k_tau: float = 0.0,
+        eps_plane: float = 1e-4,
+        eps_curve: float = 1e-3,
+        **options,
+    ) -> None:
+        if not isinstance(contour, SurfaceContour):
+            raise ValueError(f"contour must be a SurfaceContour, got {type(contour).__name__}")
+        super().__init__(**options)
+        self._init_surface(contour.surface)
+        self.contour = contour
+        self.k_tau, self.plane_k_tau = k_tau, plane_k_tau
+        self.kp_plane, self.kp_curve = kp_plane, kp_curve
+        self.eps_plane, self.eps_curve = eps_plane, eps_curve
+
+    def _k_across(self, x: float) -> float:
+        return self.k_tau
+
+    def _pull(self, x: float) -> bool:
+        return True
+
+    def terms(self, p: np.ndarray, v: np.ndarray) -> Terms:
+        q, n, d, ff = self._foot(p)
+        c, t, x = self.contour.geometry(q, n, self.surface)
+        N = np.outer(n, n)
+        Pt = _EYE3 - N
+        T = np.outer(t, t)
+        k = self._k_across(x)
+        # (P_c + k P̃_c P_π) + plane_k_tau P̃_π, written with one soft projector when the
+        # normal gain equals the across gain, else the normal folded into 'allowed'
+        allowed = T + self.plane_k_tau * N
+        corr = [(self.kp_plane, q - p, self.eps_plane), *ff]
+        if self._pull(x):
+            corr.append((self.kp_curve, Pt @ (c - q), self.eps_curve))
+        return Terms(allowed, Pt - T, k, corr, d, n, curve_distance=abs(x))
+
+
+class SurfaceWithinFixture(SurfaceCurveFixture):
+    """Stay within a contour drawn on curved tissue (eqs. II.33, II.34 on a surface): as
+    :class:`SurfaceCurveFixture` with the across gain K_τ,computed = ½[1 + tanh(p (x − a))],
+    x the signed distance of the foot point from the contour along the surface (positive
+    inside). ``curve_correction`` as for :class:`vfkit.fixtures.WithinCurveFixture`:
+    "always" (eq. II.33 as written) or "outside"."""
+
+    tanh_p = Param("p of eq. II.34 (1/m)")
+    tanh_a = Param("a of eq. II.34 (m)")
+
+    def __init__(
+        self,
+        contour: SurfaceContour,
+        kp_plane: float = 0.01,
+        kp_curve: float = 0.01,
+        tanh_p: float = 100.0,
+        tanh_a: float | None = None,
+        *,
+        curve_correction: str = "always",
+        **options,
+    ) -> None:
+        super().__init__(contour, 1.0, kp_plane, kp_curve, **options)
+        if curve_correction not in ("always", "outside"):
+            raise ValueError(
+                f"curve_correction must be 'always' or 'outside', got {curve_correction!r}"
+            )
+        self.curve_correction = curve_correction
+        self.tanh_p = tanh_p
+        self.tanh_a = 0.1 * contour.view.mean_radius if tanh_a is None else tanh_a
+
+    def _k_across(self, x: float) -> float:
+        return 0.5 * (1.0 + math.tanh(self.tanh_p * (x - self.tanh_a)))  # eq. II.34
+
+    def _pull(self, x: float) -> bool:
+        return self.curve_correction == "always" or x < 0.0
+
+
+def surface_scene_fixtures(fixtures: dict, contour) -> dict:
+    """The scene tasks' fixtures ``plane``, ``curve``, ``within`` (those present) rebuilt on
+    a curved contour (a :class:`vfkit.specify.Contour` with ``surface``): the surface laws
+    with the planar fixtures' gains and options."""
+    surf = QuadricSurface.from_json(contour.surface)
+    sc = SurfaceContour.from_points(surf, contour.points)
+    out = {}
+    for name, cls in (
+        ("plane", SurfaceFixture),
+        ("curve", SurfaceCurveFixture),
+        ("within", SurfaceWithinFixture),
+    ):
+        fx = fixtures.get(name)
+        if fx is None:
+            continue
+        g = fx.gains()
+        opts = {
+            "ka": g.get("ka", 1.0),
+            "force_stiffness": fx.force_stiffness,
+            "activation_distance": g.get("activation_distance", np.inf),
+        }
+        if name == "plane":
+            new = cls(surf, g.get("k_tau", 0.1), g.get("kp_plane", 0.01), **opts)
+        elif name == "curve":
+            new = cls(
+                sc, g.get("k_tau", 0.1), g.get("kp_plane", 0.01), g.get("kp_curve", 0.01), **opts
+            )
+        else:
+            new = cls(
+                sc,
+                g.get("kp_plane", 0.01),
+                g.get("kp_curve", 0.01),
+                g.get("tanh_p", 100.0),
+                g.get("tanh_a"),
+                **opts,
+            )
+        out[name] = new
+    return out
+
+
 def surface_fixture(surface: QuadricSurface, k_tau: float = 0.1, kp: float = 0.01, **options):
-    """The plane law (eq. II.30) generalised to curved tissue: at each tool position p the
-    plane is the tangent plane at the closest surface point q — motion along it passes,
-    motion along the normal n is admitted with ``k_tau``, and the drift off the surface is
-    pulled back with ``kp`` (m/s) along q − p. A :class:`vfkit.fixtures.ProjectionFixture`
-    (the library's generic law); ``options`` as every fixture's (ka, activation_distance,
-    force_stiffness, R_master)."""
-    from vfkit.fixtures import Param, ProjectionFixture, Terms
+    """:class:`SurfaceFixture` (kept for callers of the first version)."""
+    return SurfaceFixture(surface, k_tau, kp, **options)
 
-    class SurfaceFixture(ProjectionFixture):
-        k_tau = Param("soft gain along the surface normal (dimensionless)")
-        kp = Param("speed of the pull back onto the surface (m/s)")
 
-        def __init__(self) -> None:
-            super().__init__(**options)
-            self.surface = surface
-            self.k_tau, self.kp = k_tau, kp
-
-        def terms(self, p: np.ndarray, v: np.ndarray) -> Terms:
-            q, n, d = self.surface.closest_point(p)
-            N = np.outer(n, n)
-            return Terms(np.eye(3) - N, N, self.k_tau, [(self.kp, q - p, 1e-4)], d, n)
-
-    return SurfaceFixture()
+_EYE3 = np.eye(3)

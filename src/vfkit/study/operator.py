@@ -115,7 +115,10 @@ class OperatorModel:
     """One simulated operator doing one trial of ``task``: :meth:`twist` each tick.
 
     ``params``: the operator; ``seed``: this trial's random draws; ``seconds``: trial length;
-    ``dt``: the control period (s)."""
+    ``dt``: the control period (s). ``surface`` (a :class:`vfkit.specify.surface.QuadricSurface`
+    whose frame plane is ``plane``, the ``curve`` drawn in it) puts the task on curved tissue:
+    the intended path is lifted onto the surface over the same (u, v) and the depth error is
+    along the surface normal there."""
 
     def __init__(
         self,
@@ -126,6 +129,7 @@ class OperatorModel:
         seconds: float,
         seed: int = 0,
         dt: float = 1e-3,
+        surface: object | None = None,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
@@ -137,6 +141,10 @@ class OperatorModel:
         t = np.arange(n) * dt
         s, ds = min_jerk_arc(t, params.speed, params.segment)
         ref = self._path(s, t)
+        normal = np.broadcast_to(plane.normal, ref.shape)
+        if surface is not None:  # on curved tissue: the path over the same (u, v)
+            uv = surface.uv(ref)
+            ref, normal = surface.point(uv), surface.normal(uv)
         # the errors of perception: depth along the plane normal, lateral across the path
         depth = params.depth_bias + _ou(rng, n, dt, params.depth_sd, params.depth_tau)
         sd = params.lateral_sd
@@ -144,7 +152,7 @@ class OperatorModel:
             sd = params.within_lateral_sd  # a boundary to stay inside, not a line to follow
         lat = _ou(rng, n, dt, sd, params.lateral_tau)
         across = self._across(s)
-        target = ref + depth[:, None] * plane.normal + lat[:, None] * across
+        target = ref + depth[:, None] * normal + lat[:, None] * across
         vff = np.gradient(target, dt, axis=0)
         trem = _tremor(rng, n, dt, params)
         self.target = np.ascontiguousarray(target + trem)

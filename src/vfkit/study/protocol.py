@@ -75,7 +75,13 @@ def _scene_source(config: StudyConfig) -> tuple[str | None, str | None]:
         from vfkit.specify import load_contour, scene_data_with_contour
 
         spec = study_scene(text, base).spec.model_dump(mode="json", exclude_none=True)
-        text = json.dumps(scene_data_with_contour(spec, load_contour(config.contour)))
+        contour = load_contour(config.contour)
+        if contour.surface is not None:
+            raise ValueError(
+                f"{config.contour} lies on a curved surface; the study's tasks and metrics "
+                "are planar. Run the tasks on curved tissue with `vfkit dome`"
+            )
+        text = json.dumps(scene_data_with_contour(spec, contour))
     study_scene(text, base)  # refuses what the tasks cannot use, by name
     return text, base
 
