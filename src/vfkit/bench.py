@@ -41,6 +41,13 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "s",
         "vfkit.specify.trace_to_contour of a 10,000-point noisy trace with outliers",
     ),
+    "vision_rate_hz": (
+        15.0,
+        "min",
+        "Hz",
+        "camera frames per second: render (MuJoCo offscreen) the laser grid and the pointer, "
+        "segment both, register the surface (vfkit.vision, 640 x 480)",
+    ),
     "study_wall_s": (
         120.0,
         "max",
@@ -58,6 +65,7 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
 FULL_ONLY = frozenset({"study_wall_s"})
 #: measured and reported without a target (a shared, non-real-time machine)
 REPORTED: dict[str, tuple[str, str]] = {
+    "vision_frame_s": ("s", "one such camera frame"),
     "paced_period_us_p50": ("µs", "paced 1 kHz loop for paced_seconds: period median"),
     "paced_period_us_p99": ("µs", "paced 1 kHz loop: period p99"),
     "paced_period_us_max": ("µs", "paced 1 kHz loop: longest period"),
@@ -178,6 +186,9 @@ def run(
 
     say("trace to contour (10,000 points)")
     res.update(_trace_contour())
+    from vfkit.vision.run import bench_frame
+
+    res.update(bench_frame())
     say("closed loop")
     res.update(_closed_loop(seconds=2.0 if quick else 10.0))
     say(f"paced 1 kHz loop ({5 if quick else 60} s)")

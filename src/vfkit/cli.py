@@ -142,6 +142,51 @@ def _station_scene(a: argparse.Namespace):
     return scene
 
 
+def _cmd_vision(a: argparse.Namespace) -> int:
+    from vfkit.vision.run import run_vision
+    from vfkit.vision.scene import VisionConfig
+
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; give a folder")
+    cfg = VisionConfig(width=a.width, height=a.height, rate_hz=a.rate)  # ValueError: says why
+    t0 = time.monotonic()
+
+    def say(step: str) -> None:
+        if not a.json:
+            print(f"[{time.monotonic() - t0:6.1f} s] {step}", file=sys.stderr, flush=True)
+
+    res = run_vision(out, cfg, moving=not a.still, seconds=a.seconds, seed=a.seed, progress=say)
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    c, g = res["calibration"], res["registration"]
+    print(
+        f"camera {a.width} x {a.height} px, {c['mm_per_px']:.2f} mm/px at the tissue; "
+        f"calibration RMS {c['rms_px']:.3f} px over {c['views']} views, focal error "
+        f"{c['focal_error_percent']:+.2f} %, centre {c['centre_error_mm']:.2f} mm off"
+    )
+    print(
+        f"registration: {g['points']} of {g['dots']} dots triangulated, surface error in "
+        f"the contour <= {g['surface_error_in_contour_max_mm']:.2f} mm"
+    )
+    for name, t in res["trace"].items():
+        print(
+            f"contour from vision ({name.replace('_', ' ')}): mean {t['contour_mean_mm']:.2f} "
+            f"mm, Hausdorff {t['contour_hausdorff_mm']:.2f} mm; {t['by_colour']} frames by "
+            f"colour, {t['by_flow']} by optical flow; {t['achieved_hz_wall']:.0f} frames/s"
+        )
+    if "moving" in res:
+        print("breathing tissue (curve task)    surface mm   contour mm   update jump mm/s")
+        for u, r in res["moving"]["runs"].items():
+            print(
+                f"  update {u:<8} {'':15} {r['surface_mm']:8.2f} {r['contour_mm']:12.2f} "
+                f"{r['update_jump_median_mm_s']:10.3f} (max {r['update_jump_mm_s']:.2f})"
+            )
+    print(f"figures and numbers: {out}")
+    return 0
+
+
 def _cmd_dome(a: argparse.Namespace) -> int:
     from vfkit.specify.dome import run_dome
 
@@ -1021,6 +1066,21 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--workers", type=_count, default=None, help="local processes (CPUs)")
     dm.add_argument("--json", action="store_true", help="print the summary as JSON")
     dm.set_defaults(func=_cmd_dome)
+    vi = sub.add_parser(
+        "vision",
+        help="the camera pipeline in simulation: calibrate, register, trace, moving tissue",
+    )
+    vi.add_argument("--out", default="out/vision", metavar="DIR", help="results (out/vision)")
+    vi.add_argument("--rate", type=float, default=15.0, help="camera frames per simulated s (15)")
+    vi.add_argument("--width", type=int, default=640, help="image width, px (640)")
+    vi.add_argument("--height", type=int, default=480, help="image height, px (480)")
+    vi.add_argument(
+        "--seconds", type=_seconds(600.0), default=20.0, help="moving-tissue task length, s (20)"
+    )
+    vi.add_argument("--still", action="store_true", help="skip the moving-tissue runs")
+    vi.add_argument("--seed", type=_seed, default=0, help="seed (0)")
+    vi.add_argument("--json", action="store_true", help="print vision.json's numbers as JSON")
+    vi.set_defaults(func=_cmd_vision)
     tb = sub.add_parser(
         "tables", help="recompute the seed's Tables IV.2-IV.4 and name the test it ran"
     )

@@ -67,6 +67,35 @@ class QuadricSurface:
         res = w - A @ c
         return cls(o, E, c, float(1e3 * np.sqrt(np.mean(res**2))))
 
+    @classmethod
+    def fit_robust(
+        cls,
+        points: object,
+        frame: tuple[np.ndarray, np.ndarray] | None = None,
+        floor: float = 5e-4,
+        rounds: int = 3,
+    ) -> tuple[QuadricSurface, np.ndarray]:
+        """:meth:`fit`, then refitted without the points whose height residual exceeds
+        max(``floor`` m, 4 robust σ) (dots on the table beside the tissue, mismatches):
+        the surface and the inlier mask (n,)."""
+        P = np.asarray(points, dtype=float)
+        keep = np.ones(len(P), dtype=bool) if P.ndim == 2 else np.zeros(0, dtype=bool)
+        surf = cls.fit(P, frame)
+        for _ in range(rounds):
+            r = surf.height_residuals(P)
+            sigma = 1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep]))))
+            new = np.abs(r) <= max(floor, 4.0 * sigma)
+            if new.sum() < 6 or np.array_equal(new, keep):
+                break
+            keep = new
+            surf = cls.fit(P[keep], frame if frame is not None else (surf.origin, surf.E))
+        return surf, keep
+
+    def height_residuals(self, P: object) -> np.ndarray:
+        """Heights (n,) m of points P (n, 3) above the surface, along the frame's n."""
+        L = (np.asarray(P, dtype=float) - self.origin) @ self.E
+        return L[:, 2] - self.height(L[:, :2])
+
     def with_coefficients(self, c: np.ndarray) -> QuadricSurface:
         """The same frame with heights c (6,): a moving surface's state at one instant."""
         return QuadricSurface(self.origin, self.E, np.asarray(c, dtype=float), self.residual_mm)
@@ -325,13 +354,29 @@ def trace_to_surface_contour(
 
 
 class _OnSurface:
-    """Shared state of the laws on a surface: the surface (replaceable live) and its rate."""
+    """Shared state of the laws on a surface: the surface (replaceable live), its rate, and
+    the shape of the corrections.
 
-    def _init_surface(self, surface: QuadricSurface) -> None:
+    ``ramp`` (m): 0 (default) is eq. II.30's correction, K_p û with û a unit vector, zero
+    within the deadband: it switches between 0 and K_p as the tool crosses the deadband.
+    A positive ramp makes it K_p min(1, |r|/ramp) r̂ instead, continuous in the distance r,
+    so that a geometry that moves under the tool (moving tissue) changes the correction
+    smoothly."""
+
+    ramp = Param("distance over which the corrections rise to full speed (m; 0: deadband)")
+
+    def _init_surface(self, surface: QuadricSurface, ramp: float = 0.0) -> None:
         if not isinstance(surface, QuadricSurface):
             raise ValueError(f"surface must be a QuadricSurface, got {type(surface).__name__}")
         self.surface = surface
         self.c_dot = np.zeros(6)
+        self.ramp = ramp
+
+    def _corr(self, gain: float, vec: np.ndarray, eps: float) -> tuple[float, np.ndarray, float]:
+        """One correction term (gain, vector, deadband) for the generic law."""
+        if self.ramp > 0.0:
+            return gain * min(1.0, float(np.linalg.norm(vec)) / self.ramp), vec, 0.0
+        return gain, vec, eps
 
     def set_surface(self, surface: QuadricSurface, c_dot: object | None = None) -> None:
         """Replace the surface (moving tissue, re-registered) and, optionally, the rate of
@@ -376,16 +421,17 @@ class SurfaceFixture(_OnSurface, ProjectionFixture):
         k_tau: float = 0.1,
         kp: float = 0.01,
         eps: float = 1e-4,
+        ramp: float = 0.0,
         **options,
     ) -> None:
         super().__init__(**options)
-        self._init_surface(surface)
+        self._init_surface(surface, ramp)
         self.k_tau, self.kp, self.eps = k_tau, kp, eps
 
     def terms(self, p: np.ndarray, v: np.ndarray) -> Terms:
         q, n, d, ff = self._foot(p)
         N = np.outer(n, n)
-        return Terms(_EYE3 - N, N, self.k_tau, [(self.kp, q - p, self.eps), *ff], d, n)
+        return Terms(_EYE3 - N, N, self.k_tau, [self._corr(self.kp, q - p, self.eps), *ff], d, n)
 
 
 class SurfaceCurveFixture(_OnSurface, ProjectionFixture):
@@ -412,12 +458,13 @@ class SurfaceCurveFixture(_OnSurface, ProjectionFixture):
         plane_k_tau: float = 0.0,
         eps_plane: float = 1e-4,
         eps_curve: float = 1e-3,
+        ramp: float = 0.0,
         **options,
     ) -> None:
         if not isinstance(contour, SurfaceContour):
             raise ValueError(f"contour must be a SurfaceContour, got {type(contour).__name__}")
         super().__init__(**options)
-        self._init_surface(contour.surface)
+        self._init_surface(contour.surface, ramp)
         self.contour = contour
         self.k_tau, self.plane_k_tau = k_tau, plane_k_tau
         self.kp_plane, self.kp_curve = kp_plane, kp_curve
@@ -439,9 +486,9 @@ class SurfaceCurveFixture(_OnSurface, ProjectionFixture):
         # (P_c + k P̃_c P_π) + plane_k_tau P̃_π, written with one soft projector when the
         # normal gain equals the across gain, else the normal folded into 'allowed'
         allowed = T + self.plane_k_tau * N
-        corr = [(self.kp_plane, q - p, self.eps_plane), *ff]
+        corr = [self._corr(self.kp_plane, q - p, self.eps_plane), *ff]
         if self._pull(x):
-            corr.append((self.kp_curve, Pt @ (c - q), self.eps_curve))
+            corr.append(self._corr(self.kp_curve, Pt @ (c - q), self.eps_curve))
         return Terms(allowed, Pt - T, k, corr, d, n, curve_distance=abs(x))
 
 

@@ -200,6 +200,16 @@ class OperatorModel:
         idx = np.minimum(np.arange(len(s)) // step, len(m) - 1)
         return m[idx]
 
+    def add_motion(self, offset: np.ndarray) -> None:
+        """Moving tissue: the operator follows it, so the intended path moves by ``offset``
+        (n, 3) m per tick (the tissue's displacement under the path since the start)."""
+        off = np.asarray(offset, dtype=float)
+        if off.shape != self.target.shape or not np.isfinite(off).all():
+            raise ValueError(f"offset must be finite, shape {self.target.shape}")
+        self.target += off
+        self.vff += np.gradient(off, self.dt, axis=0)
+        self.ref = self.ref + off
+
     def twist(self, tip: np.ndarray, force: np.ndarray) -> np.ndarray:
         """The commanded twist (6,) [v; ω] for this tick, given the true tool tip (3,) m
         (seen ``delay`` late) and the master force in the robot frame (3,) N."""

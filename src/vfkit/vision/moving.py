@@ -1,0 +1,287 @@
+"""Moving tissue: the contour follows a breathing phantom, re-registered at the camera's rate.
+
+:func:`run_moving` does the whole of the seed's Figure V.1 on tissue that moves:
+
+1. The camera is calibrated and the tissue registered by structured light (the frame of
+   this first registration is kept: the contour's (u, v) live in it).
+2. The surgeon draws an ellipse with the pointer while the tissue breathes; each frame the
+   grid and the dot are seen together (red and green), the surface re-registered in the kept
+   frame, and the dot's point kept where it lies on the tissue (its (u, v)). The trace
+   becomes a contour on the tissue.
+3. The simulated operator follows the contour (the curve task) on the breathing tissue, with
+   the surface curve fixture on. At the camera's rate the grid is seen again and the
+   surface re-registered. ``update`` says what the fixture does with it:
+
+   - ``"none"``: nothing; the fixture keeps the first registration.
+   - ``"step"``: the new surface replaces the old at once.
+   - ``"smooth"`` (default): the coefficients move from the last registration to the new one
+     over the next camera period (one frame of latency), and their rate is fed forward,
+     so the fixture's geometry, and with it the commanded twist, changes continuously.
+
+The tool's true tip is scored against the true breathing tissue: its distance from the
+surface and, along the tissue, from the drawn path as it moves. The commanded twist's
+change an update makes to the fixture's output in one tick (the same position and command
+before and after it) shows whether the updates jump.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from vfkit.vision.pipeline import (
+    VisionError,
+    calibrate,
+    contour_error,
+    pointer_path,
+    register,
+    render_frame,
+    trace_pointer,
+)
+from vfkit.vision.scene import VisionConfig, VisionScene
+
+UPDATES = ("none", "step", "smooth")
+SEMI_AXES = (0.030, 0.020)  # m, the drawn ellipse
+
+
+def breathing_config(**kw) -> VisionConfig:
+    """The moving phantom: 3 mm at 0.25 Hz, the radius changing by 3 %."""
+    return VisionConfig(
+        **{"breathing_mm": 3.0, "breathing_hz": 0.25, "breathing_curvature": 0.03, **kw}
+    )
+
+
+def draw_contour(scene: VisionScene, seconds: float = 9.0, seed: int = 0, **trace_kw):
+    """Steps 1 and 2: (calibration, first registration, trace, Contour, SurfaceContour,
+    the contour's error (mean, Hausdorff mm) against the path drawn, on the tissue at t=0)."""
+    from vfkit.specify.surface import trace_to_surface_contour
+
+    cal = calibrate(scene, seed=seed)
+    scene.set_tissue(0.0)
+    reg0 = register(scene, cal.camera)
+    frame = (reg0.surface.origin, reg0.surface.E)
+    static = scene.config.breathing_mm == 0.0
+    path = pointer_path(scene, SEMI_AXES, seconds)
+    tr = trace_pointer(
+        scene,
+        cal.camera,
+        reg0.surface if static else None,
+        path,
+        seconds,
+        frame=frame,
+        seed=seed,
+        **trace_kw,
+    )
+    contour, sc = trace_to_surface_contour(tr.points, reg0.surface, tr.t)
+    th = np.linspace(0.0, 2 * math.pi, 2000, endpoint=False)
+    truth = scene.tissue_point(
+        np.column_stack([SEMI_AXES[0] * np.cos(th), SEMI_AXES[1] * np.sin(th)]), 0.0
+    )
+    return cal, reg0, tr, contour, sc, contour_error(contour.points, truth)
+
+
+def run_moving(
+    update: str = "smooth",
+    seconds: float = 20.0,
+    seed: int = 0,
+    config: VisionConfig | None = None,
+    drawn=None,
+    ramp: float = 5e-4,
+) -> dict:
+    """Steps 1–3 (see the module docstring); ``drawn`` reuses :func:`draw_contour`'s result
+    (with its scene) for several runs. Returns deviations (mm), twist jumps and rates."""
+    from vfkit.control import Controller, ControllerConfig
+    from vfkit.sim import PlantConfig, PumaPlant
+    from vfkit.specify.surface import SurfaceCurveFixture
+    from vfkit.station.config import Q_START, station_arm
+    from vfkit.station.loop import LoopRunner
+    from vfkit.station.session import start_task_space
+    from vfkit.study.calibrate import population_users
+    from vfkit.study.operator import OperatorModel
+    from vfkit.study.trial import STATION_FORCE_STIFFNESS
+
+    if update not in UPDATES:
+        raise ValueError(f"update must be one of {', '.join(UPDATES)}, got {update!r}")
+    if drawn is None:
+        scene = VisionScene(config or breathing_config())
+        drawn = (scene, *draw_contour(scene, seed=seed))
+    scene, cal, reg0, tr, contour, sc, drawing_error = drawn
+    surf0 = reg0.surface
+    frame = (surf0.origin, surf0.E)
+    rate = scene.config.rate_hz
+    fx = SurfaceCurveFixture(sc, k_tau=0.1, force_stiffness=STATION_FORCE_STIFFNESS, ramp=ramp)
+    pc = PlantConfig(seed=seed)
+    cc = ControllerConfig().model_copy(update={"tool_mass": pc.tool_mass})
+    dt = pc.timestep
+    n = int(round(seconds / dt))
+    t_start = 12.0  # tissue time when the task begins (after the drawing)
+    tau = t_start + np.arange(n + 2) * dt
+    op = OperatorModel(
+        "curve",
+        surf0.frame_plane,
+        sc.flat,
+        population_users(1)[0],
+        seconds,
+        seed,
+        dt,
+        surface=surf0,
+    )
+    # the operator follows the tissue: its intended path moves as the tissue under it does
+    xy = op.ref[:, :2] - scene.top0[:2]
+    op.add_motion(_tissue_z(scene, xy, tau) - _tissue_z(scene, xy, np.zeros_like(tau)))
+    plant = PumaPlant(pc, q0=Q_START)
+    ctrl = Controller(station_arm(plant=pc), cc, fixtures={"curve": fx})
+    start_task_space(plant, ctrl, op.ref[0])
+    d = ctrl.fixture_on("curve")
+    if not d.ok:
+        raise RuntimeError(f"the fixture was refused: {d.reason}")
+    tips = np.empty((n, 3))
+    twists = np.empty((n, 6))
+    masters = np.empty((n, 6))
+    k_box = [0]
+    every = max(1, int(round(1.0 / (rate * dt))))
+    state = {
+        "c_prev": surf0.c.copy(),
+        "c_new": surf0.c.copy(),
+        "k_new": 0,
+        "frames": 0,
+        "failed": 0,
+        "wall": 0.0,
+        "v_prev": np.zeros(6),
+        "v_new": np.zeros(6),
+    }
+
+    jump = np.zeros(n)  # the fixture's output change from the geometry update alone (m/s)
+    updated = np.zeros(n, dtype=bool)
+
+    def set_surface(k, surface, c_dot=None):
+        # the same tool position and command before and after: what the update changes
+        p, cmd = tips[k], np.array(ctrl.commanded_twist)
+        before = fx.filter(p, cmd).twist[:3]
+        fx.set_surface(surface, c_dot)
+        jump[k] = np.linalg.norm(fx.filter(p, cmd).twist[:3] - before)
+        updated[k] = True
+
+    def on_tick(t, pl, c):
+        k = k_box[0]
+        tips[k] = pl.tip()
+        twists[k] = c.desired_twist
+        masters[k] = c.commanded_twist
+        k_box[0] = k + 1
+        if update == "none":
+            return
+        if k % every == 0:  # a camera frame: see the grid, re-register in the kept frame
+            w0 = time.perf_counter()
+            scene.set_tissue(tau[k])
+            img, _ = render_frame(scene)
+            try:
+                c_k = register(scene, cal.camera, frame=frame, img=img).surface.c
+            except VisionError:
+                state["failed"] += 1
+                c_k = None
+            state["wall"] += time.perf_counter() - w0
+            state["frames"] += 1
+            if c_k is not None:
+                if update == "step":
+                    set_surface(k, surf0.with_coefficients(c_k))
+                    return
+                # smooth: from where the fixture is now to the new registration over the
+                # next frame, the rate fed forward blended from the last frame's to this one's
+                a = min(max((k - state["k_new"]) / every, 0.0), 1.0)
+                state["v_prev"] = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
+                state["c_prev"] = _blend(state, k, every)
+                state["c_new"], state["k_new"] = c_k, k
+                state["v_new"] = (c_k - state["c_prev"]) / (every * dt)
+        if update == "smooth":
+            c_now = _blend(state, k + 1, every)
+            a = min((k + 1 - state["k_new"]) / every, 1.0)
+            c_dot = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
+            set_surface(k, surf0.with_coefficients(c_now), c_dot)
+
+    w0 = time.perf_counter()
+    LoopRunner(
+        plant,
+        ctrl,
+        source=lambda t, c: op.twist(plant.tip(), c.force_feedback),
+        on_tick=on_tick,
+        stop_on_fault=True,
+    ).run(seconds)
+    wall = time.perf_counter() - w0
+    k = k_box[0]
+    tips, twists, tt = tips[:k], twists[:k], tau[:k]
+    off, along = _deviation(scene, tips[::20], tt[::20])
+    settle = int(round(1.0 / dt))  # the first second: the operator takes hold
+    steps = 1e3 * np.linalg.norm(np.diff(twists[settle:, :3], axis=0), axis=1)  # mm/s a tick
+    return {
+        "update": update,
+        "seconds": seconds,
+        "fault": ctrl.fault_log[0][1] if ctrl.fault_log else None,
+        "drawing_error_mm": list(drawing_error),
+        "surface_mm": float(1e3 * np.mean(np.abs(off))),
+        "contour_mm": float(1e3 * np.mean(along)),
+        "contour_max_mm": float(1e3 * np.max(along)),
+        # the largest change of the fixture's output that a geometry update made in one tick
+        "update_jump_mm_s": float(1e3 * jump[:k].max()),
+        # ... its median and 99th percentile over the ticks that updated the geometry
+        "update_jump_median_mm_s": _pct(1e3 * jump[:k][updated[:k]], 50),
+        "update_jump_p99_mm_s": _pct(1e3 * jump[:k][updated[:k]], 99),
+        "updates": int(updated[:k].sum()),
+        # the commanded twist's largest and 99.9th-percentile change in one tick (after 1 s)
+        "twist_step_max_mm_s": float(steps.max()),
+        "twist_step_p999_mm_s": float(np.percentile(steps, 99.9)),
+        # ... and the operator's own command's, before the fixture
+        "command_step_p999_mm_s": float(
+            np.percentile(
+                1e3 * np.linalg.norm(np.diff(masters[settle:k, :3], axis=0), axis=1), 99.9
+            )
+        ),
+        "camera_frames": state["frames"],
+        "registrations_failed": state["failed"],
+        "camera_hz_sim": rate if update != "none" else 0.0,
+        "camera_hz_wall": state["frames"] / state["wall"] if state["wall"] else 0.0,
+        "wall_s": wall,
+        "series_contour_mm": (1e3 * along).round(4).tolist(),
+        "series_surface_mm": (1e3 * off).round(4).tolist(),
+    }
+
+
+def _pct(x: np.ndarray, q: float) -> float:
+    return float(np.percentile(x, q)) if len(x) else 0.0
+
+
+def _blend(state: dict, k: int, every: int) -> np.ndarray:
+    a = min(max((k - state["k_new"]) / every, 0.0), 1.0)
+    return state["c_prev"] + a * (state["c_new"] - state["c_prev"])
+
+
+def _tissue_z(scene: VisionScene, xy: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """The tissue's points (n, 3) over xy (n, 2) (from the top at rest) at times tau (n,)."""
+    out = np.empty((len(xy), 3))
+    c = scene.config
+    ph = np.sin(2 * math.pi * c.breathing_hz * tau)
+    r = c.radius * (1.0 + c.breathing_curvature * ph)
+    top = scene.top0[2] + 1e-3 * c.breathing_mm * ph
+    out[:, 0] = scene.top0[0] + xy[:, 0]
+    out[:, 1] = scene.top0[1] + xy[:, 1]
+    out[:, 2] = top - r + np.sqrt(np.maximum(r * r - np.sum(xy**2, axis=1), 0.0))
+    return out
+
+
+def _deviation(scene: VisionScene, P: np.ndarray, tau: np.ndarray):
+    """The tips' signed distance (n,) from the true tissue and the distance (n,) of their
+    foot points from the drawn path on it, each at its own time."""
+    th = np.linspace(0.0, 2 * math.pi, 1500, endpoint=False)
+    xy = np.column_stack([SEMI_AXES[0] * np.cos(th), SEMI_AXES[1] * np.sin(th)])
+    off = np.empty(len(P))
+    along = np.empty(len(P))
+    for i, (p, t) in enumerate(zip(P, tau, strict=True)):
+        center, r = scene.tissue_state(float(t))
+        v = p - center
+        nv = np.linalg.norm(v)
+        off[i] = nv - r
+        foot = center + v * (r / nv)
+        path = _tissue_z(scene, xy, np.full(len(xy), t))
+        along[i] = np.min(np.linalg.norm(path - foot, axis=1))
+    return off, along
