@@ -1,3 +1,7 @@
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # the simulated camera renders offscreen
+
 import numpy as np
 import pytest
 from hypothesis import settings

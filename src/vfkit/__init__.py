@@ -16,6 +16,8 @@ Packages (SI units throughout: m, s, rad, N):
 - :mod:`vfkit.sim` -- the MuJoCo plant: motors, brakes, encoders, potentiometers, F/T sensor.
 - :mod:`vfkit.station` -- the loop that joins them, headless sessions, safety scenarios.
 - :mod:`vfkit.scene` -- TOML scene files, validated.
+- :mod:`vfkit.specify` -- user-specified fixtures: traces to contours, curved tissue.
+- :mod:`vfkit.vision` -- the simulated camera: calibration, structured light, the pointer.
 
 Start with ``vfkit demo`` (or ``make run``), ``vfkit run --task curve``, or from Python::
 
@@ -25,4 +27,16 @@ Start with ``vfkit demo`` (or ``make run``), ``vfkit run --task curve``, or from
 The user guide is in ``docs/guide`` (``make docs`` builds it with the API reference).
 """
 
+import os as _os
+import sys as _sys
+
 __version__ = "0.1.0"
+
+# MuJoCo picks its OpenGL back end when it is first imported. Without a display, the
+# offscreen camera (vfkit.vision) needs EGL: choose it unless the user chose.
+if (
+    _sys.platform.startswith("linux")
+    and not _os.environ.get("DISPLAY")
+    and not _os.environ.get("WAYLAND_DISPLAY")
+):
+    _os.environ.setdefault("MUJOCO_GL", "egl")

@@ -28,13 +28,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from vfkit.specify.surface import QuadricSurface
 from vfkit.vision.camera import CameraModel
-from vfkit.vision.scene import GREEN, RED, VisionScene
+from vfkit.vision.scene import DIM_GREEN, GREEN, RED, VisionScene
 
 
 class VisionError(RuntimeError):
@@ -221,10 +221,13 @@ def calibrate(
 # ------------------------------------------------------------------------- segmentation
 
 
-def segment(img: np.ndarray, colour: str, min_area: int = 2) -> np.ndarray:
+def segment(
+    img: np.ndarray, colour: str, min_area: int = 2, with_brightness: bool = False
+) -> np.ndarray:
     """Laser-dot centroids (n, 2) px of one colour ("red" or "green"): an HSV threshold
     (saturated, bright, the colour's hue), connected components, the centroid of each blob
-    weighted by its brightness."""
+    weighted by its brightness (with ``with_brightness``, a third column: the blob's summed
+    brightness)."""
     import cv2
 
     hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
@@ -247,8 +250,9 @@ def segment(img: np.ndarray, colour: str, min_area: int = 2) -> np.ndarray:
         sub = w[y0 : y0 + bh, x0 : x0 + bw] * (lab[y0 : y0 + bh, x0 : x0 + bw] == i)
         tot = sub.sum()
         yy, xx = np.mgrid[y0 : y0 + bh, x0 : x0 + bw]
-        out.append([(sub * xx).sum() / tot, (sub * yy).sum() / tot])
-    return np.array(out, dtype=float).reshape(-1, 2)
+        out.append([(sub * xx).sum() / tot, (sub * yy).sum() / tot, tot])
+    A = np.array(out, dtype=float).reshape(-1, 3)
+    return A if with_brightness else A[:, :2]
 
 
 # ------------------------------------------------------------------- structured light
@@ -347,49 +351,61 @@ def register(
 @dataclass
 class PointerTracker:
     """The surgeon's green dot, frame by frame: colour segmentation, with Lucas–Kanade
-    optical flow from the last frame (on the green-contrast image) to bridge misses and
-    choose among blobs."""
+    optical flow from the last frame to bridge misses and choose among blobs.
 
-    max_jump_px: float = 25.0  # the farthest a blob may be from the last dot (px)
+    The flow runs on the laser's colour contrast (green over the mean of red and blue), where
+    the untextured tissue is dark and even a dim dot stands out; a flow estimate that lands
+    where there is no contrast is dropped (nothing was tracked). A blob is taken if it lies
+    within ``flow_gate_px`` of the flow's estimate, else within ``max_jump_px`` of the last
+    dot; after ``reacquire`` frames without the dot, the brightest blob is taken anew."""
+
+    max_jump_px: float = 12.0  # the farthest a blob may be from the last dot (px)
     flow_gate_px: float = 8.0  # ... from where the optical flow puts the dot (px)
+    min_contrast: int = 12  # green contrast (0-255) the flow needs under its estimate
+    reacquire: int = 5  # frames without the dot before any blob is taken
     last: np.ndarray | None = None
-    prev_gray: np.ndarray | None = None
+    prev: np.ndarray | None = None
+    missed: int = 0
     by_colour: int = 0
     by_flow: int = 0
     lost: int = 0
-    _log: list = field(default_factory=list)
 
     def update(self, img: np.ndarray) -> np.ndarray | None:
         """The dot's pixel (2,) in this frame, or None."""
         import cv2
 
-        # the flow runs on the laser's colour contrast (green over the mean of red and blue):
-        # the untextured tissue is dark there and even a dim dot stands out
         f = img.astype(np.int16)
-        gray = np.clip(f[..., 1] - (f[..., 0] + f[..., 2]) // 2, 0, 255).astype(np.uint8)
-        blobs = segment(img, "green")
+        contrast = np.clip(f[..., 1] - (f[..., 0] + f[..., 2]) // 2, 0, 255).astype(np.uint8)
+        blobs, bright = _blobs(img)
         flow = None
-        if self.last is not None and self.prev_gray is not None:
+        if self.last is not None and self.prev is not None and self.missed == 0:
             p1, st, _ = cv2.calcOpticalFlowPyrLK(
-                self.prev_gray,
-                gray,
+                self.prev,
+                contrast,
                 self.last.reshape(1, 1, 2).astype(np.float32),
                 None,
                 winSize=(15, 15),
                 maxLevel=2,
             )
             if st is not None and st[0, 0] == 1:
-                flow = p1.reshape(2).astype(float)
+                q = p1.reshape(2).astype(float)
+                u, v = int(round(q[0])), int(round(q[1]))
+                h, w = contrast.shape
+                patch = contrast[max(v - 2, 0) : min(v + 3, h), max(u - 2, 0) : min(u + 3, w)]
+                if patch.size and int(patch.max()) >= self.min_contrast:
+                    flow = q
         found = None
         if len(blobs):
-            ref = flow if flow is not None else self.last
-            if ref is None:
-                found = blobs[0] if len(blobs) == 1 else None
-            else:
-                d = np.linalg.norm(blobs - ref, axis=1)
+            if flow is not None:
+                d = np.linalg.norm(blobs - flow, axis=1)
                 k = int(np.argmin(d))
-                if d[k] <= (self.flow_gate_px if flow is not None else self.max_jump_px):
-                    found = blobs[k]
+                found = blobs[k] if d[k] <= self.flow_gate_px else None
+            if found is None and self.last is not None and self.missed < self.reacquire:
+                d = np.linalg.norm(blobs - self.last, axis=1)
+                k = int(np.argmin(d))
+                found = blobs[k] if d[k] <= self.max_jump_px else None
+            if found is None and (self.last is None or self.missed >= self.reacquire):
+                found = blobs[int(np.argmax(bright))]
         if found is not None:
             self.by_colour += 1
         elif flow is not None:
@@ -397,9 +413,16 @@ class PointerTracker:
             self.by_flow += 1
         else:
             self.lost += 1
-        self.prev_gray = gray
+        self.prev = contrast
+        self.missed = 0 if found is not None else self.missed + 1
         self.last = found if found is not None else self.last
         return found
+
+
+def _blobs(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Green blobs' centroids (n, 2) px and their summed brightness (n,)."""
+    c = segment(img, "green", with_brightness=True)
+    return c[:, :2], c[:, 2]
 
 
 @dataclass
@@ -501,7 +524,7 @@ def trace_pointer(
             G, GN = scene.cast(src, (scene.tissue_point(g, t)[0] - src)[None])
             if np.isfinite(G[0, 0]):
                 extra.append((G[0], GN[0], GREEN))
-        rgba = (0.05, 0.22, 0.05, 1.0) if dim else GREEN
+        rgba = DIM_GREEN if dim else GREEN
         img, hit = render_frame(scene, surface is None, (src, aim), rgba, extra)
         if hit is None:
             continue

@@ -24,6 +24,7 @@ from vfkit._config import ConfigModel, Coord
 TISSUE_GROUP, TABLE_GROUP, BOARD_GROUP = 1, 2, 3
 RED = (1.0, 0.05, 0.05, 1.0)  # the structured-light grid's dots
 GREEN = (0.1, 1.0, 0.1, 1.0)  # the surgeon's pointer
+DIM_GREEN = (0.03, 0.10, 0.03, 1.0)  # the pointer flickering, partly occluded: too dim
 
 
 class VisionConfig(ConfigModel):
@@ -49,6 +50,27 @@ class VisionConfig(ConfigModel):
     breathing_curvature: float = Field(0.03, ge=0.0, le=0.3)  # relative radius change
 
 
+def _check_gl() -> None:
+    """Refuse, with the fix, an OpenGL back end that cannot render here: MuJoCo chose it
+    when first imported (vfkit chooses EGL on a machine without a display, if vfkit was
+    imported before mujoco)."""
+    import sys
+
+    try:
+        from mujoco.rendering.classic import gl_context
+
+        chosen = getattr(gl_context, "GLContext", None)
+        backend = getattr(chosen, "__module__", "") or ""
+    except ImportError:  # another MuJoCo layout: let the renderer say what is wrong
+        return
+    headless = not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY")
+    if sys.platform.startswith("linux") and headless and "glfw" in backend:
+        raise RuntimeError(
+            "the simulated camera renders offscreen and this machine has no display: set "
+            "MUJOCO_GL=egl (or osmesa) before importing mujoco, or import vfkit first"
+        )
+
+
 def _look_at(pos: np.ndarray, target: np.ndarray) -> str:
     zb = pos - target
     zb /= np.linalg.norm(zb)
@@ -66,9 +88,9 @@ class VisionScene:
     """The camera's world (see the module docstring). ``config``: :class:`VisionConfig`."""
 
     def __init__(self, config: VisionConfig | None = None) -> None:
-        os.environ.setdefault("MUJOCO_GL", "egl")
         import mujoco
 
+        _check_gl()
         self.config = c = config or VisionConfig()
         self.top0 = np.asarray(c.top, dtype=float)
         self.model = mujoco.MjModel.from_xml_string(self._xml())
