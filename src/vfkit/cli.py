@@ -362,7 +362,11 @@ def _cmd_station(a: argparse.Namespace) -> int:
         deadline=a.deadline,
         deadline_misses=a.deadline_misses,
         master_source=source,
+        tissue=a.tissue,
+        camera_rate=a.camera_rate,
     )
+    if a.tissue == "dome" and a.headless:
+        say("note: --tissue dome's camera runs with the page; headless, the tissue is the plane")
     if record:
         st.record_start(record, {"condition": a.vf})
     net = st.serve_igtl(host=a.igtl_host, port=a.igtl_port, rate=a.stream_rate)
@@ -929,6 +933,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument(
         "--record", metavar="FILE.parquet", help="record every tick (docs/recording.md)"
+    )
+    st.add_argument(
+        "--tissue",
+        choices=("plane", "dome"),
+        default="plane",
+        help="plane: the seed's table; dome: a curved phantom seen by the simulated camera, "
+        "registered by structured light, the tasks' fixtures on its surface",
+    )
+    st.add_argument(
+        "--camera-rate",
+        type=float,
+        default=15.0,
+        help="the camera's frames per second with --tissue dome (15; the page shows the rate "
+        "achieved)",
     )
     st.add_argument("--json", action="store_true", help="print the final timing as JSON")
     st.set_defaults(func=_cmd_station)

@@ -41,6 +41,9 @@ from vfkit.station.operator import ScriptedOperator
 from vfkit.station.session import TASKS, start_task_space
 from vfkit.teleop.master import MasterConfig, MasterLink
 
+#: What the station's tissue is: the seed's plane, or a dome seen by the simulated camera.
+TISSUES = ("plane", "dome")
+
 #: Penetration stiffness (N/m) of the station's force feedback when a fixture sets none:
 #: 1 mm into a plane is 0.5 N at the master; 16 mm reach the default 8 N saturation.
 STATION_FORCE_STIFFNESS = 500.0
@@ -130,9 +133,19 @@ class LiveStation:
         seed: int = 0,
         force_stiffness: float = STATION_FORCE_STIFFNESS,
         master_source: str = "any",
+        tissue: str = "plane",
+        camera_rate: float = 15.0,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
+        if tissue not in TISSUES:
+            raise ValueError(f"tissue must be one of {', '.join(TISSUES)}, got {tissue!r}")
+        if not (math.isfinite(camera_rate) and 0.5 <= camera_rate <= 120.0):
+            raise ValueError(f"camera rate must be in [0.5, 120] Hz, got {camera_rate!r}")
+        self.tissue, self.camera_rate = tissue, float(camera_rate)
+        self.surface = None  # the registered tissue surface (tissue "dome"), from the camera
+        self.camera_status: dict | None = None  # the page's camera: rates, registration
+        self._surface_scene = False  # whether the tasks' fixtures were put on the surface
         self.scene = scene = scene or station_scene()
         pc = (scene.plant or PlantConfig()).model_copy(update={"seed": seed})
         cc = scene.controller or ControllerConfig()
@@ -144,7 +157,9 @@ class LiveStation:
         self.plant = PumaPlant(pc, q0=Q_START)
         self.ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
         op = ScriptedOperator(task, scene.planes["table"], scene.curves["circle"])
-        start_task_space(self.plant, self.ctrl, op.reference(0.0))
+        # on the dome the tool starts on the tissue, at its top (the plane's origin)
+        start = scene.planes["table"].origin if tissue == "dome" else op.reference(0.0)
+        start_task_space(self.plant, self.ctrl, np.asarray(start, dtype=float))
         self.task = task
         if vf:
             d = self.ctrl.fixture_on(task)
@@ -236,6 +251,8 @@ class LiveStation:
         "contour_load": "path: a contour.json (vfkit specify)",
         "contour_accept": "the proposed contour becomes the plane and curve of the tasks",
         "contour_reject": "forget the proposed contour",
+        "surface": "surface: the registered tissue (vfkit.specify.surface JSON), from the camera",
+        "camera_report": "the camera's status: target_hz, achieved_hz, frames, ...",
         "trial_start": "(vfkit study --live) start the next trial",
         "trial_abort": "(vfkit study --live) discard the running trial",
         "motors_off": "",
@@ -320,7 +337,12 @@ class LiveStation:
         from vfkit.specify import TraceError, trace_to_contour
 
         try:
-            contour = trace_to_contour(np.asarray(pts, dtype=float))
+            if self.surface is not None:  # drawn on the curved tissue: a contour on it
+                from vfkit.specify.surface import trace_to_surface_contour
+
+                contour, _ = trace_to_surface_contour(np.asarray(pts, dtype=float), self.surface)
+            else:
+                contour = trace_to_contour(np.asarray(pts, dtype=float))
         except (TraceError, ValueError, TypeError) as e:
             self.refuse("contour", f"from {source} refused: {e}")
             return
@@ -337,6 +359,7 @@ class LiveStation:
             "length_mm": round(1e3 * contour.curve.length, 2),
             "origin": [float(v) for v in contour.origin],
             "normal": [float(v) for v in contour.normal],
+            "surface": contour.surface,
         }
         self.pending_contour = (contour, source)
         self.contour_version += 1
@@ -360,7 +383,13 @@ class LiveStation:
                 False,
                 f"switch the fixture {self.ctrl.modes.fixture!r} off before the contour changes",
             )
-        contour, source = self.pending_contour
+        contour, _ = self.pending_contour
+        self._apply_contour(contour, self._pending_view)
+        return None
+
+    def _apply_contour(self, contour, view: dict) -> None:
+        """Build the tasks' scene on ``contour`` off the loop, then swap it in on the loop
+        thread through the mode machine (refused if a fixture went on meanwhile)."""
 
         def build() -> None:
             from vfkit.specify import scene_with_contour
@@ -378,16 +407,80 @@ class LiveStation:
                 d = self.ctrl.set_fixtures(scene.fixtures)  # refused if a fixture went on
                 if d.ok:
                     self.scene, self.scene_path = scene, None
-                    self._active_contour_view = self._pending_view  # for the page's drawing
+                    self._active_contour_view = view  # for the page's drawing
                     self.scene_version += 1
                     self._gains = self._read_gains()
-                    self.pending_contour = None
+                    if self.pending_contour is not None and self.pending_contour[0] is contour:
+                        self.pending_contour = None
                     self.contour_version += 1
                 return d
 
             self.request("contour accept", swap)
 
         threading.Thread(target=build, name="contour-accept", daemon=True).start()
+
+    def _cmd_surface(self, c):
+        from vfkit.control.modes import Decision
+        from vfkit.specify.surface import QuadricSurface
+
+        if self.tissue != "dome":
+            return Decision(False, "this station's tissue is a plane (vfkit station --tissue dome)")
+        surf = QuadricSurface.from_json(
+            c.get("surface") if isinstance(c.get("surface"), dict) else {}
+        )
+        if self.surface is not None and not (
+            np.allclose(surf.origin, self.surface.origin) and np.allclose(surf.E, self.surface.E)
+        ):
+            raise ValueError("a re-registration must keep the first registration's frame")
+        self.surface = surf
+        for fx in self.scene.fixtures.values():  # the surface laws follow the tissue
+            if hasattr(fx, "set_surface"):
+                fx.set_surface(surf)
+        if not self._surface_scene:  # the tasks' fixtures onto the tissue, once
+            self._surface_scene = True
+            self._apply_surface_scene(surf)
+        return None
+
+    def _apply_surface_scene(self, surf) -> None:
+        """The tasks on the registered tissue: the plane law on its tangent planes and a
+        25 mm circle about the start point, lifted onto it, as the curve and contour."""
+        from vfkit.specify import Contour
+
+        top = np.asarray(self.scene.planes["table"].origin, dtype=float)
+        th = np.linspace(0.0, 2 * math.pi, 400, endpoint=False)
+        uv = surf.uv(top) + 0.025 * np.column_stack([np.cos(th), np.sin(th)])
+        pts = surf.point(uv)
+        contour = Contour(pts, surf.origin.copy(), surf.E[:, 2].copy(), 0.0, surface=surf.to_json())
+        view = {
+            "points": [[round(float(v), 5) for v in p] for p in pts[::3]],
+            "source": "the registered tissue",
+            "residual_mm": round(surf.residual_mm, 4),
+            "length_mm": round(1e3 * contour.curve.length, 2),
+            "origin": [float(v) for v in contour.origin],
+            "normal": [float(v) for v in contour.normal],
+            "surface": contour.surface,
+        }
+        self._apply_contour(contour, view)
+
+    def _cmd_camera_report(self, c):
+        keys = (
+            "target_hz",
+            "achieved_hz",
+            "frames",
+            "registrations_failed",
+            "registered",
+            "points",
+            "residual_mm",
+            "error",
+        )
+        rep = {k: c.get(k) for k in keys}
+        for k in ("target_hz", "achieved_hz"):
+            v = rep[k]
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"camera_report {k} must be a finite rate >= 0, got {v!r}")
+        if rep["error"] is not None:
+            rep["error"] = str(rep["error"])[:200]
+        self.camera_status = rep
         return None
 
     def _cmd_motors_off(self, c):
@@ -848,6 +941,9 @@ class LiveStation:
             "master": self.master_source,
             "study": None if self.study is None else self.study.status(),
             "contour": self._contour_status(),
+            "tissue": self.tissue,
+            "camera": self.camera_status,
+            "surface": None if self.surface is None else {"residual_mm": self.surface.residual_mm},
             "force": [float(x) for x in self._snap[2]],
             "admittance": self.ctrl.modes.admittance,
             "hand_force": [float(x) for x in self.hand_force],

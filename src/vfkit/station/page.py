@@ -177,16 +177,126 @@ class StationPage:
         self._scene_version = station.status()["scene"]["version"]
         self._plots = Plots()
         self._plot_period = 1.0 / plot_rate
+        self._tip_pos: np.ndarray | None = None
+        self.camera = None  # the simulated camera over the dome (tissue "dome")
+        self._camera_node = None
+        self._tissue_node = None
         self._draw_static()
         self.robot = RobotView(self.server.scene, station.arm)
+        if getattr(station, "tissue", "plane") == "dome":
+            from vfkit.station.camera import StationCamera
+            from vfkit.vision.scene import VisionConfig
+
+            self.camera = StationCamera(
+                VisionConfig(rate_hz=station.camera_rate), tip=lambda: self._tip_pos
+            )
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self._threads = [
             threading.Thread(target=self._heartbeat, args=(heartbeat,), daemon=True),
             threading.Thread(target=self._view, args=(view_rate,), daemon=True),
         ]
+        if self.camera is not None:
+            self._threads.append(threading.Thread(target=self._camera_loop, daemon=True))
         for th in self._threads:
             th.start()
+
+    # ------------------------------------------------------------------ the camera
+    def _camera_loop(self, rate: float = 5.0) -> None:
+        """Show the camera's frames (5 Hz to the browser), send its registration to the
+        station when it changes and its status every second."""
+        cam = self.camera
+        sent = None
+        next_report = 0.0
+        while not self._stop.is_set():
+            try:
+                surf = cam.surface
+                if surf is not None and (sent is None or _moved(sent, surf) > 2e-4):
+                    self.st.send("surface", surface=surf.to_json())
+                    if sent is None:
+                        self._draw_tissue(surf)
+                    sent = surf
+                if time.monotonic() >= next_report:
+                    self.st.send("camera_report", **cam.status())
+                    next_report = time.monotonic() + 1.0
+                img = cam.image
+                if img is not None:
+                    self._show_camera_image(img, cam.status())
+            except Exception as e:  # noqa: BLE001 - kept, never raised
+                self.errors.append(f"camera view: {type(e).__name__}: {e}")
+            self._stop.wait(1.0 / rate)
+
+    def _show_camera_image(self, img: np.ndarray, status: dict) -> None:
+        sc = self.server.scene
+        if self._camera_node is None:
+            top = np.asarray(self.st.scene.planes["table"].origin, dtype=float)
+            self._camera_pose = _panel_pose(top)
+            R, pos = self._camera_pose
+            # viser draws an image's first row at the panel's -y: send it bottom row first,
+            # so that it stands upright with its top row up (_panel_pixel maps clicks back)
+            self._camera_node = sc.add_image(
+                "/camera_view",
+                img[::-1],
+                render_width=CAMERA_PANEL[0],
+                render_height=CAMERA_PANEL[1],
+                format="jpeg",
+                jpeg_quality=80,
+                wxyz=tuple(_quat_wxyz(R)),
+                position=tuple(pos),
+            )
+        else:
+            self._camera_node.image = img[::-1]
+        small = img[::2, ::2]
+        text = (
+            f"camera {status['target_hz']:g} Hz set, **{status['achieved_hz']:.1f} Hz** "
+            f"achieved; {status['points']} grid points, residual "
+            f"{status['residual_mm'] if status['residual_mm'] is not None else '-'} mm"
+        )
+        if status.get("error"):
+            text += f" · {status['error']}"
+        for state in list(self._clients.values()):
+            if "camera_img" in state:
+                state["camera_img"].image = small
+                state["camera_text"].content = text
+
+    def _draw_tissue(self, surf) -> None:
+        """The registered tissue as a mesh over the registered patch."""
+        reg = self.camera.registration
+        uv = surf.uv(reg.points)
+        r = float(np.max(np.linalg.norm(uv - uv.mean(axis=0), axis=1)))
+        n = 24
+        a, b = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+        keep = a**2 + b**2 <= 1.0
+        grid = uv.mean(axis=0) + r * np.column_stack([a.ravel(), b.ravel()])
+        V = surf.point(grid) - 5e-4 * surf.normal(grid)  # just under: the trace shows above
+        faces = []
+        for i in range(n - 1):
+            for j in range(n - 1):
+                k = i * n + j
+                if keep.ravel()[[k, k + 1, k + n, k + n + 1]].all():
+                    faces += [[k, k + 1, k + n], [k + 1, k + n + 1, k + n]]
+        self._tissue_node = self.server.scene.add_mesh_simple(
+            "/tissue", V, np.array(faces), color=(220, 160, 150), opacity=0.85
+        )
+
+    def _click_point(self, o: np.ndarray, d: np.ndarray) -> np.ndarray | None:
+        """Where a click ray (origin o, direction d, world) lands on the tissue: through the
+        camera image if it hits the image panel, else on the registered surface (tissue
+        "dome") or the plane ``table``."""
+        cam = self.camera
+        if cam is not None and self._camera_node is not None:
+            R, pos = self._camera_pose
+            px = _panel_pixel(o, d, R, pos, cam.config.width, cam.config.height)
+            if px is not None:
+                return cam.pixel_to_point(*px)
+        if cam is not None and cam.surface is not None:
+            return cam.surface.intersect_ray(o, d)
+        plane = self.st.scene.planes.get("table") or next(iter(self.st.scene.planes.values()))
+        den = float(d @ plane.normal)
+        if abs(den) < 1e-9:
+            return None
+        t = float((plane.origin - o) @ plane.normal) / den
+        return o + t * d if t > 0 else None
 
     # ------------------------------------------------------------------ the 3D scene
     def _draw_static(self) -> None:
@@ -208,6 +318,8 @@ class StationPage:
         scene = self.st.scene
         self._geometry_nodes = []
         for name, plane in scene.planes.items():
+            if getattr(self.st, "tissue", "plane") == "dome":  # its mesh is drawn, not a plane
+                break
             h = sc.add_grid(
                 f"/planes/{name}",
                 width=0.3,
@@ -218,10 +330,11 @@ class StationPage:
                 wxyz=tuple(_quat_wxyz(np.column_stack([*_plane_axes(plane), plane.normal]))),
             )
             self._geometry_nodes.append(h)
+        lifted = getattr(self.st, "contour_points", None)
         for name, curve in scene.curves.items():
             h = sc.add_spline_catmull_rom(
                 f"/curves/{name}",
-                curve.points,
+                lifted if name == "circle" and lifted is not None else curve.points,
                 closed=curve.closed,
                 line_width=3.0,
                 color=(30, 90, 200),
@@ -260,6 +373,8 @@ class StationPage:
         outside of its contour, its point or its line."""
         plane, curve, kind = self._geometry(fixture)
         d_pl = abs(float(plane.signed_distance(p))) if plane is not None else 0.0
+        if self.camera is not None and self.camera.surface is not None:
+            d_pl = abs(self.camera.surface.closest_point(p)[2])  # the curved tissue
         d_cv = float(curve.closest_point(p).distance) if curve is not None else 0.0
         g = self.st.fixture_geometry.get(fixture or "", {})
         if kind == "point":
@@ -302,6 +417,9 @@ class StationPage:
             self._redraw_scene(sc["path"], sc.get("contour"))
         T = st.arm.fk(q)
         tip = T[:3, 3]
+        self._tip_pos = tip.copy()
+        if self.camera is not None:
+            self.camera.overlay = self._camera_overlay(s)
         self.robot.update(q)
         self._tip.position = tuple(tip)
         fr = st.R @ np.asarray(f)  # master frame → robot frame for display
@@ -337,6 +455,16 @@ class StationPage:
             for state in list(self._clients.values()):
                 if "plot" in state:
                     state["plot"].image = img
+
+    def _camera_overlay(self, s: dict) -> list:
+        out = []
+        act = self.st.contour_points if hasattr(self.st, "contour_points") else None
+        if act is not None:
+            out.append((act, (30, 90, 200)))
+        pend = (s.get("contour") or {}).get("pending")
+        if pend:
+            out.append((np.array(pend["points"]), (240, 140, 0)))
+        return out
 
     def _plot_image(self, s: dict) -> np.ndarray:
         tr = list(self._trace)
@@ -471,9 +599,17 @@ class StationPage:
         with gui.add_folder("Scene", expand_by_default=False):
             scene_path = gui.add_text("Scene file (.toml)", initial_value="")
             load = gui.add_button("Load scene")
+        if self.camera is not None:
+            with gui.add_folder("Camera", expand_by_default=True):
+                state["camera_text"] = gui.add_markdown("camera: calibrating…")
+                state["camera_img"] = gui.add_image(
+                    np.full((240, 320, 3), 90, dtype=np.uint8), format="jpeg"
+                )
         with gui.add_folder("Contour (draw the region)", expand_by_default=False):
             state["contour"] = gui.add_markdown("No new contour.")
-            draw = gui.add_button("Draw on the plane")
+            draw = gui.add_button(
+                "Draw on the tissue" if self.camera is not None else "Draw on the plane"
+            )
             finish = gui.add_button("Finish drawing")
             contour_path = gui.add_text("Contour file (.json)", initial_value="")
             load_contour = gui.add_button("Load contour")
@@ -609,7 +745,8 @@ class StationPage:
 
     # ------------------------------------------------------------ drawing a contour
     def _start_drawing(self) -> None:
-        """Clicks in the 3D view now add points where they hit the plane ``table``."""
+        """Clicks in the 3D view now add points where they hit the tissue (the plane
+        ``table``, or the registered dome) or, through it, the camera image."""
         sc = self.server.scene
         self._clicked: list[np.ndarray] = []
         try:
@@ -619,15 +756,11 @@ class StationPage:
 
         @sc.on_pointer_event("click")
         def _(e) -> None:
-            plane = self.st.scene.planes.get("table") or next(iter(self.st.scene.planes.values()))
             o, d = np.asarray(e.ray_origin, float), np.asarray(e.ray_direction, float)
-            den = float(d @ plane.normal)
-            if abs(den) < 1e-9:
+            p = self._click_point(o, d / np.linalg.norm(d))
+            if p is None:
                 return
-            t = float((plane.origin - o) @ plane.normal) / den
-            if t <= 0:
-                return
-            self._clicked.append(o + t * d)
+            self._clicked.append(p)
             pts = np.array(self._clicked)
             self._drawn = self.server.scene.add_point_cloud(
                 "/drawing", pts, colors=(230, 60, 200), point_size=0.006
@@ -744,6 +877,8 @@ class StationPage:
 
     def close(self) -> None:
         self._stop.set()
+        if self.camera is not None:
+            self.camera.close()
         self.server.stop()
 
 
@@ -760,6 +895,46 @@ def _study_text(y: dict) -> str:
     if y["state"] == "writing":
         return head + "\n\nWriting the trial…"
     return head + f"\n\n**Next:** {line}. Press *Start trial* when ready."
+
+
+#: The camera image's panel in the 3D view (width, height, m).
+CAMERA_PANEL = (0.24, 0.18)
+
+
+def _panel_pose(top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The camera panel's orientation R (columns: right, up, towards the viewer) and
+    centre: beside the tissue, facing the page's initial viewpoint."""
+    n = np.array([0.5, -0.4, 0.3])
+    n /= np.linalg.norm(n)
+    x = np.cross([0.0, 0.0, 1.0], n)
+    x /= np.linalg.norm(x)
+    y = np.cross(n, x)
+    return np.column_stack([x, y, n]), top + 0.19 * x + 0.08 * y + 0.05 * n
+
+
+def _panel_pixel(o, d, R, pos, width: int, height: int) -> tuple[float, float] | None:
+    """The image pixel (u, v) a ray (o, d) hits on the camera panel, or None. The image
+    lies in the panel's (right, up) plane, its top row up."""
+    n = R[:, 2]
+    den = float(d @ n)
+    if abs(den) < 1e-9:
+        return None
+    t = float((pos - o) @ n) / den
+    if t <= 0:
+        return None
+    r = o + t * d - pos
+    x, y = float(r @ R[:, 0]), float(r @ R[:, 1])
+    w, h = CAMERA_PANEL
+    if abs(x) > w / 2 or abs(y) > h / 2:
+        return None
+    return (x / w + 0.5) * width - 0.5, (0.5 - y / h) * height - 0.5
+
+
+def _moved(a, b) -> float:
+    """The largest height difference (m) of two surfaces in one frame over its patch."""
+    g = np.linspace(-0.03, 0.03, 7)
+    uv = np.array([[u, v] for u in g for v in g]) + a.uv(a.origin)
+    return float(np.max(np.abs(a.height(uv) - b.height(uv))))
 
 
 def _plane_axes(plane) -> tuple[np.ndarray, np.ndarray]:

@@ -76,6 +76,8 @@ class PageProcess:
             "q_max": station.ctrl.arm.q_max.tolist(),
             "status": station.status(),
             "q": station.plant.data.qpos[:6].tolist(),
+            "tissue": getattr(station, "tissue", "plane"),
+            "camera_rate": float(getattr(station, "camera_rate", 15.0)),
         }
         self.channel.write_status(config["status"])
         self.channel.write_snapshot(time.perf_counter(), station.plant.data.qpos[:6], np.zeros(3))
@@ -161,6 +163,9 @@ class RemoteStation:
         self.scene = build_scene(
             {"planes": spec["planes"], "curves": spec["curves"]}, source="page scene"
         )
+        self.tissue = config.get("tissue", "plane")
+        self.camera_rate = float(config.get("camera_rate", 15.0))
+        self.contour_points: np.ndarray | None = None  # the accepted contour, as drawn
         self._status = config["status"]
         self._text = ""
         self._q = np.array(config["q"], dtype=float)
@@ -210,8 +215,10 @@ class RemoteStation:
             np.array(view["origin"]),
             np.array(view["normal"]),
             float(view.get("residual_mm", 0.0)),
+            surface=view.get("surface"),
         )
         self.scene = scene_with_contour(c, self.scene)
+        self.contour_points = np.array(view["points"])
 
     def load_scene(self, path: str) -> None:
         """Reload the drawn geometry from a scene file the loop has just swapped in."""
@@ -220,6 +227,7 @@ class RemoteStation:
         scene = load_scene(path)
         self.fixture_geometry = _display_spec(scene)["fixtures"]
         self.scene = scene
+        self.contour_points = None
 
 
 def _serve(name: str) -> None:
