@@ -26,6 +26,7 @@ nav:
   - Telemanipulation: teleop.md
   - The seed's study: study.md
   - User-specified fixtures: specify.md
+  - Vision: vision.md
   - Recordings: recording.md
   - Safety: safety.md
   - Benchmarks: benchmarks.md
@@ -40,6 +41,7 @@ nav:
       - vfkit.scene: api/scene.md
       - vfkit.study: api/study.md
       - vfkit.specify: api/specify.md
+      - vfkit.vision: api/vision.md
 
 plugins:
   - search

@@ -84,7 +84,9 @@ def test_a_contour_drawn_on_the_camera_image_lies_on_the_tissue(dome_station):
     true = mujoco_camera(vs.model, vs.data, "cam", 640, 480)
     vs.close()
     top = np.asarray(st.scene.planes["table"].origin)
-    u0, v0 = true.project(top[None])[0]  # the tissue's top in the camera image
+    # the ring's centre off the image's middle, so that a flipped or mirrored panel shows
+    aim = st.surface.intersect_ray(top + [0.012, 0.008, 0.3], [0.0, 0.0, -1.0])
+    u0, v0 = true.project(aim[None])[0]
     tab.get_by_text("Contour (draw the region)").click()
     tab.get_by_role("button", name="Draw on the tissue").click()
     time.sleep(0.5)
@@ -100,7 +102,9 @@ def test_a_contour_drawn_on_the_camera_image_lies_on_the_tissue(dome_station):
     h = np.array([st.surface.closest_point(p)[2] for p in contour.points])
     assert np.abs(h).max() < 1e-6  # on the registered tissue
     c = contour.points.mean(axis=0)
-    assert np.linalg.norm(c[:2] - top[:2]) < 6e-3  # about the top, as clicked on its image
+    # about the point clicked round on the image (the screen's panel is found to a few
+    # pixels, each about 1.6 mm of tissue); a flipped or mirrored panel would be 20+ mm off
+    assert np.linalg.norm(c[:2] - aim[:2]) < 8e-3
     r = np.linalg.norm(contour.points[:, :2] - c[:2], axis=1)
     assert 8e-3 < r.mean() < 25e-3  # 30 px at about 0.5 mm a pixel
     version = st.scene_version

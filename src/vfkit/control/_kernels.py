@@ -154,6 +154,13 @@ def motors_ramps_pd(X, K, Ms, flags, prm, a):
             a[i] = 0.0  # braked or coasting to a stop: no commanded acceleration
 
 
+#: The task-space reference stops this far (rad) inside a joint limit (the soft limits' band,
+#: ControllerConfig.limit_band's default): braking at q̈_max, the joint lags its reference and
+#: overshoots where the reference stops (2 mrad for joint 6 reversing in 50 ms bursts at its
+#: limit), so the stop is inside the limit by more than that.
+LIMIT_MARGIN = 3e-3
+
+
 @jit(inline="always")
 def _brake_speed(d, a, dt):
     """Largest speed (≥ 0) from which a per-tick deceleration a stops within distance d."""
@@ -428,10 +435,12 @@ def shape_rates(qd_new, X, K, dt, tau_a):
     for i in range(n):
         prev = X[X_QDREF, i]
         v = prev + (qd_new[i] / r - prev) / r2
+        # the reference brakes to stop LIMIT_MARGIN inside a limit: the joint, lagging it,
+        # then stops within the limit instead of overshooting a reference that stops on it
         a = K[K_QDDMAX, i]
         q = X[X_QREF, i]
-        v_hi = _brake_speed(K[K_QMAX, i] - q, a, dt)
-        v_lo = -_brake_speed(q - K[K_QMIN, i], a, dt)
+        v_hi = _brake_speed(K[K_QMAX, i] - LIMIT_MARGIN - q, a, dt)
+        v_lo = -_brake_speed(q - K[K_QMIN, i] - LIMIT_MARGIN, a, dt)
         if v > v_hi:
             v = v_hi
             hit = True
