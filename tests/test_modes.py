@@ -200,3 +200,31 @@ Transitions.TestCase.settings = settings(
     max_examples=300, stateful_step_count=40, deadline=None, derandomize=True
 )
 test_mode_transitions_are_safe = Transitions.TestCase
+
+
+def test_joint_6_reversed_in_bursts_at_its_limit_stays_inside_it():
+    """The sequence the property test found: joint 6 spun into its upper limit, then
+    reversed in 50 ms bursts. Task-space references now stop LIMIT_MARGIN inside a limit;
+    a reference that stopped on it let the true joint 1.2 mrad past."""
+    from vfkit.control._kernels import LIMIT_MARGIN
+
+    s = Transitions()
+    s.power_on(start="wrist", in_task_space=True, glitch=False)
+    q_max = ARM.q_max[5]
+    peak = [-np.inf]
+    ref = [-np.inf]
+    watch = s.runner.on_tick
+
+    def tick(t, pl, c):
+        watch(t, pl, c)
+        peak[0] = max(peak[0], pl.data.qpos[5] - q_max)
+        ref[0] = max(ref[0], c.q_d[5] - q_max)
+
+    s.runner.on_tick = tick
+    bursts = [(50, False)] * 2 + [(800, True)] + [(50, False)] * 3 + [(50, True)] * 3
+    for ms, upper in bursts + [(50, False)]:
+        s.spin_joint6(upper=upper, ms=ms)
+    assert ref[0] <= -LIMIT_MARGIN + 1e-5  # the reference stopped inside the limit
+    assert peak[0] < 0.0  # the true joint too (it reached within a few mrad of it)
+    assert peak[0] > -0.01
+    assert not violations(s.watch.report())

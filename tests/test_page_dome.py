@@ -54,21 +54,46 @@ def test_the_camera_runs_its_rate_is_shown_and_the_fixtures_are_on_the_tissue(do
     assert page.errors() == []
 
 
-def _panel_box(tab):
-    """The camera image's panel on the screen: the largest patch of its table's grey."""
+def _panel_rebuilt(tab):
+    """The page rebuilds its panel once it sees the surface scene: wait until one panel
+    stands (during the rebuild the old and the new are both on the page)."""
+    folder = tab.get_by_text("Contour (draw the region)")
+    t0 = time.monotonic()
+    stable = 0
+    while stable < 5:
+        assert time.monotonic() - t0 < 30, "the panel was not rebuilt"
+        stable = stable + 1 if folder.count() == 1 else 0
+        time.sleep(0.1)
+
+
+def _panel_homography(tab):
+    """Camera-image pixel → screen point: the homography onto the panel's four corners, found
+    as the outline of its table grey in a screenshot."""
+    import cv2
     from PIL import Image
-    from scipy import ndimage
 
     img = np.asarray(Image.open(io.BytesIO(tab.screenshot())).convert("RGB")).astype(int)
     grey = np.array([103, 111, 122])  # the rendered table, as the page shows it
-    mask = np.all(np.abs(img - grey) < 7, axis=2)
-    mask[:, 900:] = False  # the side panel (its own copy of the image)
-    lab, n = ndimage.label(ndimage.binary_closing(mask, iterations=3))
-    assert n > 0, "the camera panel is not on the screen"
-    big = 1 + int(np.argmax(ndimage.sum(mask, lab, range(1, n + 1))))
-    ys, xs = np.nonzero(lab == big)
-    assert len(xs) > 5000, "the camera panel is not on the screen"
-    return xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+    mask = np.all(np.abs(img - grey) < 10, axis=2).astype(np.uint8)
+    mask[:, 900:] = 0  # the side panel (its own copy of the image)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    assert contours, "the camera panel is not on the screen"
+    outline = max(contours, key=cv2.contourArea)
+    assert cv2.contourArea(outline) > 5000, "the camera panel is not on the screen"
+    quad = cv2.approxPolyDP(outline, 0.02 * cv2.arcLength(outline, True), True).reshape(-1, 2)
+    assert len(quad) == 4, f"the panel's outline has {len(quad)} corners, not 4"
+    c = quad.mean(axis=0)
+    order = np.argsort(np.arctan2(quad[:, 1] - c[1], quad[:, 0] - c[0]))  # from top-left
+    tl, tr, br, bl = quad[order].astype(np.float32)
+    src = np.float32([[-0.5, -0.5], [639.5, -0.5], [639.5, 479.5], [-0.5, 479.5]])
+    H = cv2.getPerspectiveTransform(src, np.float32([tl, tr, br, bl]))
+
+    def to_screen(u, v):
+        x = H @ np.array([u, v, 1.0])
+        return x[0] / x[2], x[1] / x[2]
+
+    return to_screen
 
 
 def test_a_contour_drawn_on_the_camera_image_lies_on_the_tissue(dome_station):
@@ -78,22 +103,31 @@ def test_a_contour_drawn_on_the_camera_image_lies_on_the_tissue(dome_station):
     st, _, tab = dome_station
     wait(lambda: st.surface is not None and st.scene_version >= 1, timeout=60)
     wait(lambda: st.status()["camera"]["frames"] > 10, timeout=30)
+    _panel_rebuilt(tab)
     time.sleep(1.0)  # the panel's image reaches the browser
-    x0, y0, x1, y1 = _panel_box(tab)
+    to_screen = _panel_homography(tab)
     vs = VisionScene()
     true = mujoco_camera(vs.model, vs.data, "cam", 640, 480)
     vs.close()
     top = np.asarray(st.scene.planes["table"].origin)
-    # the ring's centre off the image's middle, so that a flipped or mirrored panel shows
-    aim = st.surface.intersect_ray(top + [0.012, 0.008, 0.3], [0.0, 0.0, -1.0])
-    u0, v0 = true.project(aim[None])[0]
+    # the ring's centre 40 px above and 30 px right of the top's pixel: a panel flipped
+    # either way would put the contour 15+ mm from where it was drawn
+    ut, vt = true.project(top[None])[0]
+    u0, v0 = ut + 30.0, vt - 40.0
+    o, d = true.rays(np.array([[u0, v0]]))
+    aim = st.surface.intersect_ray(o, d[0])
+    flipped = [
+        st.surface.intersect_ray(*(lambda r: (r[0], r[1][0]))(true.rays(np.array([px]))))
+        for px in ([u0, 2 * 239.5 - v0], [2 * 319.5 - u0, v0])
+    ]
+    assert min(np.linalg.norm(f[:2] - aim[:2]) for f in flipped) > 0.015
     tab.get_by_text("Contour (draw the region)").click()
     tab.get_by_role("button", name="Draw on the tissue").click()
     time.sleep(0.5)
     for k in range(12):  # a ring of clicks 30 image pixels about the top, on the image
         a = 2 * np.pi * k / 12
         u, v = u0 + 30 * np.cos(a), v0 + 22 * np.sin(a)
-        tab.mouse.click(x0 + (u + 0.5) / 640 * (x1 - x0), y0 + (v + 0.5) / 480 * (y1 - y0))
+        tab.mouse.click(*to_screen(u, v))
         time.sleep(0.15)
     tab.get_by_role("button", name="Finish drawing").click()
     wait(lambda: st.pending_contour is not None, timeout=15)
@@ -102,9 +136,9 @@ def test_a_contour_drawn_on_the_camera_image_lies_on_the_tissue(dome_station):
     h = np.array([st.surface.closest_point(p)[2] for p in contour.points])
     assert np.abs(h).max() < 1e-6  # on the registered tissue
     c = contour.points.mean(axis=0)
-    # about the point clicked round on the image (the screen's panel is found to a few
-    # pixels, each about 1.6 mm of tissue); a flipped or mirrored panel would be 20+ mm off
-    assert np.linalg.norm(c[:2] - aim[:2]) < 8e-3
+    # about the point clicked round on the image (a screen pixel is about 1.6 mm of tissue
+    # on the panel); a flipped or mirrored panel would be 15+ mm off
+    assert np.linalg.norm(c[:2] - aim[:2]) < 5e-3
     r = np.linalg.norm(contour.points[:, :2] - c[:2], axis=1)
     assert 8e-3 < r.mean() < 25e-3  # 30 px at about 0.5 mm a pixel
     version = st.scene_version

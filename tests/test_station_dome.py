@@ -98,3 +98,42 @@ def test_a_plane_station_refuses_a_surface():
     st.execute({"cmd": "surface", "surface": surf.to_json()})
     assert "tissue is a plane" in st.refused[-1][1]
     st.close()
+
+
+def test_with_the_task_fixture_on_the_first_registration_swaps_it_for_its_surface_law():
+    st = LiveStation("plane", vf=True, tissue="dome")
+    ch = Channel()
+    st.attach(ch)
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    try:
+        assert st.ctrl.modes.fixture == "plane"
+        surf = QuadricSurface.fit(dome_points(TOP, 0.10, 0.4, 400, 0, 1e-4))
+        ch.put_command({"cmd": "surface", "surface": surf.to_json()})
+        wait(lambda: st.scene_version == 1)
+        assert st.ctrl.modes.fixture == "plane"  # still on, now the surface law
+        assert isinstance(st.ctrl.fixtures["plane"], SurfaceFixture)
+        assert st.ctrl.fixtures["plane"] is st.scene.fixtures["plane"]
+        # a report with a bad count is refused, the rest of the station goes on
+        n = st.refused_total
+        ch.put_command({"cmd": "camera_report", "target_hz": 15, "achieved_hz": 1, "frames": -1})
+        wait(lambda: st.refused_total == n + 1)
+        assert "frames must be a count" in st.refused[-1][1]
+        assert st.ctrl.mode.value == "task" and st.ctrl.fault is None
+    finally:
+        st.stop()
+        th.join(timeout=10)
+        st.close()
+        ch.close(unlink=True)
+
+
+def test_a_dome_phantom_is_a_sphere_in_the_plant():
+    from vfkit.sim import DomePhantom, PlantConfig, PumaPlant
+
+    plant = PumaPlant(PlantConfig(phantom=DomePhantom(top=tuple(TOP), radius=0.1)))
+    g = plant.model.geom("phantom")
+    assert plant.model.geom_type[g.id] == 2  # mjGEOM_SPHERE
+    assert plant.model.geom_size[g.id][0] == pytest.approx(0.1)
+    assert np.allclose(plant.data.geom_xpos[g.id], TOP - [0, 0, 0.1])
+    with pytest.raises(ValueError, match="radius"):
+        DomePhantom(top=tuple(TOP), radius=-1.0)

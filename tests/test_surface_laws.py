@@ -16,6 +16,7 @@ from vfkit.specify.surface import (
     SurfaceFixture,
     SurfaceWithinFixture,
     dome_points,
+    surface_scene_fixtures,
     trace_to_surface_contour,
 )
 
@@ -33,6 +34,21 @@ def contour(surf):
     th = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     uv = surf.uv(TOP) + np.column_stack([0.03 * np.cos(th), 0.02 * np.sin(th)])
     return SurfaceContour(surf, uv)
+
+
+def test_a_surface_file_with_its_normal_down_or_a_bad_residual_is_refused(surf):
+    d = surf.to_json()
+    flipped = np.array(d["frame"]) * [1, -1, -1]  # right-handed, normal down
+    with pytest.raises(ValueError, match="pointing up"):
+        QuadricSurface.from_json({**d, "frame": flipped.tolist()})
+    mirrored = np.array(d["frame"]) * [1, 1, -1]
+    with pytest.raises(ValueError, match="right-handed"):
+        QuadricSurface.from_json({**d, "frame": mirrored.tolist()})
+    with pytest.raises(ValueError, match="residual_mm"):
+        QuadricSurface.from_json({**d, "residual_mm": float("nan")})
+    with pytest.raises(ValueError, match="within 10 m"):
+        QuadricSurface.from_json({**d, "coefficients": [1e9, 0, 0, 0, 0, 0]})
+    assert np.allclose(QuadricSurface.from_json(d).c, surf.c)
 
 
 def test_a_ray_meets_the_quadric_where_it_meets_the_dome(surf):
@@ -158,10 +174,25 @@ def test_a_curved_contour_file_becomes_surface_fixtures(tmp_path):
     f.write_text(json.dumps(c.to_json()))
     loaded = load_contour(f)
     assert loaded.surface is not None
-    scene = scene_with_contour(loaded)
+    from vfkit.scene import packaged_scene
+
+    base = packaged_scene()
+    base.fixtures["curve"].set_gain("k_tau", 0.25)
+    base.fixtures["curve"].set_gain("eps_curve", 2e-3)
+    base.fixtures["plane"].set_gain("kp_plane", 0.02)
+    base.fixtures["within"].curve_correction = "outside"
+    scene = scene_with_contour(loaded, base)
     assert isinstance(scene.fixtures["plane"], SurfaceFixture)
     assert isinstance(scene.fixtures["within"], SurfaceWithinFixture)
-    assert scene.fixtures["curve"].k_tau == 0.1  # the scene's gains carried over
+    # the scene's gains carried over: spec values the scene file set
+    spec = base.spec.fixtures
+    assert scene.fixtures["within"].tanh_p == spec["within"].tanh_p
+    assert scene.fixtures["plane"].eps == pytest.approx(1e-3)  # the planar eps_plane
+    # ... and live edits of the fixtures the contour replaces
+    live = surface_scene_fixtures(base.fixtures, loaded)
+    assert live["curve"].k_tau == 0.25 and live["curve"].eps_curve == 2e-3
+    assert live["plane"].kp == 0.02 and live["within"].curve_correction == "outside"
+    assert isinstance(live["curve"], SurfaceCurveFixture)
     bad = c.to_json()
     bad["surface"]["frame"] = [[2, 0, 0], [0, 1, 0], [0, 0, 1]]
     f.write_text(json.dumps(bad))

@@ -135,7 +135,8 @@ def test_the_tracker_bridges_a_missing_dot_and_ignores_a_glint(still):
     assert trk.by_flow == 2 and trk.by_colour == 4
 
 
-def test_on_breathing_tissue_the_fixture_follows_without_jumps():
+def test_on_breathing_tissue_the_fixture_follows_without_jumps(monkeypatch):
+    from vfkit.vision import moving
     from vfkit.vision.moving import breathing_config, draw_contour, run_moving
 
     scene = VisionScene(breathing_config())
@@ -154,6 +155,21 @@ def test_on_breathing_tissue_the_fixture_follows_without_jumps():
     assert step["update_jump_median_mm_s"] > 1.0
     assert smooth["update_jump_median_mm_s"] < step["update_jump_median_mm_s"] / 10
     assert smooth["update_jump_p99_mm_s"] < 0.5
+    # a registration that fails (every third frame here) holds the surface still: no rate
+    # is fed forward past the frame it was measured for
+    calls = [0]
+    real = moving.register
+
+    def flaky(*a, **k):
+        calls[0] += 1
+        if calls[0] % 3 == 0:
+            raise VisionError("no dots (a test)")
+        return real(*a, **k)
+
+    monkeypatch.setattr(moving, "register", flaky)
+    r = run_moving("smooth", 4.0, drawn=drawn)
+    assert r["fault"] is None and r["registrations_failed"] == 20
+    assert r["surface_mm"] < 0.5 and r["update_jump_p99_mm_s"] < 1.0
     scene.close()
 
 

@@ -186,9 +186,14 @@ def run(
 
     say("trace to contour (10,000 points)")
     res.update(_trace_contour())
+    say("camera frame (render, segment, register)")
     from vfkit.vision.run import bench_frame
 
-    res.update(bench_frame())
+    try:
+        res.update(bench_frame())
+    except Exception as e:  # noqa: BLE001 - no offscreen OpenGL here: the key is not met
+        say(f"  the camera could not render: {type(e).__name__}: {e}")
+        res.update({"vision_frame_s": float("nan"), "vision_rate_hz": 0.0})
     say("closed loop")
     res.update(_closed_loop(seconds=2.0 if quick else 10.0))
     say(f"paced 1 kHz loop ({5 if quick else 60} s)")

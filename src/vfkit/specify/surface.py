@@ -212,7 +212,20 @@ class QuadricSurface:
             raise ValueError("a quadric surface's origin (3,), frame (3, 3), coefficients (6,)")
         if not np.allclose(E.T @ E, np.eye(3), atol=1e-6):
             raise ValueError("a quadric surface's frame must be orthonormal")
-        return cls(o, E, c, float(d.get("residual_mm", 0.0)))
+        if np.linalg.det(E) < 0 or E[2, 2] <= 0:
+            raise ValueError(
+                "a quadric surface's frame must be right-handed with its normal (third column) "
+                "pointing up, to the side the tool works from (as fit gives it)"
+            )
+        if np.abs(o).max() > 10.0 or np.abs(c).max() > 1e3:
+            raise ValueError("a quadric surface's origin must be within 10 m and |c| < 1000")
+        try:
+            res = float(d.get("residual_mm", 0.0))
+        except (TypeError, ValueError):
+            res = float("nan")
+        if not (math.isfinite(res) and res >= 0):
+            raise ValueError(f"a quadric surface's residual_mm must be finite and >= 0, got {res}")
+        return cls(o, E, c, res)
 
 
 def dome_points(
@@ -532,15 +545,14 @@ class SurfaceWithinFixture(SurfaceCurveFixture):
 def surface_scene_fixtures(fixtures: dict, contour) -> dict:
     """The scene tasks' fixtures ``plane``, ``curve``, ``within`` (those present) rebuilt on
     a curved contour (a :class:`vfkit.specify.Contour` with ``surface``): the surface laws
-    with the planar fixtures' gains and options."""
+    with the planar fixtures' gains (K_a, K_τ, the corrections' speeds and deadbands, the
+    normal's soft gain, eq. II.34's p and a, the within law's curve correction) and options
+    (activation distance, force stiffness). Appendix B's k_tau schedule and pull-away ratio
+    have no surface counterpart and are not carried over; other fixtures stay planar."""
     surf = QuadricSurface.from_json(contour.surface)
     sc = SurfaceContour.from_points(surf, contour.points)
     out = {}
-    for name, cls in (
-        ("plane", SurfaceFixture),
-        ("curve", SurfaceCurveFixture),
-        ("within", SurfaceWithinFixture),
-    ):
+    for name in ("plane", "curve", "within"):
         fx = fixtures.get(name)
         if fx is None:
             continue
@@ -550,22 +562,31 @@ def surface_scene_fixtures(fixtures: dict, contour) -> dict:
             "force_stiffness": fx.force_stiffness,
             "activation_distance": g.get("activation_distance", np.inf),
         }
+        kp_plane, eps_plane = g.get("kp_plane", 0.01), g.get("eps_plane", 1e-3)
         if name == "plane":
-            new = cls(surf, g.get("k_tau", 0.1), g.get("kp_plane", 0.01), **opts)
-        elif name == "curve":
-            new = cls(
-                sc, g.get("k_tau", 0.1), g.get("kp_plane", 0.01), g.get("kp_curve", 0.01), **opts
+            out[name] = SurfaceFixture(surf, g.get("k_tau", 0.1), kp_plane, eps_plane, **opts)
+            continue
+        curve_opts = {
+            "plane_k_tau": g.get("plane_k_tau", 0.0),
+            "eps_plane": eps_plane,
+            "eps_curve": g.get("eps_curve", 1e-3),
+            **opts,
+        }
+        kp_curve = g.get("kp_curve", 0.01)
+        if name == "curve":
+            out[name] = SurfaceCurveFixture(
+                sc, g.get("k_tau", 0.1), kp_plane, kp_curve, **curve_opts
             )
         else:
-            new = cls(
+            out[name] = SurfaceWithinFixture(
                 sc,
-                g.get("kp_plane", 0.01),
-                g.get("kp_curve", 0.01),
+                kp_plane,
+                kp_curve,
                 g.get("tanh_p", 100.0),
                 g.get("tanh_a"),
-                **opts,
+                curve_correction=getattr(fx, "curve_correction", "always"),
+                **curve_opts,
             )
-        out[name] = new
     return out
 
 

@@ -71,11 +71,14 @@ class StationCamera:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
         except (AttributeError, OSError):
             pass
+        scene = None
         try:
             scene = VisionScene(self.config)
             cal = calibrate(scene)
         except Exception as e:  # noqa: BLE001 - shown on the page, the station goes on
             self.error = f"camera: {type(e).__name__}: {e}"
+            if scene is not None:
+                scene.close()
             return
         self.camera = cal.camera
         self._scene = scene

@@ -146,6 +146,7 @@ class LiveStation:
         self.surface = None  # the registered tissue surface (tissue "dome"), from the camera
         self.camera_status: dict | None = None  # the page's camera: rates, registration
         self._surface_scene = False  # whether the tasks' fixtures were put on the surface
+        self._surface_pending = False  # ... being built now
         self.scene = scene = scene or station_scene()
         pc = (scene.plant or PlantConfig()).model_copy(update={"seed": seed})
         cc = scene.controller or ControllerConfig()
@@ -387,9 +388,12 @@ class LiveStation:
         self._apply_contour(contour, self._pending_view)
         return None
 
-    def _apply_contour(self, contour, view: dict) -> None:
+    def _apply_contour(self, contour, view: dict, on_tissue: bool = False) -> None:
         """Build the tasks' scene on ``contour`` off the loop, then swap it in on the loop
-        thread through the mode machine (refused if a fixture went on meanwhile)."""
+        thread through the mode machine: refused if a fixture went on meanwhile, unless
+        ``on_tissue`` (the first registration of the dome: the active task's fixture is
+        switched off, the laws swapped for their surface versions, and it is switched on
+        again, all within one request between two ticks)."""
 
         def build() -> None:
             from vfkit.specify import scene_with_contour
@@ -399,16 +403,30 @@ class LiveStation:
                 self._prepare(scene)
                 for fx in scene.fixtures.values():
                     self.ctrl.warm_up(fx)
-            except ValueError as e:
-                self.refuse("contour", str(e))
+            except Exception as e:  # noqa: BLE001 - refused with the reason, never silent
+                self.refuse("contour", f"{type(e).__name__}: {e}")
+                if on_tissue:
+                    self._surface_pending = False  # the next registration tries again
                 return
 
             def swap():
-                d = self.ctrl.set_fixtures(scene.fixtures)  # refused if a fixture went on
+                active = self.ctrl.modes.fixture
+                if on_tissue and active is not None:
+                    self.ctrl.fixture_off()
+                d = self.ctrl.set_fixtures(scene.fixtures)  # refused if a fixture is on
+                if on_tissue and active is not None and active in scene.fixtures:
+                    back = self.ctrl.fixture_on(active)
+                    if not back.ok:
+                        self.refuse("fixture", f"{active!r} not restored: {back.reason}")
+                if on_tissue:
+                    self._surface_pending = False
                 if d.ok:
                     self.scene, self.scene_path = scene, None
                     self._active_contour_view = view  # for the page's drawing
                     self.scene_version += 1
+                    if on_tissue:
+                        self._surface_scene = True
+                    self._follow_surface()  # registrations that came during the build
                     self._gains = self._read_gains()
                     if self.pending_contour is not None and self.pending_contour[0] is contour:
                         self.pending_contour = None
@@ -418,6 +436,22 @@ class LiveStation:
             self.request("contour accept", swap)
 
         threading.Thread(target=build, name="contour-accept", daemon=True).start()
+
+    def _follow_surface(self) -> None:
+        """The newest registration to every surface law in the same frame (others, from a
+        contour of another frame, keep theirs)."""
+        s = self.surface
+        if s is None:
+            return
+        for fx in self.scene.fixtures.values():
+            f = getattr(fx, "surface", None)
+            if (
+                hasattr(fx, "set_surface")
+                and f is not None
+                and np.allclose(f.origin, s.origin)
+                and np.allclose(f.E, s.E)
+            ):
+                fx.set_surface(s)
 
     def _cmd_surface(self, c):
         from vfkit.control.modes import Decision
@@ -433,11 +467,9 @@ class LiveStation:
         ):
             raise ValueError("a re-registration must keep the first registration's frame")
         self.surface = surf
-        for fx in self.scene.fixtures.values():  # the surface laws follow the tissue
-            if hasattr(fx, "set_surface"):
-                fx.set_surface(surf)
-        if not self._surface_scene:  # the tasks' fixtures onto the tissue, once
-            self._surface_scene = True
+        self._follow_surface()  # the surface laws follow the tissue
+        if not self._surface_scene and not self._surface_pending:  # the tasks onto it
+            self._surface_pending = True
             self._apply_surface_scene(surf)
         return None
 
@@ -460,26 +492,28 @@ class LiveStation:
             "normal": [float(v) for v in contour.normal],
             "surface": contour.surface,
         }
-        self._apply_contour(contour, view)
+        self._apply_contour(contour, view, on_tissue=True)
 
     def _cmd_camera_report(self, c):
-        keys = (
-            "target_hz",
-            "achieved_hz",
-            "frames",
-            "registrations_failed",
-            "registered",
-            "points",
-            "residual_mm",
-            "error",
-        )
-        rep = {k: c.get(k) for k in keys}
-        for k in ("target_hz", "achieved_hz"):
-            v = rep[k]
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"camera_report {k} must be a finite rate >= 0, got {v!r}")
-        if rep["error"] is not None:
-            rep["error"] = str(rep["error"])[:200]
+        rep = {}
+        for k in ("target_hz", "achieved_hz", "residual_mm"):
+            v = c.get(k)
+            if k == "residual_mm" and v is None:
+                rep[k] = None
+                continue
+            if not (isinstance(v, int | float) and not isinstance(v, bool)):
+                raise ValueError(f"camera_report {k} must be a number, got {v!r}")
+            if not (math.isfinite(v) and 0 <= v <= 1e6):
+                raise ValueError(f"camera_report {k} must be finite, in [0, 1e6], got {v!r}")
+            rep[k] = float(v)
+        for k in ("frames", "registrations_failed", "points"):
+            v = c.get(k, 0)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**53):
+                raise ValueError(f"camera_report {k} must be a count, got {v!r}")
+            rep[k] = v
+        rep["registered"] = bool(c.get("registered") is True)
+        err = c.get("error")
+        rep["error"] = None if err is None else str(err)[:200]
         self.camera_status = rep
         return None
 

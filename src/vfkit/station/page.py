@@ -187,8 +187,9 @@ class StationPage:
             from vfkit.station.camera import StationCamera
             from vfkit.vision.scene import VisionConfig
 
-            self.camera = StationCamera(
-                VisionConfig(rate_hz=station.camera_rate), tip=lambda: self._tip_pos
+            top = tuple(float(x) for x in station.scene.planes["table"].origin)
+            self.camera = StationCamera(  # the dome's top where the tasks start
+                VisionConfig(rate_hz=station.camera_rate, top=top), tip=lambda: self._tip_pos
             )
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)

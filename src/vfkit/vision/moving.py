@@ -189,15 +189,21 @@ def run_moving(
                     return
                 # smooth: from where the fixture is now to the new registration over the
                 # next frame, the rate fed forward blended from the last frame's to this one's
-                a = min(max((k - state["k_new"]) / every, 0.0), 1.0)
-                state["v_prev"] = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
+                a = max((k - state["k_new"]) / every, 0.0)
+                if a > 1.0:  # the last frame failed: the surface was standing still
+                    state["v_prev"] = np.zeros(6)
+                else:
+                    state["v_prev"] = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
                 state["c_prev"] = _blend(state, k, every)
                 state["c_new"], state["k_new"] = c_k, k
                 state["v_new"] = (c_k - state["c_prev"]) / (every * dt)
         if update == "smooth":
             c_now = _blend(state, k + 1, every)
-            a = min((k + 1 - state["k_new"]) / every, 1.0)
-            c_dot = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
+            a = (k + 1 - state["k_new"]) / every
+            if a > 1.0:  # no new registration came (a frame failed): the surface stands still
+                c_dot = np.zeros(6)
+            else:
+                c_dot = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
             set_surface(k, surf0.with_coefficients(c_now), c_dot)
 
     w0 = time.perf_counter()

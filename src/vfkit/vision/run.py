@@ -60,14 +60,21 @@ def run_vision(
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Run the pipeline (see the module docstring); returns what ``vision.json`` holds."""
-    from vfkit.specify.surface import trace_to_surface_contour
-
     say = progress or (lambda s: None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = config or VisionConfig()
     static_cfg = cfg.model_copy(update={"breathing_mm": 0.0})
     scene = VisionScene(static_cfg)
+    try:
+        return _run(out, cfg, scene, moving, seconds, seed, say)
+    finally:
+        scene.close()
+
+
+def _run(out: Path, cfg: VisionConfig, scene: VisionScene, moving, seconds, seed, say) -> dict:
+    from vfkit.specify.surface import trace_to_surface_contour
+
     res: dict = {"config": cfg.model_dump(), "resolution_px": [cfg.width, cfg.height]}
     say("calibrating the camera")
     cal = calibrate(scene, seed=seed)
@@ -136,11 +143,14 @@ def run_vision(
 
         say("drawing on breathing tissue")
         mscene = VisionScene(breathing_config(**_sizes(cfg)))
-        drawn = (mscene, *draw_contour(mscene, seed=seed))
-        runs = {}
-        for u in UPDATES:
-            say(f"the curve task on breathing tissue, update {u}")
-            runs[u] = run_moving(u, seconds, seed, drawn=drawn)
+        try:
+            drawn = (mscene, *draw_contour(mscene, seed=seed))
+            runs = {}
+            for u in UPDATES:
+                say(f"the curve task on breathing tissue, update {u}")
+                runs[u] = run_moving(u, seconds, seed, drawn=drawn)
+        finally:
+            mscene.close()
         res["moving"] = {
             "drawing_error_mm": list(drawn[-1]),
             "runs": {
@@ -252,14 +262,16 @@ def bench_frame(frames: int = 30) -> dict:
     """Seconds per camera frame (render the grid and the pointer, segment both, register)
     and the rate it allows, on still tissue with the packaged camera."""
     scene = VisionScene()
-    cal = calibrate(scene, views=8)
-    o = scene.top0 + [-0.05, 0.08, 0.25]
-    path = pointer_path(scene)
-    t0 = time.perf_counter()
-    for k in range(frames):
-        img, _ = render_frame(scene, True, (o, scene.tissue_point(path(k / 15.0))[0]))
-        segment(img, "green")
-        register(scene, cal.camera, img=img)
-    dt = (time.perf_counter() - t0) / frames
-    scene.close()
+    try:
+        cal = calibrate(scene, views=8)
+        o = scene.top0 + [-0.05, 0.08, 0.25]
+        path = pointer_path(scene)
+        t0 = time.perf_counter()
+        for k in range(frames):
+            img, _ = render_frame(scene, True, (o, scene.tissue_point(path(k / 15.0))[0]))
+            segment(img, "green")
+            register(scene, cal.camera, img=img)
+        dt = (time.perf_counter() - t0) / frames
+    finally:
+        scene.close()
     return {"vision_frame_s": dt, "vision_rate_hz": 1.0 / dt}
