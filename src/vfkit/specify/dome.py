@@ -3,10 +3,11 @@ traced on it, and the surface laws (:mod:`vfkit.specify.surface`) in the closed 
 
 The phantom is a sphere cap (10 cm radius, its top at the station's start point), scored
 against as geometry, as in the planar study: the tip does not touch it
-(:class:`vfkit.sim.DomePhantom` puts it in the plant when contact is wanted). The registration is a quadric fitted to points measured on it (by
-default 400 points with 0.2 mm noise; :mod:`vfkit.vision` measures them with the simulated
-camera instead). The contour is drawn on the tissue: an ellipse of 30 × 20 mm semi-axes about
-the top, traced with 0.3 mm noise and 2 % jumps and made a contour by
+(:class:`vfkit.sim.DomePhantom` puts it in the plant when contact is wanted). The
+registration is a quadric fitted to points measured on it (by default 400 points with
+0.2 mm noise; :mod:`vfkit.vision` measures them with the simulated camera instead). The
+contour is drawn on the tissue: an ellipse of 30 × 20 mm semi-axes about the top, traced
+with 0.3 mm noise and 2 % jumps and made a contour by
 :func:`vfkit.specify.surface.trace_to_surface_contour`.
 
 The tasks are the planar study's on the surface: ``surface`` (the plane task: move over the
