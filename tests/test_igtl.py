@@ -111,8 +111,11 @@ def test_motion_clutch_and_force_feedback(station):
         hand.cli.buttons(engage=True, clutch=False)
         time.sleep(0.05)
         hand.move([0.0, 0.0, -0.01], 0.5)  # push 1 cm into the plane (soft: k_tau = 0.1)
-        time.sleep(0.3)
+        t_end = time.monotonic() + 3.0  # a loaded machine may stream late: wait for it
         f = hand.cli.force()
+        while (f is None or f[2] <= 0.05) and time.monotonic() < t_end:
+            time.sleep(0.05)
+            f = hand.cli.force()
         assert f is not None and f[2] > 0.05  # pushed back up, in the master's frame
         assert np.linalg.norm(f) <= st.link.cfg.force_max + 1e-9
         assert hand.cli.tool() is not None
