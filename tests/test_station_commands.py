@@ -316,6 +316,56 @@ def test_the_station_command_line_prints_strict_json():
     assert out["pose_to_twist_us_p50"] is None  # no master sent anything: nothing measured
 
 
+def test_sigterm_ends_the_station_cleanly_with_its_recording_closed(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    rec = tmp_path / "run.parquet"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "vfkit",
+            "station",
+            "--headless",
+            "--seconds",
+            "120",
+            "--json",
+            "--igtl-port",
+            str(_free_port()),
+            "--realtime",
+            "off",
+            "--record",
+            str(rec),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        t0 = time.monotonic()
+        partial = rec.with_name(rec.name + ".partial")
+        while not partial.exists():  # the recording opens when the station is up
+            assert time.monotonic() - t0 < 120 and proc.poll() is None, "did not start"
+            time.sleep(0.1)
+        time.sleep(4.0)  # OpenIGTLink's process starts, then the loop runs
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    res = json.loads(out)
+    assert 500 < res["ticks"] < 110_000 and res["recordings"] == [str(rec)]
+    assert "leaked shared_memory" not in err
+    from vfkit.station.recording import read_recording
+
+    assert not partial.exists()
+    assert len(read_recording(rec)[0]) > 100  # the rows recorded before the stop are kept
+
+
 def test_a_new_contour_replaces_the_active_one_only_when_accepted(running):
     st, ch = running
     c = st.scene.planes["table"].origin

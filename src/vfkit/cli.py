@@ -416,11 +416,17 @@ def _cmd_station(a: argparse.Namespace) -> int:
         except RuntimeError:
             keys = None  # no terminal (input redirected): the page and OpenIGTLink remain
     say("station ready (Ctrl-C to stop)")
+    import signal
+
+    # a service manager's stop (SIGTERM) ends the run as Ctrl-C does: the loop finishes its
+    # tick, a recording is closed, the page and network processes and their memory go
+    old_term = signal.signal(signal.SIGTERM, lambda *_: st.stop())
     try:
         st.run(a.seconds, realtime={"on": True, "off": False}.get(a.realtime, "auto"))
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGTERM, old_term)
         if device is not None:
             device.stop()
         if keys is not None:
