@@ -164,15 +164,15 @@ def test_gains_are_edited_live_and_a_bad_value_is_refused_with_its_reason(page_s
     before = fx.k_tau
     tab.get_by_text("Gains: plane").click()
     box = tab.get_by_label("k_tau", exact=True).first
-    box.wait_for(timeout=5000)
+    box.wait_for(timeout=15_000)  # generous: the whole suite loads the two cores
     box.fill("-1")
     box.press("Enter")
     refused = tab.locator("p", has_text="Refused — gain plane.k_tau").first
-    refused.wait_for(timeout=5000)
+    refused.wait_for(timeout=15_000)
     assert "k_tau must be" in refused.inner_text() and fx.k_tau == before
     box.fill("0.2")
     box.press("Enter")
-    wait(lambda: fx.k_tau == 0.2)  # the law uses it from the next tick
+    wait(lambda: fx.k_tau == 0.2, timeout=15)  # the law uses it from the next tick
 
 
 def test_the_joint_space_panel_moves_a_joint_with_the_planner(page_station):
