@@ -53,10 +53,10 @@ def test_the_surface_round_trips_through_json_and_refuses_bad_input():
 
 
 def test_the_plane_law_on_the_dome_passes_the_tangent_and_resists_the_normal():
-    from vfkit.specify.surface import surface_fixture
+    from vfkit.specify.surface import SurfaceFixture
 
     surf = QuadricSurface.fit(dome_points(TOP, R, 0.3))
-    fx = surface_fixture(surf, k_tau=0.1, kp=0.01)
+    fx = SurfaceFixture(surf, k_tau=0.1, kp=0.01)
     foot, n = sphere_foot(TOP + [0.015, 0.01, 0.0])
     t = np.cross(n, [0.0, 1.0, 0.0])
     t /= np.linalg.norm(t)
@@ -73,7 +73,7 @@ def test_the_plane_law_on_the_dome_passes_the_tangent_and_resists_the_normal():
 def test_on_a_dome_the_true_tool_stays_on_the_tissue_in_the_closed_loop():
     from vfkit.control import Controller, ControllerConfig
     from vfkit.sim import PlantConfig, PumaPlant
-    from vfkit.specify.surface import surface_fixture
+    from vfkit.specify.surface import SurfaceFixture
     from vfkit.station.config import Q_START, station_arm
     from vfkit.station.loop import LoopRunner
     from vfkit.station.session import start_task_space
@@ -85,7 +85,7 @@ def test_on_a_dome_the_true_tool_stays_on_the_tissue_in_the_closed_loop():
     result = {}
     for on in (False, True):
         plant = PumaPlant(pc, q0=Q_START)
-        ctrl = Controller(station_arm(plant=pc), cc, fixtures={"dome": surface_fixture(surf)})
+        ctrl = Controller(station_arm(plant=pc), cc, fixtures={"dome": SurfaceFixture(surf)})
         start_task_space(plant, ctrl, top)
         if on:
             assert ctrl.fixture_on("dome").ok

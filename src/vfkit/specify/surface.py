@@ -21,6 +21,7 @@ import numpy as np
 from vfkit._jit import jit
 from vfkit.fixtures import Param, ProjectionFixture, Terms
 from vfkit.geometry import Curve, Plane
+from vfkit.geometry.curve import _signed
 
 
 @dataclass(frozen=True)
@@ -329,7 +330,7 @@ class SurfaceContour:
         t3 = S.E[:, :2] @ tf + (hu * tf[0] + hv * tf[1]) * S.E[:, 2]
         t3 = t3 - (t3 @ n) * n
         t3 /= max(float(np.linalg.norm(t3)), 1e-12)
-        inside = self.view.signed_distance(qf) >= 0.0
+        inside = _signed(qf, ix, self.view.out_seg, self.view.out_vert, k, t, d2) >= 0.0
         dist = float(np.linalg.norm(c - q))
         return c, t3, dist if inside else -dist
 
@@ -588,11 +589,6 @@ def surface_scene_fixtures(fixtures: dict, contour) -> dict:
                 **curve_opts,
             )
     return out
-
-
-def surface_fixture(surface: QuadricSurface, k_tau: float = 0.1, kp: float = 0.01, **options):
-    """:class:`SurfaceFixture` (kept for callers of the first version)."""
-    return SurfaceFixture(surface, k_tau, kp, **options)
 
 
 _EYE3 = np.eye(3)

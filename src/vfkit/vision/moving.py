@@ -130,7 +130,7 @@ def run_moving(
     )
     # the operator follows the tissue: its intended path moves as the tissue under it does
     xy = op.ref[:, :2] - scene.top0[:2]
-    op.add_motion(_tissue_z(scene, xy, tau) - _tissue_z(scene, xy, np.zeros_like(tau)))
+    op.add_motion(scene.tissue_point(xy, tau) - scene.tissue_point(xy, np.zeros_like(tau)))
     plant = PumaPlant(pc, q0=Q_START)
     ctrl = Controller(station_arm(plant=pc), cc, fixtures={"curve": fx})
     start_task_space(plant, ctrl, op.ref[0])
@@ -262,19 +262,6 @@ def _blend(state: dict, k: int, every: int) -> np.ndarray:
     return state["c_prev"] + a * (state["c_new"] - state["c_prev"])
 
 
-def _tissue_z(scene: VisionScene, xy: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """The tissue's points (n, 3) over xy (n, 2) (from the top at rest) at times tau (n,)."""
-    out = np.empty((len(xy), 3))
-    c = scene.config
-    ph = np.sin(2 * math.pi * c.breathing_hz * tau)
-    r = c.radius * (1.0 + c.breathing_curvature * ph)
-    top = scene.top0[2] + 1e-3 * c.breathing_mm * ph
-    out[:, 0] = scene.top0[0] + xy[:, 0]
-    out[:, 1] = scene.top0[1] + xy[:, 1]
-    out[:, 2] = top - r + np.sqrt(np.maximum(r * r - np.sum(xy**2, axis=1), 0.0))
-    return out
-
-
 def _deviation(scene: VisionScene, P: np.ndarray, tau: np.ndarray):
     """The tips' signed distance (n,) from the true tissue and the distance (n,) of their
     foot points from the drawn path on it, each at its own time."""
@@ -288,6 +275,6 @@ def _deviation(scene: VisionScene, P: np.ndarray, tau: np.ndarray):
         nv = np.linalg.norm(v)
         off[i] = nv - r
         foot = center + v * (r / nv)
-        path = _tissue_z(scene, xy, np.full(len(xy), t))
+        path = scene.tissue_point(xy, float(t))
         along[i] = np.min(np.linalg.norm(path - foot, axis=1))
     return off, along

@@ -173,11 +173,16 @@ class VisionScene:
         mujoco.mj_forward(self.model, self.data)
         self.t = t
 
-    def tissue_point(self, xy: np.ndarray, t: float | None = None) -> np.ndarray:
-        """Points on the tissue (n, 3) m over xy (n, 2) m relative to the top at rest."""
-        center, r = self.tissue_state(self.t if t is None else t)
+    def tissue_point(self, xy: np.ndarray, t: float | np.ndarray | None = None) -> np.ndarray:
+        """Points on the tissue (n, 3) m over xy (n, 2) m relative to the top at rest, at
+        time t s (one time, or one per point (n,); default: the tissue's now)."""
+        c = self.config
         xy = np.atleast_2d(xy)
-        z = center[2] + np.sqrt(r * r - np.sum(xy**2, axis=1))
+        tt = np.broadcast_to(np.asarray(self.t if t is None else t, dtype=float), len(xy))
+        ph = np.sin(2 * math.pi * c.breathing_hz * tt)  # as tissue_state
+        r = c.radius * (1.0 + c.breathing_curvature * ph)
+        top = self.top0[2] + 1e-3 * c.breathing_mm * ph
+        z = top - r + np.sqrt(np.maximum(r * r - np.sum(xy**2, axis=1), 0.0))
         return np.column_stack([self.top0[0] + xy[:, 0], self.top0[1] + xy[:, 1], z])
 
     # --------------------------------------------------------------- the board
