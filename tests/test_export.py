@@ -199,7 +199,8 @@ def test_a_standard_reader_loads_the_urdf():
 def test_link_segments_follow_the_dh_table():
     segs = link_segments(PUMA)
     assert [s.name for s in segs] == [
-        "link1_d",
+        "link0_pedestal",
+        "link1_waist",
         "link2_d",
         "link2_a",
         "link3_a",
@@ -208,7 +209,11 @@ def test_link_segments_follow_the_dh_table():
         "link6_d",
     ]
     by = {s.name: s for s in segs}
-    assert by["link1_d"].end == (0.0, 0.0, 0.6718) and by["link1_d"].radius == PUMA560_RADII[0][0]
+    # the pedestal is the fixed base's, the rotating waist a sphere on top of it
+    ped, waist = by["link0_pedestal"], by["link1_waist"]
+    assert ped.link == 0 and ped.start == (0.0, 0.0, 0.0) and ped.end == (0.0, 0.0, 0.6718)
+    assert ped.radius == PUMA560_RADII[0][0] and waist.link == 1 and waist.is_sphere
+    assert waist.start == (0.0, 0.0, 0.6718)
     assert by["link2_a"].start == (0.0, 0.0, 0.1501) and by["link2_a"].end == (0.4318, 0, 0.1501)
     assert by["link2_a"].radius == PUMA560_RADII[1][1]
     assert by["link3_a"].end == (-0.0203, 0.0, 0.0)
@@ -235,8 +240,10 @@ def test_mjcf_link_geoms_and_mass_matrix(arm, rng):
     assert model.ngeom == len(segs)
     for seg in segs:
         g = model.geom(seg.name)
-        assert model.body(int(g.bodyid[0])).name == f"link{seg.link}"
-        assert (g.contype[0], g.conaffinity[0]) == (LINK_CONTYPE, LINK_CONAFFINITY)
+        body = model.body(int(g.bodyid[0])).name
+        assert body == ("world" if seg.link == 0 else f"link{seg.link}")
+        want = (0 if seg.link == 0 else LINK_CONTYPE, LINK_CONAFFINITY)  # the base touches nothing
+        assert (g.contype[0], g.conaffinity[0]) == want
         assert g.type[0] == (
             mujoco.mjtGeom.mjGEOM_SPHERE if seg.is_sphere else mujoco.mjtGeom.mjGEOM_CAPSULE
         )
@@ -278,7 +285,9 @@ def test_plant_contact_bits_keep_the_tip_and_let_links_touch_only_the_phantom():
         )
 
     tip, phantom = m.geom("tip").id, m.geom("phantom").id
-    links = [m.geom(s.name).id for s in link_segments(plant.arm)]
+    links = [m.geom(s.name).id for s in link_segments(plant.arm) if s.link > 0]
+    base = [m.geom(s.name).id for s in link_segments(plant.arm) if s.link == 0]
+    assert base and not any(touch(g, phantom) or touch(g, tip) for g in base)
     assert (
         (m.geom_contype[tip], m.geom_conaffinity[tip]) == (TIP_CONTYPE, TIP_CONAFFINITY) == (1, 2)
     )

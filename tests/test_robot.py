@@ -21,6 +21,7 @@ from vfkit.robot import (
     solve_ik,
     twist_step,
 )
+from vfkit.robot.dh import INERTIA_MARGIN, inertia_margin, physical_inertia
 from vfkit.robot.export import to_mjcf, to_urdf
 from vfkit.robot.puma import SEED_DH, seed_frame_map
 from vfkit.robot.resolved_rates import _ramp, ik_params, sr_inverse_apply
@@ -183,8 +184,40 @@ def test_mapped_dynamics_equal_the_literature_model(q, qd, qdd):
 def test_inertia_corrections_are_the_documented_ones():
     raw = literature_puma560(physical=False)
     assert np.diag(raw.links[2].inertia)[2] == pytest.approx(0.0125)
-    assert np.diag(ROBOT.links[2].inertia) == pytest.approx([0.066, 0.086, 0.020])
-    assert np.diag(ROBOT.links[0].inertia) == pytest.approx([0.175, 0.35, 0.175])
+    # the raised moments sit a relative margin inside the triangle inequality, not on it
+    assert np.diag(ROBOT.links[2].inertia) == pytest.approx([0.066, 0.086, 0.020], abs=1e-5)
+    assert np.diag(ROBOT.links[0].inertia) == pytest.approx([0.175, 0.35, 0.175], abs=1e-5)
+
+
+@pytest.mark.parametrize(
+    "arm", [ROBOT, literature_puma560(), puma560(tool=None)], ids=["seed", "literature", "bare"]
+)
+def test_every_link_inertia_is_a_real_bodys_with_margin(arm):
+    # positive definite and inside every triangle inequality by INERTIA_MARGIN of the trace,
+    # checked on the model the controller, the plant and the exports share
+    for link in arm.links:
+        I = np.asarray(link.inertia)
+        if not I.any():
+            continue
+        assert inertia_margin(I) >= INERTIA_MARGIN
+    for j in range(1, arm.n + 1):
+        I = np.asarray(arm.model.inertias[j].inertia)
+        assert inertia_margin(I) >= 0.5 * INERTIA_MARGIN
+
+
+sym3 = arrays(np.float64, (3, 3), elements=st.floats(-1.0, 1.0, allow_nan=False))
+
+
+@given(sym3, st.floats(0.0, 0.1))
+def test_physical_inertia_always_leaves_the_margin(A, floor):
+    I = A @ A.T  # any positive semi-definite matrix, boundary and zero moments included
+    if not np.trace(I) > 1e-9:
+        return
+    out = physical_inertia(I, floor=floor)
+    assert np.allclose(out, out.T)
+    assert inertia_margin(out) >= INERTIA_MARGIN
+    if inertia_margin(I) >= 4 * INERTIA_MARGIN and floor == 0.0:
+        np.testing.assert_allclose(out, I, atol=1e-12)  # a real body's inertia is kept
 
 
 @given(joints, joints, joints)

@@ -82,19 +82,49 @@ def dh_chain(links: list[DHLink] | tuple[DHLink, ...], q: np.ndarray) -> list[np
     return out
 
 
-def physical_inertia(I: np.ndarray, floor: float = 0.0) -> np.ndarray:
-    """Smallest change to a symmetric inertia (3, 3) that satisfies the triangle inequality.
+#: Relative margin (of the trace) by which :func:`physical_inertia` keeps every principal
+#: moment positive and inside the triangle inequalities, so that rounding on any CPU leaves
+#: the inertia a real body's (MuJoCo and URDF readers refuse one on the boundary).
+INERTIA_MARGIN = 1e-6
 
-    Each principal moment must not exceed the sum of the other two (a real body's
-    inertia); a moment that is too small is raised to the difference of the other two.
-    ``floor`` raises every principal moment to at least that value.
+
+def inertia_margin(I: np.ndarray) -> float:
+    """Smallest of the principal moments and the triangle slacks I_j + I_k − I_l, over
+    the trace (dimensionless); a real body's inertia has it ≥ 0, :func:`physical_inertia`'s
+    output ≥ :data:`INERTIA_MARGIN`. ``I`` (3, 3) kg m²."""
+    w = np.linalg.eigvalsh(0.5 * (I + I.T))
+    tr = float(w.sum())
+    if not tr > 0:
+        return -np.inf
+    slack = [w[j] + w[k] - w[l] for j, k, l in ((0, 1, 2), (1, 2, 0), (2, 0, 1))]
+    return float(min(w.min(), *slack) / tr)
+
+
+def physical_inertia(
+    I: np.ndarray, floor: float = 0.0, margin: float = INERTIA_MARGIN
+) -> np.ndarray:
+    """Smallest change to a symmetric inertia (3, 3) kg m² that makes it a real body's.
+
+    Each principal moment must be positive and not exceed the sum of the other two; a
+    moment that is too small is raised to the difference of the other two, plus
+    ``2 · margin`` of the trace, so that :func:`inertia_margin` of the result is at least
+    ``margin`` (a moment exactly on the boundary is refused by readers on CPUs whose
+    rounding puts it just below). ``floor`` raises every principal moment to at least that
+    value. The all-zero inertia (a massless link) is returned as it is.
     """
     w, V = np.linalg.eigh(0.5 * (I + I.T))
+    if not np.any(w > 0) and floor <= 0:
+        return np.zeros((3, 3))
     w = np.maximum(w, floor)
-    for _ in range(3):
+    for _ in range(8):
+        pad = 2.0 * margin * float(w.sum())
+        changed = False
         for j in range(3):
             others = [w[k] for k in range(3) if k != j]
-            need = max(others) - min(others)
+            need = max(max(others) - min(others), 0.0) + pad
             if w[j] < need:
                 w[j] = need
+                changed = True
+        if not changed:
+            break
     return V @ np.diag(w) @ V.T

@@ -3,7 +3,9 @@
 Link geometry: every link carries simple primitives derived from its DH row, in its own body
 (joint i) frame, where joint i turns about z: a segment from the joint origin along z to
 (0, 0, d_i) and one on to (a_i, 0, d_i), each skipped when shorter than
-:data:`MIN_SEGMENT`; a link with neither (a wrist joint) gets a sphere at its joint. The
+:data:`MIN_SEGMENT`; a link with neither (a wrist joint) gets a sphere at its joint. Link 1's
+d segment lies on joint 1's fixed axis: it is the pedestal and belongs to the base
+(``link0``), and link 1 keeps a sphere at its top (the waist) when it has no a. The
 segments are capsules in MJCF and cylinders (the capsule without its end caps, URDF has no
 capsule) in URDF, both as ``<visual>`` and ``<collision>``. Radii come from ``radii`` (one
 value or a (d, a) pair per link), else :data:`PUMA560_RADII` for the seed's PUMA 560 (name
@@ -20,7 +22,8 @@ d4 = 0.4331 m forearm, d6 = 0.0558 m flange). Replace them (``radii``) when meas
 MJCF contacts: link geoms have ``contype`` :data:`LINK_CONTYPE` (bit 4) and ``conaffinity``
 0, so they never touch each other nor anything whose ``conaffinity`` lacks bit 4 (the
 plant's stylus tip: contype 1, conaffinity 2); a phantom whose ``conaffinity`` includes bit
-4 is touched by them (:class:`vfkit.sim.plant.PumaPlant`).
+4 is touched by them (:class:`vfkit.sim.plant.PumaPlant`). The base's pedestal sits in the
+worldbody with ``contype`` 0: it is fixed, so it touches nothing.
 
 URDF extensions: what URDF cannot say goes into elements of the namespace
 :data:`VFKIT_NS` (prefix ``vfkit:``), which URDF readers skip; :func:`from_urdf` reads them
@@ -92,8 +95,9 @@ def _inertia_parts(arm: SerialArm, jid: int) -> tuple[float, np.ndarray, np.ndar
 # ----------------------------------------------------------------------- geometry
 @dataclass(frozen=True)
 class LinkSegment:
-    """One primitive of link ``link`` (1..n) in its body (joint) frame: a capsule from
-    ``start`` (3,) m to ``end`` (3,) m of radius ``radius`` m, a sphere when they coincide."""
+    """One primitive of link ``link`` (1..n) in its body (joint) frame, or of the fixed base
+    (``link`` 0, the pedestal) in the base frame: a capsule from ``start`` (3,) m to ``end``
+    (3,) m of radius ``radius`` m, a sphere when they coincide."""
 
     link: int
     name: str
@@ -142,10 +146,19 @@ def link_segments(arm: SerialArm, radii: Sequence[object] | None = None) -> list
     arm's table (:data:`PUMA560_RADII` for the PUMA 560, else :data:`DEFAULT_LINK_RADIUS`).
     """
     out = []
+    base = arm.model.jointPlacements[1]
     for i, (link, (rd, ra)) in enumerate(zip(arm.links, _radii(arm, radii), strict=True), 1):
         o, p, q = (0.0, 0.0, 0.0), (0.0, 0.0, float(link.d)), (float(link.a), 0.0, float(link.d))
         segs = []
-        if abs(link.d) >= MIN_SEGMENT:
+        if i == 1 and abs(link.d) >= MIN_SEGMENT:
+            # the pedestal: link 1's d runs along joint 1's fixed axis, so it does not turn
+            # with the waist; it is the base's (link0), in the base frame, and the waist
+            # is a sphere where the column meets the shoulder
+            a0, b0 = (tuple(float(x) for x in base.act(np.array(v))) for v in (o, p))
+            out.append(LinkSegment(0, "link0_pedestal", a0, b0, rd))
+            if abs(link.a) < MIN_SEGMENT:
+                segs.append(LinkSegment(i, f"link{i}_waist", p, p, rd))
+        elif abs(link.d) >= MIN_SEGMENT:
             segs.append(LinkSegment(i, f"link{i}_d", o, p, rd))
         if abs(link.a) >= MIN_SEGMENT:
             segs.append(LinkSegment(i, f"link{i}_a", p, q, ra))
@@ -169,6 +182,21 @@ def _urdf_shape(seg: LinkSegment) -> tuple[str, str]:
         f'<origin xyz="{_fmt(0.5 * (a + b))}" rpy="{_fmt(_rpy(R))}"/>',
         f'<cylinder radius="{_g(seg.radius)}" length="{_g(seg.length)}"/>',
     )
+
+
+def _urdf_visual_collision(seg: LinkSegment) -> list[str]:
+    origin, geometry = _urdf_shape(seg)
+    return [
+        f'    <visual name="{seg.name}">',
+        f"      {origin}",
+        f"      <geometry>{geometry}</geometry>",
+        '      <material name="vfkit_link"/>',
+        "    </visual>",
+        f'    <collision name="{seg.name}">',
+        f"      {origin}",
+        f"      <geometry>{geometry}</geometry>",
+        "    </collision>",
+    ]
 
 
 # --------------------------------------------------------------------------- URDF
@@ -205,8 +233,14 @@ def to_urdf(arm: SerialArm, radii: Sequence[object] | None = None) -> str:
         '  <material name="vfkit_link">',
         f'    <color rgba="{_fmt(LINK_RGBA)}"/>',
         "  </material>",
-        '  <link name="link0"/>',
     ]
+    base_segs = [s for s in segs if s.link == 0]
+    if base_segs:
+        out.append('  <link name="link0">')
+        out += [ln for seg in base_segs for ln in _urdf_visual_collision(seg)]
+        out.append("  </link>")
+    else:
+        out.append('  <link name="link0"/>')
     for i, link in enumerate(arm.links, start=1):
         mass, com, I = _inertia_parts(arm, i)
         placeholder = mass == 0.0
@@ -221,19 +255,7 @@ def to_urdf(arm: SerialArm, radii: Sequence[object] | None = None) -> str:
             f'iyy="{_g(I[1, 1])}" iyz="{_g(I[1, 2])}" izz="{_g(I[2, 2])}"/>',
             "    </inertial>",
         ]
-        for seg in (s for s in segs if s.link == i):
-            origin, geometry = _urdf_shape(seg)
-            out += [
-                f'    <visual name="{seg.name}">',
-                f"      {origin}",
-                f"      <geometry>{geometry}</geometry>",
-                '      <material name="vfkit_link"/>',
-                "    </visual>",
-                f'    <collision name="{seg.name}">',
-                f"      {origin}",
-                f"      <geometry>{geometry}</geometry>",
-                "    </collision>",
-            ]
+        out += [ln for seg in segs if seg.link == i for ln in _urdf_visual_collision(seg)]
         out.append("  </link>")
         M = m.jointPlacements[i]
         eff = link.tau_max if np.isfinite(link.tau_max) else 1e6
@@ -384,8 +406,11 @@ def from_urdf(text: str) -> pin.Model:
 
 # --------------------------------------------------------------------------- MJCF
 def _mjcf_geom(seg: LinkSegment, indent: str) -> str:
+    # the base's geoms are fixed: nothing the arm moves can be driven into them, and a plane
+    # phantom (a table) would cut the pedestal wherever it stands, so they touch nothing
+    contype = 0 if seg.link == 0 else LINK_CONTYPE
     common = (
-        f'size="{_g(seg.radius)}" contype="{LINK_CONTYPE}" conaffinity="{LINK_CONAFFINITY}" '
+        f'size="{_g(seg.radius)}" contype="{contype}" conaffinity="{LINK_CONAFFINITY}" '
         f'group="1" rgba="{_fmt(LINK_RGBA)}"'
     )
     if seg.is_sphere:
@@ -424,6 +449,7 @@ def to_mjcf(
         "  <worldbody>",
     ]
     indent = "    "
+    lines += [_mjcf_geom(s, indent) for s in segs if s.link == 0]
     for i, link in enumerate(arm.links, start=1):
         M = m.jointPlacements[i]
         q = pin.Quaternion(M.rotation)

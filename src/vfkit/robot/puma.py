@@ -20,7 +20,9 @@ Two literature inertias are not those of a real body, which MuJoCo refuses: link
 its moment about the joint-1 axis (the only one that enters the dynamics; the two others
 are set to half of it) and link 3's (0.066, 0.086, 0.0125) kg m² breaks the triangle
 inequality I_xx + I_zz ≥ I_yy, so its smallest moment is raised to 0.020 kg m²
-(:func:`vfkit.robot.dh.physical_inertia`).
+(:func:`vfkit.robot.dh.physical_inertia`). Both corrections land a relative margin of
+:data:`vfkit.robot.dh.INERTIA_MARGIN` (of the trace) inside the triangle inequalities rather
+than on them, where rounding on some CPUs puts a moment just outside and readers refuse it.
 """
 
 from __future__ import annotations
