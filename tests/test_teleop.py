@@ -128,7 +128,7 @@ def test_bad_samples_are_dropped_counted_and_never_move_the_slave():
         (0.1, MasterSample(0.105, nan, True)),
         (0.2, MasterSample(0.205, skew, True)),
         (0.3, MasterSample(0.305, far, True)),
-        (0.35, MasterSample(0.01, bad_pose, True)),  # timestamp goes back
+        (0.35, MasterSample(0.3, bad_pose, True)),  # timestamp goes back
         (0.4, MasterSample(0.405, pose([0.5, 0, 0]), True)),  # 0.5 m in 5 ms
         (0.45, MasterSample(0.455, pose(), "yes")),
         (0.46, MasterSample(0.46, np.eye(3), True)),
@@ -203,3 +203,111 @@ def test_release_re_anchors_and_waits_for_a_fresh_engage():
     assert np.abs(cmds[ticks > 0.72, 0]).max() > 0.05  # moving after the fresh engage
     assert np.abs(cmds[:, 0]).max() < 0.2  # its velocity, never the 0.4 m offset
     assert "pose jump too fast" not in link.dropped
+
+
+# ------------------------------------------------- screening that no message can poison
+
+
+def feed(link, clock, items, until, rate=1000.0):
+    """Tick at `rate` until `until` s; items [(arrival, MasterSample)] are pushed with their
+    arrival time on the station's clock. Returns the commands (N, 6)."""
+    out, k = [], 0
+    for i in range(int(round(until * rate))):
+        clock.t = i / rate
+        while k < len(items) and items[k][0] <= clock.t + 1e-12:
+            link.push(items[k][1], items[k][0])
+            k += 1
+        out.append(link.twist())
+    return np.array(out)
+
+
+def test_one_absurd_timestamp_is_dropped_and_never_becomes_the_baseline():
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
+    offset = 1000.0  # the sender's clock is 1000 s ahead of the station's
+    items = [
+        (k / 100, MasterSample(offset + k / 100, pose([0.001 * k, 0, 0]), True))
+        for k in range(100)
+    ]
+    items.insert(30, (0.295, MasterSample(float(0xFFFFFFFF), pose([0.03, 0, 0]), True)))
+    cmds = feed(link, clock, items, 1.0)
+    assert link.dropped.get("timestamp skew") == 1
+    assert "timestamp not increasing" not in link.dropped  # not locked out
+    ticks = np.arange(len(cmds)) / 1000
+    assert np.abs(cmds[ticks > 0.5, 0]).max() > 0.05  # still moving after it
+    assert link.engaged and link.watchdog == "ok"
+
+
+def test_jittered_arrivals_with_regular_timestamps_do_not_trip():
+    # 30 Hz samples at 0.5 m/s, delivered in bursts of three (30 ms of network jitter)
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
+    items = [
+        (0.1 * (k // 3) + 0.09, MasterSample(k / 30, pose([0.5 * k / 30, 0, 0]), True))
+        for k in range(30)
+    ]
+    feed(link, clock, items, 1.1)
+    assert not any(r in link.dropped for r in ("pose jump too fast", "timestamp skew"))
+    assert link.accepted == 30
+
+
+@pytest.mark.parametrize(
+    "jump", [pose([0.1, 0, 0]), pose(yaw=math.radians(170))], ids=["100 mm", "170 deg"]
+)
+def test_an_engaged_jump_trips_the_link_until_a_fresh_engage(jump):
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
+    items = [(k / 100, MasterSample(k / 100, pose(), True)) for k in range(20)]
+    moved = jump.copy()
+    # the jump at 0.2 s, then held there (engaged) until 0.6 s, a release, a fresh engage
+    # at 0.7 s, and a slow 10 mm move from there
+    for k in range(20, 100):
+        t = k / 100
+        T = moved.copy()
+        if t >= 0.7:
+            T[0, 3] += 0.01 * (t - 0.7) / 0.3
+        items.append((t, MasterSample(t, T, not 0.6 <= t < 0.7)))
+    cmds = feed(link, clock, items, 1.0)
+    ticks = np.arange(len(cmds)) / 1000
+    assert np.abs(cmds[(ticks >= 0.2) & (ticks < 0.7)]).max() == 0.0  # never moved toward it
+    assert link.dropped[
+        "pose jump too fast" if jump[0, 3] else "rotation jump too fast"
+    ] == 1  # tripped once, not accepted late
+    moved_after = cmds[ticks > 0.72].sum(axis=0) / 1000
+    assert link.engaged and abs(moved_after[0]) > 0.004  # the fresh engage resumes
+    assert abs(moved_after[0]) < 0.011  # from the jumped pose: only the 10 mm move
+
+
+def test_buttons_alone_engage_and_disengage_without_moving():
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
+    items = [(0.0, MasterSample(0.0, None, False)), (0.01, MasterSample(0.01, pose(), False))]
+    items += [(0.05, MasterSample(0.05, None, True))]
+    items += [(k / 100, MasterSample(k / 100, pose([0.001 * k, 0, 0]), True)) for k in range(6, 30)]
+    items += [(0.3, MasterSample(0.3, None, False))]
+    items += [(k / 100, MasterSample(k / 100, pose([0.03 + 0.001 * k, 0, 0]), False))
+              for k in range(31, 40)]
+    cmds = feed(link, clock, items, 0.4)
+    ticks = np.arange(len(cmds)) / 1000
+    assert np.abs(cmds[ticks < 0.06]).max() == 0.0
+    assert np.abs(cmds[(ticks > 0.1) & (ticks < 0.29), 0]).max() > 0.05
+    # released at 0.3 s: only the low-pass's tail of the last step, none of the 9 mm after
+    assert abs(cmds[ticks > 0.3, 0].sum() / 1000) < 0.0015 and not link.engaged
+    assert np.abs(cmds[ticks > 0.38]).max() < 1e-3
+
+
+def test_a_consistent_clock_step_re_bases_and_trips_an_engaged_link():
+    # the sender's clock jumps 5 s ahead at 0.3 s (an NTP step): after SKEW_RUN samples the
+    # baseline follows it, the engaged link trips (a fresh engage needed), no lock-out
+    from vfkit.teleop.master import SKEW_RUN
+
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
+    items = [
+        (k / 100, MasterSample(k / 100 + (5.0 if k >= 30 else 0.0), pose(), not 50 <= k < 55))
+        for k in range(100)
+    ]
+    feed(link, clock, items, 1.0)
+    assert link.dropped["timestamp skew"] == SKEW_RUN
+    assert link.dropped["sender clock re-based"] == 1
+    assert link.engaged and link.watchdog == "ok"  # re-engaged at 0.55 s

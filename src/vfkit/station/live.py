@@ -77,9 +77,16 @@ _LOCKED_DURING_TRIAL = frozenset(
 MASTER_SOURCES = ("page", "igtl", "device", "any")
 
 
+#: Commands an OpenIGTLink client may send (``StationCommand``, docs/teleop.md).
+NET_COMMANDS = frozenset(
+    ("estop", "ack", "motors_on", "motors_off", "task_space", "joint_space", "fixture")
+)
+
+
 class _DeviceGate:
     """The link as a rate device sees it: samples pass only while the device is the
-    selected master; otherwise they are counted as dropped."""
+    selected master (to the loop, which keeps one owner); otherwise they are counted as
+    dropped."""
 
     def __init__(self, station: LiveStation) -> None:
         self._st = station
@@ -88,7 +95,8 @@ class _DeviceGate:
 
     def push(self, sample, arrival: float | None = None) -> None:
         if self._st.master_source in ("device", "any"):
-            self._st.link.push(sample, arrival)
+            a = self.clock() if arrival is None else arrival
+            self._st._device_inbox.append((sample, a))
         else:
             self._st.link.drop("not the selected master")
 
@@ -182,6 +190,14 @@ class LiveStation:
             )
         self.master_source = master_source
         self.has_device = False  # set by device_link(): a rate device is attached
+        # one owner of the master at a time (see _admit): the source that engaged, and each
+        # source's engage button as last seen (True: it must let go before it can engage)
+        self._owner: str | None = None
+        self._src_engage: dict[str, bool] = {}
+        self._device_inbox: deque = deque(maxlen=10_000)
+        self.page_controller: int | None = None  # the page's controlling client
+        self._transition_key: tuple | None = None
+        self.disengaged_by: str | None = None  # the last event that cleared engagement
         self.refused_total = 0  # every refusal so far (the deque keeps the last 100)
         self.scene_version, self.scene_path = 0, None
         self._gains = self._read_gains()
@@ -257,6 +273,7 @@ class LiveStation:
         "trial_start": "(vfkit study --live) start the next trial",
         "trial_abort": "(vfkit study --live) discard the running trial",
         "motors_off": "",
+        "controller": "client: the page's controlling client (a change disengages)",
     }
 
     def execute(self, c: object) -> None:
@@ -520,6 +537,12 @@ class LiveStation:
     def _cmd_motors_off(self, c):
         return self.ctrl.disable_motors()
 
+    def _cmd_controller(self, c):
+        n = c.get("client")
+        if n is not None and not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
+            raise ValueError(f"'client' must be a client number or null, got {n!r}")
+        self.page_controller = n  # a change is a transition: engagement is cleared
+
     def _cmd_master(self, c):
         src = c.get("source")
         if src not in MASTER_SOURCES:
@@ -691,11 +714,16 @@ class LiveStation:
         self.request("acknowledge", self.ctrl.acknowledge)
 
     def command(self, payload: dict) -> None:
-        """An OpenIGTLink ``StationCommand``: {"estop": true} or {"ack": true}."""
-        if payload.get("estop") is True:
-            self.estop()
-        elif payload.get("ack") is True:
-            self.acknowledge()
+        """An OpenIGTLink ``StationCommand`` (any thread): a station command from
+        :func:`~vfkit.teleop.igtl.station_command`, or its payload ({"estop": true}, ...),
+        carried out by the loop like the network process's."""
+        from vfkit.teleop.igtl import station_command
+
+        cmd = payload if "cmd" in payload else station_command(payload)
+        if cmd is None or cmd.get("cmd") not in NET_COMMANDS:
+            self.link.drop("bad StationCommand")
+            return
+        self.request(str(cmd["cmd"]), lambda: self.execute(cmd))
 
     def stop(self) -> None:
         """Ask the loop to end after the current tick."""
@@ -739,13 +767,17 @@ class LiveStation:
             page.close()
 
     # -------------------------------------------------------------------- the loop
-    def serve_igtl(self, host: str = "127.0.0.1", port: int = 18944, rate: float = 250.0):
+    def serve_igtl(
+        self, host: str = "127.0.0.1", port: int = 18944, rate: float = 250.0, **server_options
+    ):
         """Serve OpenIGTLink from a separate process (:mod:`vfkit.teleop.netproc`): master
         records reach the loop through shared memory, the snapshot goes back the same way,
-        streamed at ``rate`` Hz. Returns the :class:`~vfkit.teleop.netproc.NetProcess`."""
+        streamed at ``rate`` Hz. ``server_options``: the
+        :class:`~vfkit.teleop.igtl.IGTLServer` limits (``max_clients``, ``allow``,
+        ``header_timeout``, ...). Returns the :class:`~vfkit.teleop.netproc.NetProcess`."""
         from vfkit.teleop.netproc import NetProcess
 
-        self._net = NetProcess(host, port, rate, self.plant.config.model_dump())
+        self._net = NetProcess(host, port, rate, self.plant.config.model_dump(), **server_options)
         return self._net
 
     def dropped(self) -> dict[str, int]:
@@ -759,25 +791,83 @@ class LiveStation:
                     out[reason] = out.get(reason, 0) + int(n)
         return out
 
+    # ------------------------------------------------------- one owner of the master
+    def _admit(self, src: str, sample, arrival: float) -> None:
+        """A master sample from source ``src`` (loop thread). With nobody owning the
+        master, a source's engage edge (false → true) makes it the owner, anchored afresh;
+        the owner's samples go to the link, and its disengage frees the master; an engaged
+        sample from any other source is ignored and counted as ``foreign``."""
+        e = sample.engage if isinstance(sample.engage, bool) else False
+        prev = self._src_engage.get(src, False)
+        self._src_engage[src] = e
+        if self._owner is None:
+            if e and not prev:
+                self._owner = src
+                self.link.reanchor()
+                self.link.push(sample, arrival)
+            return
+        if src != self._owner:
+            if e:
+                self.link.drop("foreign")
+            return
+        if not e:
+            self._owner = None  # let go: the master is free, nothing moves
+            self.link.release()
+            return
+        self.link.push(sample, arrival)
+
+    def _disengage(self, why: str) -> None:
+        """A transition (e-stop, fault, acknowledge, motors, space, admittance, scene,
+        master, controlling client): engagement cleared at once; every source must let go
+        and engage again (a fresh act) before anything moves."""
+        self.link.release()
+        self._owner = None
+        for src in ("page", "igtl", "device", *self._src_engage):
+            self._src_engage[src] = True
+        self.disengaged_by = why
+
+    def _transitions(self) -> None:
+        m = self.ctrl.modes
+        key = (
+            m.mode,
+            m.fault,
+            m.admittance,
+            m.motors.tobytes(),
+            self.scene_version,
+            self.master_source,
+            self.page_controller,
+        )
+        old = self._transition_key
+        self._transition_key = key
+        if old is not None and key != old:
+            names = ("mode", "fault", "admittance", "motors", "scene", "master", "controller")
+            changed = [n for n, a, b in zip(names, old, key, strict=True) if a != b]
+            self._disengage(", ".join(changed))
+
     def _poll_net(self) -> None:
         from vfkit.teleop.master import MasterSample
-        from vfkit.teleop.netproc import ACK, ESTOP, POSE
+        from vfkit.teleop.netproc import BUTTONS, OWNER_GONE, POSE
 
         for r in self._net.channel.records():
             kind = r[0]
+            if kind == OWNER_GONE:  # the owner's connection dropped: a trip, like silence
+                self._src_engage["igtl"] = False
+                if self._owner == "igtl":
+                    self._owner = None
+                    self.link.trip("owner disconnected")
+                continue
+            if self.master_source not in ("igtl", "any"):
+                self.link.drop("not the selected master")
+                continue
             if kind == POSE:
-                if self.master_source not in ("igtl", "any"):
-                    self.link.drop("not the selected master")
-                    continue
                 pose = r[5:21].reshape(4, 4)
-                self.link.push(MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
-            elif kind == ESTOP:
-                self._requests.put(("estop", self.ctrl.estop))
-            elif kind == ACK:
-                self._requests.put(("acknowledge", self.ctrl.acknowledge))
-        for c in self._net.channel.commands():  # the network may only propose a contour
-            if isinstance(c, dict) and c.get("cmd") == "contour_propose":
-                self.execute(c)
+                self._admit("igtl", MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
+            elif kind == BUTTONS:
+                self._admit("igtl", MasterSample(r[2], None, bool(r[3]), bool(r[4])), r[1])
+        for c in self._net.channel.commands():
+            name = c.get("cmd") if isinstance(c, dict) else None
+            if name in NET_COMMANDS or name == "contour_propose":
+                self.execute(c)  # through the mode machine, refusals in the status
             else:
                 self.link.drop("bad StationCommand")
 
@@ -792,7 +882,7 @@ class LiveStation:
                         self.link.drop("not the selected master")
                         continue
                     pose = r[5:21].reshape(4, 4)
-                    self.link.push(MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
+                    self._admit("page", MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
             for c in ch.commands():
                 self.execute(c)
 
@@ -830,9 +920,18 @@ class LiveStation:
                     self.refuse(name, d.reason)
             except Exception as e:  # a bad request must not stop the loop
                 self.refuse(name, f"{type(e).__name__}: {e}")
+        while self._device_inbox:
+            sample, arrival = self._device_inbox.popleft()
+            self._admit("device", sample, arrival)
+        self._transitions()
         if self._hand is not None or self.hand_force.any():
             self._apply_hand()
-        return self.link.twist()
+        twist = self.link.twist(step=ctrl.cfg.dt)  # each step whole, however late the tick
+        if self._owner is not None and self.link.watchdog == "tripped":
+            # a trip (silence, a screened jump) ends the ownership: a fresh engage again
+            self._src_engage[self._owner] = True
+            self._owner = None
+        return twist
 
     def _on_tick(self, t: float, plant: PumaPlant, ctrl: Controller) -> None:
         f = self.link.force(ctrl.force_feedback)
@@ -867,7 +966,7 @@ class LiveStation:
                 ctrl.fixture_diag,
                 "fault" if ctrl.modes.fault is not None else ctrl.modes.mode.value,
                 ctrl.modes.fixture,
-                self.link.engaged,
+                self.engaged,
             )
         out = list(self._channels)
         if self._net is not None and not self._net._closed:
@@ -963,7 +1062,9 @@ class LiveStation:
         return {
             "mode": st["mode"],
             "fixture": st["fixture"],
-            "engaged": self.link.engaged,
+            "engaged": self.engaged,
+            "owner": self._owner,
+            "disengaged_by": self.disengaged_by,
             "watchdog": self.link.watchdog,
             "dropped": int(sum(dropped.values())),
             "dropped_by_reason": dropped,
@@ -994,6 +1095,12 @@ class LiveStation:
                 "period_max_us_1s": 1e6 * max(self._win_maxes, default=0.0),
             },
         }
+
+    @property
+    def engaged(self) -> bool:
+        """True while the master's owner drives the slave (engaged after a fresh engage,
+        not clutched, watchdog ok)."""
+        return self._owner is not None and self.link.engaged
 
     def _contour_status(self) -> dict:
         """The waiting contour's view for the page, and its version."""

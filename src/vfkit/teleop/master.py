@@ -7,7 +7,8 @@ p_{k−1}) commands the robot-frame velocity
 
     v = s · R_mr · (p_k − p_{k−1}) / Δt,    ω = R_mr · log(R_k R_{k−1}ᵀ) / Δt,    Δt = t_k − t_{k−1}
 
-for the next Δt seconds of station time, then zero until the next pose: the
+for the next Δt seconds of control time (the controller's ticks, however late they run),
+then zero until the next pose: the
 slave's displacement integrates to exactly s · R_mr · Δp whatever the master's rate (tens of
 Hz from a page, 1 kHz from a haptic bridge), and a first-order low-pass (``smoothing`` s,
 unit DC gain, so the displacement is kept) turns the steps into a smooth 1 kHz command.
@@ -21,7 +22,18 @@ presses engage again (false → true) once samples flow again.
 
 Samples are screened before use; rejected ones are counted by reason in :attr:`dropped`
 and never move the robot: non-finite or non-rigid poses, translations beyond ``workspace``,
-timestamps that do not increase, implied handle speeds above ``max_speed``.
+timestamps that do not increase, and timestamps outside ``max_skew`` of the station's
+arrival clock. Speeds are judged on the sender's timestamps (network jitter bunches
+arrivals, not timestamps), and the sender's clock is tied to the arrival clock by an offset
+taken from the first sample after an anchor and followed slowly by accepted samples, so no
+single message can become the baseline: one outside the skew is dropped and counted, and
+only a run of :data:`SKEW_RUN` consistent ones re-bases the clock (which, while engaged,
+trips the link). While engaged, a step beyond ``max_step`` or ``max_speed``, or a rotation
+beyond ``max_rotation_step`` or ``max_angular_speed``, *trips* the link like the watchdog:
+zero twist, latched until a fresh engage (:meth:`MasterLink.trip`).
+
+A sample whose ``pose`` is None carries only the buttons (an OpenIGTLink
+``MasterButtons``): it can engage, disengage or clutch, and never moves the slave.
 
 :class:`MasterLink` is pure logic with an injectable clock; samples may be pushed from any
 thread (a lock-free deque), and are processed in the control loop's thread by :meth:`twist`.
@@ -59,6 +71,10 @@ class MasterConfig(ConfigModel):
     max_speed: float = Field(3.0, gt=0.0, le=100.0)  # m/s, fastest handle motion accepted
     force_max: float = Field(8.0, ge=0.0, le=100.0)  # N, force output saturation
     max_segment: float = Field(0.1, gt=0.0, le=1.0)  # s, longest gap one step is spread over
+    max_step: float = Field(0.05, gt=0.0, le=1.0)  # m, largest engaged step between samples
+    max_angular_speed: float = Field(15.0, gt=0.0, le=1000.0)  # rad/s, fastest handle turn
+    max_rotation_step: float = Field(0.5, gt=0.0, le=math.pi)  # rad, largest engaged turn
+    max_skew: float = Field(0.25, gt=0.0, le=10.0)  # s, sender clock vs arrival clock
 
     @field_validator("R_master_to_robot")
     @classmethod
@@ -69,13 +85,19 @@ class MasterConfig(ConfigModel):
         return R
 
 
+#: Consistent out-of-skew samples in a row that re-base the sender's clock.
+SKEW_RUN = 5
+#: Screening reasons that trip an engaged link instead of only dropping the sample.
+TRIP_REASONS = ("pose jump too fast", "rotation jump too fast")
+
+
 @dataclass(frozen=True)
 class MasterSample:
     """One report of a master: time ``t`` (s, the device's clock), handle ``pose`` (4, 4) in
-    the master's base frame (m), and the buttons."""
+    the master's base frame (m) or None (buttons only), and the buttons."""
 
     t: float
-    pose: np.ndarray
+    pose: np.ndarray | None
     engage: bool
     clutch: bool = False
 
@@ -115,10 +137,12 @@ class MasterLink:
         self._armed = False  # engaged and allowed to move (False while tripped)
         self._tripped = False
         self._held = False  # after release(): still until the operator re-engages
-        self._vel = np.zeros(6)
-        self._until = -math.inf
+        self._pending = np.zeros(6)  # displacement [m; rad] not yet commanded
+        self._left = 0.0  # s of control time to spread it over
         self._out = np.zeros(6)
         self._t_prev: float | None = None
+        self._offset: float | None = None  # arrival − sender time (s), the clock baseline
+        self._skew_run: list[float] = []  # offsets of consecutive out-of-skew samples
         self.latency: collections.deque = collections.deque(maxlen=100_000)  # s
 
     # ------------------------------------------------------------------ input side
@@ -130,11 +154,40 @@ class MasterLink:
         """Count a message rejected before it became a sample (malformed, unknown name)."""
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
-    def _screen(self, s: MasterSample) -> str | None:
-        P = np.asarray(s.pose, dtype=float) if s.pose is not None else None
-        if P is None or P.shape != (4, 4):
+    def _screen_clock(self, s: MasterSample, arrival: float) -> str | None:
+        """The sender's time against the arrival clock (see the module docstring)."""
+        o = arrival - s.t
+        if self._offset is None:
+            self._offset = o
+            return None
+        if abs(o - self._offset) <= self.cfg.max_skew:
+            self._skew_run.clear()
+            self._offset += 0.01 * (o - self._offset)  # follows a slow drift only
+            return None
+        run = self._skew_run
+        if run and abs(o - run[-1]) > self.cfg.max_skew:
+            run.clear()  # not consistent with the run: a new one starts
+        run.append(o)
+        if len(run) >= SKEW_RUN:  # the baseline was the outlier: re-base, never silently
+            self._offset = o
+            run.clear()
+            self._last = None  # the next pose anchors anew
+            if self._armed:
+                self.trip("sender clock re-based")
+            return "timestamp skew"
+        return "timestamp skew"
+
+    def _screen(self, s: MasterSample, arrival: float) -> str | None:
+        if not math.isfinite(s.t):
+            return "non-finite pose or time"
+        if not isinstance(s.engage, bool) or not isinstance(s.clutch, bool):
+            return "buttons not booleans"
+        if s.pose is None:  # buttons only
+            return None
+        P = np.asarray(s.pose, dtype=float)
+        if P.shape != (4, 4):
             return "pose not 4x4"
-        if not (np.isfinite(P).all() and math.isfinite(s.t)):
+        if not np.isfinite(P).all():
             return "non-finite pose or time"
         R = P[:3, :3]
         if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
@@ -143,30 +196,55 @@ class MasterLink:
             return "pose not rigid"
         if float(np.linalg.norm(P[:3, 3])) > self.cfg.workspace:
             return "pose out of range"
-        if not isinstance(s.engage, bool) or not isinstance(s.clutch, bool):
-            return "buttons not booleans"
+        why = self._screen_clock(s, arrival)
+        if why is not None:
+            return why
         if self._last is not None:
             dt = s.t - self._last.t
             if not dt > 0.0:
                 return "timestamp not increasing"
+            c = self.cfg
             step = float(np.linalg.norm(P[:3, 3] - self._last.pose[:3, 3]))
             moving = s.engage and not s.clutch and self._armed
-            if moving and step > self.cfg.max_speed * dt:
+            if moving and (step > c.max_step or step > c.max_speed * dt):
                 return "pose jump too fast"
+            if moving:
+                turn = float(np.linalg.norm(_log_so3(P[:3, :3] @ self._last.pose[:3, :3].T)))
+                if turn > c.max_rotation_step or turn > c.max_angular_speed * dt:
+                    return "rotation jump too fast"
         return None
 
+    def trip(self, reason: str) -> None:
+        """Trip the link as the watchdog does (loop thread): zero twist at once, latched
+        until a fresh engage (false → true); ``reason`` is counted in :attr:`dropped`."""
+        self.drop(reason)
+        self._tripped = True
+        self._armed = False
+        self._pending[:] = 0.0
+        self._out[:] = 0.0
+        self._left = 0.0
+
     def _apply(self, s: MasterSample, arrival: float, now: float) -> None:
-        why = self._screen(s)
+        why = self._screen(s, arrival)
         if why is not None:
-            self.drop(why)
+            if why in TRIP_REASONS:
+                self.trip(why)
+            else:
+                self.drop(why)
             return
         self.accepted += 1
         self._last_arrival = arrival
-        prev, P = self._last, np.asarray(s.pose, dtype=float)
         rising = s.engage and not self._engage_in
         if (self._tripped or self._held) and rising:  # flowing again, and re-engaged
             self._tripped = self._held = False
         self._armed = s.engage and not self._tripped and not self._held
+        if s.pose is None:  # buttons only: the anchor stays, nothing moves
+            if not self._armed or s.clutch:
+                self._pending[:] = 0.0
+                self._left = 0.0
+            self._engage_in, self._clutch_in = s.engage, s.clutch
+            return
+        prev, P = self._last, np.asarray(s.pose, dtype=float)
         moving = self._armed and not s.clutch and prev is not None and not rising
         moving = moving and self._engage_in and not self._clutch_in  # both ends held
         if moving:
@@ -174,9 +252,13 @@ class MasterLink:
             span = min(dt, self.cfg.max_segment)
             dp = P[:3, 3] - prev.pose[:3, 3]
             dR = P[:3, :3] @ prev.pose[:3, :3].T
-            self._vel[:3] = self.cfg.scale * (self.R @ dp) / span
-            self._vel[3:] = (self.R @ _log_so3(dR)) / span
-            self._until = now + span
+            # what the previous step has not yet covered is carried into this one, so
+            # samples that arrive together (network jitter) lose no displacement
+            # added to what the previous step has not yet covered, so samples that arrive
+            # together (network jitter) or a loop running late lose no displacement
+            self._pending[:3] += self.cfg.scale * (self.R @ dp)
+            self._pending[3:] += self.R @ _log_so3(dR)
+            self._left = span
             self.latency.append(now - arrival)
         self._engage_in, self._clutch_in = s.engage, s.clutch
         self._last = MasterSample(s.t, P.copy(), s.engage, s.clutch)
@@ -187,12 +269,27 @@ class MasterLink:
         of master device therefore never moves the slave."""
         self._inbox.clear()
         self._last = None
+        self._offset = None
+        self._skew_run.clear()
         self._armed = False
         self._held = True
         self._engage_in, self._clutch_in = True, False  # only a false → true edge re-engages
-        self._vel[:] = 0.0
+        self._pending[:] = 0.0
         self._out[:] = 0.0  # hold at once, as after a watchdog trip
-        self._until = -math.inf
+        self._left = 0.0
+
+    def reanchor(self) -> None:
+        """A new owner's fresh engage follows (loop thread): forget the anchor, the clock
+        baseline and the buttons of the previous one, so the new owner's first engaged
+        sample is its false → true edge. Holds and trips stay until that edge."""
+        self._inbox.clear()
+        self._last = None
+        self._offset = None
+        self._skew_run.clear()
+        self._armed = False
+        self._engage_in, self._clutch_in = False, False
+        self._pending[:] = 0.0
+        self._left = 0.0
 
     # ----------------------------------------------------------------- output side
     @property
@@ -205,8 +302,11 @@ class MasterLink:
         """True while the operator's motion drives the slave (engaged, not clutched, ok)."""
         return self._armed and not self._clutch_in and not self._tripped
 
-    def twist(self, now: float | None = None) -> np.ndarray:
-        """The commanded twist (6,) for this control tick (call once per tick)."""
+    def twist(self, now: float | None = None, step: float | None = None) -> np.ndarray:
+        """The commanded twist (6,) for this control tick (call once per tick). ``step`` is
+        the control time (s) the twist will be integrated over, the controller's period;
+        None takes the time since the last call on :attr:`clock`. Each step's displacement
+        is commanded whole over control time, however late the ticks run."""
         now = self.clock() if now is None else now
         while self._inbox:
             s, arrival = self._inbox.popleft()
@@ -216,12 +316,18 @@ class MasterLink:
                 self._tripped = True
                 self.drop("watchdog timeout")
             self._armed = False
-        raw = self._vel if (self.engaged and now < self._until) else _ZERO6
-        if self._tripped or not self.engaged:
-            self._vel[:] = 0.0
-            self._until = -math.inf
-        dt = 0.0 if self._t_prev is None else max(0.0, now - self._t_prev)
+        wall = 0.0 if self._t_prev is None else max(0.0, now - self._t_prev)
         self._t_prev = now
+        dt = wall if step is None else step
+        raw = _ZERO6
+        if self.engaged and self._left > 0.0 and dt > 0.0:
+            k = min(1.0, dt / self._left)
+            raw = self._pending * (k / dt)
+            self._pending *= 1.0 - k
+            self._left -= dt
+        if self._tripped or not self.engaged:
+            self._pending[:] = 0.0
+            self._left = 0.0
         tau = self.cfg.smoothing
         if self._tripped:
             self._out[:] = 0.0  # hold at once: no filtered tail after a trip

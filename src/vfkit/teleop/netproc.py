@@ -19,8 +19,9 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-#: Record kinds in the ring.
-POSE, BUTTONS, ESTOP, ACK = 1.0, 2.0, 3.0, 4.0
+#: Record kinds in the ring: the owner's pose, a change of its buttons (no pose), its
+#: disconnect.
+POSE, BUTTONS, OWNER_GONE = 1.0, 2.0, 5.0
 _REC = 24  # float64 per record: kind, arrival, t_dev, engage, clutch, pose (16), spare
 _CAP = 4096  # records in the ring
 #: Reasons the network process can drop a message for (counted in shared memory).
@@ -35,11 +36,19 @@ NET_DROPS = (
     "unknown device name",
     "connection closed",
     "ring overflow",
+    "foreign",
+    "refused: connection limit",
+    "refused: address not allowed",
+    "closed: displaced (no valid message yet)",
+    "closed: header timeout",
+    "closed: idle",
+    "closed: slow reader",
     "other",
 )
 _STATUS_BYTES = 16384
-# snapshot layout (float64): seq, t_snap, q (6), force (3), status length, connected
-_SNAP = 13
+# snapshot layout (float64): seq, t_snap, q (6), force (3), status length, connected,
+# stream frames dropped for newer ones, connections accepted in all
+_SNAP = 15
 _CMD_SLOTS, _CMD_BYTES = 64, 65536  # the command ring: JSON texts (a contour fits), one per slot
 
 
@@ -183,10 +192,13 @@ class Channel:
             self.shm.unlink()
 
 
-def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> None:
+def _serve(
+    name: str, host: str, port: int, rate: float, plant_config: dict, options: dict
+) -> None:
     """The network process: OpenIGTLink server, records into the ring, stream out. Talks to
     its parent over stdin/stdout: one line "ready PORT" (or "error MESSAGE"), then it runs
-    until stdin says "stop" or closes, and answers with a line of JSON force latencies."""
+    until stdin says "stop" or closes, and answers with a line of JSON force latencies.
+    ``options``: the :class:`~vfkit.teleop.igtl.IGTLServer` limits, ``allow`` as strings."""
     import select
     import signal
     import sys
@@ -197,6 +209,7 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
     from vfkit.teleop.igtl import (
         IGTLServer,
         MasterProtocol,
+        parse_allow,
         string_message,
         text_message,
         transform_message,
@@ -206,8 +219,8 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
     ch = Channel(name)
     lock = threading.Lock()
 
-    def on_command(payload: dict, arrival: float) -> None:
-        ch.put(ESTOP if payload == {"estop": True} else ACK, arrival)
+    def on_command(command: dict, arrival: float) -> None:  # through the loop's mode machine
+        ch.put_command(command)
 
     def on_contour(points_m: np.ndarray) -> None:  # a drawn contour: proposed, not applied
         try:
@@ -221,19 +234,28 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
         on_command,
         ch.drop,
         on_contour,
+        on_buttons=lambda e, c, arrival: ch.put(BUTTONS, arrival, arrival, e, c),
+        on_owner_gone=lambda arrival: ch.put(OWNER_GONE, arrival),
     )
 
-    def on_message(msg, arrival):
+    def on_message(msg, arrival, conn):
         with lock:  # one reader thread per connection; one writer into the ring
-            protocol.handle(msg, arrival)
+            protocol.handle(msg, arrival, conn)
+
+    def on_disconnect(conn):
+        with lock:
+            protocol.disconnect(conn, time.monotonic())
 
     def on_drop(reason):
         with lock:
             ch.drop(reason)
 
+    opts = dict(options)
+    if opts.get("allow") is not None:
+        opts["allow"] = parse_allow(opts["allow"])
     try:
-        server = IGTLServer(on_message, on_drop, host, port)
-    except OSError as e:
+        server = IGTLServer(on_message, on_drop, host, port, on_disconnect=on_disconnect, **opts)
+    except (OSError, ValueError) as e:
         print(f"error {e}", flush=True)
         return
     print(f"ready {server.port}", flush=True)
@@ -250,6 +272,8 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict) -> 
                     break
             snap = ch.read_snapshot()
             ch.snap[12] = server.connected
+            ch.snap[13] = server.stream_dropped
+            ch.snap[14] = server.connections
             if snap is not None and snap[3]:
                 t, q, f, status = snap
                 data = (
@@ -278,14 +302,21 @@ class NetProcess:
     The process is ``python -m vfkit.teleop.netproc`` (a plain subprocess, so a user's
     script needs no ``if __name__ == "__main__"`` guard)."""
 
-    def __init__(self, host: str, port: int, rate: float, plant_config: dict) -> None:
+    def __init__(
+        self, host: str, port: int, rate: float, plant_config: dict, **server_options
+    ) -> None:
         import sys
 
         if not (np.isfinite(rate) and 1.0 <= rate <= 1000.0):
             raise ValueError(f"stream rate must be in [1, 1000] Hz, got {rate!r}")
+        if server_options.get("allow") is not None:
+            from vfkit.teleop.igtl import parse_allow
+
+            parse_allow(server_options["allow"])  # a bad entry fails here, with its name
+            server_options["allow"] = [str(a) for a in server_options["allow"]]
         self.channel = Channel()
         args = [sys.executable, "-m", "vfkit.teleop.netproc", self.channel.name, host, str(port)]
-        args += [repr(float(rate)), json.dumps(plant_config)]
+        args += [repr(float(rate)), json.dumps(plant_config), json.dumps(server_options)]
         self.proc = subprocess.Popen(
             args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
         )
@@ -313,6 +344,16 @@ class NetProcess:
         return 0 if self._closed else int(self.channel.snap[12])
 
     @property
+    def stream_dropped(self) -> int:
+        """Stream frames dropped for newer ones (a client slower than the stream)."""
+        return self._stats[0] if self._closed else int(self.channel.snap[13])
+
+    @property
+    def accepted(self) -> int:
+        """Connections accepted in all."""
+        return self._stats[1] if self._closed else int(self.channel.snap[14])
+
+    @property
     def drops(self) -> np.ndarray:
         """Network-side drop counts, in the order of :data:`NET_DROPS`."""
         return self._drops if self._closed else self.channel.drops
@@ -332,6 +373,7 @@ class NetProcess:
             self.proc.kill()
             self.proc.wait(5)
         self._drops = self.channel.drops.copy()
+        self._stats = (int(self.channel.snap[13]), int(self.channel.snap[14]))
         self._closed = True
         self.channel.close(unlink=True)
 
@@ -339,5 +381,5 @@ class NetProcess:
 if __name__ == "__main__":
     import sys as _sys
 
-    _name, _host, _port, _rate, _plant = _sys.argv[1:6]
-    _serve(_name, _host, int(_port), float(_rate), json.loads(_plant))
+    _name, _host, _port, _rate, _plant, _opts = _sys.argv[1:7]
+    _serve(_name, _host, int(_port), float(_rate), json.loads(_plant), json.loads(_opts))
