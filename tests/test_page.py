@@ -39,7 +39,7 @@ def page_station(browser):
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
     tab = browser.new_page(viewport={"width": 1280, "height": 800})
-    tab.goto(f"http://127.0.0.1:{page.port}/")
+    tab.goto(page.url)
     tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
     yield st, page, tab
     tab.close()
@@ -121,16 +121,13 @@ def _arrow_pixels(img: np.ndarray, colour: str) -> np.ndarray:
     return np.c_[xs, ys].astype(float)
 
 
-def test_dragging_the_handle_moves_the_tool_and_the_fixture_holds_the_plane(page_station):
+def drag_handle(tab, pixels: float) -> None:
+    """Drag the handle gizmo along its red (x) arrow by about ``pixels`` on screen (the
+    trace should be hidden: its colours would look like arrows)."""
     import io
 
     from PIL import Image
 
-    st, page, tab = page_station
-    wait(lambda: st.ctrl.modes.mode.value == "task" and st.ctrl.modes.fixture == "plane")
-    tab.get_by_label("Engage").check()
-    wait(lambda: st.link.engaged)
-    tab.get_by_label("Show trace").uncheck()  # the trace's colours would look like arrows
     time.sleep(0.3)
     img = np.asarray(Image.open(io.BytesIO(tab.screenshot())).convert("RGB"))
     red, green = _arrow_pixels(img, "red"), _arrow_pixels(img, "green")
@@ -138,23 +135,35 @@ def test_dragging_the_handle_moves_the_tool_and_the_fixture_holds_the_plane(page
     tip_px = red[np.argmax(np.linalg.norm(red - green.mean(0), axis=1))]  # the red arrowhead
     d = (tip_px - green.mean(0)) / np.linalg.norm(tip_px - green.mean(0))
     grab = tip_px - 4 * d
-    p0 = st.plant.tip().copy()
     tab.mouse.move(*(grab - 2 * d))
     time.sleep(0.2)
     tab.mouse.move(*grab)
     time.sleep(0.3)
     tab.mouse.down()
     time.sleep(0.2)
-    for k in range(1, 31):  # drag along the arrow, about 90 px
+    n = max(1, int(pixels / 3))
+    for k in range(1, n + 1):  # along the arrow, 3 px a step
         tab.mouse.move(*(grab + 3 * k * d))
         time.sleep(0.03)
     tab.mouse.up()
+
+
+def test_dragging_the_handle_moves_the_tool_and_the_fixture_holds_the_plane(page_station):
+    st, page, tab = page_station
+    wait(lambda: st.ctrl.modes.mode.value == "task" and st.ctrl.modes.fixture == "plane")
+    tab.get_by_role("button", name="Engage", exact=True).click()  # one fresh engage
+    wait(lambda: st.engaged)
+    wait(lambda: "ENGAGED" in status_text(tab))  # the station's state, on the page
+    tab.get_by_label("Show trace").uncheck()  # the trace's colours would look like arrows
+    p0 = st.plant.tip().copy()
+    drag_handle(tab, 90)
     wait(lambda: st.plant.tip()[0] - p0[0] > 0.01, timeout=5)  # the true tool follows
     moved = st.plant.tip() - p0
     plane = st.scene.planes["table"]
     assert abs(plane.signed_distance(st.plant.tip())) < 0.001  # held on the plane
     assert abs(moved[1]) < 0.005
-    tab.get_by_label("Engage").uncheck()
+    tab.get_by_role("button", name="Disengage").click()
+    wait(lambda: not st.engaged)
     tab.get_by_label("Show trace").check()
 
 
@@ -269,7 +278,7 @@ def test_a_live_study_is_prompted_and_started_from_the_page(browser, tmp_path):
     th.start()
     try:
         tab = browser.new_page(viewport={"width": 1280, "height": 800})
-        tab.goto(f"http://127.0.0.1:{page.port}/")
+        tab.goto(page.url)
         prompt = tab.locator("p", has_text="Next:").first
         prompt.wait_for(timeout=60_000)
         assert "trial 1 of 12" in prompt.inner_text()

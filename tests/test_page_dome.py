@@ -27,7 +27,7 @@ def dome_station(browser):  # noqa: F811
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
     tab = browser.new_page(viewport={"width": 1280, "height": 800})
-    tab.goto(f"http://127.0.0.1:{page.port}/")
+    tab.goto(page.url)
     tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
     yield st, page, tab
     tab.close()

@@ -96,30 +96,83 @@ def test_good_commands_go_through_the_mode_machine():
     assert st.ctrl.modes.fault is None and st.refused_total == 1
 
 
-def test_the_selected_master_alone_drives_the_link():
+def test_the_selected_master_alone_drives_the_link_after_a_fresh_engage():
     from vfkit.teleop.master import MasterSample
     from vfkit.teleop.netproc import POSE
 
     st = LiveStation("plane", vf=True, master_source="igtl")
     ch = Channel()
     st.attach(ch)
+    k = [0]
+
+    def page(engage):  # one handle sample from the page, then one tick
+        k[0] += 1
+        ch.put(POSE, time.perf_counter(), float(k[0]), engage, False, np.eye(4))
+        st._source(0.0, st.ctrl)
+
+    def device(engage):
+        k[0] += 1
+        gate.push(MasterSample(float(k[0]), np.eye(4), engage, False))
+        st._source(0.0, st.ctrl)
+
     try:
-        ch.put(POSE, time.perf_counter(), 1.0, True, False, np.eye(4))  # the page's handle
-        st._poll_pages()
+        st._source(0.0, st.ctrl)
+        page(True)
         assert st.link.dropped == {"not the selected master": 1} and st.link.accepted == 0
         gate = st.device_link()  # a rate device of the station's host
-        gate.push(MasterSample(1.0, np.eye(4), True, False))
+        device(True)
         assert st.link.dropped["not the selected master"] == 2
         st.execute({"cmd": "master", "source": "page"})
         assert st.master_source == "page" and st.status()["master"] == "page"
-        ch.put(POSE, time.perf_counter(), 2.0, True, False, np.eye(4))
-        st._poll_pages()
-        st.link.twist()
-        assert st.link.accepted == 1 and not st.link.engaged  # anchored, waits for engage
+        page(True)  # engage held through the change of master: not a fresh act
+        assert st.status()["owner"] is None and not st.engaged
+        page(False)
+        page(True)  # released and pressed again: the page owns the master
+        assert st.status()["owner"] == "page" and st.engaged
         st.execute({"cmd": "master", "source": "device"})
-        gate.push(MasterSample(3.0, np.eye(4), True, False))
-        st.link.twist()
-        assert st.link.accepted == 2
+        device(True)
+        assert st.status()["owner"] is None and st.status()["disengaged_by"] == "master"
+        device(False)
+        device(True)
+        assert st.status()["owner"] == "device" and st.engaged
+    finally:
+        ch.close(unlink=True)
+
+
+def test_every_transition_clears_engagement_at_once():
+    from vfkit.teleop.netproc import POSE
+
+    st = LiveStation("plane", vf=True, master_source="page")
+    ch = Channel()
+    st.attach(ch)
+    k = [0]
+
+    def page(engage):
+        k[0] += 1
+        ch.put(POSE, time.perf_counter(), float(k[0]), engage, False, np.eye(4))
+        st._source(0.0, st.ctrl)
+
+    try:
+        st._source(0.0, st.ctrl)
+        for cmd, why in (
+            ({"cmd": "admittance", "on": True}, "admittance"),
+            ({"cmd": "admittance", "on": False}, "admittance"),
+            ({"cmd": "controller", "client": 3}, "controller"),
+            ({"cmd": "joint_space"}, "mode"),
+            ({"cmd": "estop"}, "mode, fault, motors"),
+        ):
+            page(False)
+            page(True)
+            assert st.engaged, cmd
+            st.execute(cmd)
+            st._source(0.0, st.ctrl)
+            assert not st.engaged and st.status()["disengaged_by"] == why, cmd
+            page(True)  # still held: nothing
+            assert not st.engaged, cmd
+            if cmd["cmd"] == "joint_space":
+                for req in ("motors_on", "task_space"):
+                    st.execute({"cmd": req})
+                st._source(0.0, st.ctrl)
     finally:
         ch.close(unlink=True)
 

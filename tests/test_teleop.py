@@ -226,8 +226,7 @@ def test_one_absurd_timestamp_is_dropped_and_never_becomes_the_baseline():
     link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
     offset = 1000.0  # the sender's clock is 1000 s ahead of the station's
     items = [
-        (k / 100, MasterSample(offset + k / 100, pose([0.001 * k, 0, 0]), True))
-        for k in range(100)
+        (k / 100, MasterSample(offset + k / 100, pose([0.001 * k, 0, 0]), True)) for k in range(100)
     ]
     items.insert(30, (0.295, MasterSample(float(0xFFFFFFFF), pose([0.03, 0, 0]), True)))
     cmds = feed(link, clock, items, 1.0)
@@ -270,9 +269,9 @@ def test_an_engaged_jump_trips_the_link_until_a_fresh_engage(jump):
     cmds = feed(link, clock, items, 1.0)
     ticks = np.arange(len(cmds)) / 1000
     assert np.abs(cmds[(ticks >= 0.2) & (ticks < 0.7)]).max() == 0.0  # never moved toward it
-    assert link.dropped[
-        "pose jump too fast" if jump[0, 3] else "rotation jump too fast"
-    ] == 1  # tripped once, not accepted late
+    assert (
+        link.dropped["pose jump too fast" if jump[0, 3] else "rotation jump too fast"] == 1
+    )  # tripped once, not accepted late
     moved_after = cmds[ticks > 0.72].sum(axis=0) / 1000
     assert link.engaged and abs(moved_after[0]) > 0.004  # the fresh engage resumes
     assert abs(moved_after[0]) < 0.011  # from the jumped pose: only the 10 mm move
@@ -285,8 +284,10 @@ def test_buttons_alone_engage_and_disengage_without_moving():
     items += [(0.05, MasterSample(0.05, None, True))]
     items += [(k / 100, MasterSample(k / 100, pose([0.001 * k, 0, 0]), True)) for k in range(6, 30)]
     items += [(0.3, MasterSample(0.3, None, False))]
-    items += [(k / 100, MasterSample(k / 100, pose([0.03 + 0.001 * k, 0, 0]), False))
-              for k in range(31, 40)]
+    items += [
+        (k / 100, MasterSample(k / 100, pose([0.03 + 0.001 * k, 0, 0]), False))
+        for k in range(31, 40)
+    ]
     cmds = feed(link, clock, items, 0.4)
     ticks = np.arange(len(cmds)) / 1000
     assert np.abs(cmds[ticks < 0.06]).max() == 0.0

@@ -333,10 +333,68 @@ def _cmd_soak(a: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _check_igtl_exposure(a: argparse.Namespace) -> None:
+    """OpenIGTLink beyond loopback is a decision: it needs the addresses it may serve."""
+    if not _is_loopback(a.igtl_host) and not a.igtl_allow:
+        raise ValueError(
+            f"--igtl-host {a.igtl_host} opens OpenIGTLink, which has no authentication or "
+            "encryption, beyond this machine: name who may connect with --igtl-allow "
+            "ADDR[/PREFIX] ... (or keep 127.0.0.1 and use an SSH tunnel, docs/teleop.md)"
+        )
+    if a.igtl_allow:
+        from vfkit.teleop.igtl import parse_allow
+
+        parse_allow(a.igtl_allow)
+
+
+def _page_access(a: argparse.Namespace) -> dict:
+    """The page's token options from --no-token, --token-file and --allow-host."""
+    token = None
+    if a.token_file:
+        if a.no_token:
+            raise ValueError("--no-token and --token-file exclude each other")
+        try:
+            token = Path(a.token_file).read_text().strip()
+        except OSError as e:
+            raise ValueError(f"--token-file {a.token_file}: {e.strerror}") from None
+        if len(token) < 22:
+            raise ValueError(
+                f"--token-file {a.token_file} holds {len(token)} characters; a token needs at "
+                "least 22 (128 bits), e.g. python -c 'import secrets; "
+                "print(secrets.token_urlsafe(24))'"
+            )
+    return {"token": token, "no_token": a.no_token, "allow_hosts": tuple(a.allow_host or ())}
+
+
+def _say_page(page, a: argparse.Namespace, what: str) -> None:
+    """The page's URL on stdout (the one place its token is shown), and the warning of a
+    page without one."""
+    print(f"{what}: {page.url}", flush=True)
+    if page.token is None:
+        print(
+            "warning: the page has no token (--no-token): any program on this machine, any "
+            "web page in its browsers included, can reach it; only the Origin check stands",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def _cmd_station(a: argparse.Namespace) -> int:
     a.master = a.master or ("igtl" if a.headless else "browser")
     if a.headless and a.master == "browser":
         raise ValueError("--master browser needs the page: leave out --headless")
+    _check_igtl_exposure(a)
     from vfkit.station.live import LiveStation
     from vfkit.teleop import MasterConfig
 
@@ -369,20 +427,33 @@ def _cmd_station(a: argparse.Namespace) -> int:
         say("note: --tissue dome's camera runs with the page; headless, the tissue is the plane")
     if record:
         st.record_start(record, {"condition": a.vf})
-    net = st.serve_igtl(host=a.igtl_host, port=a.igtl_port, rate=a.stream_rate)
-    warn = "" if a.igtl_host == "127.0.0.1" else " — OpenIGTLink has no authentication"
-    say(f"OpenIGTLink on {net.host}:{net.port}{warn}")
+    try:
+        net = st.serve_igtl(
+            host=a.igtl_host,
+            port=a.igtl_port,
+            rate=a.stream_rate,
+            max_clients=a.igtl_max_clients,
+            allow=a.igtl_allow,
+        )
+    except (OSError, ValueError):
+        st.close()
+        raise
+    say(f"OpenIGTLink on {net.host}:{net.port}")
+    if not _is_loopback(a.igtl_host):
+        say(
+            "warning: OpenIGTLink has no authentication or encryption; connections are "
+            f"accepted from {', '.join(a.igtl_allow)} and loopback only (docs/teleop.md: "
+            "reach a remote station through an SSH tunnel instead)"
+        )
     page = None
     if not a.headless:
         say("… starting the page")
         try:
-            page = st.serve_page(host=a.host, port=a.port)
+            page = st.serve_page(host=a.host, port=a.port, **_page_access(a))
         except (OSError, ValueError):
             st.close()
             raise
-        say(f"station page: http://{a.host}:{page.port}/")
-        if page.token:
-            print(f"page token: {page.token}", flush=True)
+        _say_page(page, a, "station page")
     device = None
 
     def estop_key() -> None:
@@ -587,20 +658,18 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
     st = LiveStation("plane", vf=False, scene=scene, master_source="page")
     try:
         study = LiveStudy(st, cfg, out, tracker=tracker)
-        page = st.serve_page(host=a.host, port=a.port)
+        page = st.serve_page(host=a.host, port=a.port, **_page_access(a))
         net = st.serve_igtl(port=a.igtl_port)
     except BaseException:
         st.close()
         raise
     print(
-        f"study page: http://{a.host}:{page.port}/  (OpenIGTLink on {net.port}); "
-        f"{study.status()['done']}/{len(study.specs)} trials already written; "
-        "Ctrl-C stops",
+        f"OpenIGTLink on {net.port}; {study.status()['done']}/{len(study.specs)} trials "
+        "already written; Ctrl-C stops",
         file=sys.stderr,
         flush=True,
     )
-    if page.token:
-        print(f"page token: {page.token}", flush=True)
+    _say_page(page, a, "study page")
 
     def stop_when_done() -> None:
         while study.state != "done" and not st._stop.is_set():
@@ -752,6 +821,38 @@ def _int_at_least(lo: int):
     return parse
 
 
+def _page_access_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-token",
+        action="store_true",
+        help="serve the page without a token (loopback only; prints a warning)",
+    )
+    p.add_argument(
+        "--token-file",
+        metavar="FILE",
+        help="read the page's token from FILE (for service managers) instead of a fresh one",
+    )
+    p.add_argument(
+        "--allow-host",
+        action="append",
+        metavar="NAME",
+        help="a host name the page may be reached by besides the bound host, localhost and "
+        "127.0.0.1 (repeatable; others are refused against DNS rebinding)",
+    )
+
+
+def _bounded_int(lo: int, hi: int):
+    """argparse type: an integer in [lo, hi]."""
+
+    def parse(text: str) -> int:
+        v = _int_at_least(lo)(text)
+        if v > hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {v}")
+        return v
+
+    return parse
+
+
 _count = _int_at_least(1)
 _seed = _int_at_least(0)
 
@@ -867,10 +968,11 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument(
         "--host",
         default="127.0.0.1",
-        help="interface for the page (default 127.0.0.1; another host requires the token "
-        "printed at start-up)",
+        help="interface for the page (default 127.0.0.1); the URL printed at start-up "
+        "carries the page's token",
     )
     st.add_argument("--port", type=_port, default=8080, help="the page's port (default 8080)")
+    _page_access_args(st)
     st.add_argument(
         "--task", choices=("plane", "curve", "within"), default="curve", help="the seed's task"
     )
@@ -894,6 +996,21 @@ def build_parser() -> argparse.ArgumentParser:
         "authentication: open it to a network only behind your own protection)",
     )
     st.add_argument("--igtl-port", type=_port, default=18944, help="OpenIGTLink port (18944)")
+    st.add_argument(
+        "--igtl-allow",
+        nargs="+",
+        metavar="ADDR[/PREFIX]",
+        default=None,
+        help="addresses or networks OpenIGTLink accepts besides loopback (required with an "
+        "--igtl-host other than loopback; others are refused and counted)",
+    )
+    st.add_argument(
+        "--igtl-max-clients",
+        type=_bounded_int(1, 64),
+        default=8,
+        help="OpenIGTLink connections at once (default 8); a newcomer beyond them displaces "
+        "one that has not yet sent a valid message, or is refused",
+    )
     st.add_argument(
         "--stream-rate",
         type=_bounded(1.0, 1000.0, "Hz"),
@@ -1004,6 +1121,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="real participants at the station: the page prompts each trial",
     )
     sy.add_argument("--host", default="127.0.0.1", help="--live: the page's host")
+    _page_access_args(sy)
     sy.add_argument("--port", type=_port, default=8080, help="--live: the page's port")
     sy.add_argument("--igtl-port", type=_port, default=18944, help="--live: OpenIGTLink port")
     sy.add_argument(

@@ -699,7 +699,8 @@ class LiveStation:
 
     def serve_page(self, host: str = "127.0.0.1", port: int = 8080, **kwargs):
         """Serve the browser page from a process of its own (:mod:`vfkit.station.pageproc`).
-        Returns the :class:`~vfkit.station.pageproc.PageProcess` (its ``port``, ``token``)."""
+        Returns the :class:`~vfkit.station.pageproc.PageProcess` (its ``port``, ``token``,
+        ``url``); ``kwargs`` go to it (``token``, ``no_token``, ``allow_hosts``, rates)."""
         from vfkit.station.pageproc import PageProcess
 
         page = PageProcess(self, host, port, **kwargs)

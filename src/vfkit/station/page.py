@@ -5,8 +5,18 @@ It runs in the page process (:mod:`vfkit.station.pageproc`) against a
 :class:`~vfkit.station.pageproc.RemoteStation`: every control sends a command that the loop
 carries out through the controller's mode machine (:meth:`LiveStation.execute`); a refused
 command shows its reason on the page. Served offline from the installed ``viser`` package,
-on 127.0.0.1 by default; with another host the page asks for the token printed at start-up
-before it shows any control (viewing the 3D scene needs none).
+on 127.0.0.1 by default, behind :class:`~vfkit.station.webguard.PageGuard`: every request
+and websocket is checked for its Host, Origin and token (the URL printed at start-up carries
+it) before any byte of the scene is sent.
+
+- **One controller**: the first tab to connect controls the station; every other tab is an
+  observer that sees the station and has only the emergency stop, until it takes control
+  (which disengages). Every command, the handle and the simulated hand are the controller's
+  alone. The page's watchdog is the controller's own liveness: its websocket answers a ping
+  every 0.1 s, and when its pong is older than :data:`CONTROLLER_LIVENESS` the handle's
+  heartbeat stops, so the station's watchdog trips whatever other tabs do.
+- **Engage** is the station's state, shown on the page; the *Engage* button is one fresh
+  engage (release, then press), *Disengage* lets go.
 
 - **Browser handle** (the master): a draggable gizmo at the tool. Its pose (robot frame,
   metres) is sent at ``heartbeat`` Hz (30 by default, the watchdog's ≥ 20 Hz) while a browser
@@ -28,7 +38,6 @@ from __future__ import annotations
 
 import collections
 import io
-import secrets
 import threading
 import time
 
@@ -36,6 +45,8 @@ import numpy as np
 
 #: Trace length (samples at the view rate) and the deviation that colours it red (m).
 TRACE_SAMPLES, TRACE_RED = 600, 0.005
+#: Oldest pong (s) of the controlling tab's websocket for which its handle is still sent.
+CONTROLLER_LIVENESS = 0.5
 HAND_OFFSET = np.array([0.0, 0.0, 0.06])  # the hand gizmo's rest, above the tool (m)
 
 
@@ -149,18 +160,25 @@ class StationPage:
         heartbeat: float = 30.0,
         view_rate: float = 20.0,
         plot_rate: float = 2.0,
+        token: str | None = "new",
+        allow_hosts: tuple[str, ...] = (),
     ) -> None:
         import viser
 
+        from vfkit.station.webguard import PageGuard, new_token
+
         self.st = station
-        self.token = None if host in ("127.0.0.1", "localhost") else secrets.token_urlsafe(8)
+        self.token = new_token() if token == "new" else token
+        self.guard = PageGuard(self.token, (host, *allow_hosts))
+        self.guard.on_closed = self._on_connection_closed
         if port == 0:  # any free port (viser itself needs a number)
             import socket
 
             with socket.socket() as sock:
                 sock.bind((host, 0))
                 port = sock.getsockname()[1]
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        with self.guard.installed():
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
         self.host = host
         self._stop = threading.Event()
@@ -169,6 +187,8 @@ class StationPage:
         self._engage = False
         self._clutch = False
         self._clients: dict[int, dict] = {}
+        self._controller: int | None = None  # the controlling client's id
+        self.controller_changes = 0
         self.errors: collections.deque = collections.deque(maxlen=100)  # view refresh errors
         self._lock = threading.Lock()
         self._trace = collections.deque(maxlen=TRACE_SAMPLES)  # (t, tip (3,), dev, d_pl, d_cv)
@@ -480,13 +500,20 @@ class StationPage:
         )
 
     # ------------------------------------------------------------------- the master
+    def _controller_live(self) -> bool:
+        """Whether the controlling tab's websocket answered a ping recently (caller holds
+        the lock)."""
+        state = self._clients.get(self._controller) if self._controller is not None else None
+        conn = None if state is None else state.get("conn")
+        return conn is not None and self.guard.pong_age(conn) < CONTROLLER_LIVENESS
+
     def _heartbeat(self, rate: float) -> None:
         period = 1.0 / rate
         while not self._stop.is_set():
             with self._lock:
                 pose = None if self._handle_pose is None else self._handle_pose.copy()
                 hand = None if self._hand is None else self._hand.copy()
-                live = bool(self._clients)
+                live = self._controller_live()
             try:
                 mine = self.st.status()["master"] in ("page", "any")
                 if pose is not None and live and mine:
@@ -499,34 +526,127 @@ class StationPage:
 
     # -------------------------------------------------------------------- the panel
     def _on_connect(self, client) -> None:
+        conn = self.guard.connection_of(client.client_id)  # its handshake passed the guard
+        if conn is None:
+            return  # gone already
         with self._lock:
-            self._clients[client.client_id] = {"client": client}
-        if self.token is None:
+            self._clients[client.client_id] = {"client": client, "conn": conn}
+            control = self._controller is None
+            if control:
+                self._controller = client.client_id
+        if control:
+            self._announce_controller()
             self._build_panel(client)
-            return
-        gui = client.gui
-        box = gui.add_text("Token", initial_value="")
-        note = gui.add_markdown("Enter the token printed when the station started.")
+        else:
+            self._build_observer(client)
 
-        @box.on_update
-        def _(_e) -> None:
-            if secrets.compare_digest(box.value.strip(), self.token):
-                box.remove()
-                note.remove()
-                self._build_panel(client)
-            else:
-                note.content = "**Wrong token.**"
+    def _announce_controller(self) -> None:
+        """Tell the station who controls the page: a change is a transition (disengage)."""
+        self.controller_changes += 1
+        self.st.send("controller", client=self._controller)
+
+    def is_controller(self, client_id: int) -> bool:
+        with self._lock:
+            return client_id == self._controller
+
+    def _only_controller(self, client_id: int, fn):
+        """A callback that runs ``fn(event)`` only for the controlling client."""
+
+        def callback(e) -> None:
+            if self.is_controller(client_id):
+                fn(e)
+
+        return callback
+
+    def _build_observer(self, client) -> None:
+        """An observer's panel: the status, the emergency stop, and taking control."""
+        gui = client.gui
+        state = self._clients.get(client.client_id)
+        if state is None:
+            return
+        gui.add_markdown(
+            "**Observing.** Another tab controls the station; you see it and can stop it."
+        )
+        status = gui.add_markdown("…")
+        refused = gui.add_markdown("")
+        estop = gui.add_button("Emergency stop", color="red")
+        take = gui.add_button("Take control")
+        state.update(status=status, refused=refused, refused_seen=None, observer=True)
+        estop.on_click(lambda _e: self.st.send("estop", label="emergency stop (observer)"))
+        take.on_click(lambda _e: self.take_control(client.client_id))
+
+    def take_control(self, client_id: int) -> None:
+        """Client ``client_id`` becomes the controller; the previous one an observer. The
+        station disengages (a change of controlling client)."""
+        with self._lock:
+            new = self._clients.get(client_id)
+            if new is None or client_id == self._controller:
+                return
+            old = self._clients.get(self._controller) if self._controller is not None else None
+            self._controller = client_id
+            self._engage = False
+            self._handle_pose = None
+            self._hand = None
+        self._announce_controller()
+        if old is not None:
+            self._reset_client(old)
+            self._build_observer(old["client"])
+        self._reset_client(new)
+        self._build_panel(new["client"])
+
+    def _reset_client(self, state: dict) -> None:
+        for key in ("handle_gizmo", "hand"):
+            g = state.pop(key, None)
+            if g is not None:
+                try:
+                    g.remove()
+                except Exception:  # noqa: BLE001 - a client gone already
+                    pass
+        keep = {"client": state["client"], "conn": state.get("conn")}
+        state.clear()
+        state.update(keep)
+        try:
+            keep["client"].gui.reset()
+        except Exception:  # noqa: BLE001 - a client gone already
+            pass
+
+    def _forget_client(self, client_id: int) -> None:
+        with self._lock:
+            gone = self._clients.pop(client_id, None)
+            was = client_id == self._controller
+            if was:
+                self._controller = None  # the heartbeat stops: the station's watchdog trips
+                self._engage = False
+                self._handle_pose = None
+                self._hand = None
+        if gone is not None and was:
+            self._announce_controller()
 
     def _on_disconnect(self, client) -> None:
+        self._forget_client(client.client_id)
+
+    def _on_connection_closed(self, connection) -> None:
+        """The guard's word that a websocket ended, however it ended (viser's own
+        disconnect callback is not called for every end)."""
         with self._lock:
-            self._clients.pop(client.client_id, None)
-            if not self._clients:
-                self._handle_pose = None  # no browser: the heartbeat stops, the watchdog trips
-                self._hand = None
+            ids = [cid for cid, st in self._clients.items() if st.get("conn") is connection]
+        for cid in ids:
+            self._forget_client(cid)
+
+    def _engage_fresh(self) -> None:
+        """One fresh engage: a released sample, then pressed (the station needs the edge)."""
+        with self._lock:
+            pose = None if self._handle_pose is None else self._handle_pose.copy()
+            self._engage = False
+        if pose is not None:
+            self.st.push_pose(pose, False, self._clutch)
+        with self._lock:
+            self._engage = True
 
     def _build_panel(self, client) -> None:
-        st, gui = self.st, client.gui
-        state = self._clients.get(client.client_id)
+        cid = client.client_id
+        st, gui = _ControllerOnly(self, cid), client.gui
+        state = self._clients.get(cid)
         if state is None:
             return
         s = st.status()
@@ -595,7 +715,7 @@ class StationPage:
                         continue  # an unbounded activation distance: edited in the scene
                     box = gui.add_number(g, initial_value=float(value), step=1e-4)
                     gain_inputs.append((fx_name, g, box))
-                    box.on_update(self._gain_callback(fx_name, g, box))
+                    box.on_update(self._only_controller(cid, self._gain_callback(fx_name, g, box)))
         state["gains"] = gain_inputs
         with gui.add_folder("Scene", expand_by_default=False):
             scene_path = gui.add_text("Scene file (.toml)", initial_value="")
@@ -616,8 +736,8 @@ class StationPage:
             load_contour = gui.add_button("Load contour")
             accept = gui.add_button("Accept new contour", color="green")
             reject = gui.add_button("Reject new contour")
-        draw.on_click(lambda _e: self._start_drawing())
-        finish.on_click(lambda _e: self._finish_drawing())
+        draw.on_click(self._only_controller(cid, lambda _e: self._start_drawing()))
+        finish.on_click(self._only_controller(cid, lambda _e: self._finish_drawing()))
         load_contour.on_click(
             lambda _e: st.send("contour_load", label="load contour", path=contour_path.value)
         )
@@ -632,7 +752,8 @@ class StationPage:
                 "keyboard, gamepad or SpaceMouse; any: whichever sends",
             )
             apply_source = gui.add_button("Use this master")
-            engage = gui.add_checkbox("Engage", False)
+            engage = gui.add_button("Engage", color="green")
+            disengage = gui.add_button("Disengage")
             clutch = gui.add_checkbox("Clutch", False)
             scale = gui.add_number("Scale", initial_value=1.0, min=0.05, max=10.0, step=0.05)
         with gui.add_folder("Trial recording", expand_by_default=False):
@@ -661,7 +782,7 @@ class StationPage:
         motors.on_click(send("motors_on", "motors on"))
         motors_off.on_click(send("motors_off", "motors off"))
         apply_source.on_click(lambda _e: st.send("master", source=source.value))
-        release.on_click(lambda _e: self._release_hand())
+        release.on_click(self._only_controller(cid, lambda _e: self._release_hand()))
         rec_stop.on_click(send("record_stop", "stop recording"))
         rec.on_click(lambda _e: st.send("record_start", label="record", path=rec_path.value))
         load.on_click(lambda _e: st.send("load_scene", label="load scene", path=scene_path.value))
@@ -695,13 +816,17 @@ class StationPage:
             name = None if fx.value == "off" else fx.value
             st.send("fixture", label=f"fixture {fx.value}", name=name)
 
-        @engage.on_update
+        engage.on_click(self._only_controller(cid, lambda _e: self._engage_fresh()))
+
+        @disengage.on_click
         def _(_e) -> None:
-            self._engage = bool(engage.value)
+            with self._lock:
+                self._engage = False
 
         @clutch.on_update
         def _(_e) -> None:
-            self._clutch = bool(clutch.value)
+            if self.is_controller(cid):
+                self._clutch = bool(clutch.value)
 
         q, _ = st.snapshot()
         T = st.arm.fk(q)
@@ -727,6 +852,7 @@ class StationPage:
             visible=bool(s["admittance"]),  # shown while hybrid admittance is on
         )
         state["hand"] = hand
+        state["handle_gizmo"] = handle
         with self._lock:
             self._handle_pose = T.copy()
 
@@ -736,11 +862,12 @@ class StationPage:
             P[:3, :3] = _rot_from_wxyz(handle.wxyz)
             P[:3, 3] = handle.position
             with self._lock:
-                self._handle_pose = P
+                if cid == self._controller:
+                    self._handle_pose = P
 
         @hand.on_update
         def _(_e) -> None:
-            if st.status()["admittance"]:
+            if self.is_controller(cid) and st.status()["admittance"]:
                 with self._lock:
                     self._hand = np.array(hand.position, dtype=float)
 
@@ -757,6 +884,8 @@ class StationPage:
 
         @sc.on_pointer_event("click")
         def _(e) -> None:
+            if not self.is_controller(e.client_id):
+                return  # an observer's click draws nothing
             o, d = np.asarray(e.ray_origin, float), np.asarray(e.ray_direction, float)
             p = self._click_point(o, d / np.linalg.norm(d))
             if p is None:
@@ -846,7 +975,14 @@ class StationPage:
 
     def _refresh_panels(self, s: dict, q: np.ndarray) -> None:
         loop = s["loop"]
+        if s["engaged"]:
+            engaged = "**ENGAGED**: the handle drives the tool"
+        elif s["watchdog"] == "tripped":
+            engaged = "**not engaged** (watchdog tripped): press *Engage*"
+        else:
+            engaged = "**not engaged**: press *Engage* to drive"
         text = (
+            f"{engaged}  \n"  # a line break, the same paragraph
             f"**mode** {s['mode']} · **fixture** {s['fixture'] or 'off'} · "
             f"**engaged** {s['engaged']} · **watchdog** {s['watchdog']}"
             f" · **master** {s['master']} · **force** {np.linalg.norm(s['force']):.2f} N"
@@ -881,6 +1017,21 @@ class StationPage:
         if self.camera is not None:
             self.camera.close()
         self.server.stop()
+
+
+class _ControllerOnly:
+    """The station as one client's panel sees it: commands go through only while that
+    client controls the page (an observer's stale panel can command nothing)."""
+
+    def __init__(self, page: StationPage, client_id: int) -> None:
+        self._page, self._cid = page, client_id
+
+    def send(self, cmd: str, **args) -> None:
+        if self._page.is_controller(self._cid):
+            self._page.st.send(cmd, **args)
+
+    def __getattr__(self, name: str):
+        return getattr(self._page.st, name)
 
 
 def _study_text(y: dict) -> str:

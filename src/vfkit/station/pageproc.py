@@ -9,9 +9,10 @@ force) every tick and the status text at 50 Hz. :class:`RemoteStation` is the pa
 process's view of the station: what :class:`~vfkit.station.page.StationPage` reads and sends.
 
 The child is ``python -m vfkit.station.pageproc CHANNEL``; it reads one line of JSON
-configuration from stdin, answers ``ready PORT TOKEN`` (``-`` for no token) or
-``error MESSAGE``, then serves until stdin says ``stop`` or closes; ``errors`` asks for the
-page's kept view-refresh errors (one line of JSON back).
+configuration from stdin (the page's token among it: the parent makes it, so it never
+travels on a command line or in a log), answers ``ready PORT`` or ``error MESSAGE``, then
+serves until stdin says ``stop`` or closes; ``errors`` asks for the page's kept
+view-refresh errors (one line of JSON back).
 """
 
 from __future__ import annotations
@@ -46,7 +47,12 @@ def _display_spec(scene) -> dict:
 
 
 class PageProcess:
-    """Start and stop the page process for ``station`` (loop-process side)."""
+    """Start and stop the page process for ``station`` (loop-process side).
+
+    ``token``: None (the default) makes a fresh one; ``no_token=True`` serves without one,
+    accepted only on a loopback host. ``allow_hosts``: more host names the page may be
+    reached by (DNS names of a host it is bound to, for example). :attr:`url` is the address
+    to open, with the token."""
 
     def __init__(
         self,
@@ -56,7 +62,22 @@ class PageProcess:
         heartbeat: float = 30.0,
         view_rate: float = 20.0,
         start_timeout: float = 60.0,
+        token: str | None = None,
+        no_token: bool = False,
+        allow_hosts: tuple[str, ...] | list[str] = (),
     ) -> None:
+        from vfkit.station.webguard import LOOPBACK_HOSTS, new_token
+
+        if no_token and host not in LOOPBACK_HOSTS:
+            raise ValueError(
+                f"a page without a token is served on loopback only, not on {host!r}: any "
+                "machine that reaches it could drive the robot"
+            )
+        if token is not None and (not isinstance(token, str) or len(token) < 22):
+            raise ValueError("a page token needs at least 22 characters (128 bits)")
+        if token is not None and not token.replace("-", "").replace("_", "").isalnum():
+            raise ValueError("a page token is URL-safe text: letters, digits, - and _")
+        self.token = None if no_token else (token or new_token())
         for name, v, lo, hi in (
             ("heartbeat", heartbeat, 20.0, 200.0),
             ("view rate", view_rate, 1.0, 60.0),
@@ -78,6 +99,8 @@ class PageProcess:
             "q": station.plant.data.qpos[:6].tolist(),
             "tissue": getattr(station, "tissue", "plane"),
             "camera_rate": float(getattr(station, "camera_rate", 15.0)),
+            "token": self.token,
+            "allow_hosts": [str(h) for h in allow_hosts],
         }
         self.channel.write_status(config["status"])
         self.channel.write_snapshot(time.perf_counter(), station.plant.data.qpos[:6], np.zeros(3))
@@ -101,9 +124,13 @@ class PageProcess:
             self._kill()
             why = line.removeprefix("error ") or "it exited without a word"
             raise OSError(98, f"the page process did not start: {why}")
-        _, port_s, token = line.split()
-        self.host, self.port = host, int(port_s)
-        self.token = None if token == "-" else token
+        self.host, self.port = host, int(line.split()[1])
+
+    @property
+    def url(self) -> str:
+        """The page's address, with its token (what an operator opens)."""
+        base = f"http://{self.host}:{self.port}/"
+        return base if self.token is None else f"{base}?token={self.token}"
 
     def _readline(self, timeout: float) -> str:
         ready = select.select([self.proc.stdout], [], [], timeout)[0]
@@ -248,12 +275,14 @@ def _serve(name: str) -> None:
             port=config["port"],
             heartbeat=config["heartbeat"],
             view_rate=config["view_rate"],
+            token=config.get("token"),
+            allow_hosts=tuple(config.get("allow_hosts", ())),
         )
     except Exception as e:  # noqa: BLE001 - reported to the parent, which raises it
         print(f"error {type(e).__name__}: {e}".replace("\n", " "), file=out, flush=True)
         ch.close()
         return
-    print(f"ready {page.port} {page.token or '-'}", file=out, flush=True)
+    print(f"ready {page.port}", file=out, flush=True)
     try:
         for line in sys.stdin:
             word = line.strip()

@@ -147,6 +147,8 @@ def string_message(name: str, payload: dict) -> bytes:
 #: message and for each message once begun, seconds a connection may stay silent after
 #: that, seconds a client may take to accept one frame, and frames queued per client.
 MAX_CLIENTS, HEADER_TIMEOUT, IDLE_TIMEOUT, SEND_TIMEOUT, QUEUE_FRAMES = 8, 2.0, 30.0, 1.0, 4
+#: Kernel send buffer per client (bytes): about 0.1 s of the 250 Hz stream.
+SEND_BUFFER = 65536
 
 
 class _Client:
@@ -280,6 +282,9 @@ class IGTLServer:
                 self.on_drop("closed: displaced (no valid message yet)")
                 self._end(displaced)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            # a bounded kernel buffer: a client that stops reading is found out within
+            # the send timeout, and the stream it gets stays fresh
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
             conn.setblocking(False)
             threading.Thread(target=self._read, args=(c,), name="igtl-read", daemon=True).start()
             threading.Thread(target=self._write, args=(c,), name="igtl-write", daemon=True).start()
@@ -402,7 +407,7 @@ def station_command(d: dict) -> dict | None:
     {"motors": true|false}, {"space": "task"|"joint"}, {"fixture": NAME|"off"}."""
     if len(d) != 1:
         return None
-    (key, v), = d.items()
+    ((key, v),) = d.items()
     label = {"label": f"OpenIGTLink {key}"}
     if key == "estop" and v is True:
         return {"cmd": "estop", **label}

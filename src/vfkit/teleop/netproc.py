@@ -192,9 +192,7 @@ class Channel:
             self.shm.unlink()
 
 
-def _serve(
-    name: str, host: str, port: int, rate: float, plant_config: dict, options: dict
-) -> None:
+def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, options: dict) -> None:
     """The network process: OpenIGTLink server, records into the ring, stream out. Talks to
     its parent over stdin/stdout: one line "ready PORT" (or "error MESSAGE"), then it runs
     until stdin says "stop" or closes, and answers with a line of JSON force latencies.

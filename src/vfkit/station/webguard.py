@@ -1,0 +1,247 @@
+"""Who may talk to the station page: a guard on viser's websocket server.
+
+viser (0.2.23) serves its page and websocket from ``websockets.asyncio.server.serve`` with a
+request hook for its static files only; it checks no Origin, Host or credential, and its
+connection handler catches only ``ConnectionClosed``, so a client whose frame fails to decode
+stays behind as a ghost that no disconnect callback ever removes. :class:`PageGuard` wraps
+that server while viser starts it (:meth:`PageGuard.installed`), so that
+
+- every HTTP request and websocket handshake is checked before viser sees it: the ``Host``
+  header must name an allowed host (the bound one, ``localhost``, ``127.0.0.1``, ``[::1]``
+  and those given, against DNS rebinding), a request that carries an ``Origin`` must come
+  from the page's own origin (``http://`` + its ``Host``: cross-site websocket hijacking
+  gets HTTP 403 and no data), and, unless the page runs without a token, it must carry the
+  token or the session cookie the token was exchanged for: ``/?token=…`` answers with a
+  redirect to ``/`` that sets an HttpOnly, SameSite=Strict cookie; anything else without
+  one gets HTTP 401 and a page that says where the URL with the token is printed;
+- each websocket is pinged every :data:`PING_PERIOD` s and its last pong kept
+  (:meth:`PageGuard.pong_age`): the page's watchdog is the controlling client's own
+  liveness, not a browser timer that background tabs throttle;
+- a frame that does not decode as a viser message closes that connection (counted), so
+  viser runs its disconnect callbacks and no ghost client is left.
+
+Tokens are 192-bit (``secrets.token_urlsafe(24)``), compared in constant time, never logged.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import http
+import secrets
+import threading
+import time
+from collections.abc import Callable, Iterator
+from urllib.parse import parse_qs, urlsplit
+
+#: Seconds between pings of each websocket, and the longest a pong may take.
+PING_PERIOD, PONG_TIMEOUT = 0.1, 1.0
+COOKIE = "vfkit_session"
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+def new_token() -> str:
+    """A fresh page token: 24 random bytes (192 bits), URL-safe text."""
+    return secrets.token_urlsafe(24)
+
+
+def _host_name(host_header: str) -> str:
+    """The host of a Host header, without its port, lower case ("[::1]:80" → "::1")."""
+    h = host_header.strip().lower()
+    if h.startswith("["):
+        return h[1 : h.find("]")] if "]" in h else h
+    return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
+
+
+class PageGuard:
+    """The checks of the module docstring for one page server.
+
+    ``token``: the page's token, or None for no token (loopback only: the caller checks).
+    ``hosts``: the host names the page may be reached by, besides the loopback names.
+    """
+
+    def __init__(self, token: str | None, hosts: tuple[str, ...] | list[str] = ()) -> None:
+        self.token = token
+        self.hosts = {h.lower() for h in (*LOOPBACK_HOSTS, *hosts) if h}
+        self._sessions: set[str] = set()
+        self._lock = threading.Lock()
+        self.refused: dict[str, int] = {"host": 0, "origin": 0, "token": 0}
+        self.undecodable = 0  # connections closed for a frame that did not decode
+        self._pongs: dict[int, float] = {}  # id(connection) → monotonic time of its last pong
+        self._by_client: dict[int, object] = {}  # viser's client id → connection
+        self._next_client = 0
+        self.on_closed: Callable[[object], None] | None = None
+
+    # -------------------------------------------------------------- credentials
+    def _valid_token(self, text: str | None) -> bool:
+        return (
+            self.token is not None
+            and isinstance(text, str)
+            and secrets.compare_digest(text.encode(), self.token.encode())
+        )
+
+    def _valid_session(self, cookie_header: str | None) -> bool:
+        if not cookie_header:
+            return False
+        for part in cookie_header.split(";"):
+            name, _, value = part.strip().partition("=")
+            if name == COOKIE:
+                with self._lock:
+                    sessions = list(self._sessions)
+                if any(secrets.compare_digest(value.encode(), s.encode()) for s in sessions):
+                    return True
+        return False
+
+    def _new_session(self) -> str:
+        s = secrets.token_urlsafe(24)
+        with self._lock:
+            self._sessions.add(s)
+        return s
+
+    # ------------------------------------------------------------------ requests
+    def check(self, request) -> tuple[int, str, dict[str, str], bytes] | None:
+        """None when ``request`` (websockets' Request: path, headers) may go on to viser,
+        else the (status, reason, headers, body) to answer instead."""
+        headers = request.headers
+        host = headers.get("Host", "")
+        if _host_name(host) not in self.hosts:
+            self.refused["host"] += 1
+            return _plain(http.HTTPStatus.FORBIDDEN, "this host name is not the station's")
+        origin = headers.get("Origin")
+        if origin is not None and origin != f"http://{host}":
+            self.refused["origin"] += 1
+            return _plain(http.HTTPStatus.FORBIDDEN, "requests from other sites are refused")
+        if self.token is None:
+            return None
+        url = urlsplit(request.path)
+        query = parse_qs(url.query).get("token", [None])[0]
+        if self._valid_session(headers.get("Cookie")):
+            return None
+        if self._valid_token(query):
+            if headers.get("Upgrade", "").lower() == "websocket":
+                return None  # a script's websocket with the token in its URL
+            # the session cookie in exchange, and the token leaves the address bar
+            cookie = f"{COOKIE}={self._new_session()}; HttpOnly; SameSite=Strict; Path=/"
+            return (
+                http.HTTPStatus.FOUND,
+                "Found",
+                {"Location": url.path or "/", "Set-Cookie": cookie, "Cache-Control": "no-store"},
+                b"",
+            )
+        self.refused["token"] += 1
+        return _html(
+            http.HTTPStatus.UNAUTHORIZED,
+            "<h1>vfkit station</h1><p>This page needs the station's token. Open the address "
+            "that <code>vfkit station</code> printed when it started "
+            "(<code>http://…/?token=…</code>).</p>",
+        )
+
+    # ------------------------------------------------------------ liveness
+    def pong_age(self, connection) -> float:
+        """Seconds since ``connection`` last answered a ping (inf if unknown or closed)."""
+        t = self._pongs.get(id(connection))
+        return float("inf") if t is None else time.monotonic() - t
+
+    def connection_of(self, client_id: int):
+        """The websocket connection of viser's client ``client_id``, or None once closed.
+
+        viser numbers its connections 0, 1, 2, ... in the order its handler starts them,
+        under a lock held across no await; the guard's handler is its only caller and
+        counts them the same way, just before handing each over."""
+        return self._by_client.get(client_id)
+
+    async def _pinger(self, connection) -> None:
+        import websockets.exceptions
+
+        try:
+            while True:
+                waiter = await connection.ping()
+                await asyncio.wait_for(waiter, PONG_TIMEOUT)
+                self._pongs[id(connection)] = time.monotonic()
+                await asyncio.sleep(PING_PERIOD)
+        except TimeoutError:
+            await connection.close(1011, "no pong")  # silent: viser's handler ends
+        except (websockets.exceptions.ConnectionClosed, asyncio.CancelledError):
+            pass
+
+    def _checked_recv(self, connection) -> Callable:
+        from viser import _messages
+        from websockets.exceptions import ConnectionClosedError
+
+        recv = connection.recv
+
+        async def checked(*args, **kwargs):
+            raw = await recv(*args, **kwargs)
+            try:
+                if not isinstance(raw, bytes):
+                    raise TypeError("a text frame")
+                _messages.Message.deserialize(raw)
+            except Exception:  # noqa: BLE001 - whatever does not decode drops the client
+                self.undecodable += 1
+                await connection.close(1003, "undecodable message")
+                raise ConnectionClosedError(None, None) from None
+            return raw
+
+        return checked
+
+    # ------------------------------------------------------------ the server
+    def _wrap(self, serve):
+        guard = self
+
+        def guarded_serve(handler, *args, process_request=None, **kwargs):
+            from websockets.datastructures import Headers
+            from websockets.http11 import Response
+
+            def request_hook(connection, request):
+                answer = guard.check(request)
+                if answer is not None:
+                    status, reason, headers, body = answer
+                    return Response(int(status), reason, Headers(headers), body)
+                return None if process_request is None else process_request(connection, request)
+
+            async def guarded_handler(connection):
+                key = id(connection)
+                guard._pongs[key] = time.monotonic()
+                connection.recv = guard._checked_recv(connection)
+                pinger = asyncio.ensure_future(guard._pinger(connection))
+                cid = guard._next_client  # viser's number for it (see connection_of)
+                guard._next_client += 1
+                guard._by_client[cid] = connection
+                try:
+                    await handler(connection)
+                finally:
+                    pinger.cancel()
+                    guard._pongs.pop(key, None)
+                    guard._by_client.pop(cid, None)
+                    if guard.on_closed is not None:
+                        guard.on_closed(connection)
+
+            kwargs["ping_interval"] = None  # the guard's own pings, PING_PERIOD apart
+            return serve(guarded_handler, *args, process_request=request_hook, **kwargs)
+
+        return guarded_serve
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        """While viser starts its server in this block, the server is the guarded one."""
+        import websockets.asyncio.server as ws_server
+
+        original = ws_server.serve
+        ws_server.serve = self._wrap(original)
+        try:
+            yield
+        finally:
+            ws_server.serve = original
+
+
+def _plain(status: http.HTTPStatus, text: str) -> tuple[int, str, dict[str, str], bytes]:
+    return (
+        int(status),
+        status.phrase,
+        {"Content-Type": "text/plain; charset=utf-8"},
+        (text + "\n").encode(),
+    )
+
+
+def _html(status: http.HTTPStatus, body: str) -> tuple[int, str, dict[str, str], bytes]:
+    page = f"<!doctype html><meta charset='utf-8'><title>vfkit station</title>{body}"
+    return int(status), status.phrase, {"Content-Type": "text/html; charset=utf-8"}, page.encode()

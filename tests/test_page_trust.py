@@ -1,0 +1,223 @@
+"""Who may talk to the station page: Origin, Host and token before any byte, one controlling
+tab, observers with only the emergency stop, no ghost clients, and no motion without a
+fresh engage — through real websocket clients and chromium, bounds on the true tool."""
+
+import http.client
+import threading
+import time
+
+import numpy as np
+import pytest
+import websockets.exceptions
+from websockets.sync.client import connect
+
+from test_page import IDENTITY, _free_port, browser, drag_handle, status_text, wait  # noqa: F401
+from vfkit.station.live import LiveStation
+from vfkit.teleop import MasterConfig
+
+STILL = 0.0005  # m: the most the tool may move where the owner commanded nothing
+
+
+@pytest.fixture(scope="module")
+def guarded(browser):  # noqa: F811
+    st = LiveStation(
+        "plane", vf=True, master=MasterConfig(R_master_to_robot=IDENTITY, timeout=0.25)
+    )
+    page = st.serve_page(port=_free_port())
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    yield st, page
+    st.stop()
+    th.join(timeout=10)
+    st.close()
+
+
+def get(page, path="/", headers=None):
+    c = http.client.HTTPConnection("127.0.0.1", page.port, timeout=10)
+    c.request("GET", path, headers=headers or {})
+    r = c.getresponse()
+    body = r.read()
+    c.close()
+    return r, body
+
+
+def ws(page, path="/", **kw):
+    return connect(f"ws://127.0.0.1:{page.port}{path}", open_timeout=10, **kw)
+
+
+def camera_message() -> bytes:
+    import msgspec
+    from viser import _messages
+
+    m = _messages.ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(1.0, 1.0, 1.0),
+        fov=1.0,
+        near=0.01,
+        far=100.0,
+        aspect=1.5,
+        look_at=(0.0, 0.0, 0.0),
+        up_direction=(0.0, 0.0, 1.0),
+    )
+    return msgspec.msgpack.encode(m.as_serializable_dict())
+
+
+def refused_status(page, path="/", **kw):
+    with pytest.raises(websockets.exceptions.InvalidStatus) as e:
+        ws(page, path, **kw).close()
+    return e.value.response.status_code, e.value.response.body
+
+
+def test_a_url_printed_with_a_token_of_128_bits_or_more(guarded):
+    _, page = guarded
+    assert page.token and len(page.token) >= 22  # 24 random bytes, URL-safe
+    assert page.url == f"http://127.0.0.1:{page.port}/?token={page.token}"
+
+
+def test_without_the_token_no_scene_data_is_sent(guarded):
+    _, page = guarded
+    status, body = refused_status(page)
+    assert status == 401 and b"scene" not in body.lower()
+    assert refused_status(page, "/?token=wrong")[0] == 401
+    r, body = get(page)
+    assert r.status == 401 and b"token" in body  # says where the URL is printed
+    r, _ = get(page, "/assets/does-not-matter.js")
+    assert r.status == 401
+
+
+def test_the_token_is_exchanged_for_an_httponly_session_cookie(guarded):
+    _, page = guarded
+    r, _ = get(page, f"/?token={page.token}")
+    assert r.status == 302 and r.getheader("Location") == "/"  # the token leaves the URL
+    cookie = r.getheader("Set-Cookie")
+    assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    session = cookie.split(";")[0]
+    r, body = get(page, "/", {"Cookie": session})
+    assert r.status == 200 and b"<html" in body.lower()
+    with ws(page, additional_headers={"Cookie": session}) as c:
+        assert c.recv(timeout=10)  # the scene flows to an authenticated client
+
+
+@pytest.mark.parametrize("with_token", [True, False])
+def test_a_foreign_origin_gets_403_and_no_data(guarded, with_token):
+    _, page = guarded
+    path = f"/?token={page.token}" if with_token else "/"
+    status, body = refused_status(page, path, origin="http://evil.example")
+    assert status == 403 and b"other sites" in body
+    r, _ = get(page, f"/?token={page.token}", {"Origin": "http://evil.example"})
+    assert r.status == 403
+    # another port of the same host is another origin too
+    other = f"http://127.0.0.1:{page.port + 1}"
+    assert refused_status(page, path, origin=other)[0] == 403
+
+
+def test_a_host_name_that_is_not_the_stations_is_refused(guarded):
+    _, page = guarded
+    r, _ = get(page, f"/?token={page.token}", {"Host": f"rebind.example:{page.port}"})
+    assert r.status == 403  # DNS rebinding: a name that resolves to 127.0.0.1 elsewhere
+    r, _ = get(page, f"/?token={page.token}", {"Host": f"localhost:{page.port}"})
+    assert r.status == 302
+
+
+def test_an_undecodable_frame_drops_that_client_and_leaves_no_ghost(guarded):
+    st, page = guarded
+    wait(lambda: st.page_controller is None, timeout=10)
+    c = ws(page, f"/?token={page.token}")
+    c.recv(timeout=10)
+    c.send(camera_message())  # viser counts a client in from its first camera message
+    wait(lambda: st.page_controller is not None, timeout=10)  # the first client controls
+    c.send(b"\xc1 not msgpack")
+    with pytest.raises(websockets.exceptions.ConnectionClosed):
+        for _ in range(10_000):
+            c.recv(timeout=10)
+    wait(lambda: st.page_controller is None, timeout=10)  # forgotten, not a ghost
+
+
+def test_a_closed_controller_leaves_nothing_engaged_and_a_new_tab_moves_nothing(
+    guarded, browser  # noqa: F811
+):
+    st, page = guarded
+    wait(lambda: st.page_controller is None, timeout=10)
+    tab = browser.new_page(viewport={"width": 1280, "height": 800})
+    tab.goto(page.url)
+    tab.get_by_role("button", name="Engage", exact=True).wait_for(timeout=60_000)
+    tab.get_by_role("button", name="Engage", exact=True).click()
+    wait(lambda: st.engaged, timeout=10)
+    lurker = ws(page, f"/?token={page.token}")  # an authenticated observer that misbehaves
+    lurker.recv(timeout=10)
+    lurker.send(b"\xc1 not msgpack")
+    tab.close()  # the operator's tab closes
+    wait(lambda: not st.engaged and st.page_controller is None, timeout=10)
+    new = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        new.goto(page.url)
+        new.get_by_role("button", name="Engage", exact=True).wait_for(timeout=60_000)
+        new.get_by_label("Show trace").uncheck()
+        held = st.plant.tip().copy()
+        drag_handle(new, 90)  # about 20 mm, Engage never pressed
+        time.sleep(0.5)
+        moved = np.linalg.norm(st.plant.tip() - held)
+        assert np.isfinite(moved) and moved < STILL
+        assert not st.engaged
+    finally:
+        new.close()
+        lurker.close()
+
+
+def test_estop_ack_motors_task_on_the_page_then_a_drag_moves_nothing(guarded, browser):  # noqa: F811
+    st, page = guarded
+    wait(lambda: st.page_controller is None, timeout=10)
+    tab = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        tab.goto(page.url)
+        engage = tab.get_by_role("button", name="Engage", exact=True)
+        engage.wait_for(timeout=60_000)
+        engage.click()
+        wait(lambda: st.engaged, timeout=10)
+        tab.get_by_role("button", name="Emergency stop").click()
+        wait(lambda: st.ctrl.modes.fault is not None)
+        assert not st.engaged and not st.status()["engaged"]  # cleared at once
+        wait(lambda: "not engaged" in status_text(tab))
+        tab.get_by_role("button", name="Acknowledge").click()
+        wait(lambda: st.ctrl.modes.fault is None)
+        tab.get_by_role("button", name="Motors on").click()
+        time.sleep(0.8)
+        tab.get_by_role("button", name="Task space").click()
+        wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
+        tab.get_by_label("Show trace").uncheck()
+        held = st.plant.tip().copy()
+        drag_handle(tab, 66)  # about 15 mm, no fresh engage
+        time.sleep(0.5)
+        moved = np.linalg.norm(st.plant.tip() - held)
+        assert np.isfinite(moved) and moved < STILL and not st.engaged
+    finally:
+        tab.close()
+
+
+def test_a_second_tab_observes_until_it_takes_control(guarded, browser):  # noqa: F811
+    st, page = guarded
+    wait(lambda: st.page_controller is None, timeout=10)
+    first = browser.new_page(viewport={"width": 1280, "height": 800})
+    second = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        first.goto(page.url)
+        first.get_by_role("button", name="Engage", exact=True).wait_for(timeout=60_000)
+        first.get_by_role("button", name="Engage", exact=True).click()
+        wait(lambda: st.engaged, timeout=10)
+        second.goto(page.url)
+        second.get_by_role("button", name="Take control").wait_for(timeout=60_000)
+        assert second.get_by_role("button", name="Emergency stop").is_visible()
+        assert second.get_by_role("button", name="Task space").count() == 0  # observers can't
+        assert st.engaged  # an observer's arrival changes nothing
+        controller = st.page_controller
+        second.get_by_role("button", name="Take control").click()
+        wait(lambda: st.page_controller != controller, timeout=10)
+        assert not st.engaged  # taking control disengages
+        first.get_by_role("button", name="Take control").wait_for(timeout=30_000)
+        second.get_by_role("button", name="Engage", exact=True).wait_for(timeout=30_000)
+        first.get_by_role("button", name="Emergency stop").click()  # an observer can stop
+        wait(lambda: st.ctrl.modes.fault is not None)
+    finally:
+        first.close()
+        second.close()
+    st.request("ack", st.ctrl.acknowledge)
