@@ -76,6 +76,23 @@ def test_bad_input_files_are_usage_errors(tmp_path, capsys):
     assert "controller.kp.0" in err
 
 
+def test_station_refuses_an_open_igtl_host_without_an_allow_list(tmp_path, capsys):
+    err = input_error(["station", "--headless", "--igtl-host", "0.0.0.0"], capsys)
+    assert "--igtl-allow" in err and "no authentication" in err
+    err = input_error(
+        ["station", "--headless", "--igtl-host", "0.0.0.0", "--igtl-allow", "10.0.0.300"],
+        capsys,
+    )
+    assert "not an address or network" in err
+    short = tmp_path / "token"
+    short.write_text("abc\n")
+    err = input_error(["station", "--token-file", str(short)], capsys)
+    assert "at least 22" in err
+    err = input_error(["station", "--no-token", "--host", "0.0.0.0"], capsys)
+    assert "loopback only" in err
+    assert "must be in [1, 64]" in usage_error(["station", "--igtl-max-clients", "0"], capsys)
+
+
 def test_a_session_shorter_than_one_tick_is_refused(capsys):
     err = input_error(["run", "--task", "plane", "--seconds", "1e-9", "--json"], capsys)
     assert "seconds must be between one control period (0.001 s)" in err

@@ -82,6 +82,20 @@ def engage(st, hand):
         time.sleep(0.01)
 
 
+def reaches(st, p0, axis, expected, tol=0.003, timeout=5.0):
+    """Wait until the true tool has moved ``expected`` (m) along ``axis`` from ``p0``, within
+    ``tol``, and stays there for 0.2 s (a loaded machine runs the loop late); its position."""
+    t0, since = time.monotonic(), None
+    while True:
+        p = tip(st)
+        ok = abs((p - p0)[axis] - expected) < tol
+        since = (since or time.monotonic()) if ok else None
+        if since is not None and time.monotonic() - since > 0.2:
+            return p
+        assert time.monotonic() - t0 < timeout, f"moved {(p - p0)[axis]:.4f} m, not {expected}"
+        time.sleep(0.01)
+
+
 def wait_status(cli, pred, timeout=3.0):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
@@ -99,9 +113,7 @@ def test_motion_clutch_and_force_feedback(station):
         engage(st, hand)
         p0 = tip(st)
         hand.move([0.02, 0.0, 0.0], 1.0)  # master +x is robot −x (R_rob2omni default)
-        time.sleep(0.4)
-        p1 = tip(st)
-        assert p1[0] - p0[0] == pytest.approx(-0.02, abs=0.003)
+        p1 = reaches(st, p0, 0, -0.02)
         assert abs(p1[1] - p0[1]) < 0.003
         hand.cli.buttons(engage=True, clutch=True)  # clutched: the hand moves back alone
         time.sleep(0.05)
@@ -150,8 +162,7 @@ def test_watchdog_trips_holds_and_resumes_only_after_re_engage(station):
         wait_status(hand.cli, lambda s: s["watchdog"] == "ok" and s["engaged"])
         before = tip(st)
         hand.move([0.02, 0.0, 0.0], 0.5)
-        time.sleep(0.3)
-        assert tip(st)[0] - before[0] == pytest.approx(-0.02, abs=0.003)  # and no jump
+        reaches(st, before, 0, -0.02)  # and no jump
     finally:
         hand.close()
 
@@ -259,8 +270,7 @@ def test_the_in_process_server_drives_a_station_too():
         engage(st, hand)
         p0 = tip(st)
         hand.move([0.0, 0.02, 0.0], 0.6)
-        time.sleep(0.3)
-        assert tip(st)[1] - p0[1] == pytest.approx(-0.02, abs=0.003)
+        reaches(st, p0, 1, -0.02)
     finally:
         hand.close()
         st.stop()

@@ -133,72 +133,30 @@ def test_an_undecodable_frame_drops_that_client_and_leaves_no_ghost(guarded):
     wait(lambda: st.page_controller is None, timeout=10)  # forgotten, not a ghost
 
 
-def test_a_closed_controller_leaves_nothing_engaged_and_a_new_tab_moves_nothing(
+def still(st, act) -> float:
+    """The true tool's displacement (m) over ``act()`` and half a second after it."""
+    held = st.plant.tip().copy()
+    act()
+    time.sleep(0.5)
+    moved = float(np.linalg.norm(st.plant.tip() - held))
+    assert np.isfinite(moved)
+    return moved
+
+
+def test_two_tabs_one_controller_and_no_motion_without_a_fresh_engage(
     guarded, browser  # noqa: F811
 ):
-    st, page = guarded
-    wait(lambda: st.page_controller is None, timeout=10)
-    tab = browser.new_page(viewport={"width": 1280, "height": 800})
-    tab.goto(page.url)
-    tab.get_by_role("button", name="Engage", exact=True).wait_for(timeout=60_000)
-    tab.get_by_role("button", name="Engage", exact=True).click()
-    wait(lambda: st.engaged, timeout=10)
-    lurker = ws(page, f"/?token={page.token}")  # an authenticated observer that misbehaves
-    lurker.recv(timeout=10)
-    lurker.send(b"\xc1 not msgpack")
-    tab.close()  # the operator's tab closes
-    wait(lambda: not st.engaged and st.page_controller is None, timeout=10)
-    new = browser.new_page(viewport={"width": 1280, "height": 800})
-    try:
-        new.goto(page.url)
-        new.get_by_role("button", name="Engage", exact=True).wait_for(timeout=60_000)
-        new.get_by_label("Show trace").uncheck()
-        held = st.plant.tip().copy()
-        drag_handle(new, 90)  # about 20 mm, Engage never pressed
-        time.sleep(0.5)
-        moved = np.linalg.norm(st.plant.tip() - held)
-        assert np.isfinite(moved) and moved < STILL
-        assert not st.engaged
-    finally:
-        new.close()
-        lurker.close()
-
-
-def test_estop_ack_motors_task_on_the_page_then_a_drag_moves_nothing(guarded, browser):  # noqa: F811
-    st, page = guarded
-    wait(lambda: st.page_controller is None, timeout=10)
-    tab = browser.new_page(viewport={"width": 1280, "height": 800})
-    try:
-        tab.goto(page.url)
-        engage = tab.get_by_role("button", name="Engage", exact=True)
-        engage.wait_for(timeout=60_000)
-        engage.click()
-        wait(lambda: st.engaged, timeout=10)
-        tab.get_by_role("button", name="Emergency stop").click()
-        wait(lambda: st.ctrl.modes.fault is not None)
-        assert not st.engaged and not st.status()["engaged"]  # cleared at once
-        wait(lambda: "not engaged" in status_text(tab))
-        tab.get_by_role("button", name="Acknowledge").click()
-        wait(lambda: st.ctrl.modes.fault is None)
-        tab.get_by_role("button", name="Motors on").click()
-        time.sleep(0.8)
-        tab.get_by_role("button", name="Task space").click()
-        wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
-        tab.get_by_label("Show trace").uncheck()
-        held = st.plant.tip().copy()
-        drag_handle(tab, 66)  # about 15 mm, no fresh engage
-        time.sleep(0.5)
-        moved = np.linalg.norm(st.plant.tip() - held)
-        assert np.isfinite(moved) and moved < STILL and not st.engaged
-    finally:
-        tab.close()
-
-
-def test_a_second_tab_observes_until_it_takes_control(guarded, browser):  # noqa: F811
+    """The page rows of docs/safety.md in one sitting of two tabs (a tab costs ~20 s of
+    software WebGL): an observer's arrival changes nothing and it has only the e-stop;
+    taking control disengages; e-stop → ack → motors → task space then a 15 mm drag moves
+    nothing; a misbehaving authenticated client is dropped; the controller's tab closing
+    leaves nothing engaged, and the next controller's 20 mm drag without Engage moves
+    nothing."""
     st, page = guarded
     wait(lambda: st.page_controller is None, timeout=10)
     first = browser.new_page(viewport={"width": 1280, "height": 800})
     second = browser.new_page(viewport={"width": 1280, "height": 800})
+    lurker = None
     try:
         first.goto(page.url)
         first.get_by_role("button", name="Engage", exact=True).wait_for(timeout=60_000)
@@ -214,10 +172,36 @@ def test_a_second_tab_observes_until_it_takes_control(guarded, browser):  # noqa
         wait(lambda: st.page_controller != controller, timeout=10)
         assert not st.engaged  # taking control disengages
         first.get_by_role("button", name="Take control").wait_for(timeout=30_000)
-        second.get_by_role("button", name="Engage", exact=True).wait_for(timeout=30_000)
+        second.get_by_role("button", name="Engage", exact=True).click()
+        wait(lambda: st.engaged, timeout=10)
         first.get_by_role("button", name="Emergency stop").click()  # an observer can stop
         wait(lambda: st.ctrl.modes.fault is not None)
+        assert not st.engaged and not st.status()["engaged"]  # cleared at once
+        wait(lambda: "not engaged" in status_text(second))
+        second.get_by_role("button", name="Acknowledge").click()
+        wait(lambda: st.ctrl.modes.fault is None)
+        second.get_by_role("button", name="Motors on").click()
+        time.sleep(0.8)  # the soft start
+        second.get_by_role("button", name="Task space").click()
+        wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
+        second.get_by_label("Show trace").uncheck()
+        assert still(st, lambda: drag_handle(second, 66)) < STILL  # ~15 mm, no fresh engage
+        assert not st.engaged
+        lurker = ws(page, f"/?token={page.token}")  # an authenticated client that misbehaves
+        lurker.recv(timeout=10)
+        lurker.send(b"\xc1 not msgpack")
+        second.get_by_role("button", name="Engage", exact=True).click()
+        wait(lambda: st.engaged, timeout=10)
+        second.close()  # the operator's tab closes
+        wait(lambda: not st.engaged and st.page_controller is None, timeout=10)
+        first.get_by_role("button", name="Take control").click()
+        first.get_by_role("button", name="Engage", exact=True).wait_for(timeout=30_000)
+        first.get_by_label("Show trace").uncheck()
+        assert still(st, lambda: drag_handle(first, 90)) < STILL  # ~20 mm, Engage not pressed
+        assert not st.engaged
     finally:
         first.close()
-        second.close()
-    st.request("ack", st.ctrl.acknowledge)
+        if not second.is_closed():
+            second.close()
+        if lurker is not None:
+            lurker.close()

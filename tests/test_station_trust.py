@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from test_igtl import Hand, tip, wait_for, wait_status
+from test_igtl import Hand, reaches, tip, wait_for, wait_status
 from vfkit.station.live import LiveStation
 from vfkit.teleop import MasterConfig
 from vfkit.teleop.igtl import IGTLClient, parse_allow, string_message, transform_message
@@ -62,8 +62,7 @@ def test_a_second_client_neither_moves_the_arm_nor_takes_the_buttons(station):
         time.sleep(0.2)
         assert st.ctrl.modes.mode.value == "task"
         owner.move([0.01, 0.0, 0.0], 0.5)  # ...and drive
-        time.sleep(0.3)
-        assert tip(st)[0] - held[0] == pytest.approx(-0.01, abs=0.003)
+        reaches(st, held, 0, -0.01)
     finally:
         owner.close()
         other.close()
@@ -81,8 +80,7 @@ def test_the_owners_disconnect_trips_and_a_new_owner_needs_its_own_engage(statio
         second.cli.buttons(engage=True)  # its own first engage is a fresh act: it owns
         wait_for(lambda: st.engaged)
         second.move([0.0, 0.01, 0.0], 0.5)
-        time.sleep(0.3)
-        assert tip(st)[1] - held[1] == pytest.approx(-0.01, abs=0.003)
+        reaches(st, held, 1, -0.01)
     finally:
         second.close()
 
@@ -97,8 +95,7 @@ def test_an_absurd_timestamp_is_dropped_and_does_not_lock_the_master_out(station
         wait_for(lambda: drops(st, "timestamp skew") > skew0)
         p0 = tip(st)
         hand.move([0.0, 0.01, 0.0], 0.5)
-        time.sleep(0.3)
-        assert tip(st)[1] - p0[1] == pytest.approx(-0.01, abs=0.003)  # still driving
+        reaches(st, p0, 1, -0.01)  # still driving
     finally:
         hand.close()
 
@@ -163,8 +160,7 @@ def test_headless_recovery_from_an_estop_and_no_motion_until_a_fresh_engage(stat
         fresh_engage(st, hand)
         p0 = tip(st)
         hand.move([-0.01, 0.0, 0.0], 0.5)
-        time.sleep(0.3)
-        assert tip(st)[0] - p0[0] == pytest.approx(0.01, abs=0.003)
+        reaches(st, p0, 0, 0.01)
     finally:
         hand.close()
 

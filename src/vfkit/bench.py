@@ -60,6 +60,20 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "",
         "missed deadlines per 10 s with that master (fewer than 1)",
     ),
+    "hostile_tool_rate_ratio": (
+        0.95,
+        "min",
+        "",
+        "ToolToBase a well-behaved OpenIGTLink client receives, over the nominal 250 Hz, while "
+        "200 hostile connection attempts (idle, non-reading, byte-at-a-time, flood) arrive",
+    ),
+    "hostile_status_rate_ratio": (0.95, "min", "", "the same for StationStatus"),
+    "hostile_missed_ratio": (
+        1.0,
+        "max",
+        "",
+        "missed deadlines per 10 s under that attack over (2 x those without it + 2)",
+    ),
 }
 #: targets that only the full run (not --quick) measures
 FULL_ONLY = frozenset({"study_wall_s"})
@@ -75,6 +89,10 @@ REPORTED: dict[str, tuple[str, str]] = {
     "teleop_pose_to_twist_us_p99": ("µs", "the same, p99"),
     "teleop_force_to_message_us_p50": ("µs", "fixture force to the MasterForce message out"),
     "teleop_force_to_message_us_p99": ("µs", "the same, p99"),
+    "hostile_baseline_tool_rate_ratio": ("", "ToolToBase ratio with no hostile client"),
+    "hostile_baseline_missed_per_10s": ("", "missed deadlines per 10 s with no hostile client"),
+    "hostile_missed_per_10s": ("", "missed deadlines per 10 s under the attack"),
+    "hostile_refused": ("", "connections refused or closed by the server during the attack"),
 }
 
 
@@ -208,6 +226,9 @@ def run(
     if not quick:
         say(f"the same without real-time scheduling ({secs:g} s)")
         res.update(_teleop(seconds=secs, realtime=False, prefix="teleop_normal"))
+    secs = 5.0 if quick else 10.0
+    say(f"OpenIGTLink under attack: 200 hostile connection attempts ({secs:g} s, and without)")
+    res.update(_hostile(seconds=secs))
     say("reference libraries (raw Pinocchio, Robotics Toolbox)")
     res.update(_references(robot, Q, calls))
     if cold:
@@ -395,7 +416,7 @@ def _teleop(
         net = st.serve_igtl(port=0, rate=250.0)
         if page:
             pp = st.serve_page(port=0)
-            close_page = _open_page(f"http://127.0.0.1:{pp.port}/")
+            close_page = _open_page(pp.url)
             shown = "served, no browser (chromium missing)" if close_page is None else "chromium"
         cmd = [sys.executable, "-m", "vfkit", "master-sim", "--port", str(net.port)]
         cmd += ["--rate", "1000", "--seconds", f"{seconds + 1.0:g}", "--json"]
@@ -429,6 +450,128 @@ def _teleop(
         "realtime": st.realtime,
     }
     return {f"{prefix}_{k}": v for k, v in out.items()}
+
+
+def hostile_clients(port: int, seconds: float, n: int = 200) -> dict:
+    """``n`` hostile connection attempts on ``127.0.0.1:port`` spread over ``seconds``: idle
+    sockets, clients that say Hello and never read (4 KiB receive buffer), byte-at-a-time
+    headers, and connect-and-close floods, in the proportions 4 : 3 : 2 : 1. Each holds its
+    socket until the server closes it or the time is up. Returns what happened."""
+    import socket
+    import struct
+
+    from vfkit.teleop.igtl import text_message
+
+    kinds = ["idle"] * 4 + ["lazy"] * 3 + ["loris"] * 2 + ["flood"]
+    socks: list[tuple[str, socket.socket]] = []
+    header = struct.pack(">H12s20sIIQQ", 1, b"STRING", b"MasterPose", 0, 0, 10, 0)
+    t0 = time.monotonic()
+    made = failed = 0
+    sent_bytes: dict[int, int] = {}
+    while time.monotonic() - t0 < seconds:
+        due = min(n, int(n * (time.monotonic() - t0) / (0.8 * seconds)) + 1)
+        while made < due:
+            kind = kinds[made % len(kinds)]
+            made += 1
+            try:
+                s = socket.socket()
+                if kind == "lazy":
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+                s.settimeout(1.0)
+                s.connect(("127.0.0.1", port))
+                s.setblocking(False)
+                if kind == "lazy":
+                    s.send(text_message("Hello", "I never read"))
+                if kind == "flood":
+                    s.close()
+                    continue
+                socks.append((kind, s))
+            except OSError:
+                failed += 1
+        for kind, s in socks:  # the byte-at-a-time clients go on, a byte every 0.3 s
+            if kind == "loris":
+                k = sent_bytes.get(id(s), 0)
+                if k < len(header) and (time.monotonic() - t0) > 0.3 * k:
+                    try:
+                        s.send(header[k : k + 1])
+                        sent_bytes[id(s)] = k + 1
+                    except OSError:
+                        sent_bytes[id(s)] = len(header)
+        time.sleep(0.01)
+    closed = 0
+    for _, s in socks:
+        try:
+            closed += s.recv(1, socket.MSG_PEEK) == b""
+        except BlockingIOError:
+            pass
+        except OSError:
+            closed += 1
+        s.close()
+    return {"attempts": made, "connect_failed": failed, "closed_by_server": closed}
+
+
+def _hostile(seconds: float) -> dict:
+    """A well-behaved OpenIGTLink client's stream rates and the loop's missed deadlines,
+    without and then with :func:`hostile_clients` (another process) attached."""
+    import sys
+
+    from vfkit.station.live import LiveStation
+    from vfkit.teleop.igtl import IGTLClient
+
+    rate = 250.0
+    out = {}
+    for attack in (False, True):
+        st = LiveStation("curve", vf=True)
+        proc = None
+        try:
+            net = st.serve_igtl(port=0, rate=rate)
+            counts = {"ToolToBase": 0, "StationStatus": 0}
+
+            def count(msg, counts=counts) -> None:
+                if msg.device_name in counts:
+                    counts[msg.device_name] += 1
+
+            cli = IGTLClient(port=net.port, on_message=count)
+            st.run(1.0)  # streaming has begun
+            if attack:
+                code = (
+                    "import json, sys; from vfkit.bench import hostile_clients; "
+                    f"print(json.dumps(hostile_clients({net.port}, {seconds!r})))"
+                )
+                proc = subprocess.Popen(
+                    [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True
+                )
+                time.sleep(0.5)  # the attacker's interpreter starts
+            st.periods_us.clear()
+            st.missed = 0
+            n0 = dict(counts)
+            t0 = time.perf_counter()
+            st.run(seconds)
+            wall = time.perf_counter() - t0
+            got = {k: (counts[k] - n0[k]) / (wall * rate) for k in counts}
+            missed = 10.0 * st.missed / seconds
+            cli.close()
+            if attack:
+                rep = json.loads(proc.communicate(timeout=60)[0].strip().splitlines()[-1])
+                dropped = st.dropped()
+                out["hostile_refused"] = int(
+                    sum(v for k, v in dropped.items() if k.startswith(("refused", "closed")))
+                )
+                out["hostile_attempts"] = rep["attempts"]
+                out["hostile_tool_rate_ratio"] = got["ToolToBase"]
+                out["hostile_status_rate_ratio"] = got["StationStatus"]
+                out["hostile_missed_per_10s"] = missed
+            else:
+                out["hostile_baseline_tool_rate_ratio"] = got["ToolToBase"]
+                out["hostile_baseline_missed_per_10s"] = missed
+        finally:
+            st.close()
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    out["hostile_missed_ratio"] = out["hostile_missed_per_10s"] / (
+        2.0 * out["hostile_baseline_missed_per_10s"] + 2.0
+    )
+    return out
 
 
 _COLD_PROBE = """

@@ -374,6 +374,11 @@ def _page_access(a: argparse.Namespace) -> dict:
                 "least 22 (128 bits), e.g. python -c 'import secrets; "
                 "print(secrets.token_urlsafe(24))'"
             )
+    if a.no_token and not _is_loopback(a.host):
+        raise ValueError(
+            f"--no-token is accepted on loopback only, not with --host {a.host}: any machine "
+            "that reaches the page could drive the robot"
+        )
     return {"token": token, "no_token": a.no_token, "allow_hosts": tuple(a.allow_host or ())}
 
 
@@ -395,6 +400,7 @@ def _cmd_station(a: argparse.Namespace) -> int:
     if a.headless and a.master == "browser":
         raise ValueError("--master browser needs the page: leave out --headless")
     _check_igtl_exposure(a)
+    access = _page_access(a)  # a bad token file or --no-token fails before the station starts
     from vfkit.station.live import LiveStation
     from vfkit.teleop import MasterConfig
 
@@ -449,7 +455,7 @@ def _cmd_station(a: argparse.Namespace) -> int:
     if not a.headless:
         say("… starting the page")
         try:
-            page = st.serve_page(host=a.host, port=a.port, **_page_access(a))
+            page = st.serve_page(host=a.host, port=a.port, **access)
         except (OSError, ValueError):
             st.close()
             raise
@@ -639,6 +645,7 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
     from vfkit.station.live import LiveStation
     from vfkit.study.live import LiveStudy, TrackerThread
 
+    access = _page_access(a)
     tracker = None
     if a.tracker == "ndi":
         if not a.rom:
@@ -658,7 +665,7 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
     st = LiveStation("plane", vf=False, scene=scene, master_source="page")
     try:
         study = LiveStudy(st, cfg, out, tracker=tracker)
-        page = st.serve_page(host=a.host, port=a.port, **_page_access(a))
+        page = st.serve_page(host=a.host, port=a.port, **access)
         net = st.serve_igtl(port=a.igtl_port)
     except BaseException:
         st.close()

@@ -193,7 +193,9 @@ class LiveStation:
         # one owner of the master at a time (see _admit): the source that engaged, and each
         # source's engage button as last seen (True: it must let go before it can engage)
         self._owner: str | None = None
-        self._src_engage: dict[str, bool] = {}
+        # a rate device's button may be held down before the station starts: it must let go
+        # first (the page's and each OpenIGTLink connection's buttons start released)
+        self._src_engage: dict[str, bool] = {"device": True}
         self._device_inbox: deque = deque(maxlen=10_000)
         self.page_controller: int | None = None  # the page's controlling client
         self._transition_key: tuple | None = None
@@ -440,7 +442,6 @@ class LiveStation:
                 if d.ok:
                     self.scene, self.scene_path = scene, None
                     self._active_contour_view = view  # for the page's drawing
-                    self.scene_version += 1
                     if on_tissue:
                         self._surface_scene = True
                     self._follow_surface()  # registrations that came during the build
@@ -448,6 +449,7 @@ class LiveStation:
                     if self.pending_contour is not None and self.pending_contour[0] is contour:
                         self.pending_contour = None
                     self.contour_version += 1
+                    self.scene_version += 1  # last: whoever waits on it sees the whole swap
                 return d
 
             self.request("contour accept", swap)

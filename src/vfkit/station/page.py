@@ -1003,11 +1003,20 @@ class StationPage:
                 if not state["edited"][i] and float(b.value) != float(q_deg[i]):
                     state["targets_shown"][i] = float(q_deg[i])
                     b.value = float(q_deg[i])
+            refused_now = s["refused_total"] != state.get("refused_seen") and s["refused"]
+            refused_gains = {r[0] for r in s["refused"]} if refused_now else set()
+            shown = state.setdefault("gains_shown", {})
             for fx_name, g, box in state.get("gains", ()):
                 live = s["gains"].get(fx_name, {}).get(g)
-                if live is not None and box.value != live:
-                    box.value = live  # a refused edit shows the law's value again
-            if s["refused_total"] != state.get("refused_seen") and s["refused"]:
+                # the box follows the law's value when that changes, and shows it again after
+                # a refused edit; an edit on its way to the loop is left alone
+                if live is not None and (
+                    live != shown.get((fx_name, g)) or f"gain {fx_name}.{g}" in refused_gains
+                ):
+                    shown[(fx_name, g)] = live
+                    if box.value != live:
+                        box.value = live
+            if refused_now:
                 name, reason = s["refused"][-1]
                 state["refused"].content = f"**Refused — {name}:** {reason}"
                 state["refused_seen"] = s["refused_total"]
