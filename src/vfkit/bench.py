@@ -226,7 +226,7 @@ def run(
     if not quick:
         say(f"the same without real-time scheduling ({secs:g} s)")
         res.update(_teleop(seconds=secs, realtime=False, prefix="teleop_normal"))
-    secs = 5.0 if quick else 10.0
+    secs = 3.0 if quick else 10.0
     say(f"OpenIGTLink under attack: 200 hostile connection attempts ({secs:g} s, and without)")
     res.update(_hostile(seconds=secs))
     say("reference libraries (raw Pinocchio, Robotics Toolbox)")
