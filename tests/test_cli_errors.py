@@ -90,7 +90,7 @@ def test_station_refuses_an_open_igtl_host_without_an_allow_list(tmp_path, capsy
     assert "at least 22" in err
     err = input_error(["station", "--no-token", "--host", "0.0.0.0"], capsys)
     assert "loopback only" in err
-    assert "must be in [1, 64]" in usage_error(["station", "--igtl-max-clients", "0"], capsys)
+    assert "must be in [1, 64]" in usage_error(["station", "--igtl-max-clients", "99"], capsys)
 
 
 def test_a_session_shorter_than_one_tick_is_refused(capsys):

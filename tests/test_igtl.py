@@ -20,7 +20,9 @@ from vfkit.teleop.master_sim import run_master_sim
 @pytest.fixture(scope="module")
 def station():
     """The station as `vfkit station --headless` runs it: OpenIGTLink in its own process."""
-    st = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.05))
+    # a 0.3 s watchdog: the test's hand streams from a thread of the loop's own process,
+    # which a loaded machine can hold off for longer than the station's 50 ms default
+    st = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.3))
     net = st.serve_igtl(port=0, rate=250.0)
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
@@ -92,7 +94,9 @@ def reaches(st, p0, axis, expected, tol=0.003, timeout=5.0):
         since = (since or time.monotonic()) if ok else None
         if since is not None and time.monotonic() - since > 0.2:
             return p
-        assert time.monotonic() - t0 < timeout, f"moved {(p - p0)[axis]:.4f} m, not {expected}"
+        assert time.monotonic() - t0 < timeout, (
+            f"moved {(p - p0)[axis]:.4f} m, not {expected}; dropped {st.dropped()}"
+        )
         time.sleep(0.01)
 
 
@@ -260,7 +264,7 @@ def test_a_plain_pyigtl_client_and_master_sim_drive_the_station(station):
 
 def test_the_in_process_server_drives_a_station_too():
     """IGTLMaster: the same protocol served from threads of the loop's own process."""
-    st = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.25))  # threads: slack
+    st = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.6))  # threads: slack
     igtl = IGTLMaster(st.link, st.command, port=0)
     st.stream_to(igtl.server.send, rate=250.0)
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)

@@ -144,7 +144,8 @@ def still(st, act) -> float:
 
 
 def test_two_tabs_one_controller_and_no_motion_without_a_fresh_engage(
-    guarded, browser  # noqa: F811
+    guarded,
+    browser,  # noqa: F811
 ):
     """The page rows of docs/safety.md in one sitting of two tabs (a tab costs ~20 s of
     software WebGL): an observer's arrival changes nothing and it has only the e-stop;

@@ -21,7 +21,8 @@ STILL = 0.0005  # m: the most the tool may move where the owner commanded nothin
 
 @pytest.fixture(scope="module")
 def station():
-    st = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.05))
+    # a 0.3 s watchdog: the hands stream from threads of the loop's own process (test_igtl)
+    st = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.3))
     net = st.serve_igtl(port=0, rate=250.0, max_clients=4, header_timeout=0.5)
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()

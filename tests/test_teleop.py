@@ -312,3 +312,20 @@ def test_a_consistent_clock_step_re_bases_and_trips_an_engaged_link():
     assert link.dropped["timestamp skew"] == SKEW_RUN
     assert link.dropped["sender clock re-based"] == 1
     assert link.engaged and link.watchdog == "ok"  # re-engaged at 0.55 s
+
+
+def test_a_burst_of_samples_is_commanded_whole_and_never_faster_than_command_speed():
+    # 200 Hz samples of a 0.1 m/s hand, delivered in bursts of 20 (a reader starved for
+    # 0.1 s): the slave's displacement is the hand's, and no command exceeds command_speed,
+    # so the controller (which saturates at 0.25 m/s) never clips any of it
+    clock = Clock()
+    cfg = MasterConfig(timeout=0.5)
+    link = MasterLink(cfg, clock=clock)
+    items = [
+        (0.1 * (k // 20 + 1), MasterSample(k / 200, pose([0.1 * k / 200, 0, 0]), True))
+        for k in range(100)
+    ]
+    cmds = feed(link, clock, items, 1.5)
+    moved = cmds.sum(axis=0) / 1000
+    assert moved[:3] == pytest.approx(R @ [0.1 * 99 / 200, 0, 0], abs=2e-4)
+    assert np.linalg.norm(cmds[:, :3], axis=1).max() <= cfg.command_speed + 1e-9

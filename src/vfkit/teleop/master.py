@@ -75,6 +75,11 @@ class MasterConfig(ConfigModel):
     max_angular_speed: float = Field(15.0, gt=0.0, le=1000.0)  # rad/s, fastest handle turn
     max_rotation_step: float = Field(0.5, gt=0.0, le=math.pi)  # rad, largest engaged turn
     max_skew: float = Field(0.25, gt=0.0, le=10.0)  # s, sender clock vs arrival clock
+    # fastest command the link asks for (m/s, rad/s): below the controller's saturation
+    # (ControllerConfig max_linear_speed 0.25 m/s, max_angular_speed 1 rad/s), so a burst
+    # of samples is commanded whole, over longer, instead of clipped
+    command_speed: float = Field(0.2, gt=0.0, le=10.0)
+    command_angular_speed: float = Field(0.8, gt=0.0, le=100.0)
 
     @field_validator("R_master_to_robot")
     @classmethod
@@ -254,11 +259,19 @@ class MasterLink:
             dR = P[:3, :3] @ prev.pose[:3, :3].T
             # what the previous step has not yet covered is carried into this one, so
             # samples that arrive together (network jitter) lose no displacement
-            # added to what the previous step has not yet covered, so samples that arrive
-            # together (network jitter) or a loop running late lose no displacement
+            # added to what the previous step has not yet covered and spread after it (half
+            # its remaining time, so the lag does not build up), so samples that arrive
+            # together (network jitter, a starved reader) lose no displacement, and never
+            # faster than command_speed, below the controller's saturation
             self._pending[:3] += self.cfg.scale * (self.R @ dp)
             self._pending[3:] += self.R @ _log_so3(dR)
-            self._left = span
+            backlog = 0.5 * min(max(self._left, 0.0), self.cfg.max_segment)  # halves each step
+            c = self.cfg
+            slowest = max(
+                float(np.linalg.norm(self._pending[:3])) / c.command_speed,
+                float(np.linalg.norm(self._pending[3:])) / c.command_angular_speed,
+            )
+            self._left = max(span + backlog, slowest)  # never a speed the controller clips
             self.latency.append(now - arrival)
         self._engage_in, self._clutch_in = s.engage, s.clutch
         self._last = MasterSample(s.t, P.copy(), s.engage, s.clutch)
