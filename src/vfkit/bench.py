@@ -510,49 +510,69 @@ def hostile_clients(port: int, seconds: float, n: int = 200) -> dict:
     return {"attempts": made, "connect_failed": failed, "closed_by_server": closed}
 
 
+def counting_client(port: int, start: float, seconds: float) -> dict:
+    """A well-behaved OpenIGTLink client on ``127.0.0.1:port``: counts ``ToolToBase`` and
+    ``StationStatus`` arriving between ``start`` and ``start + seconds`` s after it
+    connected; returns the rates (1/s)."""
+    from vfkit.teleop.igtl import IGTLClient
+
+    counts = {"ToolToBase": 0, "StationStatus": 0}
+    t0 = time.monotonic()
+
+    def count(msg) -> None:
+        if msg.device_name in counts and start <= time.monotonic() - t0 < start + seconds:
+            counts[msg.device_name] += 1
+
+    cli = IGTLClient(port=port, on_message=count)
+    time.sleep(start + seconds + 0.2)
+    cli.close()
+    return {k: v / seconds for k, v in counts.items()}
+
+
 def _hostile(seconds: float) -> dict:
     """A well-behaved OpenIGTLink client's stream rates and the loop's missed deadlines,
-    without and then with :func:`hostile_clients` (another process) attached."""
+    without and then with :func:`hostile_clients` attached; the client, the attacker and
+    OpenIGTLink each in a process of its own, the loop as ``vfkit station`` runs it."""
     import sys
 
     from vfkit.station.live import LiveStation
-    from vfkit.teleop.igtl import IGTLClient
 
     rate = 250.0
     out = {}
+
+    def spawn(code: str):
+        return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+
+    def result(proc) -> dict:
+        return json.loads(proc.communicate(timeout=120)[0].strip().splitlines()[-1])
+
     for attack in (False, True):
         st = LiveStation("curve", vf=True)
-        proc = None
+        procs = []
         try:
             net = st.serve_igtl(port=0, rate=rate)
-            counts = {"ToolToBase": 0, "StationStatus": 0}
-
-            def count(msg, counts=counts) -> None:
-                if msg.device_name in counts:
-                    counts[msg.device_name] += 1
-
-            cli = IGTLClient(port=net.port, on_message=count)
-            st.run(1.0)  # streaming has begun
+            st.run(0.5)
+            head = "import json; from vfkit.bench import "
+            client = spawn(
+                f"{head}counting_client; print(json.dumps(counting_client({net.port}, 2.0, "
+                f"{seconds!r})))"
+            )
+            procs.append(client)
             if attack:
-                code = (
-                    "import json, sys; from vfkit.bench import hostile_clients; "
-                    f"print(json.dumps(hostile_clients({net.port}, {seconds!r})))"
+                procs.append(
+                    spawn(
+                        f"{head}hostile_clients; import time; time.sleep(1.5); "
+                        f"print(json.dumps(hostile_clients({net.port}, {seconds!r})))"
+                    )
                 )
-                proc = subprocess.Popen(
-                    [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True
-                )
-                time.sleep(0.5)  # the attacker's interpreter starts
+            st.run(2.0)  # the interpreters start, the client connects, the attack begins
             st.periods_us.clear()
             st.missed = 0
-            n0 = dict(counts)
-            t0 = time.perf_counter()
-            st.run(seconds)
-            wall = time.perf_counter() - t0
-            got = {k: (counts[k] - n0[k]) / (wall * rate) for k in counts}
+            st.run(seconds, realtime="auto")
+            got = {k: v / rate for k, v in result(client).items()}
             missed = 10.0 * st.missed / seconds
-            cli.close()
             if attack:
-                rep = json.loads(proc.communicate(timeout=60)[0].strip().splitlines()[-1])
+                rep = result(procs[1])
                 dropped = st.dropped()
                 out["hostile_refused"] = int(
                     sum(v for k, v in dropped.items() if k.startswith(("refused", "closed")))
@@ -566,8 +586,9 @@ def _hostile(seconds: float) -> dict:
                 out["hostile_baseline_missed_per_10s"] = missed
         finally:
             st.close()
-            if proc is not None and proc.poll() is None:
-                proc.kill()
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
     out["hostile_missed_ratio"] = out["hostile_missed_per_10s"] / (
         2.0 * out["hostile_baseline_missed_per_10s"] + 2.0
     )
