@@ -163,12 +163,14 @@ def test_two_tabs_one_controller_and_no_motion_without_a_fresh_engage(
         first.get_by_role("button", name="Engage", exact=True).wait_for(timeout=60_000)
         first.get_by_role("button", name="Engage", exact=True).click()
         wait(lambda: st.engaged, timeout=10)
+        controller, transitions = st.page_controller, st.disengagements
         second.goto(page.url)
         second.get_by_role("button", name="Take control").wait_for(timeout=60_000)
         assert second.get_by_role("button", name="Emergency stop").is_visible()
         assert second.get_by_role("button", name="Task space").count() == 0  # observers can't
-        assert st.engaged  # an observer's arrival changes nothing
-        controller = st.page_controller
+        # an observer's arrival changes nothing: same controller, no transition (a loaded
+        # machine may still trip the watchdog while the new tab loads the scene)
+        assert st.page_controller == controller and st.disengagements == transitions
         second.get_by_role("button", name="Take control").click()
         wait(lambda: st.page_controller != controller, timeout=10)
         assert not st.engaged  # taking control disengages

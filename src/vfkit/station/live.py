@@ -200,6 +200,7 @@ class LiveStation:
         self.page_controller: int | None = None  # the page's controlling client
         self._transition_key: tuple | None = None
         self.disengaged_by: str | None = None  # the last event that cleared engagement
+        self.disengagements = 0  # transitions that cleared engagement so far
         self.refused_total = 0  # every refusal so far (the deque keeps the last 100)
         self.scene_version, self.scene_path = 0, None
         self._gains = self._read_gains()
@@ -828,6 +829,7 @@ class LiveStation:
         for src in ("page", "igtl", "device", *self._src_engage):
             self._src_engage[src] = True
         self.disengaged_by = why
+        self.disengagements += 1
 
     def _transitions(self) -> None:
         m = self.ctrl.modes

@@ -13,7 +13,7 @@ it) before any byte of the scene is sent.
   observer that sees the station and has only the emergency stop, until it takes control
   (which disengages). Every command, the handle and the simulated hand are the controller's
   alone. The page's watchdog is the controller's own liveness: its websocket answers a ping
-  every 0.1 s, and when its pong is older than :data:`CONTROLLER_LIVENESS` the handle's
+  every 0.1 s, and when its pong is older than :data:`CONTROLLER_LIVENESS` (1 s) the handle's
   heartbeat stops, so the station's watchdog trips whatever other tabs do.
 - **Engage** is the station's state, shown on the page; the *Engage* button is one fresh
   engage (release, then press), *Disengage* lets go.
@@ -46,7 +46,7 @@ import numpy as np
 #: Trace length (samples at the view rate) and the deviation that colours it red (m).
 TRACE_SAMPLES, TRACE_RED = 600, 0.005
 #: Oldest pong (s) of the controlling tab's websocket for which its handle is still sent.
-CONTROLLER_LIVENESS = 0.5
+CONTROLLER_LIVENESS = 1.0
 HAND_OFFSET = np.array([0.0, 0.0, 0.06])  # the hand gizmo's rest, above the tool (m)
 
 

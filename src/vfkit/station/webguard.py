@@ -35,7 +35,7 @@ from collections.abc import Callable, Iterator
 from urllib.parse import parse_qs, urlsplit
 
 #: Seconds between pings of each websocket, and the longest a pong may take.
-PING_PERIOD, PONG_TIMEOUT = 0.1, 1.0
+PING_PERIOD, PONG_TIMEOUT = 0.1, 2.0
 COOKIE = "vfkit_session"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 

@@ -33,6 +33,10 @@ def circle_path(radius: float = 0.03, speed: float = 0.02) -> Callable[[float], 
     return path
 
 
+#: Time constant (s) of the simulated hand's yielding to the force it feels.
+HAND_LAG = 0.02
+
+
 def run_master_sim(
     seconds: float = 10.0,
     host: str = "127.0.0.1",
@@ -58,6 +62,7 @@ def run_master_sim(
     period = 1.0 / rate
     engaged = False
     last_say = t0
+    give = np.zeros(3)  # m, how far the hand has yielded to the force
     try:
         cli.buttons(engage=False)
         while True:
@@ -71,7 +76,12 @@ def run_master_sim(
             f = cli.force()
             f = np.zeros(3) if f is None or not np.isfinite(f).all() else f
             forces.append(float(np.linalg.norm(f)))
-            T[:3, 3] = path(max(0.0, t - engage_after)) + f / hand_stiffness
+            # the hand yields to the force through its compliance, smoothly (a first-order
+            # lag of HAND_LAG s): the force arrives in steps at the stream rate, a hand
+            # does not jump with them (and the station trips on a jump)
+            a = 1.0 - math.exp(-period / HAND_LAG)
+            give += a * (f / hand_stiffness - give)
+            T[:3, 3] = path(max(0.0, t - engage_after)) + give
             cli.pose(T, timestamp=time.time())
             sent += 1
             if progress and now - last_say >= 1.0:
