@@ -302,6 +302,8 @@ class LiveStation:
                 label, f"{type(e).__name__}: {e}" if not isinstance(e, ValueError) else str(e)
             )
             return
+        finally:
+            self._transitions()  # a transition it made clears engagement before anything else
         if d is not None and not getattr(d, "ok", True):
             self.refuse(label, d.reason)
 
@@ -925,6 +927,7 @@ class LiveStation:
                     self.refuse(name, d.reason)
             except Exception as e:  # a bad request must not stop the loop
                 self.refuse(name, f"{type(e).__name__}: {e}")
+            self._transitions()
         while self._device_inbox:
             sample, arrival = self._device_inbox.popleft()
             self._admit("device", sample, arrival)

@@ -35,7 +35,9 @@ from collections.abc import Callable, Iterator
 from urllib.parse import parse_qs, urlsplit
 
 #: Seconds between pings of each websocket, and the longest a pong may take.
-PING_PERIOD, PONG_TIMEOUT = 0.1, 2.0
+#: (The page stops the controller's handle after 1 s without a pong; the socket itself is
+#: closed only after PONG_TIMEOUT, so a page process that is briefly slow keeps its tabs.)
+PING_PERIOD, PONG_TIMEOUT = 0.1, 5.0
 COOKIE = "vfkit_session"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
