@@ -63,6 +63,7 @@ def run_master_sim(
     engaged = False
     last_say = t0
     give = np.zeros(3)  # m, how far the hand has yielded to the force
+    last_check, reengaged = t0, 0  # like an operator, the bridge re-engages after a trip
     try:
         cli.buttons(engage=False)
         while True:
@@ -73,6 +74,13 @@ def run_master_sim(
             if not engaged and t >= engage_after:
                 cli.buttons(engage=True)
                 engaged = True
+            elif engaged and now - last_check >= 0.1:  # tripped: release, engage again
+                last_check = now
+                st = cli.status() or {}
+                if st.get("watchdog") == "tripped" or st.get("owner") is None:
+                    cli.buttons(engage=False)
+                    cli.buttons(engage=True)
+                    reengaged += 1
             f = cli.force()
             f = np.zeros(3) if f is None or not np.isfinite(f).all() else f
             forces.append(float(np.linalg.norm(f)))
@@ -107,5 +115,6 @@ def run_master_sim(
         "force_max_n": float(fa.max()) if fa.size else 0.0,
         "force_mean_n": float(fa.mean()) if fa.size else 0.0,
         "tool_position_m": None if tool is None else tool[:3, 3].tolist(),
+        "reengaged": reengaged,
         "status": status,
     }
