@@ -3,6 +3,7 @@ after every transition, screening no message can poison, recovery without a rest
 streams no client can freeze. Every bound is on the simulator's true tool position
 (docs/safety.md lists each row with its test)."""
 
+import contextlib
 import socket
 import struct
 import threading
@@ -37,6 +38,18 @@ def fresh_engage(st, hand):
     wait_for(lambda: not st.engaged)
     hand.cli.buttons(engage=True)
     wait_for(lambda: st.engaged and st.link.watchdog == "ok")
+
+
+@contextlib.contextmanager
+def engaged_hand(st, port):
+    """A hand streaming on its own connection that owns the master after a fresh engage;
+    closed afterwards."""
+    hand = Hand(port)
+    try:
+        fresh_engage(st, hand)
+        yield hand
+    finally:
+        hand.close()
 
 
 def drops(st, reason):
@@ -88,25 +101,19 @@ def test_the_owners_disconnect_trips_and_a_new_owner_needs_its_own_engage(statio
 
 def test_an_absurd_timestamp_is_dropped_and_does_not_lock_the_master_out(station):
     st, port = station
-    hand = Hand(port)
-    try:
-        fresh_engage(st, hand)
+    with engaged_hand(st, port) as hand:
         skew0 = drops(st, "timestamp skew")
         hand.cli.pose(np.eye(4), timestamp=float(0xFFFFFFFF))
         wait_for(lambda: drops(st, "timestamp skew") > skew0)
         p0 = tip(st)
         hand.move([0.0, 0.01, 0.0], 0.5)
         reaches(st, p0, 1, -0.01)  # still driving
-    finally:
-        hand.close()
 
 
 @pytest.mark.parametrize("kind", ["100 mm", "170 deg"])
 def test_an_engaged_jump_trips_instead_of_being_accepted_late(station, kind):
     st, port = station
-    hand = Hand(port)
-    try:
-        fresh_engage(st, hand)
+    with engaged_hand(st, port) as hand:
         time.sleep(0.1)
         held = tip(st)
         hand.on = False  # the streamer pauses; the jumped pose is streamed from here
@@ -126,15 +133,11 @@ def test_an_engaged_jump_trips_instead_of_being_accepted_late(station, kind):
         assert not s["engaged"]
         why = "pose jump too fast" if kind == "100 mm" else "rotation jump too fast"
         assert drops(st, why) >= 1
-    finally:
-        hand.close()
 
 
 def test_headless_recovery_from_an_estop_and_no_motion_until_a_fresh_engage(station):
     st, port = station
-    hand = Hand(port)
-    try:
-        fresh_engage(st, hand)
+    with engaged_hand(st, port) as hand:
         hand.cli.command({"estop": True})
         s = wait_status(hand.cli, lambda s: s["fault"] is not None)
         assert not s["engaged"] and not st.engaged  # cleared at once
@@ -162,8 +165,6 @@ def test_headless_recovery_from_an_estop_and_no_motion_until_a_fresh_engage(stat
         p0 = tip(st)
         hand.move([-0.01, 0.0, 0.0], 0.5)
         reaches(st, p0, 0, 0.01)
-    finally:
-        hand.close()
 
 
 def test_an_estop_from_any_connection_is_honoured(station):
