@@ -66,6 +66,20 @@ def _panel_rebuilt(tab):
         time.sleep(0.1)
 
 
+def _stable_panel_homography(tab):
+    """The panel's homography once two screenshots in a row agree (the view has settled)."""
+    t0 = time.monotonic()
+    prev = None
+    while True:
+        assert time.monotonic() - t0 < 30, "the panel did not settle on the screen"
+        to_screen = _panel_homography(tab)
+        corners = np.array([to_screen(u, v) for u, v in ((0, 0), (639, 0), (639, 479), (0, 479))])
+        if prev is not None and np.abs(corners - prev).max() < 1.0:
+            return to_screen
+        prev = corners
+        time.sleep(0.3)
+
+
 def _panel_homography(tab):
     """Camera-image pixel → screen point: the homography onto the panel's four corners, found
     as the outline of its table grey in a screenshot."""
@@ -77,6 +91,7 @@ def _panel_homography(tab):
     mask = np.all(np.abs(img - grey) < 10, axis=2).astype(np.uint8)
     mask[:, 900:] = 0  # the side panel (its own copy of the image)
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((15, 15), np.uint8))  # shaded links
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     assert contours, "the camera panel is not on the screen"
     outline = max(contours, key=cv2.contourArea)
@@ -104,43 +119,49 @@ def test_a_contour_drawn_on_the_camera_image_lies_on_the_tissue(dome_station):
     wait(lambda: st.surface is not None and st.scene_version >= 1, timeout=60)
     wait(lambda: st.status()["camera"]["frames"] > 10, timeout=30)
     _panel_rebuilt(tab)
-    time.sleep(1.0)  # the panel's image reaches the browser
-    to_screen = _panel_homography(tab)
     vs = VisionScene()
     true = mujoco_camera(vs.model, vs.data, "cam", 640, 480)
     vs.close()
     top = np.asarray(st.scene.planes["table"].origin)
-    # the ring's centre 40 px above and 30 px right of the top's pixel: a panel flipped
-    # either way would put the contour 15+ mm from where it was drawn
-    ut, vt = true.project(top[None])[0]
-    u0, v0 = ut + 30.0, vt - 40.0
-    o, d = true.rays(np.array([[u0, v0]]))
-    aim = st.surface.intersect_ray(o, d[0])
-    flipped = [
-        st.surface.intersect_ray(*(lambda r: (r[0], r[1][0]))(true.rays(np.array([px]))))
-        for px in ([u0, 2 * 239.5 - v0], [2 * 319.5 - u0, v0])
-    ]
+    # a ring 16 x 12 px about a centre 20 px left of and 20 px below the image's centre (the
+    # axes a flip mirrors about), near the top's pixel: a panel flipped either way would put
+    # the ring 15+ mm from where it was drawn
+    u0, v0 = 319.5 - 20.0, 239.5 + 20.0
+    assert np.hypot(*(true.project(top[None])[0] - [u0, v0])) < 25.0  # on the dome's cap
+
+    def on_tissue(u, v):
+        o, d = true.rays(np.array([[u, v]]))
+        return st.surface.intersect_ray(o, d[0])
+
+    aim = on_tissue(u0, v0)
+    flipped = [on_tissue(u0, 2 * 239.5 - v0), on_tissue(2 * 319.5 - u0, v0)]
     assert min(np.linalg.norm(f[:2] - aim[:2]) for f in flipped) > 0.015
     tab.get_by_text("Contour (draw the region)").click()
     tab.get_by_role("button", name="Draw on the tissue").click()
-    time.sleep(0.5)
-    for k in range(12):  # a ring of clicks 30 image pixels about the top, on the image
+    tab.get_by_text("Drawing: click on").wait_for(timeout=30_000)  # clicks draw from now
+    to_screen = _stable_panel_homography(tab)  # the view has turned to face the image
+    ring = []  # where each click should land on the tissue, through the true camera
+    for k in range(12):
         a = 2 * np.pi * k / 12
-        u, v = u0 + 30 * np.cos(a), v0 + 22 * np.sin(a)
+        u, v = u0 + 16 * np.cos(a), v0 + 12 * np.sin(a)
+        ring.append(on_tissue(u, v))
         tab.mouse.click(*to_screen(u, v))
-        time.sleep(0.15)
+        tab.get_by_text(f"Drawing: {k + 1} point").wait_for(timeout=30_000)
     tab.get_by_role("button", name="Finish drawing").click()
     wait(lambda: st.pending_contour is not None, timeout=15)
     contour, source = st.pending_contour
     assert source == "the page" and contour.surface is not None
     h = np.array([st.surface.closest_point(p)[2] for p in contour.points])
     assert np.abs(h).max() < 1e-6  # on the registered tissue
+    # every click lies where it was aimed on the image, to a few screen pixels (about 1 mm
+    # of tissue each, on the view that faces the image), and the ring keeps its size
+    near = [np.linalg.norm(contour.points[:, :2] - q[:2], axis=1).min() for q in ring]
+    assert max(near) < 4e-3, np.round(np.array(near) * 1e3, 1)
     c = contour.points.mean(axis=0)
-    # about the point clicked round on the image (a screen pixel is about 1.6 mm of tissue
-    # on the panel); a flipped or mirrored panel would be 15+ mm off
-    assert np.linalg.norm(c[:2] - aim[:2]) < 5e-3
     r = np.linalg.norm(contour.points[:, :2] - c[:2], axis=1)
-    assert 8e-3 < r.mean() < 25e-3  # 30 px at about 0.5 mm a pixel
+    ring = np.array(ring)
+    r_true = np.linalg.norm(ring[:, :2] - ring[:, :2].mean(axis=0), axis=1)
+    assert abs(r.mean() - r_true.mean()) < 3e-3
     version = st.scene_version
     tab.get_by_role("button", name="Accept new contour").click()
     wait(lambda: st.scene_version == version + 1, timeout=15)

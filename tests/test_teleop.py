@@ -329,3 +329,24 @@ def test_a_burst_of_samples_is_commanded_whole_and_never_faster_than_command_spe
     moved = cmds.sum(axis=0) / 1000
     assert moved[:3] == pytest.approx(R @ [0.1 * 99 / 200, 0, 0], abs=2e-4)
     assert np.linalg.norm(cmds[:, :3], axis=1).max() <= cfg.command_speed + 1e-9
+
+
+def test_an_absurd_first_timestamp_is_replaced_without_a_trip_or_a_lock_out():
+    # the first pose after the anchor carries a timestamp 0xFFFFFFFF s: the consistent run
+    # that follows replaces that baseline without a trip, and the hand's motion comes through
+    from vfkit.teleop.master import SKEW_RUN
+
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=0.5), clock=clock)
+    items = [(0.0, MasterSample(0.0, None, True)), (0.01, MasterSample(4294967295.0, pose(), True))]
+    items += [
+        (k / 100, MasterSample(k / 100, pose([0.0005 * max(0, k - 10), 0, 0]), True))
+        for k in range(2, 60)
+    ]
+    cmds = feed(link, clock, items, 0.8)
+    assert link.dropped["timestamp skew"] == SKEW_RUN
+    assert link.dropped["clock baseline replaced"] == 1
+    assert "sender clock re-based" not in link.dropped
+    assert link.engaged and link.watchdog == "ok"
+    moved = cmds.sum(axis=0) / 1000
+    assert moved[:3] == pytest.approx(R @ [0.0005 * 49, 0, 0], abs=1e-3)

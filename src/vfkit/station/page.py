@@ -200,6 +200,7 @@ class StationPage:
         self._tip_pos: np.ndarray | None = None
         self.camera = None  # the simulated camera over the dome (tissue "dome")
         self._camera_node = None
+        self._view_before_drawing = None  # the controller's view while it draws on the image
         self._tissue_node = None
         self._draw_static()
         self.robot = RobotView(self.server.scene, station.arm)
@@ -881,6 +882,8 @@ class StationPage:
             sc.remove_pointer_callback()
         except Exception:  # noqa: BLE001 - none registered yet
             pass
+        where = "the tissue or the camera image" if self.camera is not None else "the plane"
+        self._face_panel()
 
         @sc.on_pointer_event("click")
         def _(e) -> None:
@@ -889,12 +892,63 @@ class StationPage:
             o, d = np.asarray(e.ray_origin, float), np.asarray(e.ray_direction, float)
             p = self._click_point(o, d / np.linalg.norm(d))
             if p is None:
+                self._say_drawing(f"Drawing: that click missed {where}.")
                 return
             self._clicked.append(p)
             pts = np.array(self._clicked)
             self._drawn = self.server.scene.add_point_cloud(
                 "/drawing", pts, colors=(230, 60, 200), point_size=0.006
             )
+            n = len(pts)
+            self._say_drawing(f"Drawing: {n} point{'s' * (n != 1)}; *Finish drawing* closes it.")
+
+        # sent after the pointer request on the same socket: once the page shows it, clicks draw
+        self._say_drawing(f"Drawing: click on {where}; *Finish drawing* closes it.")
+
+    def _controller_camera(self):
+        with self._lock:
+            state = self._clients.get(self._controller) if self._controller is not None else None
+        return None if state is None else state["client"].camera
+
+    def _face_panel(self) -> None:
+        """While drawing, the controller's view faces the camera image, which fills most of
+        the view left of the side panel (a click there is a few tenths of an image pixel);
+        :meth:`_finish_drawing` puts the view back."""
+        cam = self._controller_camera()
+        if cam is None or self._camera_node is None:
+            return
+        try:
+            if self._view_before_drawing is None:
+                self._view_before_drawing = tuple(
+                    np.array(v, dtype=float) for v in (cam.position, cam.look_at, cam.up_direction)
+                )
+            R, pos = self._camera_pose
+            h = CAMERA_PANEL[1]
+            dist = 2.0 * (h / 2) / np.tan(cam.fov / 2)  # the image fills half the height
+            centre = pos + 0.03 * R[:, 0]  # the image sits left of centre, clear of the panel
+            cam.up_direction = tuple(R[:, 1])
+            cam.position = tuple(centre + dist * R[:, 2])
+            cam.look_at = tuple(centre)
+        except AssertionError:  # the browser has not reported its camera yet
+            self._view_before_drawing = None
+
+    def _restore_view(self) -> None:
+        view = self._view_before_drawing
+        cam = self._controller_camera()
+        self._view_before_drawing = None
+        if view is None or cam is None:
+            return
+        position, look_at, up = view
+        cam.up_direction = tuple(up)
+        cam.position = tuple(position)
+        cam.look_at = tuple(look_at)
+
+    def _say_drawing(self, text: str) -> None:
+        """The contour folder's line, on the controlling client's page."""
+        with self._lock:
+            state = self._clients.get(self._controller) if self._controller is not None else None
+        if state is not None and "contour" in state:
+            state["contour"].content = text
 
     def _finish_drawing(self) -> None:
         """Close the clicked polygon, densify it every 0.5 mm and propose it: the station
@@ -903,9 +957,11 @@ class StationPage:
             self.server.scene.remove_pointer_callback()
         except Exception:  # noqa: BLE001 - not drawing
             pass
+        self._restore_view()
         pts = getattr(self, "_clicked", [])
         if len(pts) < 3:
             self.errors.append("a drawing needs at least 3 clicked points")
+            self._say_drawing("A drawing needs at least 3 clicked points: *Draw* again.")
             return
         P = np.vstack([pts, pts[:2]])  # closed, with a little overlap, as a hand would draw
         dense = []

@@ -41,6 +41,7 @@ PING_PERIOD, PONG_TIMEOUT = 0.1, 5.0
 COOKIE = "vfkit_session"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
+
 def new_token() -> str:
     """A fresh page token: 24 random bytes (192 bits), URL-safe text."""
     return secrets.token_urlsafe(24)

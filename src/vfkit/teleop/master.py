@@ -28,9 +28,11 @@ arrivals, not timestamps), and the sender's clock is tied to the arrival clock b
 taken from the first sample after an anchor and followed slowly by accepted samples, so no
 single message can become the baseline: one outside the skew is dropped and counted, and
 only a run of :data:`SKEW_RUN` consistent ones re-bases the clock (which, while engaged,
-trips the link). While engaged, a step beyond ``max_step`` or ``max_speed``, or a rotation
-beyond ``max_rotation_step`` or ``max_angular_speed``, *trips* the link like the watchdog:
-zero twist, latched until a fresh engage (:meth:`MasterLink.trip`).
+trips the link). A baseline no later sample ever agreed with (the first sample after an
+anchor was the outlier) is replaced by such a run without a trip, counted as ``clock
+baseline replaced``: nothing had moved on it. While engaged, a step beyond ``max_step`` or
+``max_speed``, or a rotation beyond ``max_rotation_step`` or ``max_angular_speed``, *trips*
+the link like the watchdog: zero twist, latched until a fresh engage (:meth:`MasterLink.trip`).
 
 A sample whose ``pose`` is None carries only the buttons (an OpenIGTLink
 ``MasterButtons``): it can engage, disengage or clutch, and never moves the slave.
@@ -148,6 +150,7 @@ class MasterLink:
         self._t_prev: float | None = None
         self._offset: float | None = None  # arrival − sender time (s), the clock baseline
         self._skew_run: list[float] = []  # offsets of consecutive out-of-skew samples
+        self._agreed = 0  # samples that agreed with the baseline since it was taken
         self.latency: collections.deque = collections.deque(maxlen=100_000)  # s
 
     # ------------------------------------------------------------------ input side
@@ -163,10 +166,11 @@ class MasterLink:
         """The sender's time against the arrival clock (see the module docstring)."""
         o = arrival - s.t
         if self._offset is None:
-            self._offset = o
+            self._offset, self._agreed = o, 0
             return None
         if abs(o - self._offset) <= self.cfg.max_skew:
             self._skew_run.clear()
+            self._agreed += 1
             self._offset += 0.01 * (o - self._offset)  # follows a slow drift only
             return None
         run = self._skew_run
@@ -174,10 +178,13 @@ class MasterLink:
             run.clear()  # not consistent with the run: a new one starts
         run.append(o)
         if len(run) >= SKEW_RUN:  # the baseline was the outlier: re-base, never silently
-            self._offset = o
+            confirmed = self._agreed > 0
+            self._offset, self._agreed = o, len(run) - 1
             run.clear()
             self._last = None  # the next pose anchors anew
-            if self._armed:
+            if not confirmed:  # it was one sample (the first after an anchor): no trip
+                self.drop("clock baseline replaced")
+            elif self._armed:
                 self.trip("sender clock re-based")
             return "timestamp skew"
         return "timestamp skew"
