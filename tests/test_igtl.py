@@ -305,7 +305,10 @@ def test_the_station_records_a_telemanipulated_trial(station, tmp_path):
     table, meta = read_recording(path)
     d = table.to_pydict()
     assert meta["operator"] == "master" and meta["user"] == "u1"
-    assert table.num_rows > 500 and any(d["engaged"]) and not all(d["engaged"])
+    # every tick of the trial, none skipped (the row count follows the loop, not the clock)
+    t = np.asarray(d["t"])
+    assert table.num_rows > 100 and np.allclose(np.diff(t), st.ctrl.cfg.dt, rtol=0, atol=1e-9)
+    assert any(d["engaged"]) and not all(d["engaged"])
     assert max(abs(v) for v in d["cmd_vy"]) > 0.005  # the hand's motion, commanded
     assert path in st.recordings
 

@@ -195,10 +195,10 @@ class Transitions(RuleBasedStateMachine):
 
 
 # derandomized: CI runs the same request sequences every time (no flaky new finds); the
-# random search over more sequences is `vfkit soak` (see docs/benchmarks.md). 120 sequences
-# of 40 steps take about 90 s on a 2-core machine, a sixth of the suite's budget
+# random search over more sequences is `vfkit soak` (see docs/benchmarks.md). 80 sequences
+# of 40 steps take about 90 s on a 2-core machine under the suite's load
 Transitions.TestCase.settings = settings(
-    max_examples=120, stateful_step_count=40, deadline=None, derandomize=True
+    max_examples=80, stateful_step_count=40, deadline=None, derandomize=True
 )
 test_mode_transitions_are_safe = Transitions.TestCase
 

@@ -1,6 +1,5 @@
 """The station page in a real browser: Debian's chromium driven by Playwright."""
 
-import shutil
 import threading
 import time
 from pathlib import Path
@@ -9,11 +8,12 @@ import numpy as np
 import pytest
 from playwright.sync_api import sync_playwright
 
+from vfkit.station.chromium import CHROMIUM_ARGS, chromium_path
 from vfkit.station.live import LiveStation
 from vfkit.teleop import MasterConfig
 
 ROOT = Path(__file__).resolve().parents[1]
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM = chromium_path()
 IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
@@ -22,10 +22,7 @@ def browser():
     """Debian's chromium driven by Playwright, shared by the module's tests."""
     assert CHROMIUM, "the page tests need Debian's chromium (.ci/run installs it)"
     with sync_playwright() as p:
-        b = p.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"],
-        )
+        b = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         yield b
         b.close()
 
@@ -298,13 +295,13 @@ def test_a_contour_is_drawn_on_the_plane_shown_and_accepted(page_station):
     wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
     tab.get_by_text("Contour (draw the region)").click()
     tab.get_by_role("button", name="Draw on the plane").click()
-    time.sleep(0.5)
+    tab.get_by_text("Drawing: click on").wait_for(timeout=30_000)  # clicks draw from now
     box = tab.locator("canvas").first.bounding_box()
     cx, cy = box["x"] + box["width"] * 0.35, box["y"] + box["height"] * 0.55
     for k in range(10):  # a ring of clicks about the tool, on the plane
         a = 2 * np.pi * k / 10
         tab.mouse.click(cx + 70 * np.cos(a), cy + 40 * np.sin(a))
-        time.sleep(0.15)
+        tab.get_by_text(f"Drawing: {k + 1} point").wait_for(timeout=30_000)
     tab.get_by_role("button", name="Finish drawing").click()
     wait(lambda: st.pending_contour is not None, timeout=10)
     tab.locator("p", has_text="New contour").first.wait_for(timeout=5000)

@@ -155,8 +155,8 @@ def test_two_tabs_one_controller_and_no_motion_without_a_fresh_engage(
     nothing."""
     st, page = guarded
     wait(lambda: st.page_controller is None, timeout=10)
-    first = browser.new_page(viewport={"width": 1280, "height": 800})
-    second = browser.new_page(viewport={"width": 1280, "height": 800})
+    first = browser.new_page(viewport={"width": 960, "height": 600})
+    second = browser.new_page(viewport={"width": 960, "height": 600})
     lurker = None
     try:
         first.goto(page.url)

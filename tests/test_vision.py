@@ -143,13 +143,14 @@ def test_on_breathing_tissue_the_fixture_follows_without_jumps(monkeypatch):
     drawn = (scene, *draw_contour(scene))
     mean, haus = drawn[-1]
     assert mean < 0.6 and haus < 1.0  # drawn while the tissue breathed 3 mm
-    res = {u: run_moving(u, 6.0, drawn=drawn) for u in ("none", "step", "smooth")}
+    # one breathing cycle (4 s at 0.25 Hz) each
+    res = {u: run_moving(u, 4.0, drawn=drawn) for u in ("none", "step", "smooth")}
     assert all(r["fault"] is None for r in res.values())
     none, smooth, step = res["none"], res["smooth"], res["step"]
     assert none["surface_mm"] > 1.2  # the fixture left behind as the tissue moves
     assert smooth["surface_mm"] < 0.4 and smooth["surface_mm"] < none["surface_mm"] / 4
     assert smooth["contour_mm"] < none["contour_mm"]
-    assert smooth["camera_frames"] == 90 and smooth["registrations_failed"] == 0
+    assert smooth["camera_frames"] == 60 and smooth["registrations_failed"] == 0
     # a stepped update changes the fixture's output by mm/s at once; a smooth one by
     # hundredths of that per tick
     assert step["update_jump_median_mm_s"] > 1.0

@@ -214,19 +214,19 @@ def run(
         res.update({"vision_frame_s": float("nan"), "vision_rate_hz": 0.0})
     say("closed loop")
     res.update(_closed_loop(seconds=2.0 if quick else 10.0))
-    say(f"paced 1 kHz loop ({5 if quick else 60} s)")
-    res.update(_paced(seconds=5.0 if quick else 60.0))
+    say(f"paced 1 kHz loop ({3 if quick else 60} s)")
+    res.update(_paced(seconds=3.0 if quick else 60.0))
 
     if not quick:
         say("the default in-silico study (6 users x 3 tasks x (5 + 5) trials of 30 s)")
         res.update(_study())
-    secs = 5.0 if quick else 30.0
+    secs = 3.0 if quick else 30.0
     say(f"teleoperation: 1 kHz OpenIGTLink master, the page open in chromium ({secs:g} s)")
     res.update(_teleop(seconds=secs))
     if not quick:
         say(f"the same without real-time scheduling ({secs:g} s)")
         res.update(_teleop(seconds=secs, realtime=False, prefix="teleop_normal"))
-    secs = 3.0 if quick else 10.0
+    secs = 2.0 if quick else 10.0
     say(f"OpenIGTLink under attack: 200 hostile connection attempts ({secs:g} s, and without)")
     res.update(_hostile(seconds=secs))
     say("reference libraries (raw Pinocchio, Robotics Toolbox)")
@@ -373,9 +373,9 @@ def _study() -> dict:
 def _open_page(url: str):
     """A headless Debian chromium showing ``url`` (software WebGL), or None when Playwright
     or chromium is missing. Returns a function that closes it."""
-    import shutil
+    from vfkit.station.chromium import CHROMIUM_ARGS, chromium_path
 
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    exe = chromium_path()
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
@@ -383,10 +383,7 @@ def _open_page(url: str):
     if exe is None:
         return None
     pw = sync_playwright().start()
-    browser = pw.chromium.launch(
-        executable_path=exe,
-        args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"],
-    )
+    browser = pw.chromium.launch(executable_path=exe, args=list(CHROMIUM_ARGS))
     tab = browser.new_page(viewport={"width": 1280, "height": 800})
     tab.goto(url)
     tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
@@ -419,7 +416,8 @@ def _teleop(
             close_page = _open_page(pp.url)
             shown = "served, no browser (chromium missing)" if close_page is None else "chromium"
         cmd = [sys.executable, "-m", "vfkit", "master-sim", "--port", str(net.port)]
-        cmd += ["--rate", "1000", "--seconds", f"{seconds + 1.0:g}", "--json"]
+        # it streams until stopped below: its start-up (imports, engage) varies with the load
+        cmd += ["--rate", "1000", "--seconds", f"{seconds + 60.0:g}", "--json"]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         t0 = time.monotonic()
         while net.connected == 0 or st.link.accepted < 100:  # streaming has begun
@@ -436,7 +434,8 @@ def _teleop(
             close_page()
         st.close()
         if proc is not None:
-            proc.wait(timeout=30)
+            proc.terminate()
+            proc.communicate(timeout=30)
     t = st.timing()
     out = {
         "period_us_p99": t["period_us_p99"],
