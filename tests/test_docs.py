@@ -30,3 +30,20 @@ def test_docs_build_strict_and_cover_the_api(tmp_path):
     guide = (site / "guide" / "fixtures" / "index.html").read_text()
     for cls in ("Wall", "Sphere", "FastSphere"):  # the worked examples, included from the file
         assert f'<span class="nc">{cls}</span>' in guide, cls
+
+
+def test_every_test_the_docs_name_exists():
+    # docs/*.md name the regression test of each bound as `file.py::test_name` (a bare
+    # `::test_name` continues the file before it): each must be a test of that file
+    import re
+
+    missing, last = [], ""
+    for md in sorted((ROOT / "docs").rglob("*.md")):
+        for cell in re.findall(r"`([^`\s]*::test_[A-Za-z0-9_]+)", md.read_text()):
+            file, name = cell.split("::")[:2]
+            file = last = file or last
+            src = ROOT / "tests" / Path(file).name
+            found = src.exists() and re.search(rf"^(def {name}\(|{name} = )", src.read_text(), re.M)
+            if not found:
+                missing.append(f"{md.name}: {file}::{name}")
+    assert not missing, missing
