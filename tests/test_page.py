@@ -200,22 +200,31 @@ def test_the_joint_space_panel_moves_a_joint_with_the_planner(page_station):
     assert np.abs(np.degrees(st.plant.data.qpos[:5] - q_before[:5])).max() < 0.5
 
 
-def test_record_scene_admittance_and_plots_from_the_page(page_station):
+def test_record_scene_admittance_and_plots_from_the_page(page_station, tmp_path):
     st, _, tab = page_station
-    out = ROOT / "out"
-    out.mkdir(exist_ok=True)
-    trial = out / "page-trial.parquet"
-    trial.unlink(missing_ok=True)
     tab.get_by_text("Trial recording", exact=True).click()  # open the folder
     box = text_input(tab, "File (.parquet)")
-    box.fill(str(trial))
+    assert box.input_value() == "out/trial-{time}.parquet"  # the default: a folder made
+    template = tmp_path / "not-yet" / "trial-{time}.parquet"  # a folder that does not exist
+    box.fill(str(template))
     box.press("Enter")
+    pressed = time.time()
     tab.get_by_role("button", name="Record", exact=True).click()
-    wait(lambda: st.status()["recording"] == str(trial))
+    wait(lambda: st.status()["recording"] is not None)
+    trial = Path(st.status()["recording"])
+    stamp = time.mktime(time.strptime(trial.stem.removeprefix("trial-"), "%Y%m%d-%H%M%S"))
+    assert trial.parent == template.parent and pressed - 1 <= stamp <= time.time()
     tab.locator("p", has_text="recording").first.wait_for(timeout=5000)
     time.sleep(0.3)
     tab.get_by_role("button", name="Stop recording").click()
     wait(lambda: trial.exists(), timeout=10)
+    tab.locator("p", has_text=f"Recorded: {trial}").first.wait_for(timeout=10_000)
+    # the same name again is refused, never overwritten
+    box.fill(str(trial))
+    box.press("Enter")
+    tab.get_by_role("button", name="Record", exact=True).click()
+    tab.locator("p", has_text="exists already").first.wait_for(timeout=10_000)
+    assert st.status()["recording"] is None
     # a scene that cannot be read is refused with its reason; the running one stays
     tab.get_by_text("Scene", exact=True).first.click()
     box = text_input(tab, "Scene file (.toml)")

@@ -29,6 +29,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -620,9 +621,16 @@ class LiveStation:
         path = c.get("path")
         if not isinstance(path, str) or not path:
             raise ValueError(f"'path' must be a file name, got {path!r}")
+        # {time} is the moment Record was pressed (this command), not the page's load
+        path = path.replace("{time}", time.strftime("%Y%m%d-%H%M%S"))
 
         def start() -> None:  # the file is checked and created off the loop thread
             try:
+                if Path(path).suffix != ".parquet":
+                    raise ValueError(f"a recording is a .parquet file, got {Path(path).name!r}")
+                if Path(path).exists():
+                    raise ValueError(f"{path} exists already: choose another name")
+                Path(path).parent.mkdir(parents=True, exist_ok=True)  # out/ on a fresh clone
                 self.record_start(path, {"source": "page"})
             except (ValueError, OSError) as e:
                 self.refuse("record", str(e))
@@ -1097,6 +1105,7 @@ class LiveStation:
                 "contour": self._active_contour_view,
             },
             "recording": None if self._recorder is None else str(self._recorder.path),
+            "recordings": [str(r) for r in self.recordings[-5:]],  # the last finished ones
             "loop": {
                 "ticks": self.ticks,
                 "missed": self.missed,

@@ -759,10 +759,13 @@ class StationPage:
             scale = gui.add_number("Scale", initial_value=1.0, min=0.05, max=10.0, step=0.05)
         with gui.add_folder("Trial recording", expand_by_default=False):
             rec_path = gui.add_text(
-                "File (.parquet)", initial_value=time.strftime("out/trial-%Y%m%d-%H%M%S.parquet")
+                "File (.parquet)",
+                initial_value="out/trial-{time}.parquet",
+                hint="{time} becomes the time Record is pressed; the folder is created",
             )
             rec = gui.add_button("Record")
             rec_stop = gui.add_button("Stop recording")
+            state["recordings"] = gui.add_markdown("No recordings yet.")
         with gui.add_folder("View"):
             show_trace = gui.add_checkbox("Show trace", True)
             clear_trace = gui.add_button("Clear trace")
@@ -1053,6 +1056,15 @@ class StationPage:
                 continue
             if state["status"].content != text:
                 state["status"].content = text
+            if "recordings" in state:
+                done = s.get("recordings") or []
+                listed = (
+                    "Recorded: " + ", ".join(f"`{r}`" for r in done[-5:])
+                    if done
+                    else "No recordings yet."
+                )
+                if state["recordings"].content != listed:
+                    state["recordings"].content = listed
             if "study" in state and s.get("study") is not None:
                 state["study"].content = _study_text(s["study"])
             for i, b in enumerate(state.get("targets", ())):
