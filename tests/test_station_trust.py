@@ -187,6 +187,50 @@ def test_an_estop_from_any_connection_is_honoured(station):
     wait_for(lambda: st.ctrl.modes.mode.value == "task")
 
 
+def test_while_a_page_is_in_charge_openigtlink_can_only_stop(station):
+    # a page client controls the station (nobody owns the master): a connection that never
+    # engaged cannot switch the fixture off, the motors off, or clear a stop; the e-stop it
+    # may still send (test_an_estop_from_any_connection_is_honoured)
+    st, port = station
+    st.request("fixture", lambda: st.execute({"cmd": "fixture", "name": "plane"}))
+    wait_for(lambda: st.ctrl.modes.fixture == "plane")
+    fixture, mode = st.ctrl.modes.fixture, st.ctrl.modes.mode.value
+    assert mode == "task"
+    st.request("controller", lambda: st.execute({"cmd": "controller", "client": 7}))
+    wait_for(lambda: st.page_controller == 7)
+    stranger = IGTLClient(port=port)
+    try:
+        foreign0, refused0 = drops(st, "foreign"), st.refused_total
+        for payload in ({"fixture": "off"}, {"motors": False}, {"space": "joint"}, {"ack": True}):
+            stranger.command(payload)
+        wait_for(lambda: st.refused_total >= refused0 + 4)
+        assert st.ctrl.modes.fixture == fixture and st.ctrl.modes.mode.value == mode
+        assert drops(st, "foreign") >= foreign0 + 4
+        assert all("only the e-stop" in why for _, why in list(st.refused)[-4:])
+    finally:
+        stranger.close()
+        st.request("controller", lambda: st.execute({"cmd": "controller", "client": None}))
+        wait_for(lambda: st.page_controller is None)
+
+
+def test_while_a_device_owns_the_master_openigtlink_can_only_stop(station):
+    st, port = station
+    fixture = st.ctrl.modes.fixture
+    st.request("owner", lambda: setattr(st, "_owner", "device"))  # as _admit makes it
+    wait_for(lambda: st.status()["owner"] == "device")
+    stranger = IGTLClient(port=port)
+    try:
+        refused0 = st.refused_total
+        stranger.command({"fixture": "off"})
+        wait_for(lambda: st.refused_total > refused0)
+        assert st.ctrl.modes.fixture == fixture
+        assert "the device owns the master" in st.refused[-1][1]
+    finally:
+        stranger.close()
+        st.request("owner", lambda: setattr(st, "_owner", None))
+        wait_for(lambda: st.status()["owner"] is None)
+
+
 def _raw(port, rcvbuf=None):
     s = socket.socket()
     if rcvbuf:

@@ -737,7 +737,7 @@ class LiveStation:
         if cmd is None or cmd.get("cmd") not in NET_COMMANDS:
             self.link.drop("bad StationCommand")
             return
-        self.request(str(cmd["cmd"]), lambda: self.execute(cmd))
+        self.request(str(cmd["cmd"]), lambda: self._net_command(cmd))
 
     def stop(self) -> None:
         """Ask the loop to end after the current tick."""
@@ -882,9 +882,34 @@ class LiveStation:
         for c in self._net.channel.commands():
             name = c.get("cmd") if isinstance(c, dict) else None
             if name in NET_COMMANDS or name == "contour_propose":
-                self.execute(c)  # through the mode machine, refusals in the status
+                self._net_command(c)  # through the mode machine, refusals in the status
             else:
                 self.link.drop("bad StationCommand")
+
+    def _igtl_refusal(self) -> str | None:
+        """Why an OpenIGTLink ``StationCommand`` other than the e-stop is not taken now, or
+        None. The protocol already keeps it to the owning connection while an OpenIGTLink
+        master owns the station's master; across sources: while the page or a device owns
+        it, or while nobody does but a page client controls the station (and OpenIGTLink is
+        not its chosen master), the person in charge is not on OpenIGTLink. A headless
+        station (no page) takes them from any connection while nobody owns the master."""
+        if self._owner not in (None, "igtl"):
+            return f"the {self._owner} owns the master: over OpenIGTLink only the e-stop is taken"
+        if self._owner is None and self.page_controller is not None:
+            if self.master_source != "igtl":
+                return "a page controls the station: over OpenIGTLink only the e-stop is taken"
+        return None
+
+    def _net_command(self, c: dict) -> None:
+        """An OpenIGTLink station command (loop thread): the e-stop always, others as
+        :meth:`_igtl_refusal` allows (a refusal is counted as ``foreign`` and reported)."""
+        name = c.get("cmd")
+        why = None if name == "estop" else self._igtl_refusal()
+        if why is not None:
+            self.link.drop("foreign")
+            self.refuse(str(c.get("label") or name), why)
+            return
+        self.execute(c)
 
     def _poll_pages(self) -> None:
         from vfkit.teleop.master import MasterSample
