@@ -588,6 +588,7 @@ class StationPage:
             self._engage = False
             self._handle_pose = None
             self._hand = None
+            self._view_before_drawing = None  # the old controller's view is not the new one's
         self._announce_controller()
         if old is not None:
             self._reset_client(old)
@@ -620,6 +621,7 @@ class StationPage:
                 self._engage = False
                 self._handle_pose = None
                 self._hand = None
+                self._view_before_drawing = None
         if gone is not None and was:
             self._announce_controller()
 
@@ -914,9 +916,10 @@ class StationPage:
         return None if state is None else state["client"].camera
 
     def _face_panel(self) -> None:
-        """While drawing, the controller's view faces the camera image, which fills most of
-        the view left of the side panel (a click there is a few tenths of an image pixel);
-        :meth:`_finish_drawing` puts the view back."""
+        """While drawing, the controller's view faces the camera image, which fills half of
+        the view's height left of the side panel (a screen pixel is then about one image
+        pixel, not the three or four of the default view); :meth:`_finish_drawing` puts the
+        view back."""
         cam = self._controller_camera()
         if cam is None or self._camera_node is None:
             return
