@@ -1,6 +1,7 @@
 """The kernel cache: a writable location always chosen (or none, and kernels still run), a
 key over every kernel source, a notice while compiling."""
 
+import json
 import os
 import re
 import shutil
@@ -95,3 +96,98 @@ def test_first_use_compiles_with_a_notice_then_loads_from_the_cache(tmp_path):
     second = run_first_use(env)
     assert second.returncode == 0 and second.stdout == first.stdout
     assert "compiling" not in second.stderr
+
+
+# a small kernel module, copied to several folders (clones) in the tests below
+KERNELS = """
+from vfkit._jit import jit
+
+
+@jit
+def twice_plus(x):
+    return 2 * x + 1
+"""
+
+PROBE = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from vfkit import _jit
+import vfk_probe_kernels as m
+if len(sys.argv) > 2:  # wait for the go, so that two probes compile at the same time
+    print("ready", flush=True)
+    sys.stdin.readline()
+args = (1.5, 3) if len(sys.argv) < 4 else (3, 1.5)
+r = [m.twice_plus(a) for a in args]
+hits = sum(m.twice_plus.stats.cache_hits.values())
+print(json.dumps({"compiled": _jit._NOTICE.started, "hits": hits, "r": r}))
+"""
+
+
+def clone(root: Path, text: str = KERNELS, mtime: float | None = None) -> Path:
+    """A folder holding the probe's kernel module (a clone of it), with the given mtime."""
+    root.mkdir(parents=True, exist_ok=True)
+    f = root / "vfk_probe_kernels.py"
+    f.write_text(text)
+    if mtime is not None:
+        os.utime(f, (mtime, mtime))
+    return root
+
+
+def probe(folder: Path, cache: Path, *gate: str, start: bool = False):
+    env = {k: v for k, v in os.environ.items() if k not in ("VFKIT_CACHE_DIR", "NUMBA_CACHE_DIR")}
+    env["VFKIT_CACHE_DIR"] = str(cache)
+    cmd = [sys.executable, "-c", PROBE, str(folder), *gate]
+    if start:
+        return subprocess.Popen(
+            cmd, env=env, text=True, stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        )
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.splitlines()[-1])
+
+
+def test_clones_with_the_same_sources_share_the_cache(tmp_path):
+    cache = tmp_path / "cache"
+    a = clone(tmp_path / "clone-a", mtime=1_000_000_000)
+    b = clone(tmp_path / "elsewhere" / "clone-b", mtime=1_700_000_000)
+    first = probe(a, cache)
+    assert first["compiled"] > 0 and first["hits"] == 0 and first["r"] == [4.0, 7]
+    second = probe(b, cache)  # another path, another mtime, the same content
+    assert second == {"compiled": 0, "hits": 2, "r": [4.0, 7]}
+    assert [p.name for p in (cache).glob("kernels-*/*")] == ["vfk_probe_kernels"]
+
+
+def test_an_edited_kernel_is_compiled_not_loaded(tmp_path):
+    cache = tmp_path / "cache"
+    a = clone(tmp_path / "a")
+    assert probe(a, cache)["r"] == [4.0, 7]
+    edited = KERNELS.replace("2 * x + 1", "2 * x + 2")
+    b = clone(tmp_path / "b", edited, mtime=(a / "vfk_probe_kernels.py").stat().st_mtime)
+    got = probe(b, cache)  # the same mtime and size, another content
+    assert got["compiled"] > 0 and got["hits"] == 0 and got["r"] == [5.0, 8]
+    assert probe(a, cache)["r"] == [4.0, 7]  # and back: never the other clone's code
+
+
+def test_two_processes_compiling_into_one_empty_cache(tmp_path):
+    cache = tmp_path / "cache"
+    a, b = clone(tmp_path / "a"), clone(tmp_path / "b")
+    # each compiles both signatures, in opposite orders, released at the same moment
+    procs = [probe(a, cache, "gate", start=True), probe(b, cache, "gate", "reversed", start=True)]
+    try:
+        for p in procs:
+            assert p.stdout.readline().strip() == "ready"
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        outs = [p.communicate(timeout=300)[0] for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    assert [p.returncode for p in procs] == [0, 0]
+    got = [json.loads(o.splitlines()[-1]) for o in outs]
+    assert got[0]["r"] == [4.0, 7] and got[1]["r"] == [7, 4.0]
+    # the index names both signatures, each with its own code
+    third = probe(clone(tmp_path / "c"), cache)
+    assert third == {"compiled": 0, "hits": 2, "r": [4.0, 7]}
+    assert isinstance(third["r"][1], int)

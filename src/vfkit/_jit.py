@@ -1,5 +1,5 @@
-"""Numba set-up for vfkit's compiled kernels: where the cache lives, when it is stale, and a
-notice while kernels compile.
+"""Numba set-up for vfkit's compiled kernels: where the cache lives, when it is stale, how
+processes share it, and a notice while kernels compile.
 
 * **Location.** Compiled kernels are cached in ``$VFKIT_CACHE_DIR``, else
   ``$NUMBA_CACHE_DIR/vfkit``, else the per-user cache folder (``$XDG_CACHE_HOME/vfkit`` or
@@ -12,23 +12,41 @@ notice while kernels compile.
   a hash of *all* kernel sources (:data:`KERNEL_SOURCES`) and of the Python, NumPy and Numba
   versions: any edit moves every kernel to a fresh folder. Folders of other keys unused for
   :data:`PRUNE_DAYS` days are removed.
-* **Notice.** The first use of a kernel on a machine compiles it (about a minute for the
-  whole station on one core); while that happens one line on stderr says so and counts the
-  kernels compiled.
+* **Content, not place.** Numba's own locators file a kernel under a hash of its source
+  file's absolute folder, so a second clone (or a fresh ``git clone``) compiled everything
+  again. Kernels declared with :func:`jit` are filed under their module's dotted name
+  (``vfkit.fixtures._kernels``: the path inside the package) and judged fresh by the hash of
+  their file's content (:class:`KernelLocator`): every clone and install of the same sources
+  shares one cache.
+* **Several processes.** The loop, page and network processes, two stations or a test
+  suite may compile into one folder at once. Each file is written whole and renamed into
+  place (numba's own writes), a compiled signature's data file is named by its index key, so
+  two processes never write different code under one name, and the index is read, merged and
+  rewritten under a lock (:class:`_LockedIndex`); while one process compiles a kernel another
+  that needs it waits and loads the result instead of compiling it again (:data:`WAIT_S`).
+* **Notice.** The first use of a kernel on a machine compiles it; while that happens one line
+  on stderr says so and counts the kernels compiled (and the parts done, N of M, when the
+  caller announces them with :func:`expect_parts`).
 
 Kernels are declared with :func:`jit` (``numba.njit`` with this cache).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
+import inspect
 import os
 import shutil
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+
+from numba.core import caching as _nbc
 
 #: Files (relative to the vfkit package) holding compiled kernels; their contents key the cache.
 KERNEL_SOURCES = (
@@ -44,6 +62,11 @@ KERNEL_SOURCES = (
 )
 #: Cache folders of other keys older than this are pruned (days).
 PRUNE_DAYS = 14
+#: The cache's layout (KernelLocator, _LockedIndex); part of the key, so that a change of it
+#: starts a fresh folder.
+LAYOUT = 2
+#: Longest wait (s) for another process compiling the same kernel before compiling it here.
+WAIT_S = 300.0
 
 _PKG = Path(__file__).resolve().parent
 
@@ -53,7 +76,7 @@ def source_key(root: Path = _PKG, files: tuple[str, ...] = KERNEL_SOURCES) -> st
     import numpy
 
     h = hashlib.sha256()
-    h.update(f"{sys.version_info[:3]} numpy {numpy.__version__}".encode())
+    h.update(f"layout {LAYOUT} {sys.version_info[:3]} numpy {numpy.__version__}".encode())
     try:
         from importlib.metadata import version
 
@@ -118,33 +141,241 @@ def _prune(current: Path) -> None:
         pass
 
 
+# ------------------------------------------------------------------ the cache itself
+@functools.lru_cache(maxsize=256)
+def _content_hash(path: str, mtime_ns: int, size: int) -> str:
+    """sha256 of a file's bytes; mtime and size only key the memo (a changed file is read
+    again), never the result."""
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def file_stamp(path: str) -> str:
+    """A source file's freshness for the cache: the hash of its content."""
+    st = os.stat(path)
+    return _content_hash(path, st.st_mtime_ns, st.st_size)
+
+
+def _try_lock(fd: int, timeout: float) -> bool:
+    """Take an exclusive lock on ``fd`` within ``timeout`` s (polled); False if not taken."""
+    try:
+        import fcntl
+    except ImportError:  # no advisory locks here: go ahead unlocked
+        return False
+    t_end = time.monotonic() + timeout
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if time.monotonic() >= t_end:
+                return False
+            time.sleep(0.02)
+        except OSError:  # a file system without locks
+            return False
+
+
+def _open_lock(path: str, timeout: float) -> int | None:
+    """A descriptor holding an exclusive lock on ``path`` (closing it releases the lock), or
+    None when the lock could not be had (the caller goes ahead without it)."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        return None
+    if _try_lock(fd, timeout):
+        return fd
+    os.close(fd)
+    return None
+
+
+@contextlib.contextmanager
+def _locked(path: str, timeout: float = 60.0) -> Iterator[None]:
+    fd = _open_lock(path, timeout)
+    try:
+        yield
+    finally:
+        if fd is not None:
+            os.close(fd)
+
+
+class KernelLocator(_nbc._CacheLocator):
+    """Where numba caches a kernel declared with :func:`jit`: ``CACHE_DIR/<module's dotted
+    name>`` (the path inside the package, not on the disk), fresh while its source file's
+    content hash is unchanged (not its mtime)."""
+
+    def __init__(self, py_func, py_file: str, root: Path) -> None:
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        self._cache_path = str(root / (py_func.__module__ or "_unnamed"))
+
+    def get_cache_path(self) -> str:
+        return self._cache_path
+
+    def get_source_stamp(self) -> str:
+        return file_stamp(self._py_file)
+
+    def get_disambiguator(self) -> str:
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file: str) -> KernelLocator | None:
+        if CACHE_DIR is None or not os.path.isfile(py_file):
+            return None
+        self = cls(py_func, py_file, CACHE_DIR)
+        try:
+            self.ensure_cache_path()
+        except OSError:
+            return None
+        return self
+
+
+class _KernelCacheImpl(_nbc.CompileResultCacheImpl):
+    """numba's compile-result cache with :class:`KernelLocator` as its only locator."""
+
+    def __init__(self, py_func) -> None:
+        source = inspect.getfile(py_func)
+        locator = KernelLocator.from_function(py_func, source)
+        if locator is None:
+            raise OSError(f"no cache folder for {py_func.__qualname__}")
+        self._lineno = py_func.__code__.co_firstlineno
+        self._locator = locator
+        modname = os.path.splitext(os.path.basename(source))[0]
+        fullname = f"{modname}.{py_func.__qualname__}"
+        self._filename_base = self.get_filename_base(fullname, getattr(sys, "abiflags", ""))
+
+
+class _LockedIndex(_nbc.IndexDataCacheFile):
+    """numba's index and data files, safe for several writers: each signature's data file is
+    named by a hash of its index key (never reused for other code), written before the index
+    names it, and the index is merged under a lock."""
+
+    def __init__(self, cache_path: str, filename_base: str, source_stamp: str) -> None:
+        super().__init__(cache_path, filename_base, source_stamp)
+        self._base = filename_base
+
+    def save(self, key, data) -> None:
+        digest = hashlib.sha256(repr(key).encode()).hexdigest()[:20]
+        name = f"{self._base}.{digest}.nbc"
+        self._save_data(name, data)  # whole, renamed into place
+        with _locked(self._index_path + ".lock"):
+            overloads = self._load_index()
+            if overloads.get(key) != name:
+                overloads[key] = name
+                self._save_index(overloads)
+
+
+class _KernelCache(_nbc.FunctionCache):
+    """A kernel's cache (:class:`KernelLocator`, :class:`_LockedIndex`). A miss takes the
+    kernel's compile lock, so that another process compiling it is waited for and its result
+    loaded; the lock is let go once the result is saved or the compile fails."""
+
+    _impl_class = _KernelCacheImpl
+
+    def __init__(self, py_func) -> None:
+        self._name = repr(py_func)
+        self._py_func = py_func
+        self._impl = self._impl_class(py_func)
+        self._cache_path = self._impl.locator.get_cache_path()
+        base = self._impl.filename_base
+        stamp = self._impl.locator.get_source_stamp()
+        self._cache_file = _LockedIndex(self._cache_path, base, stamp)
+        self._lock_path = os.path.join(self._cache_path, base + ".compiling")
+        self._held: int | None = None
+        self.enable()
+
+    def load_overload(self, sig, target_context):
+        got = super().load_overload(sig, target_context)
+        if got is None and self._enabled and self._held is None:
+            self._held = _open_lock(self._lock_path, WAIT_S)
+            got = super().load_overload(sig, target_context)  # saved while we waited?
+            if got is not None:
+                self.release()
+        return got
+
+    def save_overload(self, sig, data) -> None:
+        try:
+            super().save_overload(sig, data)
+        finally:
+            self.release()
+
+    def release(self) -> None:
+        """Let go of the compile lock (if held)."""
+        fd, self._held = self._held, None
+        if fd is not None:
+            os.close(fd)
+
+
+def cached_here(dispatcher) -> bool:
+    """Whether ``dispatcher`` has a signature cached for this machine (its index names one
+    for this CPU and toolchain): False on a first start."""
+    cache = getattr(dispatcher, "_cache", None)
+    if not isinstance(cache, _KernelCache):
+        return False
+    try:
+        magic = dispatcher.targetctx.codegen().magic_tuple()
+        return any(k[1] == magic for k in cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - an unreadable index is a cold one
+        return False
+
+
+# ------------------------------------------------------------------ the notice
 class _CompileNotice:
-    """Numba compile-event listener: one line on stderr while kernels compile."""
+    """Numba compile-event listener: one line on stderr while kernels compile, counting the
+    kernels and, when announced (:func:`expect_parts`), the parts done (N of M)."""
 
     def __init__(self, stream=None) -> None:
         self.stream = stream
         self.started = 0
         self.done = 0
+        self.parts = 0  # parts announced; 0: not known
+        self.parts_done = 0
         self.t0 = 0.0
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()
 
     def on_start(self, event) -> None:
         with self.lock:
             if self.started == 0:
-                self.t0 = time.perf_counter()
-                where = f"cached in {CACHE_DIR}" if CACHE_DIR else "not cached: no writable folder"
-                self._write(
-                    f"vfkit: compiling numerical kernels for this machine (once; {where})",
-                    end="\n" if not self._tty() else "",
-                )
+                self._begin()
             self.started += 1
 
     def on_end(self, event) -> None:
         with self.lock:
             self.done += 1
             if self._tty():
+                self._write(self._progress())
+
+    def expect(self, parts: int) -> None:
+        with self.lock:
+            self.parts, self.parts_done = int(parts), 0
+            if self.started == 0:
+                self._begin()
+
+    def part_done(self, what: str = "") -> None:
+        with self.lock:
+            self.parts_done += 1
+            if self._tty():
+                self._write(self._progress())
+            else:
                 dt = time.perf_counter() - self.t0
-                self._write(f"\rvfkit: compiling numerical kernels: {self.done} done, {dt:.0f} s")
+                self._write(
+                    f"vfkit: kernels: {self.parts_done} of {self.parts} parts done"
+                    + (f" ({what})" if what else "")
+                    + f", {dt:.0f} s",
+                    end="\n",
+                )
+
+    def _begin(self) -> None:
+        self.t0 = time.perf_counter()
+        where = f"cached in {CACHE_DIR}" if CACHE_DIR else "not cached: no writable folder"
+        self._write(
+            f"vfkit: compiling numerical kernels for this machine (once; {where})",
+            end="\n" if not self._tty() else "",
+        )
+
+    def _progress(self) -> str:
+        dt = time.perf_counter() - self.t0
+        of = f"{self.parts_done} of {self.parts} parts, " if self.parts else ""
+        return f"\rvfkit: compiling numerical kernels: {of}{self.done} done, {dt:.0f} s"
 
     def _tty(self) -> bool:
         s = self.stream or sys.stderr
@@ -159,7 +390,7 @@ class _CompileNotice:
             pass
 
     def finish(self) -> None:
-        if self.started and self._tty():
+        if (self.started or self.parts) and self._tty():
             self._write("\n")
 
 
@@ -173,6 +404,10 @@ def _install_notice() -> _CompileNotice:
             notice.on_start(ev)
 
         def on_end(self, ev) -> None:
+            if ev.is_failed:  # no result to save: let others compile it
+                cache = getattr((ev.data or {}).get("dispatcher"), "_cache", None)
+                if isinstance(cache, _KernelCache):
+                    cache.release()
             notice.on_end(ev)
 
     event.register("numba:compile", _Listener())
@@ -182,14 +417,20 @@ def _install_notice() -> _CompileNotice:
     return notice
 
 
+def expect_parts(parts: int) -> None:
+    """Announce that the kernels now compiling come in ``parts`` parts (the notice then
+    says N of M); each is reported with :func:`part_done`."""
+    _NOTICE.expect(parts)
+
+
+def part_done(what: str = "") -> None:
+    """One announced part (:func:`expect_parts`) is compiled."""
+    _NOTICE.part_done(what)
+
+
 def _configure() -> Path | None:
     d = choose_cache_dir()
     if d is not None:
-        from numba.core import config
-
-        # read when each kernel is declared; set here, not in os.environ, so that child
-        # processes choose their own folder from the user's settings
-        config.CACHE_DIR = str(d)
         _prune(d)
     return d
 
@@ -199,9 +440,25 @@ CACHE_DIR: Path | None = _configure()
 _NOTICE = _install_notice()
 
 
+def _cached(disp):
+    """``disp`` with vfkit's cache (as it is when none can be had)."""
+    if CACHE_DIR is not None and hasattr(disp, "py_func"):
+        try:
+            disp._cache = _KernelCache(disp.py_func)
+        except (OSError, RuntimeError):  # no folder for it: compiled in memory
+            pass
+    return disp
+
+
 def jit(*args, **kwargs):
-    """``numba.njit`` with vfkit's cache (on when a cache folder could be chosen)."""
+    """``numba.njit`` with vfkit's cache (on when a cache folder could be chosen); used as
+    ``@jit`` or ``@jit(option=...)``."""
     import numba
 
-    kwargs.setdefault("cache", CACHE_DIR is not None)
-    return numba.njit(*args, **kwargs)
+    cache = kwargs.pop("cache", CACHE_DIR is not None)
+    made = numba.njit(*args, **kwargs)
+    if not cache:
+        return made
+    if args and inspect.isfunction(args[0]):
+        return _cached(made)  # @jit: made is the dispatcher
+    return lambda f: _cached(made(f))
