@@ -1,5 +1,6 @@
 """The station page in a real browser: Debian's chromium driven by Playwright."""
 
+import re
 import threading
 import time
 from pathlib import Path
@@ -36,6 +37,8 @@ def page_station(browser):
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
     tab = browser.new_page(viewport={"width": 1280, "height": 800})
+    tab.page_errors = []  # the page's uncaught script errors, checked at the end
+    tab.on("pageerror", lambda e: tab.page_errors.append(str(e)))
     tab.goto(page.url)
     tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
     yield st, page, tab
@@ -53,10 +56,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait(pred, timeout=5.0):
+def wait(pred, timeout=5.0, show=None):
+    """Poll ``pred`` until true; after ``timeout`` s fail, saying what ``show()`` returns."""
     t0 = time.monotonic()
     while not pred():
-        assert time.monotonic() - t0 < timeout, "condition not reached"
+        if time.monotonic() - t0 >= timeout:
+            raise AssertionError(f"condition not reached{': ' + str(show()) if show else ''}")
         time.sleep(0.02)
 
 
@@ -68,47 +73,129 @@ def text_input(tab, label: str):
 
 
 def status_text(tab):
-    """The page's status line (mode, fixture, engaged, watchdog, fault)."""
-    return tab.locator("p", has_text="watchdog").first.inner_text()
+    """The page's readouts (tool, fixture, deviation, force, loop, mode; a fault first)."""
+    return tab.locator("p", has_text="Tool x").first.inner_text()
+
+
+BANNER = re.compile(
+    r"^(OBSERVER|NOT ENGAGED|ENGAGED|ENGAGING|CLUTCHED|WATCHDOG TRIPPED|FAULT|E-STOP|"
+    r"[A-Z]+ SPACE|MASTER)"
+)
+
+
+def banner(tab) -> str:
+    """The drive panel's state banner, as a person reads it."""
+    return tab.get_by_role("button").filter(has_text=BANNER).first.inner_text()
+
+
+def dropdown(tab, label: str):
+    """A viser dropdown by its label (what it shows: ``.input_value()``)."""
+    return tab.get_by_role("textbox", name=label, exact=True)
+
+
+def choose(tab, label: str, option: str) -> None:
+    """Pick ``option`` in the viser dropdown labelled ``label``, as a person would."""
+    dropdown(tab, label).click()
+    tab.get_by_role("option", name=option, exact=True).click()
 
 
 def test_the_page_loads_and_shows_the_station(page_station):
     st, _, tab = page_station
-    wait(lambda: "mode task" in status_text(tab) and "fixture plane" in status_text(tab))
+    wait(lambda: "Mode task" in status_text(tab) and "Fixture plane" in status_text(tab))
     for name in ("Acknowledge", "Task space", "Joint space", "Motors on", "Apply fixture"):
-        assert tab.get_by_role("button", name=name).is_visible(), name
+        assert tab.get_by_role("button", name=name, exact=True).is_visible(), name
+    wait(lambda: banner(tab).startswith("NOT ENGAGED"))
 
 
 def test_emergency_stop_latches_and_a_refused_action_shows_its_reason(page_station):
     st, _, tab = page_station
+    assert dropdown(tab, "Fixture").input_value() == "plane"
     tab.get_by_role("button", name="Emergency stop").click()
     tab.get_by_text("FAULT:").wait_for(timeout=5000)
     assert st.ctrl.modes.fault is not None
-    tab.get_by_role("button", name="Task space").click()  # refused while the fault latches
+    wait(lambda: banner(tab).startswith("E-STOP"))
+    # the dropdown follows the station: the stop switched the fixture off
+    wait(lambda: dropdown(tab, "Fixture").input_value() == "off")
+    # refused while the fault latches
+    tab.get_by_role("button", name="Task space", exact=True).click()
     refused = tab.locator("p", has_text="Refused — task space").first
     refused.wait_for(timeout=5000)
     assert "acknowledge it first" in refused.inner_text()  # the mode machine's reason
     assert st.ctrl.modes.fault is not None  # still latched: nothing cleared it
-    tab.get_by_role("button", name="Acknowledge").click()
+    tab.get_by_role("button", name="Acknowledge", exact=True).click()
     wait(lambda: st.ctrl.modes.fault is None)
     wait(lambda: "FAULT" not in status_text(tab))
+    # the next success clears the refusal line; the banner names the next step
+    wait(lambda: tab.locator("p", has_text="Refused —").count() == 0)
+    wait(lambda: "SPACE" in banner(tab))
 
 
 def test_switching_to_task_space_and_enabling_a_fixture(page_station):
     st, _, tab = page_station
-    tab.get_by_role("button", name="Motors on").click()
-    time.sleep(0.8)
-    tab.get_by_role("button", name="Task space").click()
+    tab.get_by_role("button", name="Motors on", exact=True).click()
+    wait(lambda: st.status()["motors_ready"], timeout=10)
+    tab.get_by_role("button", name="Task space", exact=True).click()
     wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
-    tab.get_by_role("button", name="Apply fixture").click()  # the dropdown shows "plane"
-    wait(lambda: st.ctrl.modes.fixture is not None)
-    wait(lambda: "mode task" in status_text(tab) and "fixture plane" in status_text(tab))
+    choose(tab, "Fixture", "plane")
+    tab.get_by_role("button", name="Apply fixture").click()
+    wait(lambda: st.ctrl.modes.fixture == "plane")
+    wait(lambda: "Mode task" in status_text(tab) and "Fixture plane" in status_text(tab))
+    wait(lambda: banner(tab).startswith("NOT ENGAGED"))
 
 
-def _arrow_pixels(img: np.ndarray, colour: str) -> np.ndarray:
-    """(x, y) of the handle gizmo's red or green arrow pixels in the 3D view (N, 2)."""
-    v = img[:, :900].astype(int).copy()
-    v[650:, :150] = 255  # the axes widget in the corner
+def test_the_handle_dragged_while_not_engaged_leaves_the_tool_and_snaps_back(page_station):
+    st, _, tab = page_station
+    wait(lambda: banner(tab).startswith("NOT ENGAGED") and not st.engaged)
+    tab.get_by_label("Show trace").uncheck()
+    wait(lambda: "Handle at the tool" in status_text(tab))
+    p0 = st.plant.tip().copy()
+    grab, d = _handle_arrow(tab)
+    tab.mouse.move(*grab)
+    tab.mouse.down()
+    apart = None
+    for k in range(1, 300):  # keep moving (a still handle counts as let go) until it is apart
+        tab.mouse.move(*(grab + min(3 * k, 90) * d + (k % 2) * np.array([0.0, 1.0])))
+        m = re.search(r"Handle ([\d.]+) mm from the tool", status_text(tab))
+        if m and float(m.group(1)) > 10.0:
+            apart = float(m.group(1))
+            assert banner(tab).startswith("NOT ENGAGED")
+            break
+        time.sleep(0.03)
+    tab.mouse.up()
+    assert apart is not None, "the dragged handle never left the tool"
+    assert np.linalg.norm(st.plant.tip() - p0) < 5e-4  # the tool stayed: nothing engaged
+    wait(lambda: "Handle at the tool" in status_text(tab), timeout=10)  # it snapped back
+    assert np.linalg.norm(st.plant.tip() - p0) < 5e-4
+    tab.get_by_label("Show trace").check()
+
+
+def test_a_watchdog_trip_shows_on_the_banner_and_one_press_engages_again(page_station):
+    st, _, tab = page_station
+    wait(lambda: st.ctrl.modes.mode.value == "task")
+    tab.get_by_role("button", name="Engage", exact=True).click()
+    wait(lambda: st.engaged)
+    wait(lambda: banner(tab).startswith("ENGAGED"), show=lambda: (banner(tab), st.status()))
+    tab.get_by_label("Clutch").check()
+    wait(lambda: banner(tab).startswith("CLUTCHED"))
+    tab.get_by_label("Clutch").uncheck()
+    wait(lambda: banner(tab).startswith("ENGAGED"))
+    st.request("trip", lambda: st.link.trip("watchdog timeout"))  # as the watchdog trips
+    wait(lambda: not st.engaged)
+    wait(lambda: banner(tab).startswith("WATCHDOG TRIPPED"))
+    assert tab.get_by_role("button", name="Engage", exact=True).is_visible()  # not ticked
+    tab.get_by_role("button").filter(has_text=BANNER).first.click()  # one press
+    wait(lambda: st.engaged)
+    wait(lambda: banner(tab).startswith("ENGAGED"))
+    tab.get_by_role("button", name="Disengage").click()
+    wait(lambda: not st.engaged)
+    wait(lambda: banner(tab).startswith("NOT ENGAGED"))
+
+
+def _arrow_pixels(img: np.ndarray, colour: str, right: int = 900) -> np.ndarray:
+    """(x, y) of the handle gizmo's red or green arrow pixels in the 3D view left of pixel
+    column ``right`` (the panel's edge) (N, 2)."""
+    v = img[:, :right].astype(int).copy()
+    v[-150:, :150] = 255  # the axes widget in the corner
     r, g, b = v[..., 0], v[..., 1], v[..., 2]
     if colour == "red":
         m = (r > 180) & (r - g > 90) & (r - b > 40)
@@ -118,20 +205,31 @@ def _arrow_pixels(img: np.ndarray, colour: str) -> np.ndarray:
     return np.c_[xs, ys].astype(float)
 
 
-def drag_handle(tab, pixels: float) -> None:
-    """Drag the handle gizmo along its red (x) arrow by about ``pixels`` on screen (the
-    trace should be hidden: its colours would look like arrows)."""
+def panel_left(tab) -> float:
+    """The control panel's left edge on screen (px): the 3D view is left of it."""
+    return tab.get_by_role("button", name="Emergency stop").bounding_box()["x"]
+
+
+def _handle_arrow(tab) -> tuple[np.ndarray, np.ndarray]:
+    """Where to grab the handle's red (x) arrow on screen, and the arrow's direction (px)."""
     import io
 
     from PIL import Image
 
-    time.sleep(0.3)
     img = np.asarray(Image.open(io.BytesIO(tab.screenshot())).convert("RGB"))
-    red, green = _arrow_pixels(img, "red"), _arrow_pixels(img, "green")
+    edge = int(panel_left(tab)) - 10
+    red, green = _arrow_pixels(img, "red", edge), _arrow_pixels(img, "green", edge)
     assert len(red) > 50 and len(green) > 50, "the handle's arrows are not in view"
     tip_px = red[np.argmax(np.linalg.norm(red - green.mean(0), axis=1))]  # the red arrowhead
     d = (tip_px - green.mean(0)) / np.linalg.norm(tip_px - green.mean(0))
-    grab = tip_px - 4 * d
+    return tip_px - 4 * d, d
+
+
+def drag_handle(tab, pixels: float) -> None:
+    """Drag the handle gizmo along its red (x) arrow by about ``pixels`` on screen (the
+    trace should be hidden: its colours would look like arrows)."""
+    time.sleep(0.3)
+    grab, d = _handle_arrow(tab)
     tab.mouse.move(*(grab - 2 * d))
     time.sleep(0.2)
     tab.mouse.move(*grab)
@@ -150,7 +248,7 @@ def test_dragging_the_handle_moves_the_tool_and_the_fixture_holds_the_plane(page
     wait(lambda: st.ctrl.modes.mode.value == "task" and st.ctrl.modes.fixture == "plane")
     tab.get_by_role("button", name="Engage", exact=True).click()  # one fresh engage
     wait(lambda: st.engaged)
-    wait(lambda: "ENGAGED" in status_text(tab))  # the station's state, on the page
+    wait(lambda: banner(tab).startswith("ENGAGED"))  # the station's state, on the page
     tab.get_by_label("Show trace").uncheck()  # the trace's colours would look like arrows
     p0 = st.plant.tip().copy()
     drag_handle(tab, 90)
@@ -183,7 +281,7 @@ def test_gains_are_edited_live_and_a_bad_value_is_refused_with_its_reason(page_s
 
 def test_the_joint_space_panel_moves_a_joint_with_the_planner(page_station):
     st, _, tab = page_station
-    tab.get_by_role("button", name="Joint space").click()
+    tab.get_by_role("button", name="Joint space", exact=True).click()
     wait(lambda: st.ctrl.modes.mode.value == "joint")
     tab.get_by_text("Joint space", exact=True).last.click()  # open the folder
     q6 = float(np.degrees(st.plant.data.qpos[5]))
@@ -205,6 +303,15 @@ def test_record_scene_admittance_and_plots_from_the_page(page_station, tmp_path)
     tab.get_by_text("Trial recording", exact=True).click()  # open the folder
     box = text_input(tab, "File (.parquet)")
     assert box.input_value() == "out/trial-{time}.parquet"  # the default: a folder made
+    tab.get_by_role("button", name="Record", exact=True).click()  # the default path works
+    wait(lambda: st.status()["recording"] is not None)
+    default = Path(st.status()["recording"])
+    assert default.parent.resolve() == (Path.cwd() / "out").resolve()
+    tab.get_by_role("button", name="Stop recording").click()
+    wait(lambda: default.exists(), timeout=10)
+    listed = tab.locator("p", has_text="Recorded:").filter(has_text=str(default))
+    listed.first.wait_for(timeout=10_000)
+    default.unlink()
     template = tmp_path / "not-yet" / "trial-{time}.parquet"  # a folder that does not exist
     box.fill(str(template))
     box.press("Enter")
@@ -218,7 +325,8 @@ def test_record_scene_admittance_and_plots_from_the_page(page_station, tmp_path)
     time.sleep(0.3)
     tab.get_by_role("button", name="Stop recording").click()
     wait(lambda: trial.exists(), timeout=10)
-    tab.locator("p", has_text=f"Recorded: {trial}").first.wait_for(timeout=10_000)
+    listed = tab.locator("p", has_text="Recorded:").filter(has_text=str(trial))
+    listed.first.wait_for(timeout=10_000)
     # the same name again is refused, never overwritten
     box.fill(str(trial))
     box.press("Enter")
@@ -235,7 +343,7 @@ def test_record_scene_admittance_and_plots_from_the_page(page_station, tmp_path)
     refused.wait_for(timeout=5000)
     assert "cannot read scene file" in refused.inner_text() and st.scene_version == 0
     # hybrid admittance is switched from the page (task space first)
-    tab.get_by_role("button", name="Task space").click()
+    tab.get_by_role("button", name="Task space", exact=True).click()
     wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
     tab.get_by_text("Hybrid admittance (simulated hand)").click()
     tab.get_by_label("Hybrid admittance", exact=True).check()
@@ -271,6 +379,7 @@ def test_a_screenshot_shows_the_page(page_station):
     assert img.std() > 10  # not a blank page
     errors = page_station[1].errors()
     assert not errors, errors  # the view refreshed cleanly
+    assert not tab.page_errors, tab.page_errors  # and the page ran without a script error
 
 
 def test_a_live_study_is_prompted_and_started_from_the_page(browser, tmp_path):
@@ -323,4 +432,4 @@ def test_a_contour_is_drawn_on_the_plane_shown_and_accepted(page_station):
     tab.get_by_role("button", name="Accept new contour").click()
     wait(lambda: st.scene_version == version + 1, timeout=10)
     assert np.allclose(st.scene.curves["circle"].points, contour.points)
-    tab.locator("p", has_text="watchdog").first.wait_for(timeout=10_000)  # panel rebuilt
+    tab.locator("p", has_text="Tool x").first.wait_for(timeout=10_000)  # panel rebuilt

@@ -167,7 +167,8 @@ def test_two_tabs_one_controller_and_no_motion_without_a_fresh_engage(
         second.goto(page.url)
         second.get_by_role("button", name="Take control").wait_for(timeout=60_000)
         assert second.get_by_role("button", name="Emergency stop").is_visible()
-        assert second.get_by_role("button", name="Task space").count() == 0  # observers can't
+        # observers cannot change the mode
+        assert second.get_by_role("button", name="Task space", exact=True).count() == 0
         # an observer's arrival changes nothing: same controller, no transition (a loaded
         # machine may still trip the watchdog while the new tab loads the scene)
         assert st.page_controller == controller and st.disengagements == transitions
@@ -180,12 +181,12 @@ def test_two_tabs_one_controller_and_no_motion_without_a_fresh_engage(
         first.get_by_role("button", name="Emergency stop").click()  # an observer can stop
         wait(lambda: st.ctrl.modes.fault is not None)
         assert not st.engaged and not st.status()["engaged"]  # cleared at once
-        wait(lambda: "not engaged" in status_text(second))
-        second.get_by_role("button", name="Acknowledge").click()
+        wait(lambda: "FAULT" in status_text(second))
+        second.get_by_role("button", name="Acknowledge", exact=True).click()
         wait(lambda: st.ctrl.modes.fault is None)
-        second.get_by_role("button", name="Motors on").click()
+        second.get_by_role("button", name="Motors on", exact=True).click()
         time.sleep(0.8)  # the soft start
-        second.get_by_role("button", name="Task space").click()
+        second.get_by_role("button", name="Task space", exact=True).click()
         wait(lambda: st.ctrl.modes.mode.value == "task", timeout=10)
         second.get_by_label("Show trace").uncheck()
         assert still(st, lambda: drag_handle(second, 66)) < STILL  # ~15 mm, no fresh engage

@@ -55,6 +55,19 @@ HAND_STIFFNESS, HAND_FORCE_MAX, HAND_TIMEOUT = 300.0, 20.0, 0.25
 
 
 #: Commands refused while a live study's trial runs: they would change its condition.
+#: Commands the page and camera send on their own: their success clears no refusal line.
+_BACKGROUND_COMMANDS = frozenset(("hand", "camera_report", "surface", "controller", "scale"))
+
+
+def _fixture_state(diag: np.ndarray) -> str:
+    """The active fixture law's state from its diagnostics (status, k, d_plane, d_curve):
+    "off", "active" (applied: inside its activation distance), "passing" (outside it: the
+    command passes through) or "stopped" (a non-finite input: zero output)."""
+    if not np.isfinite(diag[0]):
+        return "off"
+    return {2: "active", 1: "passing"}.get(int(diag[0]), "stopped")
+
+
 _LOCKED_DURING_TRIAL = frozenset(
     (
         "fixture",
@@ -203,14 +216,23 @@ class LiveStation:
         self.disengaged_by: str | None = None  # the last event that cleared engagement
         self.disengagements = 0  # transitions that cleared engagement so far
         self.refused_total = 0  # every refusal so far (the deque keeps the last 100)
+        # the last operator command's outcome, for the page's refusal line: (seq, ok, name,
+        # reason); background commands (the hand, the camera, the controlling client) are
+        # not counted
+        self.outcome: tuple[int, bool, str, str] = (0, True, "", "")
         self.scene_version, self.scene_path = 0, None
         self._gains = self._read_gains()
         self._hand: tuple[np.ndarray, float] | None = None  # (position (3,) m, arrival s)
         self.hand_force = np.zeros(3)  # N, what the simulated hand applies now
         self._channels: list = []  # pages' channels: commands and handle poses in
+        # s between the page's handle samples as the page process wrote them (its heartbeat:
+        # a gap longer than the master's timeout trips the watchdog)
+        self.page_gaps: deque = deque(maxlen=100_000)
+        self._page_last: float | None = None
         self._last_now = time.perf_counter()
         self._win_max = 0.0
         self._win_maxes: deque = deque(maxlen=50)  # per-status-window max periods, 1 s
+        self._p99_us = 0.0  # the 99th percentile of the last run chunk's tick periods (µs)
         self.periods_us: deque = deque(maxlen=600_000)  # the last 10 min of tick periods
         self.missed = 0
         self.ticks = 0
@@ -248,6 +270,7 @@ class LiveStation:
         """Report a refused request (shown by the page and in the status)."""
         self.refused.append((name, reason))
         self.refused_total += 1
+        self.outcome = (self.outcome[0] + 1, False, name, reason)
 
     #: The commands :meth:`execute` accepts, with their arguments.
     COMMANDS = {
@@ -307,6 +330,8 @@ class LiveStation:
             self._transitions()  # a transition it made clears engagement before anything else
         if d is not None and not getattr(d, "ok", True):
             self.refuse(label, d.reason)
+        elif name not in _BACKGROUND_COMMANDS:
+            self.outcome = (self.outcome[0] + 1, True, label, "")
 
     def _cmd_estop(self, c):
         return self.ctrl.estop()
@@ -922,6 +947,9 @@ class LiveStation:
                         self.link.drop("not the selected master")
                         continue
                     pose = r[5:21].reshape(4, 4)
+                    if self._page_last is not None:
+                        self.page_gaps.append(r[1] - self._page_last)
+                    self._page_last = r[1]
                     self._admit("page", MasterSample(r[2], pose, bool(r[3]), bool(r[4])), r[1])
             for c in ch.commands():
                 self.execute(c)
@@ -972,6 +1000,7 @@ class LiveStation:
             # a trip (silence, a screened jump) ends the ownership: a fresh engage again
             self._src_engage[self._owner] = True
             self._owner = None
+            self.disengaged_by = "watchdog"  # what the page's banner names
         return twist
 
     def _on_tick(self, t: float, plant: PumaPlant, ctrl: Controller) -> None:
@@ -1063,6 +1092,8 @@ class LiveStation:
                 step = min(chunk, left)
                 stats = runner.run(step)
                 self.periods_us.extend(stats.period_us.tolist())
+                if stats.period_us.size:
+                    self._p99_us = float(np.percentile(stats.period_us, 99))
                 self.missed += stats.missed
                 self.ticks += stats.ticks
                 left -= step
@@ -1104,6 +1135,7 @@ class LiveStation:
             "mode": st["mode"],
             "fixture": st["fixture"],
             "engaged": self.engaged,
+            "clutched": self._owner is not None and self.link.clutched,
             "owner": self._owner,
             "disengaged_by": self.disengaged_by,
             "watchdog": self.link.watchdog,
@@ -1113,6 +1145,9 @@ class LiveStation:
             "fault": st["fault"],
             "refused": [list(x) for x in list(self.refused)[-5:]],
             "refused_total": self.refused_total,
+            "outcome": dict(zip(("seq", "ok", "name", "reason"), self.outcome, strict=True)),
+            "motors_ready": bool(self.ctrl.modes.ready.all()),
+            "fixture_state": _fixture_state(self.ctrl.fixture_diag),
             "realtime": self.realtime,
             "master": self.master_source,
             "study": None if self.study is None else self.study.status(),
@@ -1135,6 +1170,8 @@ class LiveStation:
                 "ticks": self.ticks,
                 "missed": self.missed,
                 "period_max_us_1s": 1e6 * max(self._win_maxes, default=0.0),
+                "period_p99_us": self._p99_us,
+                "nominal_us": 1e6 * self.ctrl.cfg.dt,
             },
         }
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import collections
 import io
+import sys
 import threading
 import time
 
@@ -48,6 +49,26 @@ TRACE_SAMPLES, TRACE_RED = 600, 0.005
 #: Oldest pong (s) of the controlling tab's websocket for which its handle is still sent.
 CONTROLLER_LIVENESS = 1.0
 HAND_OFFSET = np.array([0.0, 0.0, 0.06])  # the hand gizmo's rest, above the tool (m)
+#: The default view: from the operator's side (unit direction from the task), at this
+#: distance (m) from the task's centre.
+VIEW_DIRECTION = np.array([0.5, -0.4, 0.3]) / np.linalg.norm([0.5, -0.4, 0.3])
+VIEW_DISTANCE = 0.45
+#: An engage the station has not reported after this long (s) is let go on the page.
+ENGAGE_TIMEOUT = 2.0
+#: How long (s) after the handle's last move the page takes the drag to be over: a handle
+#: not engaged then snaps back to the tool.
+DRAG_QUIET = 0.4
+#: A handle farther than this (m) from the tool is drawn apart (the offset line) and said so.
+OFFSET_SHOWN = 2e-3
+#: Tool-sphere colours by the station's state.
+TOOL_COLOURS = {
+    "fault": (220, 30, 30),
+    "engaged": (30, 170, 60),
+    "clutched": (240, 170, 0),
+    "tripped": (240, 120, 0),
+    "idle": (60, 60, 60),
+}
+OBSERVER_BANNER = "OBSERVER — press to take control"
 
 
 def _quat_wxyz(R: np.ndarray) -> np.ndarray:
@@ -82,6 +103,7 @@ class RobotView:
         from vfkit.robot.export import to_urdf
 
         self.urdf = yourdfpy.URDF.load(io.StringIO(to_urdf(arm)))
+        self.root = root
         g = self.urdf.scene.graph
         self.frames: dict[str, object] = {}
         for node in g.nodes_geometry:
@@ -97,6 +119,24 @@ class RobotView:
                 color=(150, 155, 165),
             )
 
+    def add_stylus(self, scene, q: np.ndarray, tip: np.ndarray, radius: float = 0.003) -> None:
+        """Draw the tool's stylus: a rod from the last link's origin to the tool tip ``tip``
+        (3,) m, the tool model's tip at joint values ``q`` (6,) rad, fixed to the last link."""
+        import trimesh
+
+        last = list(self.frames)[-1]
+        T = self.poses(q)[last]
+        end = np.linalg.solve(T, np.append(np.asarray(tip, dtype=float), 1.0))[:3]
+        if np.linalg.norm(end) < 1e-3:
+            return  # the tip is at the flange: no stylus to draw
+        rod = trimesh.creation.cylinder(radius=radius, segment=np.array([np.zeros(3), end]))
+        scene.add_mesh_simple(
+            f"{self.root}/{last}/stylus",
+            np.asarray(rod.vertices, dtype=np.float32),
+            np.asarray(rod.faces, dtype=np.uint32),
+            color=(70, 70, 80),
+        )
+
     def poses(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """Each drawn link's 4×4 pose in the base frame at joint values q (6,) rad."""
         self.urdf.update_cfg(np.asarray(q, dtype=float))
@@ -110,43 +150,75 @@ class RobotView:
 
 
 class Plots:
-    """The page's live plots, drawn with matplotlib (Agg) into an image."""
+    """The page's live plots, drawn with matplotlib (Agg) into an image.
+
+    Cheap enough to share the page process with the handle's heartbeat: the axes, ticks and
+    labels are drawn once and kept (time runs from −10 s to now on a fixed axis; a y-range
+    grows in 1-2-5 steps and redraws them only then), each frame restores that background
+    and draws the three lines over it (a full redraw held the interpreter for 100 ms and
+    more under load, long enough to starve the heartbeat and trip the watchdog)."""
 
     def __init__(self, seconds: float = 10.0) -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
         self.fig = Figure(figsize=(4.0, 3.4), dpi=80)
-        FigureCanvasAgg(self.fig)
+        self.canvas = FigureCanvasAgg(self.fig)
         self.ax_d, self.ax_t = self.fig.subplots(2, 1)
         self.seconds = seconds
-        (self.l_plane,) = self.ax_d.plot([], [], label="plane", color="tab:blue")
-        (self.l_curve,) = self.ax_d.plot([], [], label="curve", color="tab:orange")
+        kw = {"animated": True}
+        (self.l_plane,) = self.ax_d.plot([], [], label="plane", color="tab:blue", **kw)
+        (self.l_curve,) = self.ax_d.plot([], [], label="curve", color="tab:orange", **kw)
         self.ax_d.set_ylabel("deviation (mm)")
         self.ax_d.legend(loc="upper left", fontsize=7)
-        (self.l_period,) = self.ax_t.plot([], [], color="tab:purple")
-        self.ax_t.axhline(1100.0, color="grey", lw=0.8, ls="--")
-        self.ax_t.set_ylabel("max period (µs)")
-        self.ax_t.set_xlabel("time (s)")
+        (self.l_period,) = self.ax_t.plot([], [], color="tab:purple", **kw)
+        self.ax_t.axhline(1.1, color="grey", lw=0.8, ls="--")
+        self.ax_t.set_ylabel("longest period (ms)")
+        self.ax_t.set_xlabel("time (s, 0 = now)")
         for ax in (self.ax_d, self.ax_t):
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
+            ax.set_xlim(-seconds, 0.0)
+        self._top = {self.ax_d: 0.0, self.ax_t: 0.0}
+        self._set_top(self.ax_d, 1.0)
+        self._set_top(self.ax_t, 2.0)
         self.fig.tight_layout()
+        self._background = None
 
-    def render(self, t, d_plane, d_curve, t_loop, period, missed: int) -> np.ndarray:
-        """RGB image (h, w, 3) uint8 of the plots; times in s, deviations in m."""
-        t = np.asarray(t)
-        self.l_plane.set_data(t, 1e3 * np.asarray(d_plane))
-        self.l_curve.set_data(t, 1e3 * np.asarray(d_curve))
-        self.l_period.set_data(np.asarray(t_loop), np.asarray(period))
+    def _set_top(self, ax, need: float) -> bool:
+        """Grow (never shrink) ``ax``'s y-range to a 1-2-5 step ≥ ``need``; True if it did."""
+        if need <= self._top[ax]:
+            return False
+        e = 10.0 ** np.floor(np.log10(max(need, 1e-9)))
+        top = next(m * e for m in (1.0, 2.0, 5.0, 10.0) if m * e >= need)
+        self._top[ax] = top
+        ax.set_ylim(0.0, top)
+        return True
+
+    def render(self, t, d_plane, d_curve, t_loop, period, missed: int = 0) -> np.ndarray:
+        """RGB image (h, w, 3) uint8 of the plots; times in s, deviations in m, periods in
+        µs (``missed`` is shown by the readouts, not here)."""
+        t = np.asarray(t, dtype=float)
         end = float(t[-1]) if t.size else 0.0
-        for ax in (self.ax_d, self.ax_t):
-            ax.set_xlim(end - self.seconds, end + 0.1)
-            ax.relim()
-            ax.autoscale_view(scalex=False)
-        self.ax_t.set_title(f"loop: {missed} missed deadlines", fontsize=8)
-        self.fig.canvas.draw()
-        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        dp, dc = 1e3 * np.asarray(d_plane, dtype=float), 1e3 * np.asarray(d_curve, dtype=float)
+        tl, pm = np.asarray(t_loop, dtype=float), 1e-3 * np.asarray(period, dtype=float)
+        keep, keep_l = t >= end - self.seconds, tl >= end - self.seconds
+        dev = np.concatenate([dp[keep], dc[keep]])
+        grew = self._set_top(self.ax_d, float(np.nanmax(dev)) if dev.size else 0.0)
+        grew |= self._set_top(self.ax_t, float(np.nanmax(pm[keep_l])) if keep_l.any() else 0.0)
+        if grew or self._background is None:
+            for line in (self.l_plane, self.l_curve, self.l_period):
+                line.set_data([], [])
+            self.canvas.draw()
+            self._background = self.canvas.copy_from_bbox(self.fig.bbox)
+        self.canvas.restore_region(self._background)
+        self.l_plane.set_data(t[keep] - end, dp[keep])
+        self.l_curve.set_data(t[keep] - end, dc[keep])
+        self.l_period.set_data(tl[keep_l] - end, pm[keep_l])
+        self.ax_d.draw_artist(self.l_plane)
+        self.ax_d.draw_artist(self.l_curve)
+        self.ax_t.draw_artist(self.l_period)
+        return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
 
 
 class StationPage:
@@ -168,6 +240,9 @@ class StationPage:
         from vfkit.station.webguard import PageGuard, new_token
 
         self.st = station
+        # the heartbeat thread gets the interpreter back within 1 ms of asking (the view and
+        # the websocket threads would otherwise keep it for the default 5 ms slices)
+        sys.setswitchinterval(1e-3)
         self.token = new_token() if token == "new" else token
         self.guard = PageGuard(self.token, (host, *allow_hosts))
         self.guard.on_closed = self._on_connection_closed
@@ -180,12 +255,20 @@ class StationPage:
         with self.guard.installed():
             self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
+        # a wider panel for the drive panel's labels
+        self.server.gui.configure_theme(control_width="large")
+        # viser's share button would open a public tunnel through its relay: not a decision
+        # for any tab to make (hiding the button crashes viser's client, so it does nothing)
+        self.server.request_share_url = _no_share
         self.host = host
         self._stop = threading.Event()
         self._handle_pose: np.ndarray | None = None
         self._hand: np.ndarray | None = None  # the hand gizmo's position (m) while pulled
         self._engage = False
+        self._engage_at = 0.0
+        self._engage_seen = False
         self._clutch = False
+        self._handle_moved_at = 0.0  # monotonic time of the controller's last handle move
         self._clients: dict[int, dict] = {}
         self._controller: int | None = None  # the controlling client's id
         self.controller_changes = 0
@@ -198,12 +281,15 @@ class StationPage:
         self._plots = Plots()
         self._plot_period = 1.0 / plot_rate
         self._tip_pos: np.ndarray | None = None
+        self._q_drawn: np.ndarray | None = None  # the joint values the arm was last drawn at
         self.camera = None  # the simulated camera over the dome (tissue "dome")
         self._camera_node = None
         self._view_before_drawing = None  # the controller's view while it draws on the image
         self._tissue_node = None
         self._draw_static()
         self.robot = RobotView(self.server.scene, station.arm)
+        q0, _ = station.snapshot()
+        self.robot.add_stylus(self.server.scene, q0, station.arm.fk(q0)[:3, 3])
         if getattr(station, "tissue", "plane") == "dome":
             from vfkit.station.camera import StationCamera
             from vfkit.vision.scene import VisionConfig
@@ -324,7 +410,11 @@ class StationPage:
     def _draw_static(self) -> None:
         sc = self.server.scene
         self._draw_geometry()
-        self._tip = sc.add_icosphere("/tip", radius=0.006, color=(40, 40, 40))
+        self._tip_colour = TOOL_COLOURS["idle"]
+        self._tip = sc.add_icosphere("/tip", radius=0.005, color=self._tip_colour)
+        self._offset_line = sc.add_line_segments(
+            "/handle_offset", np.zeros((1, 2, 3)), colors=(120, 120, 120), line_width=2.0
+        )
         self._force = sc.add_line_segments(
             "/force", np.zeros((1, 2, 3)), colors=(230, 120, 0), line_width=4.0
         )
@@ -332,7 +422,7 @@ class StationPage:
             "/hand_spring", np.zeros((1, 2, 3)), colors=(40, 170, 60), line_width=3.0
         )
         self._trace_lines = sc.add_line_segments(
-            "/trace", np.zeros((1, 2, 3)), colors=(40, 200, 40), line_width=3.0
+            "/trace", np.zeros((1, 2, 3)), colors=(40, 200, 40), line_width=6.0
         )
 
     def _draw_geometry(self) -> None:
@@ -373,12 +463,11 @@ class StationPage:
         for h in self._geometry_nodes:
             h.remove()
         self._draw_geometry()
-        for cid, state in list(self._clients.items()):
-            if "status" in state:
-                client = state["client"]
-                client.gui.reset()
-                self._clients[cid] = {"client": client}
-                self._build_panel(client)
+        for _cid, state in list(self._clients.items()):
+            if "readouts" in state:
+                observer = state.get("observer", False)
+                self._reset_client(state)
+                (self._build_observer if observer else self._build_panel)(state["client"])
 
     def _geometry(self, fixture: str | None):
         """(plane, curve, type) the deviations are measured against: the active fixture's,
@@ -442,8 +531,10 @@ class StationPage:
         self._tip_pos = tip.copy()
         if self.camera is not None:
             self.camera.overlay = self._camera_overlay(s)
-        self.robot.update(q)
-        self._tip.position = tuple(tip)
+        if self._q_drawn is None or np.abs(q - self._q_drawn).max() > 1e-5:
+            self.robot.update(q)  # a still arm is not redrawn (each link pose is a message)
+            self._tip.position = tuple(tip)
+            self._q_drawn = q.copy()
         fr = st.R @ np.asarray(f)  # master frame → robot frame for display
         self._force.points = np.array([[tip, tip + 0.01 * fr]])
         now = time.monotonic() - self._t0
@@ -470,13 +561,42 @@ class StationPage:
             g = state.get("hand")
             if g is not None and g.visible != bool(s["admittance"]):
                 g.visible = bool(s["admittance"])
-        self._refresh_panels(s, q)
+        self._follow_tool(s, tip)
+        self._refresh_panels(s, q, tip, d_pl, d_cv)
         self._show_contour(s)
         if plot and len(self._trace) >= 2:
             img = self._plot_image(s)
             for state in list(self._clients.values()):
                 if "plot" in state:
                     state["plot"].image = img
+
+    def _follow_tool(self, s: dict, tip: np.ndarray) -> None:
+        """The handle starts at the tool: while not engaged and not being dragged, the
+        controller's handle snaps back to the tool; while engaged, a grey line shows the
+        offset between them (a clutch, a fixture holding the tool). The tool's sphere is
+        coloured by the station's state."""
+        with self._lock:
+            state = self._clients.get(self._controller) if self._controller is not None else None
+            engage = self._engage
+            quiet = time.monotonic() - self._handle_moved_at > DRAG_QUIET
+            pose = None if self._handle_pose is None else self._handle_pose[:3, 3].copy()
+        g = None if state is None else state.get("handle_gizmo")
+        if g is not None and not engage and not s["engaged"] and quiet and pose is not None:
+            if np.linalg.norm(pose - tip) > 5e-4:
+                g.position = tuple(float(v) for v in tip)
+                with self._lock:
+                    if self._handle_pose is not None and not self._engage:
+                        self._handle_pose = self._handle_pose.copy()
+                        self._handle_pose[:3, 3] = tip
+                pose = tip
+        apart = pose is not None and np.linalg.norm(pose - tip) > OFFSET_SHOWN
+        seg = np.array([[tip, pose]]) if apart else np.array([[tip, tip]])
+        self._offset_line.points = seg
+        kind = _banner(s, engage)[2]
+        colour = TOOL_COLOURS.get(kind, TOOL_COLOURS["idle"])
+        if colour != self._tip_colour:
+            self._tip.color = colour
+            self._tip_colour = colour
 
     def _camera_overlay(self, s: dict) -> list:
         out = []
@@ -560,21 +680,23 @@ class StationPage:
         return callback
 
     def _build_observer(self, client) -> None:
-        """An observer's panel: the status, the emergency stop, and taking control."""
+        """An observer's panel: the banner (press it to take control), the readouts and the
+        emergency stop."""
         gui = client.gui
         state = self._clients.get(client.client_id)
         if state is None:
             return
+        banner = gui.add_button(OBSERVER_BANNER, color="blue")
         gui.add_markdown(
-            "**Observing.** Another tab controls the station; you see it and can stop it."
+            "Another tab controls the station: you see it and can stop it. *Take control* "
+            "disengages the other tab."
         )
-        status = gui.add_markdown("…")
-        refused = gui.add_markdown("")
         estop = gui.add_button("Emergency stop", color="red")
-        take = gui.add_button("Take control")
-        state.update(status=status, refused=refused, refused_seen=None, observer=True)
+        readouts = gui.add_markdown("…")
+        refused = gui.add_markdown("")
+        state.update(banner=banner, readouts=readouts, refused=refused, observer=True)
         estop.on_click(lambda _e: self.st.send("estop", label="emergency stop (observer)"))
-        take.on_click(lambda _e: self.take_control(client.client_id))
+        banner.on_click(lambda _e: self.take_control(client.client_id))
 
     def take_control(self, client_id: int) -> None:
         """Client ``client_id`` becomes the controller; the previous one an observer. The
@@ -645,6 +767,61 @@ class StationPage:
             self.st.push_pose(pose, False, self._clutch)
         with self._lock:
             self._engage = True
+            self._engage_at = time.monotonic()
+            self._engage_seen = False  # set once the station reports the engagement
+
+    def _disengage(self) -> None:
+        with self._lock:
+            self._engage = False
+
+    def _follow_engagement(self, s: dict) -> None:
+        """Keep the page's engage intent true to the station: once the station has reported
+        the engagement, a station-side end of it (a watchdog trip, a fault, any transition)
+        lets go here too, so the button, the banner and the handle say what is so, and one
+        press engages afresh. An engage the station never took lets go after
+        :data:`ENGAGE_TIMEOUT`."""
+        with self._lock:
+            if not self._engage:
+                return
+            on = bool(s["engaged"] or s.get("clutched"))
+            if on:
+                self._engage_seen = True
+            elif self._engage_seen or time.monotonic() - self._engage_at > ENGAGE_TIMEOUT:
+                self._engage = False
+
+    def _banner_action(self, st) -> None:
+        """What the controller's banner does when pressed: the recovery it names."""
+        s = self.st.status()
+        kind = _banner(s, self._engage)[2]
+        if kind == "fault":
+            st.send("ack", label="acknowledge")
+        elif kind == "motors":
+            st.send("motors_on", label="motors on")
+        elif kind == "task":
+            st.send("task_space", label="task space")
+        elif kind in ("idle", "tripped"):
+            self._engage_fresh()
+
+    def _frame_task(self, client) -> None:
+        """Aim ``client``'s view at the task: the scene's first curve (else its first plane,
+        else the tool) from the operator's side, close enough that the task fills the
+        middle of the view, the arm above it in context."""
+        centre = self._task_centre()
+        try:  # position first: setting it drags look_at along
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+            client.camera.position = tuple(centre + VIEW_DISTANCE * VIEW_DIRECTION)
+            client.camera.look_at = tuple(centre)
+        except Exception:  # noqa: BLE001 - a client gone already: nothing to aim
+            pass
+
+    def _task_centre(self) -> np.ndarray:
+        sc = self.st.scene
+        for curve in sc.curves.values():
+            return np.asarray(curve.points, dtype=float).mean(axis=0)
+        for plane in sc.planes.values():
+            return np.asarray(plane.origin, dtype=float)
+        q, _ = self.st.snapshot()
+        return self.st.arm.fk(q)[:3, 3]
 
     def _build_panel(self, client) -> None:
         cid = client.client_id
@@ -653,9 +830,35 @@ class StationPage:
         if state is None:
             return
         s = st.status()
-        status = gui.add_markdown("…")
+        # the drive panel: what a first run needs, at the top
+        banner = gui.add_button("…", color="gray")
+        help_md = gui.add_markdown(_help_text(s))
+        engage = gui.add_button("Engage", color="green")
+        estop = gui.add_button("Emergency stop", color="red")
+        ack = gui.add_button("Acknowledge")
+        clutch = gui.add_checkbox(
+            "Clutch", False, hint="held: the tool stays while you move the handle back"
+        )
+        scale = gui.add_number(
+            "Scale",
+            initial_value=1.0,
+            min=0.05,
+            max=10.0,
+            step=0.05,
+            hint="tool motion per handle motion",
+        )
+        readouts = gui.add_markdown("…")
         refused = gui.add_markdown("")
-        state.update(status=status, refused=refused, refused_seen=s["refused_total"])
+        state.update(
+            banner=banner,
+            help=help_md,
+            engage_button=engage,
+            readouts=readouts,
+            refused=refused,
+            refused_seen=s["refused_total"],
+            outcome_seen=s["outcome"]["seq"],
+            refusal_at=None,
+        )
         if s.get("study") is not None:  # vfkit study --live: the next trial's prompt
             with gui.add_folder("Study"):
                 state["study"] = gui.add_markdown("…")
@@ -663,14 +866,20 @@ class StationPage:
                 abort_trial = gui.add_button("Abort trial")
             start_trial.on_click(lambda _e: st.send("trial_start", label="start trial"))
             abort_trial.on_click(lambda _e: st.send("trial_abort", label="abort trial"))
-        with gui.add_folder("Safety"):
-            estop = gui.add_button("Emergency stop", color="red")
-            ack = gui.add_button("Acknowledge")
         with gui.add_folder("Task select"):
             task = gui.add_button("Task space")
             joint = gui.add_button("Joint space")
             motors = gui.add_button("Motors on")
             motors_off = gui.add_button("Motors off")
+        with gui.add_folder("Virtual fixture"):
+            names = ["off", *s["gains"]]
+            fx = gui.add_dropdown("Fixture", names, initial_value=s["fixture"] or "off")
+            apply_fx = gui.add_button("Apply fixture")
+        state.update(fixture_dropdown=fx, fixture_shown=s["fixture"] or "off")
+        with gui.add_folder("View"):
+            frame = gui.add_button("Frame task", hint="aim the view at the task and the tool")
+            show_trace = gui.add_checkbox("Show trace", True)
+            clear_trace = gui.add_button("Clear trace")
         with gui.add_folder("Plots"):
             state["plot"] = gui.add_image(np.full((272, 320, 3), 255, np.uint8), format="png")
         with gui.add_folder("Joint space", expand_by_default=False):
@@ -704,12 +913,9 @@ class StationPage:
             gravity = gui.add_checkbox("Gravity compensation", False)
         with gui.add_folder("Hybrid admittance (simulated hand)", expand_by_default=False):
             admittance = gui.add_checkbox("Hybrid admittance", bool(s["admittance"]))
+            state.update(admittance_box=admittance, admittance_shown=bool(s["admittance"]))
             release = gui.add_button("Release hand")
             gui.add_markdown("Drag the green gizmo above the tool to push the arm.")
-        with gui.add_folder("Virtual fixture"):
-            names = ["off", *s["gains"]]
-            fx = gui.add_dropdown("Fixture", names, initial_value=s["fixture"] or "off")
-            apply_fx = gui.add_button("Apply fixture")
         gain_inputs = []
         for fx_name, gains in s["gains"].items():
             with gui.add_folder(f"Gains: {fx_name}", expand_by_default=False):
@@ -746,7 +952,7 @@ class StationPage:
         )
         accept.on_click(lambda _e: st.send("contour_accept", label="accept contour"))
         reject.on_click(lambda _e: st.send("contour_reject", label="reject contour"))
-        with gui.add_folder("Master"):
+        with gui.add_folder("Master", expand_by_default=False):
             source = gui.add_dropdown(
                 "Master device",
                 ("page", "igtl", "device", "any"),
@@ -755,10 +961,7 @@ class StationPage:
                 "keyboard, gamepad or SpaceMouse; any: whichever sends",
             )
             apply_source = gui.add_button("Use this master")
-            engage = gui.add_button("Engage", color="green")
-            disengage = gui.add_button("Disengage")
-            clutch = gui.add_checkbox("Clutch", False)
-            scale = gui.add_number("Scale", initial_value=1.0, min=0.05, max=10.0, step=0.05)
+        state.update(source_dropdown=source, source_shown=s["master"])
         with gui.add_folder("Trial recording", expand_by_default=False):
             rec_path = gui.add_text(
                 "File (.parquet)",
@@ -768,9 +971,6 @@ class StationPage:
             rec = gui.add_button("Record")
             rec_stop = gui.add_button("Stop recording")
             state["recordings"] = gui.add_markdown("No recordings yet.")
-        with gui.add_folder("View"):
-            show_trace = gui.add_checkbox("Show trace", True)
-            clear_trace = gui.add_button("Clear trace")
 
         @show_trace.on_update
         def _(_e) -> None:
@@ -822,12 +1022,17 @@ class StationPage:
             name = None if fx.value == "off" else fx.value
             st.send("fixture", label=f"fixture {fx.value}", name=name)
 
-        engage.on_click(self._only_controller(cid, lambda _e: self._engage_fresh()))
-
-        @disengage.on_click
+        @engage.on_click
         def _(_e) -> None:
-            with self._lock:
-                self._engage = False
+            if not self.is_controller(cid):
+                return
+            if engage.label == "Disengage":
+                self._disengage()
+            else:
+                self._engage_fresh()
+
+        banner.on_click(self._only_controller(cid, lambda _e: self._banner_action(st)))
+        frame.on_click(lambda _e: self._frame_task(client))
 
         @clutch.on_update
         def _(_e) -> None:
@@ -836,12 +1041,7 @@ class StationPage:
 
         q, _ = st.snapshot()
         T = st.arm.fk(q)
-        try:  # the workspace from the operator's side (position first: it drags look_at)
-            client.camera.up_direction = (0.0, 0.0, 1.0)
-            client.camera.position = tuple(T[:3, 3] + np.array([0.5, -0.4, 0.3]))
-            client.camera.look_at = tuple(T[:3, 3])
-        except Exception:  # a client gone already: nothing to aim
-            pass
+        self._frame_task(client)
         handle = client.scene.add_transform_controls(
             "/handle",
             scale=0.12,
@@ -870,6 +1070,7 @@ class StationPage:
             with self._lock:
                 if cid == self._controller:
                     self._handle_pose = P
+                    self._handle_moved_at = time.monotonic()
 
         @hand.on_update
         def _(_e) -> None:
@@ -1035,30 +1236,34 @@ class StationPage:
 
         return on_update
 
-    def _refresh_panels(self, s: dict, q: np.ndarray) -> None:
-        loop = s["loop"]
-        if s["engaged"]:
-            engaged = "**ENGAGED**: the handle drives the tool"
-        elif s["watchdog"] == "tripped":
-            engaged = "**not engaged** (watchdog tripped): press *Engage*"
-        else:
-            engaged = "**not engaged**: press *Engage* to drive"
-        text = (
-            f"{engaged}  \n"  # a line break, the same paragraph
-            f"**mode** {s['mode']} · **fixture** {s['fixture'] or 'off'} · "
-            f"**engaged** {s['engaged']} · **watchdog** {s['watchdog']}"
-            f" · **master** {s['master']} · **force** {np.linalg.norm(s['force']):.2f} N"
-            f"\n\n**loop** max period {loop['period_max_us_1s']:.0f} µs (1 s) · "
-            f"missed {loop['missed']} · **dropped** {s['dropped']}"
-            + (f" · **recording** {s['recording']}" if s["recording"] else "")
-            + (f"\n\n**FAULT:** {s['fault']}" if s["fault"] else "")
-        )
+    def _refresh_panels(self, s: dict, q: np.ndarray, tip: np.ndarray, d_pl, d_cv) -> None:
+        """Every panel shows the station's state of this status update: the banner, the
+        engage button, the dropdowns and boxes the station changes, the readouts, the last
+        refusal (with its age, cleared by the next success)."""
+        self._follow_engagement(s)
+        with self._lock:
+            engage = self._engage
+            dragging = time.monotonic() - self._handle_moved_at < DRAG_QUIET
+        label, colour, kind = _banner(s, engage, dragging)
+        engaged = engage and (s["engaged"] or s.get("clutched"))
+        with self._lock:
+            pose = None if self._handle_pose is None else self._handle_pose[:3, 3].copy()
+        offset = None if pose is None else float(np.linalg.norm(pose - tip))
+        text = _readouts(s, tip, d_pl, d_cv, offset)
         q_deg = np.round(np.degrees(q), 2)
+        now = time.monotonic()
         for state in list(self._clients.values()):
-            if "status" not in state:
+            if "readouts" not in state:
                 continue
-            if state["status"].content != text:
-                state["status"].content = text
+            _set(state["readouts"], "content", text)
+            if not state.get("observer"):
+                _set(state["banner"], "label", label)
+                _set(state["banner"], "color", colour)
+                _set(state["engage_button"], "label", "Disengage" if engaged else "Engage")
+                _set(state["engage_button"], "color", "gray" if engaged else "green")
+                _set(state["help"], "content", _help_text(s))
+                self._follow_controls(state, s)
+            self._show_outcome(state, s, now)
             if "recordings" in state:
                 done = s.get("recordings") or []
                 listed = (
@@ -1066,10 +1271,9 @@ class StationPage:
                     if done
                     else "No recordings yet."
                 )
-                if state["recordings"].content != listed:
-                    state["recordings"].content = listed
+                _set(state["recordings"], "content", listed)
             if "study" in state and s.get("study") is not None:
-                state["study"].content = _study_text(s["study"])
+                _set(state["study"], "content", _study_text(s["study"]))
             for i, b in enumerate(state.get("targets", ())):
                 if not state["edited"][i] and float(b.value) != float(q_deg[i]):
                     state["targets_shown"][i] = float(q_deg[i])
@@ -1088,9 +1292,39 @@ class StationPage:
                     if box.value != live:
                         box.value = live
             if refused_now:
-                name, reason = s["refused"][-1]
-                state["refused"].content = f"**Refused — {name}:** {reason}"
                 state["refused_seen"] = s["refused_total"]
+
+    @staticmethod
+    def _follow_controls(state: dict, s: dict) -> None:
+        """The controls the station changes on its own (an e-stop switches the fixture and
+        admittance off, a command over OpenIGTLink changes the master) show its value
+        whenever that changes; between changes they keep what the operator picked."""
+        for key, value in (
+            ("fixture", s["fixture"] or "off"),
+            ("source", s["master"]),
+            ("admittance", bool(s["admittance"])),
+        ):
+            box = state.get(f"{key}_dropdown") or state.get(f"{key}_box")
+            if box is None or state.get(f"{key}_shown") == value:
+                continue
+            state[f"{key}_shown"] = value
+            if box.value != value:
+                box.value = value
+
+    @staticmethod
+    def _show_outcome(state: dict, s: dict, now: float) -> None:
+        """The refusal line: the last refusal with its age, until the next success."""
+        out = s.get("outcome") or {}
+        if out.get("seq") != state.get("outcome_seen"):
+            state["outcome_seen"] = out.get("seq")
+            state["refusal"] = None if out.get("ok", True) else (out["name"], out["reason"], now)
+        r = state.get("refusal")
+        if r is None:
+            _set(state["refused"], "content", "")
+            return
+        age = int(now - r[2])
+        when = "just now" if age < 2 else f"{age} s ago"
+        _set(state["refused"], "content", f"**Refused — {r[0]}** ({when}): {r[1]}")
 
     def close(self) -> None:
         self._stop.set()
@@ -1112,6 +1346,108 @@ class _ControllerOnly:
 
     def __getattr__(self, name: str):
         return getattr(self._page.st, name)
+
+
+def _banner(s: dict, engage: bool, dragging: bool = False) -> tuple[str, str, str]:
+    """The controller's banner for status ``s``: (label, colour, kind); ``kind`` names the
+    state and what pressing the banner does (:meth:`StationPage._banner_action`). Labels
+    are short enough for the panel's width; the readouts say more."""
+    fault = s["fault"]
+    if fault:
+        head = "E-STOP" if "emergency stop" in fault else "FAULT"
+        return f"{head} — press to acknowledge", "red", "fault"
+    if s.get("clutched"):
+        return "CLUTCHED — release Clutch to drive", "yellow", "clutched"
+    if s["engaged"]:
+        if s["mode"] != "task":
+            return f"ENGAGED, but in {s['mode']} space", "yellow", "engaged"
+        return "ENGAGED — drag the handle", "green", "engaged"
+    if s["mode"] != "task":
+        if not s.get("motors_ready", True):
+            return f"{s['mode'].upper()} SPACE — press for Motors on", "gray", "motors"
+        return f"{s['mode'].upper()} SPACE — press for Task space", "gray", "task"
+    if s["master"] not in ("page", "any"):
+        return f"MASTER is {s['master']} — see Master", "gray", "master"
+    if s["watchdog"] == "tripped" and s.get("disengaged_by") == "watchdog":
+        return "WATCHDOG TRIPPED — press to re-engage", "orange", "tripped"
+    if engage:
+        return "ENGAGING…", "gray", "engaging"
+    if dragging:
+        return "NOT ENGAGED: the tool stays", "orange", "idle"
+    return "NOT ENGAGED — press to engage", "gray", "idle"
+
+
+def _help_text(s: dict) -> str:
+    """The drive panel's three lines of help (markdown) for status ``s``."""
+    fixture = s["fixture"]
+    held = (
+        f"The fixture **{fixture}** guides the tool along its geometry: the trace turns "
+        "from green to red as the tool leaves it (red ≥ 5 mm)."
+        if fixture
+        else "No fixture is on: choose one under *Virtual fixture* and *Apply fixture*."
+    )
+    return (
+        "1. Press **Engage**, then drag the handle's arrows at the tool: the tool follows "
+        "the handle's motion.  \n"
+        f"2. {held}  \n"
+        "3. Hold *Clutch* to move the handle back while the tool stays. *Emergency stop* "
+        "halts the arm; the banner then names the recovery."
+    )
+
+
+def _readouts(
+    s: dict,
+    tip: np.ndarray,
+    d_plane: float | None,
+    d_curve: float | None,
+    offset: float | None = None,
+) -> str:
+    """The live readouts (markdown): tool position, the handle's offset from it, the
+    fixture's state and deviations, forces, the loop's timing, the mode. Lengths m in, mm
+    shown."""
+    x, y, z = 1e3 * np.asarray(tip, dtype=float)
+    fx = s["fixture"]
+    state = s.get("fixture_state", "off")
+    if not fx:
+        law = "**Fixture** off"
+    elif state == "active":
+        law = f"**Fixture** {fx}: law **active** (the tool is inside its activation distance)"
+    elif state == "passing":
+        law = f"**Fixture** {fx}: outside its activation distance, the command passes through"
+    else:
+        law = f"**Fixture** {fx}: holding (its input was not finite)"
+    dev = []
+    if d_plane is not None:
+        dev.append(f"plane {1e3 * d_plane:.2f} mm")
+    if d_curve is not None:
+        dev.append(f"curve {1e3 * d_curve:.2f} mm")
+    f_m = float(np.linalg.norm(s["force"]))
+    f_h = float(np.linalg.norm(s.get("hand_force", (0.0, 0.0, 0.0))))
+    loop = s["loop"]
+    mode = s["mode"] + (", motors ready" if s.get("motors_ready") else ", motors not ready")
+    lines = [f"**FAULT:** {s['fault']}"] if s["fault"] else []
+    lines += [
+        f"**Tool** x {x:.1f} · y {y:.1f} · z {z:.1f} mm (robot base frame)",
+        "**Handle** "
+        + (
+            "-"
+            if offset is None
+            else "at the tool"
+            if offset < OFFSET_SHOWN
+            else f"{1e3 * offset:.1f} mm from the tool (the grey line)"
+        ),
+        law,
+        "**Deviation** " + (" · ".join(dev) if dev else "-"),
+        f"**Force** fed back to the master {f_m:.2f} N · simulated hand {f_h:.2f} N",
+        f"**Loop** tick period p99 {1e-3 * loop.get('period_p99_us', 0.0):.2f} ms, longest "
+        f"{1e-3 * loop['period_max_us_1s']:.2f} ms in the last second (nominal "
+        f"{1e-3 * loop.get('nominal_us', 1000.0):.2f}) · {loop['missed']} missed deadlines "
+        "(ticks that started a whole period late)",
+        f"**Mode** {mode} · **master** {s['master']}"
+        + (f" · **recording** `{s['recording']}`" if s["recording"] else "")
+        + (f" · {s['dropped']} master samples dropped" if s["dropped"] else ""),
+    ]
+    return "  \n".join(lines)
 
 
 def _study_text(y: dict) -> str:
@@ -1136,8 +1472,7 @@ CAMERA_PANEL = (0.24, 0.18)
 def _panel_pose(top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The camera panel's orientation R (columns: right, up, towards the viewer) and
     centre: beside the tissue, facing the page's initial viewpoint."""
-    n = np.array([0.5, -0.4, 0.3])
-    n /= np.linalg.norm(n)
+    n = VIEW_DIRECTION
     x = np.cross([0.0, 0.0, 1.0], n)
     x /= np.linalg.norm(x)
     y = np.cross(n, x)
@@ -1160,6 +1495,17 @@ def _panel_pixel(o, d, R, pos, width: int, height: int) -> tuple[float, float] |
     if abs(x) > w / 2 or abs(y) > h / 2:
         return None
     return (x / w + 0.5) * width - 0.5, (0.5 - y / h) * height - 0.5
+
+
+def _no_share(verbose: bool = True) -> None:
+    """The page is never shared through viser's public relay."""
+    return None
+
+
+def _set(handle, attr: str, value) -> None:
+    """Assign a GUI handle's property only when it changes (each assignment is a message)."""
+    if getattr(handle, attr) != value:
+        setattr(handle, attr, value)
 
 
 def _moved(a, b) -> float:

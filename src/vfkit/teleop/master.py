@@ -322,6 +322,11 @@ class MasterLink:
         """True while the operator's motion drives the slave (engaged, not clutched, ok)."""
         return self._armed and not self._clutch_in and not self._tripped
 
+    @property
+    def clutched(self) -> bool:
+        """True while engaged with the clutch held: the slave holds, the master moves free."""
+        return self._armed and self._clutch_in and not self._tripped
+
     def twist(self, now: float | None = None, step: float | None = None) -> np.ndarray:
         """The commanded twist (6,) for this control tick (call once per tick). ``step`` is
         the control time (s) the twist will be integrated over, the controller's period;
