@@ -395,12 +395,77 @@ def _say_page(page, a: argparse.Namespace, what: str) -> None:
         )
 
 
+def _early_page_process():
+    """The page process, started before the station's own imports so that it loads beside
+    them and the station's build (:func:`vfkit.station.pageproc.prestart` adopts it), or
+    None if it cannot be started (serve_page then starts one)."""
+    import subprocess
+
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vfkit.station.pageproc"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
+    except OSError:
+        return None
+    try:
+        from vfkit.station import pageproc
+    except BaseException:
+        proc.kill()
+        raise
+    pageproc.prestart(proc)
+    return proc
+
+
+def _serve_both(st, a: argparse.Namespace, access: dict, say):
+    """OpenIGTLink's process and the page's, started at once: (net, page or None). The
+    page's URL is printed as soon as it is served."""
+    import threading
+
+    got: dict = {}
+
+    def igtl() -> None:
+        try:
+            got["net"] = st.serve_igtl(
+                host=a.igtl_host,
+                port=a.igtl_port,
+                rate=a.stream_rate,
+                max_clients=a.igtl_max_clients,
+                allow=a.igtl_allow,
+            )
+        except BaseException as e:  # noqa: BLE001 - raised below, in the caller's thread
+            got["error"] = e
+
+    th = threading.Thread(target=igtl, name="igtl-start", daemon=True)
+    th.start()
+    page = None
+    try:
+        if not a.headless:
+            say("… starting the page")
+            page = st.serve_page(host=a.host, port=a.port, **access)
+            _say_page(page, a, "station page")
+    except BaseException:
+        th.join()
+        st.close()
+        raise
+    th.join()
+    if "error" in got:
+        st.close()
+        raise got["error"]
+    return got["net"], page
+
+
 def _cmd_station(a: argparse.Namespace) -> int:
     a.master = a.master or ("igtl" if a.headless else "browser")
     if a.headless and a.master == "browser":
         raise ValueError("--master browser needs the page: leave out --headless")
     _check_igtl_exposure(a)
     access = _page_access(a)  # a bad token file or --no-token fails before the station starts
+    if not a.headless:
+        _early_page_process()
     from vfkit.station.live import LiveStation
     from vfkit.teleop import MasterConfig
 
@@ -433,17 +498,7 @@ def _cmd_station(a: argparse.Namespace) -> int:
         say("note: --tissue dome's camera runs with the page; headless, the tissue is the plane")
     if record:
         st.record_start(record, {"condition": a.vf})
-    try:
-        net = st.serve_igtl(
-            host=a.igtl_host,
-            port=a.igtl_port,
-            rate=a.stream_rate,
-            max_clients=a.igtl_max_clients,
-            allow=a.igtl_allow,
-        )
-    except (OSError, ValueError):
-        st.close()
-        raise
+    net, _page = _serve_both(st, a, access, say)
     say(f"OpenIGTLink on {net.host}:{net.port}")
     if not _is_loopback(a.igtl_host):
         say(
@@ -451,15 +506,6 @@ def _cmd_station(a: argparse.Namespace) -> int:
             f"accepted from {', '.join(a.igtl_allow)} and loopback only (docs/teleop.md: "
             "reach a remote station through an SSH tunnel instead)"
         )
-    page = None
-    if not a.headless:
-        say("… starting the page")
-        try:
-            page = st.serve_page(host=a.host, port=a.port, **access)
-        except (OSError, ValueError):
-            st.close()
-            raise
-        _say_page(page, a, "station page")
     device = None
 
     def estop_key() -> None:

@@ -8,15 +8,19 @@ ring; the loop reads both once per tick and writes back the snapshot (joint valu
 force) every tick and the status text at 50 Hz. :class:`RemoteStation` is the page
 process's view of the station: what :class:`~vfkit.station.page.StationPage` reads and sends.
 
-The child is ``python -m vfkit.station.pageproc CHANNEL``; it reads one line of JSON
-configuration from stdin (the page's token among it: the parent makes it, so it never
-travels on a command line or in a log), answers ``ready PORT`` or ``error MESSAGE``, then
-serves until stdin says ``stop`` or closes; ``errors`` asks for the page's kept
-view-refresh errors (one line of JSON back).
+The child is ``python -m vfkit.station.pageproc``; it loads what the page needs (viser, the
+arm's model and meshes, the plots' matplotlib), then reads one line of JSON configuration
+from stdin (the channel's name and the page's token among it: the parent makes it, so it
+never travels on a command line or in a log), answers ``ready PORT`` or ``error MESSAGE``,
+then serves until stdin says ``stop`` or closes; ``errors`` asks for the page's kept
+view-refresh errors (one line of JSON back). Because the child loads before it needs its
+configuration, :func:`prestart` can start it at once, while the loop process is still
+building the station: the next :class:`PageProcess` takes it over.
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import select
 import subprocess
@@ -27,6 +31,67 @@ import time
 import numpy as np
 
 from vfkit.teleop.netproc import POSE, Channel
+
+#: Modules the page imports as it builds its first view, loaded by the child before its
+#: configuration arrives (a missing one is left to the page to report).
+PRELOAD = (
+    "viser",
+    "pinocchio",
+    "yourdfpy",
+    "trimesh.creation",
+    "matplotlib.figure",
+    "matplotlib.backends.backend_agg",
+    "vfkit.scene",
+    "vfkit.sim",
+    "vfkit.specify",
+    "vfkit.robot.export",
+    "vfkit.station.config",
+    "vfkit.station.webguard",
+    "vfkit.station.page",
+)
+
+#: The child's command line (the parent may start it before importing this module).
+COMMAND = ("-m", "vfkit.station.pageproc")
+
+_prestarted: subprocess.Popen | None = None
+
+
+def _spawn() -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, *COMMAND],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        bufsize=1,
+    )
+
+
+def prestart(proc: subprocess.Popen | None = None) -> None:
+    """Start a page process now (or adopt ``proc``, started as ``python`` + :data:`COMMAND`
+    with piped text stdin and stdout), so that it loads while the caller builds its station;
+    the next :class:`PageProcess` takes it over (one left unused ends with this process)."""
+    global _prestarted
+    if proc is not None:
+        _discard_prestarted()
+        _prestarted = proc
+    elif _prestarted is None or _prestarted.poll() is not None:
+        _prestarted = _spawn()
+
+
+def _take_prestarted() -> subprocess.Popen:
+    """The prestarted page process if one is alive, else a fresh one."""
+    global _prestarted
+    proc, _prestarted = _prestarted, None
+    return proc if proc is not None and proc.poll() is None else _spawn()
+
+
+@atexit.register
+def _discard_prestarted() -> None:
+    global _prestarted
+    proc, _prestarted = _prestarted, None
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait(10)
 
 
 def _display_spec(scene) -> dict:
@@ -101,16 +166,11 @@ class PageProcess:
             "camera_rate": float(getattr(station, "camera_rate", 15.0)),
             "token": self.token,
             "allow_hosts": [str(h) for h in allow_hosts],
+            "channel": self.channel.name,
         }
         self.channel.write_status(config["status"])
         self.channel.write_snapshot(time.perf_counter(), station.plant.data.qpos[:6], np.zeros(3))
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "vfkit.station.pageproc", self.channel.name],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            text=True,
-            bufsize=1,
-        )
+        self.proc = _take_prestarted()
         self._lock = threading.Lock()
         self._closed = False
         try:
@@ -257,17 +317,39 @@ class RemoteStation:
         self.contour_points = None
 
 
-def _serve(name: str) -> None:
-    import signal
+def _preload() -> None:
+    """Import :data:`PRELOAD` and build the arm's frame registration (the page's model is
+    built on it), before the configuration arrives."""
+    import importlib
 
-    from vfkit.station.page import StationPage
+    for name in PRELOAD:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass
+    from vfkit.robot.puma import seed_frame_map
+
+    seed_frame_map()
+
+
+def _serve() -> None:
+    import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
     out, sys.stdout = sys.stdout, sys.stderr  # viser's banner must not reach the parent
-    ch = Channel(name)
+    try:
+        _preload()
+    except Exception:  # noqa: BLE001 - the page's own build reports what is missing
+        pass
+    line = sys.stdin.readline()
+    if not line.strip():
+        return  # prestarted, and its parent went away (or never served a page)
+    config = json.loads(line)
+    ch = Channel(config["channel"])
     page = None
     try:
-        config = json.loads(sys.stdin.readline())
+        from vfkit.station.page import StationPage
+
         remote = RemoteStation(ch, config)
         page = StationPage(
             remote,
@@ -301,4 +383,4 @@ def _serve(name: str) -> None:
 
 
 if __name__ == "__main__":
-    _serve(sys.argv[1])
+    _serve()
