@@ -18,6 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/vfkit demo
 
 test: $(STAMP)
+	tools/test-deps.sh
 	$(VENV)/bin/ruff check src tests examples
 	$(PY) -m pytest -q
 
@@ -25,6 +26,8 @@ bench: $(STAMP)
 	$(VENV)/bin/vfkit bench
 
 docs: $(STAMP)
+	tools/test-deps.sh
+	$(PY) tools/guide_screenshots.py docs/guide/img
 	$(VENV)/bin/mkdocs build --strict --site-dir site
 
 clean:

@@ -18,6 +18,7 @@ nav:
   - User guide:
       - Install: guide/install.md
       - First run: guide/first-run.md
+      - The station page: guide/station.md
       - The station from Python: guide/python.md
       - Fixtures: guide/fixtures.md
       - Scene files: guide/scenes.md

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import sync_playwright
 
-from vfkit.station.chromium import CHROMIUM_ARGS, chromium_path
+from vfkit.station.chromium import CHROMIUM_ARGS, chromium_path, handle_arrow, screenshot
 from vfkit.station.live import LiveStation
 from vfkit.teleop import MasterConfig
 
@@ -191,20 +191,6 @@ def test_a_watchdog_trip_shows_on_the_banner_and_one_press_engages_again(page_st
     wait(lambda: banner(tab).startswith("NOT ENGAGED"))
 
 
-def _arrow_pixels(img: np.ndarray, colour: str, right: int = 900) -> np.ndarray:
-    """(x, y) of the handle gizmo's red or green arrow pixels in the 3D view left of pixel
-    column ``right`` (the panel's edge) (N, 2)."""
-    v = img[:, :right].astype(int).copy()
-    v[-150:, :150] = 255  # the axes widget in the corner
-    r, g, b = v[..., 0], v[..., 1], v[..., 2]
-    if colour == "red":
-        m = (r > 180) & (r - g > 90) & (r - b > 40)
-    else:
-        m = (g > 150) & (g - r > 60) & (g - b > 40)
-    ys, xs = np.nonzero(m)
-    return np.c_[xs, ys].astype(float)
-
-
 def panel_left(tab) -> float:
     """The control panel's left edge on screen (px): the 3D view is left of it."""
     return tab.get_by_role("button", name="Emergency stop").bounding_box()["x"]
@@ -212,17 +198,7 @@ def panel_left(tab) -> float:
 
 def _handle_arrow(tab) -> tuple[np.ndarray, np.ndarray]:
     """Where to grab the handle's red (x) arrow on screen, and the arrow's direction (px)."""
-    import io
-
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(tab.screenshot())).convert("RGB"))
-    edge = int(panel_left(tab)) - 10
-    red, green = _arrow_pixels(img, "red", edge), _arrow_pixels(img, "green", edge)
-    assert len(red) > 50 and len(green) > 50, "the handle's arrows are not in view"
-    tip_px = red[np.argmax(np.linalg.norm(red - green.mean(0), axis=1))]  # the red arrowhead
-    d = (tip_px - green.mean(0)) / np.linalg.norm(tip_px - green.mean(0))
-    return tip_px - 4 * d, d
+    return handle_arrow(screenshot(tab), int(panel_left(tab)) - 10)
 
 
 def drag_handle(tab, pixels: float) -> None:

@@ -319,6 +319,7 @@ class LiveStation:
         if running and name in _LOCKED_DURING_TRIAL:
             self.refuse(label, "a trial is running: abort it first (its condition is fixed)")
             return
+        refused_before = self.refused_total
         try:
             d = fn(c)
         except Exception as e:  # noqa: BLE001 - a bad command must not stop the loop
@@ -330,8 +331,8 @@ class LiveStation:
             self._transitions()  # a transition it made clears engagement before anything else
         if d is not None and not getattr(d, "ok", True):
             self.refuse(label, d.reason)
-        elif name not in _BACKGROUND_COMMANDS:
-            self.outcome = (self.outcome[0] + 1, True, label, "")
+        elif name not in _BACKGROUND_COMMANDS and self.refused_total == refused_before:
+            self.outcome = (self.outcome[0] + 1, True, label, "")  # done, not refused inside
 
     def _cmd_estop(self, c):
         return self.ctrl.estop()

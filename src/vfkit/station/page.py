@@ -58,6 +58,9 @@ ENGAGE_TIMEOUT = 2.0
 #: How long (s) after the handle's last move the page takes the drag to be over: a handle
 #: not engaged then snaps back to the tool.
 DRAG_QUIET = 0.4
+#: Seconds between updates of the readouts and of the trace: the view's other parts follow
+#: at the view rate, these are the page's largest messages and nobody reads them faster.
+READOUT_PERIOD, TRACE_PERIOD = 0.2, 0.1
 #: A handle farther than this (m) from the tool is drawn apart (the offset line) and said so.
 OFFSET_SHOWN = 2e-3
 #: Tool-sphere colours by the station's state.
@@ -154,7 +157,8 @@ class Plots:
 
     Cheap enough to share the page process with the handle's heartbeat: the axes, ticks and
     labels are drawn once and kept (time runs from −10 s to now on a fixed axis; a y-range
-    grows in 1-2-5 steps and redraws them only then), each frame restores that background
+    follows the window's largest value in 1-2-5 steps and redraws them only when it steps),
+    each frame restores that background
     and draws the three lines over it (a full redraw held the interpreter for 100 ms and
     more under load, long enough to starve the heartbeat and trip the watchdog)."""
 
@@ -180,17 +184,23 @@ class Plots:
             ax.grid(alpha=0.3)
             ax.set_xlim(-seconds, 0.0)
         self._top = {self.ax_d: 0.0, self.ax_t: 0.0}
-        self._set_top(self.ax_d, 1.0)
-        self._set_top(self.ax_t, 2.0)
+        self._floor = {self.ax_d: 1.0, self.ax_t: 2.0}  # the least y-range (mm, ms)
+        self._set_top(self.ax_d, 0.0)
+        self._set_top(self.ax_t, 0.0)
         self.fig.tight_layout()
         self._background = None
 
     def _set_top(self, ax, need: float) -> bool:
-        """Grow (never shrink) ``ax``'s y-range to a 1-2-5 step ≥ ``need``; True if it did."""
-        if need <= self._top[ax]:
+        """Set ``ax``'s y-range to the smallest 1-2-5 step ≥ ``need`` (the largest value in
+        the window) — at once when it grows, only once ``need`` is below 40 % of it when it
+        shrinks, so a value near a step does not redraw every frame; True if that changed
+        it (the kept background is then redrawn)."""
+        e = 10.0 ** np.floor(np.log10(max(need, 1e-3)))
+        top = next(m * e for m in (1.0, 2.0, 5.0, 10.0) if m * e >= max(need, 1e-3))
+        top = max(top, self._floor[ax])
+        now = self._top[ax]
+        if top == now or (now > top and need > 0.4 * now):  # shrinks only with a margin
             return False
-        e = 10.0 ** np.floor(np.log10(max(need, 1e-9)))
-        top = next(m * e for m in (1.0, 2.0, 5.0, 10.0) if m * e >= need)
         self._top[ax] = top
         ax.set_ylim(0.0, top)
         return True
@@ -282,6 +292,9 @@ class StationPage:
         self._plot_period = 1.0 / plot_rate
         self._tip_pos: np.ndarray | None = None
         self._q_drawn: np.ndarray | None = None  # the joint values the arm was last drawn at
+        self._trace_sent: np.ndarray | None = None  # the tip when the trace was last sent
+        self._trace_at = 0.0  # when the trace was last sent (monotonic s)
+        self._readouts_at, self._readouts_text = 0.0, "…"
         self.camera = None  # the simulated camera over the dome (tissue "dome")
         self._camera_node = None
         self._view_before_drawing = None  # the controller's view while it draws on the image
@@ -541,7 +554,10 @@ class StationPage:
         dev, d_pl, d_cv = self._deviations(tip, s["fixture"])
         self._trace.append((now, tip.copy(), dev, d_pl, d_cv))
         self._loop.append((now, s["loop"]["period_max_us_1s"]))
-        if len(self._trace) >= 2:
+        last, due = self._trace_sent, time.monotonic() - self._trace_at >= TRACE_PERIOD
+        moved = last is None or np.linalg.norm(tip - last) > 1e-4
+        if len(self._trace) >= 2 and due and moved:  # a still tool's trace is not sent again
+            self._trace_sent, self._trace_at = tip.copy(), time.monotonic()
             pts = np.array([x[1] for x in self._trace])
             d = np.array([x[2] for x in self._trace])
             self._trace_lines.points = np.stack([pts[:-1], pts[1:]], axis=1)
@@ -976,7 +992,11 @@ class StationPage:
         def _(_e) -> None:
             self._trace_lines.visible = bool(show_trace.value)
 
-        clear_trace.on_click(lambda _e: self._trace.clear())
+        @clear_trace.on_click
+        def _(_e) -> None:
+            self._trace.clear()
+            self._trace_sent = None
+            self._trace_lines.points = np.zeros((1, 2, 3))
 
         def send(cmd: str, label: str | None = None, **args):
             return lambda _e: st.send(cmd, **({"label": label} if label else {}), **args)
@@ -1012,7 +1032,9 @@ class StationPage:
         gravity.on_update(lambda _e: st.send("gravity", on=bool(gravity.value)))
 
         @admittance.on_update
-        def _(_e) -> None:
+        def _(e) -> None:
+            if e.client_id is None:
+                return  # the page showing the station's value, not the operator's click
             st.send("admittance", on=bool(admittance.value))
             if not admittance.value:
                 self._release_hand()
@@ -1249,9 +1271,12 @@ class StationPage:
         with self._lock:
             pose = None if self._handle_pose is None else self._handle_pose[:3, 3].copy()
         offset = None if pose is None else float(np.linalg.norm(pose - tip))
-        text = _readouts(s, tip, d_pl, d_cv, offset)
-        q_deg = np.round(np.degrees(q), 2)
         now = time.monotonic()
+        if now - self._readouts_at >= READOUT_PERIOD:  # a person reads a few times a second
+            self._readouts_at = now
+            self._readouts_text = _readouts(s, tip, d_pl, d_cv, offset)
+        text = self._readouts_text
+        q_deg = np.round(np.degrees(q), 2)
         for state in list(self._clients.values()):
             if "readouts" not in state:
                 continue

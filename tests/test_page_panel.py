@@ -1,0 +1,110 @@
+"""The drive panel's logic without a browser: the banner for each station state, the
+readouts, the refusal line's source (the station's last outcome), and the live plots."""
+
+import numpy as np
+import pytest
+
+from vfkit.station.live import LiveStation
+from vfkit.station.page import Plots, _banner, _help_text, _readouts
+
+
+def _status(**over) -> dict:
+    s = {
+        "fault": None,
+        "clutched": False,
+        "engaged": False,
+        "mode": "task",
+        "motors_ready": True,
+        "master": "page",
+        "watchdog": "ok",
+        "disengaged_by": None,
+        "fixture": "curve",
+        "fixture_state": "active",
+        "force": [0.0, 0.0, 3.0],
+        "hand_force": [4.0, 0.0, 3.0],
+        "loop": {"missed": 2, "period_max_us_1s": 1300.0, "period_p99_us": 1010.0},
+        "recording": None,
+        "dropped": 0,
+    }
+    s.update(over)
+    return s
+
+
+@pytest.mark.parametrize(
+    ("over", "engage", "head", "kind"),
+    [
+        ({}, False, "NOT ENGAGED", "idle"),
+        ({}, True, "ENGAGING", "engaging"),
+        ({"engaged": True}, True, "ENGAGED —", "engaged"),
+        ({"engaged": True, "mode": "joint"}, True, "ENGAGED, but in joint", "engaged"),
+        ({"clutched": True}, True, "CLUTCHED", "clutched"),
+        ({"watchdog": "tripped", "disengaged_by": "watchdog"}, False, "WATCHDOG", "tripped"),
+        ({"fault": "emergency stop requested"}, False, "E-STOP", "fault"),
+        ({"fault": "joint 2 tracking error"}, False, "FAULT", "fault"),
+        ({"mode": "joint", "motors_ready": False}, False, "JOINT SPACE", "motors"),
+        ({"mode": "joint"}, False, "JOINT SPACE", "task"),
+        ({"master": "igtl"}, False, "MASTER is igtl", "master"),
+    ],
+)
+def test_the_banner_names_the_state_and_its_recovery(over, engage, head, kind):
+    label, colour, k = _banner(_status(**over), engage)
+    assert label.startswith(head) and k == kind
+    assert len(label) <= 40  # fits the panel's width on one line
+    assert colour in ("gray", "green", "yellow", "orange", "red")
+
+
+def test_a_trip_while_nobody_was_engaged_is_not_shouted():
+    # the link's watchdog latches after any silence; only one that ended an engagement is
+    # the operator's business
+    assert _banner(_status(watchdog="tripped", disengaged_by="mode"), False)[2] == "idle"
+
+
+def test_the_readouts_say_what_each_number_is_in_mm_and_n():
+    text = _readouts(_status(), np.array([0.52, -0.2, 0.404]), 0.00031, 0.0042, 0.0151)
+    text = text.replace("**", "")  # as the page shows it
+    assert "Tool x 520.0 · y -200.0 · z 404.0 mm" in text
+    assert "Handle 15.1 mm from the tool" in text
+    assert "law active" in text and "plane 0.31 mm · curve 4.20 mm" in text
+    assert "fed back to the master 3.00 N · simulated hand 5.00 N" in text
+    assert "p99 1.01 ms" in text and "2 missed deadlines" in text
+    assert "False" not in text and "True" not in text  # no Python booleans shown
+    near = _readouts(_status(fixture=None), np.zeros(3), None, None, 0.001).replace("**", "")
+    assert "Handle at the tool" in near and "Fixture off" in near
+    assert "FAULT:" in _readouts(_status(fault="x"), np.zeros(3), None, None).split("  \n")[0]
+
+
+def test_the_help_names_the_active_fixture():
+    assert "**curve**" in _help_text(_status())
+    assert "No fixture is on" in _help_text(_status(fixture=None))
+
+
+def test_the_refusal_line_follows_the_last_operator_command():
+    st = LiveStation("plane", vf=False)
+    try:
+        st.execute({"cmd": "ack"})
+        ok = st.status()["outcome"]
+        st.execute({"cmd": "record_start", "path": "/nonexistent/folder/x.txt"})
+        bad = st.status()["outcome"]
+        assert bad["seq"] == ok["seq"] + 1 and not bad["ok"] and bad["reason"]
+        st.execute({"cmd": "hand", "position": None})  # the page's own: clears nothing
+        st.execute({"cmd": "scale", "value": 1.0})
+        assert st.status()["outcome"] == bad
+        st.execute({"cmd": "joint_space"})  # the next success clears it
+        assert st.status()["outcome"]["ok"] and st.status()["outcome"]["seq"] == bad["seq"] + 1
+    finally:
+        st.close()
+
+
+def test_the_plots_follow_the_window_without_redrawing_every_frame():
+    p = Plots()
+    t = np.linspace(0.0, 20.0, 400)
+    per = np.full(t.size, 1000.0)
+    per[10] = 8e6  # a start-up stall, 19.5 s before the end: outside the 10 s window
+    img = p.render(t, 0.001 * np.ones(t.size), 0.0015 * np.ones(t.size), t, per)
+    assert img.ndim == 3 and img.std() > 5
+    assert p._top[p.ax_t] == 2.0 and p._top[p.ax_d] == 2.0  # ms and mm
+    bg = p._background
+    p.render(t + 0.05, 0.0011 * np.ones(t.size), 0.0016 * np.ones(t.size), t + 0.05, per)
+    assert p._background is bg  # no step crossed: the kept background is reused
+    p.render(t + 0.1, 0.004 * np.ones(t.size), 0.001 * np.ones(t.size), t + 0.1, per)
+    assert p._top[p.ax_d] == 5.0 and p._background is not bg  # grown at once
