@@ -191,3 +191,55 @@ def test_two_processes_compiling_into_one_empty_cache(tmp_path):
     third = probe(clone(tmp_path / "c"), cache)
     assert third == {"compiled": 0, "hits": 2, "r": [4.0, 7]}
     assert isinstance(third["r"][1], int)
+
+
+def test_an_inlined_kernel_reuses_a_specialisation_that_accepts_its_arguments():
+    import numpy as np
+
+    @_jit.jit(inline="always", cache=False)
+    def weighted(p, w):
+        return p[0] * w[0] + p[1] * w[1] + p[2] * w[2]
+
+    column = np.arange(16.0).reshape(4, 4)[:3, 3]  # strided, as the tick's tool position
+    w = np.array([1.0, 2.0, 3.0])
+    assert weighted(column, w) == 3.0 + 14.0 + 33.0
+    assert weighted(np.ascontiguousarray(column), w) == 50.0  # no second compile
+    assert len(weighted.signatures) == 1
+    assert weighted(np.array([1, 2, 3]), w) == 14.0  # integers: compiled anew
+    assert len(weighted.signatures) == 2
+
+
+TASK = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from vfkit import _jit
+_jit.expect("probe")
+import vfk_probe_kernels as m
+m.twice_plus(1.5), m.twice_plus(3)
+_jit.compiled("probe")
+"""
+
+
+def test_the_notice_counts_a_task_of_known_size_as_n_of_m(tmp_path):
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if k not in ("VFKIT_CACHE_DIR", "NUMBA_CACHE_DIR")}
+    env["VFKIT_CACHE_DIR"] = str(cache)
+
+    def run(folder: Path) -> str:
+        r = subprocess.run(
+            [sys.executable, "-c", TASK, str(folder)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert r.returncode == 0, r.stderr
+        return r.stderr
+
+    first = run(clone(tmp_path / "a"))
+    assert "(once; cached in" in first and "2 kernels compiled in" in first
+    assert json.loads((cache / _jit.COUNTS_FILE).read_text()) == {"probe": 2}
+    again = run(clone(tmp_path / "a"))  # cached: nothing to say
+    assert "compiling" not in again and "compiled" not in again
+    edited = run(clone(tmp_path / "b", KERNELS.replace("+ 1", "+ 3")))
+    assert "(once, 2 kernels; cached in" in edited  # M from the last first start

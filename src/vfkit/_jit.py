@@ -24,9 +24,13 @@ processes share it, and a notice while kernels compile.
   two processes never write different code under one name, and the index is read, merged and
   rewritten under a lock (:class:`_LockedIndex`); while one process compiles a kernel another
   that needs it waits and loads the result instead of compiling it again (:data:`WAIT_S`).
+* **Specialisations.** An ``inline="always"`` kernel called from Python with a contiguous
+  array where it already has code for a strided one runs that code instead of compiling
+  another (:class:`_LayoutTolerant`): the fixture laws compile once, not once per layout.
 * **Notice.** The first use of a kernel on a machine compiles it; while that happens one line
-  on stderr says so and counts the kernels compiled (and the parts done, N of M, when the
-  caller announces them with :func:`expect_parts`).
+  on stderr says so and counts the kernels compiled, as N of M for a task announced with
+  :func:`expect` that has compiled here before (:data:`COUNTS_FILE`); :func:`compiled` closes
+  it with the time taken.
 
 Kernels are declared with :func:`jit` (``numba.njit`` with this cache).
 """
@@ -47,6 +51,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from numba.core import caching as _nbc
+from numba.core.compiler_lock import global_compiler_lock
+from numba.core.registry import CPUDispatcher
 
 #: Files (relative to the vfkit package) holding compiled kernels; their contents key the cache.
 KERNEL_SOURCES = (
@@ -305,77 +311,83 @@ class _KernelCache(_nbc.FunctionCache):
             os.close(fd)
 
 
-def cached_here(dispatcher) -> bool:
-    """Whether ``dispatcher`` has a signature cached for this machine (its index names one
-    for this CPU and toolchain): False on a first start."""
-    cache = getattr(dispatcher, "_cache", None)
-    if not isinstance(cache, _KernelCache):
-        return False
-    try:
-        magic = dispatcher.targetctx.codegen().magic_tuple()
-        return any(k[1] == magic for k in cache._cache_file._load_index())
-    except Exception:  # noqa: BLE001 - an unreadable index is a cold one
-        return False
-
-
 # ------------------------------------------------------------------ the notice
+#: Beside the keyed folders: how many kernels each announced task (:func:`expect`) compiled
+#: on its last first start here, the M of the notice's "N of M" (it survives a change of key).
+COUNTS_FILE = "compiled-kernels.json"
+
+_DECLARED: set[int] = set()  # ids of the dispatchers declared with jit()
+
+
+def _counts_path() -> Path | None:
+    return None if CACHE_DIR is None else CACHE_DIR.parent / COUNTS_FILE
+
+
+def _read_counts() -> dict[str, int]:
+    import json
+
+    path = _counts_path()
+    try:
+        data = json.loads(path.read_text()) if path is not None else {}
+    except (OSError, ValueError):
+        return {}
+    return {str(k): int(v) for k, v in data.items()} if isinstance(data, dict) else {}
+
+
+def _write_count(task: str, n: int) -> None:
+    import json
+
+    path = _counts_path()
+    if path is None:
+        return
+    try:
+        with _locked(str(path) + ".lock"):
+            counts = {**_read_counts(), task: int(n)}
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(counts, indent=1, sort_keys=True))
+            os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 class _CompileNotice:
-    """Numba compile-event listener: one line on stderr while kernels compile, counting the
-    kernels and, when announced (:func:`expect_parts`), the parts done (N of M)."""
+    """Numba compile-event listener: one line on stderr while kernels compile, counting
+    vfkit's own kernels, as N of M once a task announced with :func:`expect` has compiled on
+    this machine before."""
 
     def __init__(self, stream=None) -> None:
         self.stream = stream
-        self.started = 0
-        self.done = 0
-        self.parts = 0  # parts announced; 0: not known
-        self.parts_done = 0
+        self.started = 0  # compile events begun, numba's own helpers included
+        self.done = 0  # ... ended
+        self.kernels = 0  # vfkit's kernels compiled since the task was announced
+        self.expected = 0  # M: what the task compiled last time (0: not known)
         self.t0 = 0.0
         self.lock = threading.RLock()
 
     def on_start(self, event) -> None:
         with self.lock:
             if self.started == 0:
-                self._begin()
+                self.t0 = time.perf_counter()
+                where = f"cached in {CACHE_DIR}" if CACHE_DIR else "not cached: no writable folder"
+                of = f", {self.expected} kernels" if self.expected else ""
+                self._write(
+                    f"vfkit: compiling numerical kernels for this machine (once{of}; {where})",
+                    end="\n" if not self._tty() else "",
+                )
             self.started += 1
 
     def on_end(self, event) -> None:
         with self.lock:
             self.done += 1
+            if id((event.data or {}).get("dispatcher")) in _DECLARED:
+                self.kernels += 1
             if self._tty():
                 self._write(self._progress())
-
-    def expect(self, parts: int) -> None:
-        with self.lock:
-            self.parts, self.parts_done = int(parts), 0
-            if self.started == 0:
-                self._begin()
-
-    def part_done(self, what: str = "") -> None:
-        with self.lock:
-            self.parts_done += 1
-            if self._tty():
-                self._write(self._progress())
-            else:
-                dt = time.perf_counter() - self.t0
-                self._write(
-                    f"vfkit: kernels: {self.parts_done} of {self.parts} parts done"
-                    + (f" ({what})" if what else "")
-                    + f", {dt:.0f} s",
-                    end="\n",
-                )
-
-    def _begin(self) -> None:
-        self.t0 = time.perf_counter()
-        where = f"cached in {CACHE_DIR}" if CACHE_DIR else "not cached: no writable folder"
-        self._write(
-            f"vfkit: compiling numerical kernels for this machine (once; {where})",
-            end="\n" if not self._tty() else "",
-        )
 
     def _progress(self) -> str:
         dt = time.perf_counter() - self.t0
-        of = f"{self.parts_done} of {self.parts} parts, " if self.parts else ""
-        return f"\rvfkit: compiling numerical kernels: {of}{self.done} done, {dt:.0f} s"
+        n = f"{self.kernels} of {self.expected}" if self.expected else f"{self.kernels}"
+        return f"\rvfkit: compiling numerical kernels: {n} done, {dt:.0f} s\x1b[K"
 
     def _tty(self) -> bool:
         s = self.stream or sys.stderr
@@ -390,7 +402,7 @@ class _CompileNotice:
             pass
 
     def finish(self) -> None:
-        if (self.started or self.parts) and self._tty():
+        if self.started and self._tty():
             self._write("\n")
 
 
@@ -417,15 +429,27 @@ def _install_notice() -> _CompileNotice:
     return notice
 
 
-def expect_parts(parts: int) -> None:
-    """Announce that the kernels now compiling come in ``parts`` parts (the notice then
-    says N of M); each is reported with :func:`part_done`."""
-    _NOTICE.expect(parts)
+def expect(task: str) -> None:
+    """Announce that what compiles next is for ``task`` (``"station"``, say): the notice
+    counts its kernels as N of M, M being what it compiled on its last first start here."""
+    with _NOTICE.lock:
+        _NOTICE.kernels = 0
+        _NOTICE.expected = _read_counts().get(task, 0)
 
 
-def part_done(what: str = "") -> None:
-    """One announced part (:func:`expect_parts`) is compiled."""
-    _NOTICE.part_done(what)
+def compiled(task: str) -> None:
+    """``task`` (announced with :func:`expect`) has compiled what it needs: if it compiled
+    any kernel, keep the count (the next first start's M) and say how long it took."""
+    with _NOTICE.lock:
+        n, notice = _NOTICE.kernels, _NOTICE
+        if n == 0:
+            return
+        dt = time.perf_counter() - notice.t0
+        notice.finish()
+        what = "kernel" if n == 1 else "kernels"
+        notice._write(f"vfkit: {n} {what} compiled in {dt:.0f} s", end="\n")
+        notice.started = notice.done = notice.kernels = 0  # a later compile says so anew
+    _write_count(task, n)
 
 
 def _configure() -> Path | None:
@@ -440,8 +464,41 @@ CACHE_DIR: Path | None = _configure()
 _NOTICE = _install_notice()
 
 
+class _LayoutTolerant(CPUDispatcher):
+    """A dispatcher that compiles a new specialisation only when no compiled one accepts the
+    arguments by numba's safe conversions: once a kernel has run on a strided array (the
+    tick's column view of the tool pose), a contiguous one is passed to the same code
+    instead of compiling it again. For ``inline="always"`` kernels, whose calls from other
+    kernels are inlined, so that this governs only calls from Python."""
+
+    def _search_new_conversions(self, *args, **kws):  # numba calls it when nothing matches
+        with global_compiler_lock:
+            if super()._search_new_conversions(*args, **kws):
+                return True
+            self._can_compile = True
+            try:
+                self.compile(tuple(self.typeof_pyval(a) for a in args))
+            finally:
+                self._can_compile = False
+        return True
+
+
+def _layout_tolerant(disp):
+    """``disp`` (a CPU dispatcher) as a :class:`_LayoutTolerant` one."""
+    if type(disp) is CPUDispatcher:
+        disp.__class__ = _LayoutTolerant
+        disp._can_compile = False  # numba then asks _search_new_conversions first
+    return disp
+
+
+def _declared(disp):
+    _DECLARED.add(id(disp))
+    return disp
+
+
 def _cached(disp):
     """``disp`` with vfkit's cache (as it is when none can be had)."""
+    _DECLARED.add(id(disp))
     if CACHE_DIR is not None and hasattr(disp, "py_func"):
         try:
             disp._cache = _KernelCache(disp.py_func)
@@ -452,13 +509,19 @@ def _cached(disp):
 
 def jit(*args, **kwargs):
     """``numba.njit`` with vfkit's cache (on when a cache folder could be chosen); used as
-    ``@jit`` or ``@jit(option=...)``."""
+    ``@jit`` or ``@jit(option=...)``. An ``inline="always"`` kernel called from Python
+    reuses a compiled specialisation that accepts its arguments (:class:`_LayoutTolerant`)."""
     import numba
 
     cache = kwargs.pop("cache", CACHE_DIR is not None)
     made = numba.njit(*args, **kwargs)
-    if not cache:
-        return made
     if args and inspect.isfunction(args[0]):
-        return _cached(made)  # @jit: made is the dispatcher
-    return lambda f: _cached(made(f))
+        return _cached(made) if cache else _declared(made)  # @jit: made is the dispatcher
+
+    def declare(f):
+        d = made(f)
+        if kwargs.get("inline") == "always":
+            d = _layout_tolerant(d)
+        return _cached(d) if cache else _declared(d)
+
+    return declare

@@ -466,6 +466,10 @@ def _cmd_station(a: argparse.Namespace) -> int:
     access = _page_access(a)  # a bad token file or --no-token fails before the station starts
     if not a.headless:
         _early_page_process()
+    from vfkit import _jit
+
+    task = f"station --tissue {a.tissue}"  # what the compile notice counts N of M for
+    _jit.expect(task)
     from vfkit.station.live import LiveStation
     from vfkit.teleop import MasterConfig
 
@@ -494,6 +498,7 @@ def _cmd_station(a: argparse.Namespace) -> int:
         tissue=a.tissue,
         camera_rate=a.camera_rate,
     )
+    _jit.compiled(task)
     if a.tissue == "dome" and a.headless:
         say("note: --tissue dome's camera runs with the page; headless, the tissue is the plane")
     if record:
