@@ -15,8 +15,15 @@ it) before any byte of the scene is sent.
   alone. The page's watchdog is the controller's own liveness: its websocket answers a ping
   every 0.1 s, and when its pong is older than :data:`CONTROLLER_LIVENESS` (1 s) the handle's
   heartbeat stops, so the station's watchdog trips whatever other tabs do.
-- **Engage** is the station's state, shown on the page; the *Engage* button is one fresh
-  engage (release, then press), *Disengage* lets go.
+- **The drive panel** at the top: a state banner (OBSERVER, NOT ENGAGED, ENGAGED, CLUTCHED,
+  WATCHDOG TRIPPED, FAULT / E-STOP, JOINT SPACE; pressing it does the recovery it names,
+  :func:`_banner`), help, *Engage* (one fresh engage: release, then press; it reads
+  *Disengage* while the station is engaged), the emergency stop, *Acknowledge*, *Clutch*,
+  *Scale*, and the readouts in mm and N (:func:`_readouts`). Every control that the station
+  can change on its own (fixture, master, admittance) shows the station's value; the last
+  refusal is shown with its age until the next success.
+- **The handle starts at the tool**: while not engaged it snaps back to the tool once let
+  go; while engaged a grey line shows its offset from the tool.
 
 - **Browser handle** (the master): a draggable gizmo at the tool. Its pose (robot frame,
   metres) is sent at ``heartbeat`` Hz (30 by default, the watchdog's ≥ 20 Hz) while a browser
