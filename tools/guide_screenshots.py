@@ -63,7 +63,11 @@ def main(out: Path) -> None:
     loop.start()
     shots = []
 
-    def shot(tab, name: str) -> None:
+    def shot(tab, name: str, top: bool = True) -> None:
+        if top:  # the drive panel's banner in view (a click lower down scrolls the panel)
+            box = tab.get_by_role("button", name="Emergency stop").bounding_box()
+            tab.mouse.move(box["x"] + 0.5 * box["width"], box["y"])
+            tab.mouse.wheel(0, -3000)
         _settle(tab)
         path = out / f"station-{name}.png"
         tab.screenshot(path=str(path))
@@ -125,7 +129,7 @@ def main(out: Path) -> None:
                 tab.get_by_text(f"Drawing: {k + 1} point").wait_for(timeout=30_000)
             tab.get_by_role("button", name="Finish drawing").click()
             tab.locator("p", has_text="New contour").first.wait_for(timeout=30_000)
-            shot(tab, "drawing")
+            shot(tab, "drawing", top=False)
             errors = page.errors()
             if errors:
                 raise SystemExit(f"the page reported errors: {errors}")
