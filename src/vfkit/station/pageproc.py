@@ -318,8 +318,9 @@ class RemoteStation:
 
 
 def _preload() -> None:
-    """Import :data:`PRELOAD` and build the arm's frame registration (the page's model is
-    built on it), before the configuration arrives."""
+    """Before the configuration arrives: import :data:`PRELOAD`, build the arm's frame
+    registration (the page's model is built on it) and load (on a first start: compile) the
+    curve kernels of the first view (a curve's index, the tool tip's closest point)."""
     import importlib
 
     for name in PRELOAD:
@@ -327,9 +328,13 @@ def _preload() -> None:
             importlib.import_module(name)
         except ImportError:
             pass
+    from vfkit.geometry import Curve
     from vfkit.robot.puma import seed_frame_map
 
     seed_frame_map()
+    th = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    ring = Curve(np.column_stack([np.cos(th), np.sin(th), np.zeros_like(th)]), closed=True)
+    ring.closest_point(np.eye(4)[:3, 3])  # the tip: a column of the tool's pose
 
 
 def _serve() -> None:
