@@ -74,9 +74,24 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "",
         "missed deadlines per 10 s under that attack over (2 x those without it + 2)",
     ),
+    "startup_page_ratio": (
+        6.0,
+        "max",
+        "",
+        "warm start of `vfkit station` (a fresh process, kernels cached) until its page answers "
+        "(HTTP 200 through the printed token URL), over startup_import_s measured in the same run",
+    ),
+    "startup_ready_ratio": (8.0, "max", "", "the same until the station says ready"),
+    "startup_cold_s": (
+        30.0,
+        "max",
+        "s",
+        "first start of `vfkit station` with an empty kernel cache until it says ready: the "
+        "kernels compile (full run, or --cold)",
+    ),
 }
 #: targets that only the full run (not --quick) measures
-FULL_ONLY = frozenset({"study_wall_s"})
+FULL_ONLY = frozenset({"study_wall_s", "startup_cold_s"})
 #: measured and reported without a target (a shared, non-real-time machine)
 REPORTED: dict[str, tuple[str, str]] = {
     "vision_frame_s": ("s", "one such camera frame"),
@@ -93,7 +108,15 @@ REPORTED: dict[str, tuple[str, str]] = {
     "hostile_baseline_missed_per_10s": ("", "missed deadlines per 10 s with no hostile client"),
     "hostile_missed_per_10s": ("", "missed deadlines per 10 s under the attack"),
     "hostile_refused": ("", "connections refused or closed by the server during the attack"),
+    "startup_import_s": (
+        "s",
+        "a fresh interpreter importing mujoco, pinocchio, numba, numpy and scipy (median)",
+    ),
+    "startup_page_s": ("s", "warm start of `vfkit station` until its page answers (median)"),
+    "startup_ready_s": ("s", "warm start of `vfkit station` until it says ready (median)"),
 }
+#: what the deps' import time is measured on
+DEPS_IMPORT = "import mujoco, pinocchio, numba, numpy, scipy"
 
 
 def _median_per_call(fn: Callable[[int], None], calls: int, batches: int = 15) -> float:
@@ -130,8 +153,10 @@ def run(
     """Measure every key of :data:`TARGETS` (plus references and context).
 
     Returns a flat dict of numbers plus ``targets`` (:func:`evaluate`), ``all_met`` and
-    ``machine``. ``cold`` (default: not ``quick``) also times a first start with an empty
-    kernel cache in a fresh process.
+    ``machine``. ``cold`` (default: not ``quick``) also times first starts with an empty
+    kernel cache in a fresh process: ``vfkit station``'s (``startup_cold_s``) and a short
+    session's (``cold_start_s``). Warm starts of ``vfkit station`` are timed in every run
+    (:func:`startup`).
     """
     cold = (not quick) if cold is None else cold
     from vfkit.fixtures import CurveFixture, PlaneFixture, WithinCurveFixture
@@ -231,6 +256,12 @@ def run(
     res.update(_hostile(seconds=secs))
     say("reference libraries (raw Pinocchio, Robotics Toolbox)")
     res.update(_references(robot, Q, calls))
+    say(
+        "vfkit station start-up: "
+        + ("first start (empty kernel cache), then " if cold else "")
+        + "warm starts, the deps' import beside them"
+    )
+    res.update(startup(cold=cold, warm_runs=1 if quick else 3, import_runs=3 if quick else 5))
     if cold:
         say("cold start (empty kernel cache, fresh process)")
         res.update(_cold_start())
@@ -619,6 +650,124 @@ def _cold_start() -> dict:
             if r.returncode != 0:
                 raise RuntimeError(f"cold-start probe failed: {r.stderr.strip()[-500:]}")
             out[key] = float(r.stdout.strip().splitlines()[-1])
+    return out
+
+
+def deps_import_s(runs: int = 5) -> float:
+    """Median seconds for a fresh interpreter to run :data:`DEPS_IMPORT` (start included)."""
+    import sys
+
+    out = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", DEPS_IMPORT], check=True, capture_output=True)
+        out.append(time.perf_counter() - t0)
+    return float(np.median(out))
+
+
+def station_start(cache_dir: str | None = None, timeout: float = 600.0) -> dict:
+    """Start ``vfkit station`` (page and OpenIGTLink on free ports) in a fresh process and
+    stop it once ready: ``page_s`` until its page answers HTTP 200 through the printed token
+    URL, ``ready_s`` until it says ready, and whether kernels compiled before (``compiled``).
+    ``cache_dir``: its VFKIT_CACHE_DIR (None: the user's own)."""
+    import http.cookiejar
+    import queue
+    import sys
+    import threading
+    import urllib.request
+
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["VFKIT_CACHE_DIR"] = cache_dir
+    cmd = [sys.executable, "-m", "vfkit.cli", "station", "--port", "0", "--igtl-port", "0"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        [*cmd, "--seconds", "3600"],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    lines: queue.SimpleQueue = queue.SimpleQueue()
+
+    def pump(stream) -> None:
+        for line in stream:
+            lines.put(line)
+
+    for stream in (proc.stdout, proc.stderr):
+        threading.Thread(target=pump, args=(stream,), daemon=True).start()
+    jar = urllib.request.HTTPCookieProcessor(http.cookiejar.CookieJar())
+    opener = urllib.request.build_opener(jar)
+    url, page_s, ready_s, compiled, said = None, None, None, False, []
+    try:
+        while page_s is None or ready_s is None:
+            if time.perf_counter() - t0 > timeout or proc.poll() is not None:
+                raise RuntimeError(f"vfkit station did not start: {''.join(said)[-800:]}")
+            try:
+                line = lines.get(timeout=0.01)
+                said.append(line)
+                if line.startswith("station page: ") and url is None:
+                    url = line.split(": ", 1)[1].strip()
+                if "station ready" in line and ready_s is None:
+                    ready_s = time.perf_counter() - t0
+                if "compiling numerical kernels" in line and ready_s is None:
+                    compiled = True
+            except queue.Empty:
+                pass
+            if url is not None and page_s is None:
+                try:
+                    with opener.open(url, timeout=2.0) as r:
+                        if r.status == 200:
+                            page_s = time.perf_counter() - t0
+                except OSError:
+                    pass  # not answering yet
+    finally:
+        proc.terminate()  # as a service manager stops it
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+    return {"page_s": page_s, "ready_s": ready_s, "compiled": compiled}
+
+
+def startup(cold: bool = True, warm_runs: int = 3, import_runs: int = 5) -> dict:
+    """Start-up of ``vfkit station``: with ``cold``, a first start into an empty kernel cache
+    (``startup_cold_s``, ``startup_cold_page_s``) and warm starts in the cache it filled;
+    otherwise warm starts in the user's cache (a start that compiled is run again, up to
+    three times more). Warm values are medians over ``warm_runs``; the deps' import time is
+    measured before and after them, the ratios are over its median."""
+    import tempfile
+
+    out: dict[str, float] = {}
+    imports = [deps_import_s(import_runs)]
+    with tempfile.TemporaryDirectory(prefix="vfkit-startup-") as d:
+        cache = None
+        if cold:
+            cache = d
+            first = station_start(cache)
+            out["startup_cold_s"] = first["ready_s"]
+            out["startup_cold_page_s"] = first["page_s"]
+        runs: list[dict] = []
+        retries = 3
+        while len(runs) < warm_runs:
+            r = station_start(cache)
+            if r["compiled"] and retries > 0:
+                retries -= 1  # the cache was not full yet: this one was no warm start
+                continue
+            runs.append(r)
+    imports.append(deps_import_s(import_runs))
+    imp = float(np.median(imports))
+    page = float(np.median([r["page_s"] for r in runs]))
+    ready = float(np.median([r["ready_s"] for r in runs]))
+    out.update(
+        startup_import_s=imp,
+        startup_page_s=page,
+        startup_ready_s=ready,
+        startup_page_ratio=page / imp,
+        startup_ready_ratio=ready / imp,
+    )
     return out
 
 
