@@ -693,10 +693,11 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
     """vfkit study --live: the protocol with real participants at the station's page."""
     import threading
 
+    access = _page_access(a)
+    _early_page_process()
     from vfkit.station.live import LiveStation
     from vfkit.study.live import LiveStudy, TrackerThread
 
-    access = _page_access(a)
     tracker = None
     if a.tracker == "ndi":
         if not a.rom:
