@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from vfkit.station.live import LiveStation
-from vfkit.station.page import Plots, _banner, _help_text, _readouts
+from vfkit.station.page import RERANGE, Plots, _banner, _help_text, _readouts
 
 
 def _status(**over) -> dict:
@@ -107,4 +107,7 @@ def test_the_plots_follow_the_window_without_redrawing_every_frame():
     p.render(t + 0.05, 0.0011 * np.ones(t.size), 0.0016 * np.ones(t.size), t + 0.05, per)
     assert p._background is bg  # no step crossed: the kept background is reused
     p.render(t + 0.1, 0.004 * np.ones(t.size), 0.001 * np.ones(t.size), t + 0.1, per)
-    assert p._top[p.ax_d] == 5.0 and p._background is not bg  # grown at once
+    assert p._top[p.ax_d] == 2.0 and p._background is bg  # not yet: ranged 0.1 s ago
+    late = t + RERANGE + 0.1
+    p.render(late, 0.004 * np.ones(t.size), 0.001 * np.ones(t.size), late, per)
+    assert p._top[p.ax_d] == 5.0 and p._background is not bg  # grown, RERANGE s later

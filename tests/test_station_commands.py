@@ -454,3 +454,57 @@ def test_a_new_contour_replaces_the_active_one_only_when_accepted(running):
     ch.put_command({"cmd": "contour_reject"})
     wait(lambda: st.refused_total == 4)
     assert "no contour is waiting" in st.refused[-1][1]
+
+
+def test_a_late_page_holds_the_arm_and_resumes_a_silent_one_trips():
+    """vfkit station's browser master (page_master): the page's heartbeat late by 0.5 s
+    holds the true tool still and the drive resumes without a re-engage; silent past the
+    watchdog's 1 s it trips."""
+    import json
+
+    from vfkit.station.config import PAGE_HOLD, PAGE_TIMEOUT, page_master
+    from vfkit.teleop.netproc import POSE
+
+    st = LiveStation("plane", vf=True, master=page_master(), master_source="page")
+    ch = Channel()
+    st.attach(ch)
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    T = st.ctrl.arm.fk(st.plant.data.qpos[:6].copy()).copy()
+
+    def beat(engage=True, seconds=0.0, speed=0.0):  # the page's 30 Hz heartbeat
+        end = time.monotonic() + seconds
+        while True:
+            ch.put(POSE, time.perf_counter(), time.monotonic(), engage, False, T)
+            if time.monotonic() >= end:
+                return
+            time.sleep(1 / 30)
+            T[0, 3] += speed / 30
+
+    try:
+        assert (PAGE_HOLD, PAGE_TIMEOUT) == (0.25, 1.0)
+        beat(False, 0.2)
+        beat(True, 0.3)
+        wait(lambda: st.engaged)
+        x0 = st.plant.tip()[0]
+        beat(True, 1.0, speed=0.02)  # 20 mm/s
+        wait(lambda: st.plant.tip()[0] - x0 > 0.01)
+        time.sleep(PAGE_HOLD + 0.05)  # the page goes quiet: held from 0.25 s on
+        s = st.status()
+        json.dumps(s)  # the status (what the page reads) stays serialisable while held
+        assert s["holding"] and s["watchdog"] == "ok" and st.engaged
+        held = st.plant.tip().copy()
+        time.sleep(0.3)  # 0.6 s of silence in all: still held, the true tool still
+        assert np.linalg.norm(st.plant.tip() - held) < 5e-4
+        assert st.link.watchdog == "ok"
+        x1 = st.plant.tip()[0]
+        beat(True, 0.5, speed=0.02)  # the page again: it drives on, no re-engage
+        wait(lambda: st.plant.tip()[0] - x1 > 0.003)
+        assert st.status()["holds"] >= 1 and not st.status()["holding"]
+        time.sleep(PAGE_TIMEOUT + 0.3)  # silent past the watchdog: it trips
+        assert st.link.watchdog == "tripped" and not st.engaged
+    finally:
+        st.stop()
+        th.join(timeout=10)
+        st.close()
+        ch.close(unlink=True)

@@ -114,6 +114,30 @@ def test_watchdog_trips_holds_and_needs_a_re_engage():
     assert link.dropped["watchdog timeout"] == 1 and link.watchdog == "ok"
 
 
+def test_a_short_silence_holds_at_once_and_resumes_without_a_trip_a_long_one_trips():
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=1.0, hold_after=0.25), clock=clock)
+    path = lambda t: [0.05 * t, 0.0, 0.0]  # noqa: E731  (30 mm over the silence: one step)
+    # a 30 Hz sender: streams to 0.5 s, silent for 0.6 s (a late page), streams to 2.0 s,
+    # then silent for good
+    s = [x for x in stream(path, 30.0, until=2.0) if not 0.5 < x[0] < 1.1]
+    moved, cmds = drive(link, clock, s, 3.5)
+    ticks = np.arange(len(cmds)) / 1000
+    last = max(x[0] for x in s if x[0] <= 0.5)
+    held = (ticks > last + 0.25 + 0.0015) & (ticks < 1.09)
+    assert np.abs(cmds[held]).max() == 0.0  # still from hold_after on, at once
+    assert np.abs(cmds[(ticks > 1.2) & (ticks < 2.0), 0]).min() > 0.0  # resumed, no re-engage
+    assert link.holds == 2 and link.dropped.get("watchdog timeout") == 1  # the second trips
+    assert link.watchdog == "tripped" and not link.holding
+    # nothing the operator commanded while held was lost: every step is there
+    assert moved[0] == pytest.approx((R @ [0.05 * 2.0, 0, 0])[0], abs=1e-3)
+
+
+def test_hold_after_must_come_before_the_watchdog():
+    with pytest.raises(ValueError, match="below timeout"):
+        MasterConfig(timeout=0.25, hold_after=0.25)
+
+
 def test_bad_samples_are_dropped_counted_and_never_move_the_slave():
     clock = Clock()
     link = MasterLink(clock=clock)

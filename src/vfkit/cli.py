@@ -312,7 +312,43 @@ def _cmd_safety(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_page_soak(a: argparse.Namespace) -> int:
+    from vfkit.station.pagesoak import page_soak, write_report
+
+    say = (lambda m: None) if a.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    say(f"… page soak: {a.minutes:g} min of dragging in headless chromium, {a.load} extra load")
+    rep = page_soak(a.minutes, load=a.load, progress=say, timeout=a.timeout)
+    if a.out:
+        write_report(rep, a.out)
+    if a.json:
+        print(json.dumps(rep))
+    else:
+        hb, gaps = rep.get("page_heartbeat", {}), rep["station_page_gaps_s"]
+        rate = rep["trips_per_10_min"]
+        print(
+            f"driven {rep.get('driven_s', 0.0) / 60:.1f} min, {len(rep['trips'])} watchdog trips"
+            f" ({'-' if rate is None else f'{rate:.2f}'} per 10 min), "
+            f"{rep.get('frames_per_s') or 0.0:.1f} frames/s"
+        )
+        for name, d in (
+            ("handle arrivals at the station", gaps),
+            ("page heartbeat passes", hb.get("beat_gaps_s", {})),
+            ("controlling tab's pong age", hb.get("pong_age_s", {})),
+        ):
+            if d.get("n"):
+                print(
+                    f"  {name:32} p50 {d['p50'] * 1e3:.0f} ms, p99 {d['p99'] * 1e3:.0f} ms, "
+                    f"max {d['max'] * 1e3:.0f} ms"
+                )
+        print(f"  handle withheld (tab not answering): {hb.get('beats_withheld', '?')} passes")
+        for t in rep["trips"]:
+            print(f"  trip at {t['t_s']:.0f} s: recovered in one press {t.get('recovered')}")
+    return 1 if rep["interrupted"] else 0
+
+
 def _cmd_soak(a: argparse.Namespace) -> int:
+    if a.page:
+        return _cmd_page_soak(a)
     from vfkit.station.soak import FIGURES, soak
 
     def progress(done: int, worst: dict) -> None:
@@ -475,12 +511,10 @@ def _cmd_station(a: argparse.Namespace) -> int:
 
     scene = _station_scene(a)
     record = _record_file(a.record)  # checked before the station starts
-    if a.master == "browser":  # the handle is drawn in the robot's frame; updates at 30 Hz
-        timeout = 0.25 if a.timeout is None else a.timeout
-        R = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-        master = MasterConfig(
-            scale=a.scale, timeout=timeout, force_max=a.force_max, R_master_to_robot=R
-        )
+    if a.master == "browser":  # robot frame, holds at 0.25 s, trips at 1 s (page_master)
+        from vfkit.station.config import page_master
+
+        master = page_master(a.timeout, scale=a.scale, force_max=a.force_max)
     else:
         timeout = 0.05 if a.timeout is None else a.timeout
         master = MasterConfig(scale=a.scale, timeout=timeout, force_max=a.force_max)
@@ -714,7 +748,9 @@ def _study_live(a: argparse.Namespace, cfg, out: Path) -> int:
 
         tracker = TrackerThread(ndi_tracker(a.rom, a.tracker_port), T, tip)
     scene = _station_scene(a)
-    st = LiveStation("plane", vf=False, scene=scene, master_source="page")
+    from vfkit.station.config import page_master
+
+    st = LiveStation("plane", vf=False, scene=scene, master=page_master(), master_source="page")
     try:
         study = LiveStudy(st, cfg, out, tracker=tracker)
         page = st.serve_page(host=a.host, port=a.port, **access)
@@ -1014,6 +1050,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--ticks", type=_count, default=1_000_000, help="control ticks of 1 ms (default 1e6)"
     )
     so.add_argument("--seed", type=_seed, default=0, help="random seed, >= 0 (default 0)")
+    so.add_argument(
+        "--page",
+        action="store_true",
+        help="instead: drag the page's handle in headless chromium, count watchdog trips",
+    )
+    so.add_argument(
+        "--minutes", type=float, default=10.0, help="--page: minutes of driving (default 10)"
+    )
+    so.add_argument("--load", type=int, default=0, help="--page: extra busy processes (default 0)")
+    so.add_argument(
+        "--timeout",
+        type=_bounded(0.001, 10.0, "s"),
+        default=None,
+        help="--page: the page master's watchdog, s (default vfkit station's, 1)",
+    )
+    so.add_argument("--out", metavar="FILE", help="--page: also write the report (JSON) here")
     so.add_argument("--json", action="store_true", help="print one JSON object")
     so.set_defaults(func=_cmd_soak)
     e = sub.add_parser("export", help="write the PUMA 560 model as URDF or MJCF")
@@ -1083,8 +1135,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--timeout",
         type=_bounded(0.001, 10.0, "s"),
         default=None,
-        help="watchdog: master silence that holds the slave, s (default 0.05 for "
-        "OpenIGTLink, 0.25 for the browser handle)",
+        help="watchdog: master silence that trips it, s (default 0.05 for OpenIGTLink; 1 "
+        "for the browser handle, which holds the slave from 0.25 s of silence)",
     )
     st.add_argument(
         "--force-max",

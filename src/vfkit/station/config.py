@@ -21,3 +21,30 @@ def station_arm(tool_length: float = TOOL_LENGTH, plant: PlantConfig | None = No
     mass, com, inertia = tool_inertia(pc)
     arm = puma560(tool=dh_transform(0.0, pc.tool_length, 0.0, 0.0))
     return arm.with_payload(mass, com, inertia)
+
+
+#: The browser handle's master link (s): it holds (zero twist) from :data:`PAGE_HOLD` without
+#: a sample and trips the watchdog after :data:`PAGE_TIMEOUT`. The page's heartbeat is the
+#: page process's, a Python web server sharing the CPU with the browser's software WebGL: on
+#: two loaded cores it came 0.6-0.8 s late a few times a minute while the operator's tab kept
+#: answering its pings (``vfkit soak --page``, docs/benchmarks.md). The operator really gone
+#: is seen sooner: a closed tab ends its engagement at once, a tab that stops answering is
+#: withheld after the page's liveness bound (1 s), and the arm never moves without a sample.
+PAGE_HOLD, PAGE_TIMEOUT = 0.25, 1.0
+
+
+def page_master(timeout: float | None = None, **settings):
+    """The master link's settings for the browser handle: the handle is drawn in the
+    robot's frame (R = I), :data:`PAGE_HOLD` and ``timeout`` (default :data:`PAGE_TIMEOUT`;
+    no hold stage when it is not above :data:`PAGE_HOLD`); ``settings``: other
+    :class:`~vfkit.teleop.MasterConfig` fields (scale, force_max, ...)."""
+    from vfkit.teleop import MasterConfig
+
+    timeout = PAGE_TIMEOUT if timeout is None else timeout
+    identity = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    return MasterConfig(
+        timeout=timeout,
+        hold_after=PAGE_HOLD if PAGE_HOLD < timeout else None,
+        R_master_to_robot=identity,
+        **settings,
+    )

@@ -1140,6 +1140,9 @@ class LiveStation:
             "owner": self._owner,
             "disengaged_by": self.disengaged_by,
             "watchdog": self.link.watchdog,
+            # the master went quiet for its hold_after (the page: 0.25 s): the arm holds
+            "holding": bool(self.link.holding),
+            "holds": int(self.link.holds),
             "dropped": int(sum(dropped.values())),
             "dropped_by_reason": dropped,
             "rejected": st["rejected"],

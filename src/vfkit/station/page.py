@@ -68,6 +68,8 @@ DRAG_QUIET = 0.4
 #: Seconds between updates of the readouts and of the trace: the view's other parts follow
 #: at the view rate, these are the page's largest messages and nobody reads them faster.
 READOUT_PERIOD, TRACE_PERIOD = 0.2, 0.1
+#: The plots change a y-range at most once per this many seconds of their time.
+RERANGE = 5.0
 #: A handle farther than this (m) from the tool is drawn apart (the offset line) and said so.
 OFFSET_SHOWN = 2e-3
 #: Tool-sphere colours by the station's state.
@@ -164,10 +166,12 @@ class Plots:
 
     Cheap enough to share the page process with the handle's heartbeat: the axes, ticks and
     labels are drawn once and kept (time runs from −10 s to now on a fixed axis; a y-range
-    follows the window's largest value in 1-2-5 steps and redraws them only when it steps),
-    each frame restores that background
-    and draws the three lines over it (a full redraw held the interpreter for 100 ms and
-    more under load, long enough to starve the heartbeat and trip the watchdog)."""
+    follows the window's largest value in 1-2-5 steps, at most once per :data:`RERANGE` s
+    of the plots' time, a line above it leaving at the top meanwhile), each frame restores
+    that background and draws the three lines over it. A full redraw holds the page
+    process's interpreter for 100 ms and more under load: redrawn whenever a noisy loop
+    period stepped its range, it took half the interpreter's time and starved the heartbeat
+    (``vfkit soak --page``)."""
 
     def __init__(self, seconds: float = 10.0) -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -196,6 +200,7 @@ class Plots:
         self._set_top(self.ax_t, 0.0)
         self.fig.tight_layout()
         self._background = None
+        self._ranged_at = -np.inf  # the plots' time (s) of the last change of a y-range
 
     def _set_top(self, ax, need: float) -> bool:
         """Set ``ax``'s y-range to the smallest 1-2-5 step ≥ ``need`` (the largest value in
@@ -221,8 +226,13 @@ class Plots:
         tl, pm = np.asarray(t_loop, dtype=float), 1e-3 * np.asarray(period, dtype=float)
         keep, keep_l = t >= end - self.seconds, tl >= end - self.seconds
         dev = np.concatenate([dp[keep], dc[keep]])
-        grew = self._set_top(self.ax_d, float(np.nanmax(dev)) if dev.size else 0.0)
-        grew |= self._set_top(self.ax_t, float(np.nanmax(pm[keep_l])) if keep_l.any() else 0.0)
+        grew = False
+        if end - self._ranged_at >= RERANGE:
+            grew = self._set_top(self.ax_d, float(np.nanmax(dev)) if dev.size else 0.0)
+            need = float(np.nanmax(pm[keep_l])) if keep_l.any() else 0.0
+            grew |= self._set_top(self.ax_t, need)
+            if grew:
+                self._ranged_at = end
         if grew or self._background is None:
             for line in (self.l_plane, self.l_curve, self.l_period):
                 line.set_data([], [])
@@ -290,6 +300,10 @@ class StationPage:
         self._controller: int | None = None  # the controlling client's id
         self.controller_changes = 0
         self.errors: collections.deque = collections.deque(maxlen=100)  # view refresh errors
+        # the heartbeat's record (:meth:`stats`): gaps between its passes and pong ages (s)
+        self.beat_gaps: collections.deque = collections.deque(maxlen=200_000)
+        self.pong_ages: collections.deque = collections.deque(maxlen=200_000)
+        self.beats_withheld = 0
         self._lock = threading.Lock()
         self._trace = collections.deque(maxlen=TRACE_SAMPLES)  # (t, tip (3,), dev, d_pl, d_cv)
         self._loop = collections.deque(maxlen=int(10 * view_rate))  # (t, period max µs)
@@ -644,20 +658,59 @@ class StationPage:
         )
 
     # ------------------------------------------------------------------- the master
+    def _controller_pong_age(self) -> float:
+        """Seconds since the controlling tab's websocket last answered a ping (inf without
+        one; caller holds the lock)."""
+        state = self._clients.get(self._controller) if self._controller is not None else None
+        conn = None if state is None else state.get("conn")
+        return float("inf") if conn is None else self.guard.pong_age(conn)
+
     def _controller_live(self) -> bool:
         """Whether the controlling tab's websocket answered a ping recently (caller holds
         the lock)."""
-        state = self._clients.get(self._controller) if self._controller is not None else None
-        conn = None if state is None else state.get("conn")
-        return conn is not None and self.guard.pong_age(conn) < CONTROLLER_LIVENESS
+        return self._controller_pong_age() < CONTROLLER_LIVENESS
+
+    def stats(self) -> dict:
+        """The heartbeat's own record: gaps between its passes (s; a pass that comes late
+        was starved of the interpreter or the CPU), the controlling tab's pong ages (s) at
+        each pass, and how many passes withheld the handle because that tab's websocket had
+        not answered within :data:`CONTROLLER_LIVENESS`."""
+
+        def summary(xs) -> dict:
+            a = np.asarray([x for x in xs if np.isfinite(x)], dtype=float)
+            if a.size == 0:
+                return {"n": 0}
+            return {
+                "n": int(a.size),
+                "p50": float(np.percentile(a, 50)),
+                "p99": float(np.percentile(a, 99)),
+                "max": float(a.max()),
+                "over_0.25": int((a > 0.25).sum()),
+            }
+
+        return {
+            "beat_gaps_s": summary(list(self.beat_gaps)),
+            "pong_age_s": summary(list(self.pong_ages)),
+            "beats_withheld": self.beats_withheld,
+        }
 
     def _heartbeat(self, rate: float) -> None:
         period = 1.0 / rate
+        last = None
         while not self._stop.is_set():
+            now = time.monotonic()
             with self._lock:
                 pose = None if self._handle_pose is None else self._handle_pose.copy()
                 hand = None if self._hand is None else self._hand.copy()
                 live = self._controller_live()
+                age = self._controller_pong_age()
+            if last is not None:
+                self.beat_gaps.append(now - last)
+            last = now
+            if self._controller is not None:
+                self.pong_ages.append(age)
+                if not live:
+                    self.beats_withheld += 1
             try:
                 mine = self.st.status()["master"] in ("page", "any")
                 if pose is not None and live and mine:

@@ -13,9 +13,10 @@ arm's model and meshes, the plots' matplotlib), then reads one line of JSON conf
 from stdin (the channel's name and the page's token among it: the parent makes it, so it
 never travels on a command line or in a log), answers ``ready PORT`` or ``error MESSAGE``,
 then serves until stdin says ``stop`` or closes; ``errors`` asks for the page's kept
-view-refresh errors (one line of JSON back). Because the child loads before it needs its
-configuration, :func:`prestart` can start it at once, while the loop process is still
-building the station: the next :class:`PageProcess` takes it over.
+view-refresh errors and ``stats`` for its heartbeat's record (one line of JSON back each).
+Because the child loads before it needs its configuration, :func:`prestart` can start it at
+once, while the loop process is still building the station: the next :class:`PageProcess`
+takes it over.
 """
 
 from __future__ import annotations
@@ -212,6 +213,16 @@ class PageProcess:
             line = self._readline(10.0)
         return json.loads(line) if line.startswith("[") else [f"no answer: {line!r}"]
 
+    def stats(self) -> dict:
+        """The page's heartbeat record (:meth:`StationPage.stats`), or {} once closed."""
+        with self._lock:
+            if self._closed:
+                return {}
+            self.proc.stdin.write("stats\n")
+            self.proc.stdin.flush()
+            line = self._readline(10.0)
+        return json.loads(line) if line.startswith("{") else {}
+
     def close(self) -> None:
         """Stop the page process (its errors stay readable through :meth:`errors`)."""
         with self._lock:
@@ -377,6 +388,8 @@ def _serve() -> None:
                 break
             if word == "errors":
                 print(json.dumps(list(page.errors)), file=out, flush=True)
+            if word == "stats":
+                print(json.dumps(page.stats()), file=out, flush=True)
     finally:
         errors = list(page.errors)
         page.close()

@@ -18,7 +18,11 @@ virtual handle pose (:class:`RateMaster`) and go through the same path.
 
 Watchdog: when no valid sample has arrived for ``timeout`` s the link trips: zero twist,
 zero force, ``watchdog == "tripped"``; motion resumes only after the operator releases and
-presses engage again (false → true) once samples flow again.
+presses engage again (false → true) once samples flow again. With ``hold_after`` set (below
+``timeout``), a shorter silence first *holds*: from ``hold_after`` s after the last sample
+the commanded twist is zero at once (what is left of the last step waits), and it resumes
+of itself when samples flow again — the link of a master whose sender can be late without
+its operator being gone (the browser page: its process shares the CPU with the browser).
 
 Samples are screened before use; rejected ones are counted by reason in :attr:`dropped`
 and never move the robot: non-finite or non-rigid poses, translations beyond ``workspace``,
@@ -50,7 +54,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from vfkit._config import ConfigModel
 
@@ -68,6 +72,9 @@ class MasterConfig(ConfigModel):
         tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]
     ] = R_OMEGA_TO_ROBOT
     timeout: float = Field(0.05, gt=0.0, le=10.0)  # s without a valid sample: watchdog trips
+    # s without a valid sample from which the twist holds at zero, not latched (None: no hold
+    # stage, the watchdog alone); below timeout
+    hold_after: float | None = Field(None, gt=0.0, le=10.0)
     smoothing: float = Field(0.01, ge=0.0, le=1.0)  # s, first-order low-pass of the command
     workspace: float = Field(2.0, gt=0.0, le=100.0)  # m, largest |translation| accepted
     max_speed: float = Field(3.0, gt=0.0, le=100.0)  # m/s, fastest handle motion accepted
@@ -90,6 +97,15 @@ class MasterConfig(ConfigModel):
         if not (np.allclose(Ra @ Ra.T, np.eye(3), atol=1e-6) and np.linalg.det(Ra) > 0):
             raise ValueError("must be a rotation matrix (orthonormal, det +1)")
         return R
+
+    @model_validator(mode="after")
+    def _hold_before_trip(self):
+        if self.hold_after is not None and self.hold_after >= self.timeout:
+            raise ValueError(
+                f"hold_after ({self.hold_after} s) must be below timeout ({self.timeout} s): "
+                "the link holds first, then trips"
+            )
+        return self
 
 
 #: Consistent out-of-skew samples in a row that re-base the sender's clock.
@@ -144,6 +160,8 @@ class MasterLink:
         self._armed = False  # engaged and allowed to move (False while tripped)
         self._tripped = False
         self._held = False  # after release(): still until the operator re-engages
+        self._silent_hold = False  # holding: no sample for hold_after s (not latched)
+        self.holds = 0  # silences that held an engaged link (hold_after), so far
         self._pending = np.zeros(6)  # displacement [m; rad] not yet commanded
         self._left = 0.0  # s of control time to spread it over
         self._out = np.zeros(6)
@@ -318,6 +336,12 @@ class MasterLink:
         return "tripped" if self._tripped else "ok"
 
     @property
+    def holding(self) -> bool:
+        """True while no sample has arrived for ``hold_after`` s (the twist is zero), not yet
+        the watchdog's ``timeout``."""
+        return self._silent_hold and not self._tripped
+
+    @property
     def engaged(self) -> bool:
         """True while the operator's motion drives the slave (engaged, not clutched, ok)."""
         return self._armed and not self._clutch_in and not self._tripped
@@ -336,15 +360,23 @@ class MasterLink:
         while self._inbox:
             s, arrival = self._inbox.popleft()
             self._apply(s, arrival, now)
-        if now - self._last_arrival > self.cfg.timeout and not self._tripped:
+        silent = now - self._last_arrival
+        if silent > self.cfg.timeout and not self._tripped:
             if self._last is not None:
                 self._tripped = True
                 self.drop("watchdog timeout")
             self._armed = False
+        hold = self.cfg.hold_after is not None and bool(silent > self.cfg.hold_after)
+        if hold and not self._silent_hold and self.engaged:
+            self.holds += 1
+        self._silent_hold = bool(hold)
         wall = 0.0 if self._t_prev is None else max(0.0, now - self._t_prev)
         self._t_prev = now
         dt = wall if step is None else step
         raw = _ZERO6
+        if hold and not self._tripped:
+            self._out[:] = 0.0  # holds at once; what is pending waits for the next sample
+            return self._out.copy()
         if self.engaged and self._left > 0.0 and dt > 0.0:
             k = min(1.0, dt / self._left)
             raw = self._pending * (k / dt)
