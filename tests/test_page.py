@@ -10,12 +10,11 @@ import pytest
 from playwright.sync_api import sync_playwright
 
 from vfkit.station.chromium import CHROMIUM_ARGS, chromium_path, handle_arrow, screenshot
+from vfkit.station.config import page_master
 from vfkit.station.live import LiveStation
-from vfkit.teleop import MasterConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = chromium_path()
-IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +29,7 @@ def browser():
 
 @pytest.fixture(scope="module")
 def page_station(browser):
-    st = LiveStation(
-        "plane", vf=True, master=MasterConfig(R_master_to_robot=IDENTITY, timeout=0.25)
-    )
+    st = LiveStation("plane", vf=True, master=page_master())
     page = st.serve_page(port=_free_port())  # its own process
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
@@ -78,7 +75,7 @@ def status_text(tab):
 
 
 BANNER = re.compile(
-    r"^(OBSERVER|NOT ENGAGED|ENGAGED|ENGAGING|CLUTCHED|WATCHDOG TRIPPED|FAULT|E-STOP|"
+    r"^(OBSERVER|NOT ENGAGED|ENGAGED|ENGAGING|CLUTCHED|WATCHDOG TRIPPED|HANDLE JUMPED|FAULT|E-STOP|"
     r"[A-Z]+ SPACE|MASTER)"
 )
 

@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from test_page import IDENTITY, _free_port, browser, wait  # noqa: F401 - the fixture
+from test_page import _free_port, browser, wait  # noqa: F401 - the fixture
 from vfkit.specify.surface import SurfaceCurveFixture, SurfaceFixture, SurfaceWithinFixture
+from vfkit.station.config import page_master
 from vfkit.station.live import LiveStation
-from vfkit.teleop import MasterConfig
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def dome_station(browser):  # noqa: F811
     st = LiveStation(
         "plane",
         vf=False,
-        master=MasterConfig(R_master_to_robot=IDENTITY, timeout=0.25),
+        master=page_master(),
         tissue="dome",
     )
     page = st.serve_page(port=_free_port())

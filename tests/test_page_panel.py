@@ -30,6 +30,9 @@ def _status(**over) -> dict:
     return s
 
 
+JUMP = "pose jump too fast"  # a screened jump trips the link like its watchdog
+
+
 @pytest.mark.parametrize(
     ("over", "engage", "head", "kind"),
     [
@@ -39,6 +42,12 @@ def _status(**over) -> dict:
         ({"engaged": True, "mode": "joint"}, True, "ENGAGED, but in joint", "engaged"),
         ({"clutched": True}, True, "CLUTCHED", "clutched"),
         ({"watchdog": "tripped", "disengaged_by": "watchdog"}, False, "WATCHDOG", "tripped"),
+        (
+            {"watchdog": "tripped", "disengaged_by": "watchdog", "trip_reason": JUMP},
+            False,
+            "HANDLE JUMPED",
+            "tripped",
+        ),
         ({"fault": "emergency stop requested"}, False, "E-STOP", "fault"),
         ({"fault": "joint 2 tracking error"}, False, "FAULT", "fault"),
         ({"mode": "joint", "motors_ready": False}, False, "JOINT SPACE", "motors"),

@@ -11,18 +11,16 @@ import pytest
 import websockets.exceptions
 from websockets.sync.client import connect
 
-from test_page import IDENTITY, _free_port, browser, drag_handle, status_text, wait  # noqa: F401
+from test_page import _free_port, browser, drag_handle, status_text, wait  # noqa: F401
+from vfkit.station.config import page_master
 from vfkit.station.live import LiveStation
-from vfkit.teleop import MasterConfig
 
 STILL = 0.0005  # m: the most the tool may move where the owner commanded nothing
 
 
 @pytest.fixture(scope="module")
 def guarded(browser):  # noqa: F811
-    st = LiveStation(
-        "plane", vf=True, master=MasterConfig(R_master_to_robot=IDENTITY, timeout=0.25)
-    )
+    st = LiveStation("plane", vf=True, master=page_master())
     page = st.serve_page(port=_free_port())
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()

@@ -47,17 +47,14 @@ def main(out: Path) -> None:
     from playwright.sync_api import sync_playwright
 
     from vfkit.station.chromium import CHROMIUM_ARGS, chromium_path, handle_arrow, screenshot
+    from vfkit.station.config import page_master
     from vfkit.station.live import LiveStation
-    from vfkit.teleop import MasterConfig
 
     exe = chromium_path()
     if exe is None:
         raise SystemExit("the guide's screenshots need Debian's chromium (tools/test-deps.sh)")
     out.mkdir(parents=True, exist_ok=True)
-    identity = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-    st = LiveStation(
-        "plane", vf=True, master=MasterConfig(R_master_to_robot=identity, timeout=0.25)
-    )
+    st = LiveStation("plane", vf=True, master=page_master())
     page = st.serve_page(port=_free_port())
     loop = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     loop.start()

@@ -326,7 +326,7 @@ def _cmd_page_soak(a: argparse.Namespace) -> int:
         hb, gaps = rep.get("page_heartbeat", {}), rep["station_page_gaps_s"]
         rate = rep["trips_per_10_min"]
         print(
-            f"driven {rep.get('driven_s', 0.0) / 60:.1f} min, {len(rep['trips'])} watchdog trips"
+            f"driven {rep.get('driven_s', 0.0) / 60:.1f} min, {len(rep['trips'])} trips"
             f" ({'-' if rate is None else f'{rate:.2f}'} per 10 min), "
             f"{rep.get('frames_per_s') or 0.0:.1f} frames/s"
         )
@@ -342,7 +342,9 @@ def _cmd_page_soak(a: argparse.Namespace) -> int:
                 )
         print(f"  handle withheld (tab not answering): {hb.get('beats_withheld', '?')} passes")
         for t in rep["trips"]:
-            print(f"  trip at {t['t_s']:.0f} s: recovered in one press {t.get('recovered')}")
+            why = ", ".join(t["why"]) or "?"
+            ok = t.get("recovered")
+            print(f"  trip at {t['t_s']:.0f} s ({why}): recovered in one press {ok}")
     return 1 if rep["interrupted"] else 0
 
 

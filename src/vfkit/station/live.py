@@ -1140,6 +1140,7 @@ class LiveStation:
             "owner": self._owner,
             "disengaged_by": self.disengaged_by,
             "watchdog": self.link.watchdog,
+            "trip_reason": self.link.trip_reason,  # the last trip's: watchdog timeout, a jump
             # the master went quiet for its hold_after (the page: 0.25 s): the arm holds
             "holding": bool(self.link.holding),
             "holds": int(self.link.holds),

@@ -16,7 +16,8 @@ it) before any byte of the scene is sent.
   every 0.1 s, and when its pong is older than :data:`CONTROLLER_LIVENESS` (1 s) the handle's
   heartbeat stops, so the station's watchdog trips whatever other tabs do.
 - **The drive panel** at the top: a state banner (OBSERVER, NOT ENGAGED, ENGAGED, CLUTCHED,
-  WATCHDOG TRIPPED, FAULT / E-STOP, JOINT SPACE; pressing it does the recovery it names,
+  WATCHDOG TRIPPED / HANDLE JUMPED, FAULT / E-STOP, JOINT SPACE; pressing it does the
+  recovery it names,
   :func:`_banner`), help, *Engage* (one fresh engage: release, then press; it reads
   *Disengage* while the station is engaged), the emergency stop, *Acknowledge*, *Clutch*,
   *Scale*, and the readouts in mm and N (:func:`_readouts`). Every control that the station
@@ -1454,6 +1455,11 @@ def _banner(s: dict, engage: bool, dragging: bool = False) -> tuple[str, str, st
     if s["master"] not in ("page", "any"):
         return f"MASTER is {s['master']} — see Master", "gray", "master"
     if s["watchdog"] == "tripped" and s.get("disengaged_by") == "watchdog":
+        why = s.get("trip_reason") or "watchdog timeout"
+        if "jump" in why:  # a screened jump: the handle moved further than one step may
+            return "HANDLE JUMPED — press to re-engage", "orange", "tripped"
+        if why != "watchdog timeout":
+            return "TRIPPED — press to re-engage", "orange", "tripped"
         return "WATCHDOG TRIPPED — press to re-engage", "orange", "tripped"
     if engage:
         return "ENGAGING…", "gray", "engaging"

@@ -352,7 +352,7 @@ def _serve() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
-    out, sys.stdout = sys.stdout, sys.stderr  # viser's banner must not reach the parent
+    out, sys.stdout = sys.stdout, sys.stderr  # nothing but our answers reaches the parent
     try:
         _preload()
     except Exception:  # noqa: BLE001 - the page's own build reports what is missing
@@ -361,6 +361,12 @@ def _serve() -> None:
     if not line.strip():
         return  # prestarted, and its parent went away (or never served a page)
     config = json.loads(line)
+    try:  # viser's own banner names the address without its token: the parent prints ours
+        import rich
+
+        rich.get_console().quiet = True
+    except ImportError:
+        pass
     ch = Channel(config["channel"])
     page = None
     try:

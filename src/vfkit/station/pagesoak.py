@@ -2,16 +2,16 @@
 watchdog's trips (``vfkit soak --page``).
 
 A station (the curve task, fixtures on, the browser handle as master with ``vfkit
-station``'s settings: it holds after 0.25 s without a sample, trips after 1 s) serves its
-page in its own process; Debian's chromium (software WebGL, Mesa's llvmpipe) opens it,
-engages and drags the handle's x arrow back and forth without pause, letting go and
-grabbing it again every :data:`GRAB_SECONDS`. Every watchdog trip is counted on the station
-itself (its link's ``watchdog timeout`` count) with the page's heartbeat gap before it, then
-recovered the way an operator would: one press of the banner. The report names where each
-trip came from: the page process's heartbeat passes (gaps between them, the interpreter or
-the CPU starved), the controlling tab's pong ages (its websocket not answered within the
-page's liveness bound, so the handle was withheld) and the station's own record of the
-handle's arrivals. ``load`` extra busy processes load the machine more.
+station``'s settings, :func:`~vfkit.station.config.page_master`) serves its page in its own
+process; Debian's chromium (software WebGL, Mesa's llvmpipe) opens it, engages and drags the
+handle's x arrow back and forth without pause at a hand's pace in real time, letting go and
+grabbing it again every :data:`GRAB_SECONDS`. Every trip of the master link is counted on
+the station itself with its reason (the watchdog's ``watchdog timeout``, a screened jump)
+and the page's heartbeat gap before it, then recovered the way an operator would: one press
+of the banner. The report says where trips could come from: the page process's heartbeat
+passes (gaps between them: the interpreter or the CPU starved), the controlling tab's pong
+ages (not answered within the page's liveness bound: the handle withheld) and the handle's
+arrivals at the station. ``load`` extra busy processes load the machine more.
 
 Nothing here runs in ``make test`` (it takes minutes by design); the numbers are in
 docs/benchmarks.md.
@@ -33,9 +33,12 @@ import numpy as np
 #: Seconds the handle is held down in one grab before it is let go and grabbed again.
 GRAB_SECONDS = 20.0
 #: The drag: along the x arrow, this far (px) either side of where it was grabbed, this
-#: period (s).
-SWING_PX, SWING_PERIOD = 45.0, 3.0
+#: period (s), in real time (a hand does not wait for a slow screen): about 50 mm/s at its
+#: fastest at the default view.
+SWING_PX, SWING_PERIOD = 40.0, 4.0
 
+#: The banner of a tripped link (pressing it engages afresh).
+TRIPPED = re.compile("^(WATCHDOG TRIPPED|HANDLE JUMPED|TRIPPED)")
 _COUNT_FRAMES = """() => { if (window.__vfFrames === undefined) { window.__vfFrames = 0;
   const f = () => { window.__vfFrames++; requestAnimationFrame(f); }; requestAnimationFrame(f); }
   return window.__vfFrames; }"""
@@ -145,6 +148,7 @@ def page_soak(
         rep["station_page_gaps_s"] = _summary(st.page_gaps)
         rep["watchdog_timeouts"] = st.link.dropped.get("watchdog timeout", 0)
         rep["holds"] = st.link.holds
+        rep["dropped"] = dict(st.link.dropped)
         rep["loop"] = {
             "period_p99_us": float(np.percentile(np.asarray(st.periods_us), 99))
             if st.periods_us
@@ -196,7 +200,7 @@ def _soak_drive(st, tab, minutes: float, rep: dict, circle, say, every: float) -
     tab.evaluate(_COUNT_FRAMES)
     f0, tf0 = tab.evaluate(_COUNT_FRAMES), time.monotonic()
     end = time.monotonic() + 60.0 * minutes
-    seen = st.link.dropped.get("watchdog timeout", 0)
+    dropped = dict(st.link.dropped)
     driven = 0.0
     travelled, off_max = 0.0, 0.0
     tip_prev = st.plant.tip().copy()
@@ -223,13 +227,16 @@ def _soak_drive(st, tab, minutes: float, rep: dict, circle, say, every: float) -
             tip_prev = tip
             if st.engaged:
                 off_max = max(off_max, float(circle.closest_point(tip).distance))
-            n = st.link.dropped.get("watchdog timeout", 0)
-            if n > seen:
-                seen, tripped = n, True
+            if st.link.watchdog == "tripped":  # the watchdog, or a screened jump
+                tripped = True
+                now = dict(st.link.dropped)
+                why = {k: v - dropped.get(k, 0) for k, v in now.items() if v > dropped.get(k, 0)}
+                dropped = now
                 gaps = list(st.page_gaps)[-30:]
                 rep["trips"].append(
                     {
                         "t_s": time.monotonic() - (end - 60.0 * minutes),
+                        "why": why,
                         "largest_recent_gap_s": float(max(gaps)) if gaps else None,
                     }
                 )
@@ -245,9 +252,9 @@ def _soak_drive(st, tab, minutes: float, rep: dict, circle, say, every: float) -
         driven += time.monotonic() - t0
         tab.mouse.up()
         if tripped:  # the operator's recovery: one press of the banner
-            if not _wait(lambda: _banner(tab).startswith("WATCHDOG"), 10):
-                rep["trips"][-1]["banner"] = _banner(tab)
-            tab.get_by_role("button", name=re.compile("^WATCHDOG TRIPPED")).click()
+            _wait(lambda: TRIPPED.match(_banner(tab)), 10)
+            rep["trips"][-1]["banner"] = _banner(tab)
+            tab.get_by_role("button", name=TRIPPED).click()
             rep["trips"][-1]["recovered"] = _wait(lambda: st.engaged, 20)
         elif not st.engaged:  # disengaged otherwise (it should not be): engage again
             rep.setdefault("other_disengagements", []).append(str(st.disengaged_by))

@@ -162,6 +162,7 @@ class MasterLink:
         self._held = False  # after release(): still until the operator re-engages
         self._silent_hold = False  # holding: no sample for hold_after s (not latched)
         self.holds = 0  # silences that held an engaged link (hold_after), so far
+        self.trip_reason: str | None = None  # why the link last tripped
         self._pending = np.zeros(6)  # displacement [m; rad] not yet commanded
         self._left = 0.0  # s of control time to spread it over
         self._out = np.zeros(6)
@@ -248,6 +249,7 @@ class MasterLink:
         """Trip the link as the watchdog does (loop thread): zero twist at once, latched
         until a fresh engage (false → true); ``reason`` is counted in :attr:`dropped`."""
         self.drop(reason)
+        self.trip_reason = reason
         self._tripped = True
         self._armed = False
         self._pending[:] = 0.0
@@ -364,6 +366,7 @@ class MasterLink:
         if silent > self.cfg.timeout and not self._tripped:
             if self._last is not None:
                 self._tripped = True
+                self.trip_reason = "watchdog timeout"
                 self.drop("watchdog timeout")
             self._armed = False
         hold = self.cfg.hold_after is not None and bool(silent > self.cfg.hold_after)
