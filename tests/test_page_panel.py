@@ -120,3 +120,31 @@ def test_the_plots_follow_the_window_without_redrawing_every_frame():
     late = t + RERANGE + 0.1
     p.render(late, 0.004 * np.ones(t.size), 0.001 * np.ones(t.size), late, per)
     assert p._top[p.ax_d] == 5.0 and p._background is not bg  # grown, RERANGE s later
+
+
+def test_the_page_process_raises_its_priority_exactly_where_the_os_allows():
+    import os
+    import threading
+
+    from vfkit.station.pageproc import PAGE_NICE, raise_priority
+
+    out = {}
+
+    def probe():  # what the OS allows, asked directly, in a thread of its own
+        tid = threading.get_native_id()
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, PAGE_NICE)
+            out["allowed"] = True
+        except OSError:
+            out["allowed"] = False
+
+    def page():
+        out["raised"] = raise_priority()
+        out["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    for fn in (probe, page):
+        th = threading.Thread(target=fn)
+        th.start()
+        th.join()
+    assert out["raised"] == out["allowed"]
+    assert (out["nice"] <= PAGE_NICE) == out["allowed"]

@@ -249,6 +249,16 @@ class Plots:
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
 
 
+def _nice() -> int | None:
+    """This thread's nice value (the page process's, raised at its start where allowed)."""
+    import os
+
+    try:
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    except (AttributeError, OSError):
+        return None
+
+
 class StationPage:
     """A viser page on ``host:port`` for ``station`` (a RemoteStation)."""
 
@@ -693,6 +703,7 @@ class StationPage:
             "beat_gaps_s": summary(list(self.beat_gaps)),
             "pong_age_s": summary(list(self.pong_ages)),
             "beats_withheld": self.beats_withheld,
+            "nice": _nice(),
         }
 
     def _heartbeat(self, rate: float) -> None:

@@ -56,6 +56,27 @@ COMMAND = ("-m", "vfkit.station.pageproc")
 
 _prestarted: subprocess.Popen | None = None
 
+#: The page process's nice value when the OS allows it (root, CAP_SYS_NICE, an RLIMIT_NICE):
+#: that of chromium's display threads, which run at −8 when they may. The page's heartbeat is
+#: the operator's link to the arm; at the default 0 it got a sixth of the CPU a browser at −8
+#: got, and came up to 0.9 s late (``vfkit soak --page``).
+PAGE_NICE = -8
+
+
+def raise_priority(nice: int = PAGE_NICE) -> bool:
+    """Lower this thread's nice value to ``nice`` (threads it starts inherit it) if the OS
+    allows; True if it now runs at ``nice`` or better, False otherwise (nothing changes)."""
+    import os
+    import threading
+
+    tid = threading.get_native_id()
+    try:
+        if os.getpriority(os.PRIO_PROCESS, tid) > nice:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        return os.getpriority(os.PRIO_PROCESS, tid) <= nice
+    except (AttributeError, OSError):  # not permitted, or no per-thread priorities here
+        return False
+
 
 def _spawn() -> subprocess.Popen:
     return subprocess.Popen(
@@ -352,6 +373,7 @@ def _serve() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
+    raise_priority()  # before any other thread starts: they all inherit it
     out, sys.stdout = sys.stdout, sys.stderr  # nothing but our answers reaches the parent
     try:
         _preload()

@@ -111,7 +111,10 @@ def page_soak(
     st = LiveStation("curve", True, master=page_master(timeout), master_source="page")
     circle = station_scene().curves["circle"]
     page = st.serve_page(port=0)
-    loop = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    # as vfkit station runs it: the loop in the FIFO real-time class where the OS allows
+    loop = threading.Thread(
+        target=st.run, kwargs={"seconds": None, "realtime": "auto"}, daemon=True
+    )
     loop.start()
     hogs = _Hogs(load)
     rep: dict = {
@@ -149,6 +152,7 @@ def page_soak(
         rep["watchdog_timeouts"] = st.link.dropped.get("watchdog timeout", 0)
         rep["holds"] = st.link.holds
         rep["dropped"] = dict(st.link.dropped)
+        rep["loop_realtime"] = bool(getattr(st, "realtime", False))
         rep["loop"] = {
             "period_p99_us": float(np.percentile(np.asarray(st.periods_us), 99))
             if st.periods_us
