@@ -345,7 +345,9 @@ def _cmd_page_soak(a: argparse.Namespace) -> int:
             why = ", ".join(t["why"]) or "?"
             ok = t.get("recovered")
             print(f"  trip at {t['t_s']:.0f} s ({why}): recovered in one press {ok}")
-    return 1 if rep["interrupted"] else 0
+    if rep.get("error"):
+        print(f"  stopped early: {rep['error']}")
+    return 1 if rep["interrupted"] or rep.get("error") else 0
 
 
 def _cmd_soak(a: argparse.Namespace) -> int:

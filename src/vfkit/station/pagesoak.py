@@ -103,13 +103,12 @@ def page_soak(
     except ImportError as e:
         raise RuntimeError("the page soak needs Playwright: pip install -e '.[test]'") from e
     from vfkit.station.config import PAGE_HOLD, PAGE_TIMEOUT, page_master
-    from vfkit.station.live import LiveStation, station_scene
+    from vfkit.station.live import LiveStation
 
     timeout = PAGE_TIMEOUT if timeout is None else timeout
 
     say = progress or (lambda _m: None)
     st = LiveStation("curve", True, master=page_master(timeout), master_source="page")
-    circle = station_scene().curves["circle"]
     page = st.serve_page(port=0)
     # as vfkit station runs it: the loop in the FIFO real-time class where the OS allows
     loop = threading.Thread(
@@ -135,7 +134,10 @@ def page_soak(
             tab.on("pageerror", lambda e: errors.append(str(e)))
             tab.goto(page.url)
             tab.get_by_role("button", name="Emergency stop").wait_for(timeout=120_000)
-            _soak_drive(st, tab, minutes, rep, circle, say, every)
+            try:
+                _soak_drive(st, tab, minutes, rep, say, every)
+            except Exception as e:  # noqa: BLE001 - the report so far, with what stopped it
+                rep["error"] = f"{type(e).__name__}: {e}".splitlines()[0]
             rep["frames_per_s"] = rep.pop("_frames", None)
             rep["page_errors"] = errors[:20]
             browser.close()
@@ -194,7 +196,7 @@ def _grab(tab, right: int):
         return None
 
 
-def _soak_drive(st, tab, minutes: float, rep: dict, circle, say, every: float) -> None:
+def _soak_drive(st, tab, minutes: float, rep: dict, say, every: float) -> None:
     box = tab.get_by_role("button", name="Emergency stop").bounding_box()
     right = int(box["x"]) - 10 if box else tab.viewport_size["width"] - 420
     tab.get_by_label("Show trace").uncheck()  # its colours would look like arrows
@@ -206,7 +208,7 @@ def _soak_drive(st, tab, minutes: float, rep: dict, circle, say, every: float) -
     end = time.monotonic() + 60.0 * minutes
     dropped = dict(st.link.dropped)
     driven = 0.0
-    travelled, off_max = 0.0, 0.0
+    travelled = 0.0
     tip_prev = st.plant.tip().copy()
     next_say = time.monotonic() + every
     while time.monotonic() < end:
@@ -229,8 +231,6 @@ def _soak_drive(st, tab, minutes: float, rep: dict, circle, say, every: float) -
             tip = st.plant.tip().copy()  # the simulator's true tool tip
             travelled += float(np.linalg.norm(tip - tip_prev))
             tip_prev = tip
-            if st.engaged:
-                off_max = max(off_max, float(circle.closest_point(tip).distance))
             if st.link.watchdog == "tripped":  # the watchdog, or a screened jump
                 tripped = True
                 now = dict(st.link.dropped)
@@ -254,20 +254,25 @@ def _soak_drive(st, tab, minutes: float, rep: dict, circle, say, every: float) -
                     f"{fps:.1f} frames/s"
                 )
         driven += time.monotonic() - t0
+        rep["driven_s"], rep["travelled_mm"] = driven, travelled * 1e3
         tab.mouse.up()
         if tripped:  # the operator's recovery: one press of the banner
-            _wait(lambda: TRIPPED.match(_banner(tab)), 10)
+            shown = _wait(lambda: TRIPPED.match(_banner(tab)), 10)
             rep["trips"][-1]["banner"] = _banner(tab)
-            tab.get_by_role("button", name=TRIPPED).click()
+            rep["trips"][-1]["status"] = {
+                k: st.status().get(k) for k in ("disengaged_by", "trip_reason", "owner")
+            }
+            if shown:
+                tab.get_by_role("button", name=TRIPPED).click()
+            else:  # the banner did not say so: the operator presses Engage instead
+                tab.get_by_role("button", name="Engage", exact=True).click()
+            rep["trips"][-1]["recovered_by_banner"] = bool(shown)
             rep["trips"][-1]["recovered"] = _wait(lambda: st.engaged, 20)
         elif not st.engaged:  # disengaged otherwise (it should not be): engage again
             rep.setdefault("other_disengagements", []).append(str(st.disengaged_by))
             tab.get_by_role("button", name="Engage", exact=True).click()
             _wait(lambda: st.engaged, 20)
     rep["_frames"] = (tab.evaluate(_COUNT_FRAMES) - f0) / (time.monotonic() - tf0)
-    rep["driven_s"] = driven
-    rep["travelled_mm"] = travelled * 1e3
-    rep["off_curve_max_mm"] = off_max * 1e3
 
 
 def write_report(rep: dict, path: str | Path) -> None:
