@@ -508,3 +508,39 @@ def test_a_late_page_holds_the_arm_and_resumes_a_silent_one_trips():
         th.join(timeout=10)
         st.close()
         ch.close(unlink=True)
+
+
+def test_without_the_fifo_class_the_loop_thread_runs_above_the_page_process(monkeypatch):
+    """realtime="auto" refused the FIFO class: the loop's thread takes a nice value below
+    the page process's where the OS allows it (and gives it back after the run)."""
+    import os
+
+    from vfkit.station.pageproc import PAGE_NICE, raise_priority
+
+    def refused(*_a):
+        raise PermissionError("no rtprio here")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refused)
+    allowed = {}
+    probe = threading.Thread(target=lambda: allowed.update(ok=raise_priority(PAGE_NICE - 2)))
+    probe.start()
+    probe.join()
+    st = LiveStation("plane", vf=False)
+    seen = []
+    st.tick_hook = lambda *_a: seen.append(os.getpriority(os.PRIO_PROCESS, 0)) if not seen else None
+    out = {}
+
+    def run():
+        out["before"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        st.run(0.05, realtime="auto")
+        out["after"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    try:
+        th = threading.Thread(target=run)
+        th.start()
+        th.join(timeout=60)
+        assert not st.realtime and seen
+        assert (seen[0] <= PAGE_NICE - 2) == allowed["ok"]  # above the page, where allowed
+        assert out["after"] == out["before"]  # given back
+    finally:
+        st.close()

@@ -129,8 +129,25 @@ def test_a_short_silence_holds_at_once_and_resumes_without_a_trip_a_long_one_tri
     assert np.abs(cmds[(ticks > 1.2) & (ticks < 2.0), 0]).min() > 0.0  # resumed, no re-engage
     assert link.holds == 2 and link.dropped.get("watchdog timeout") == 1  # the second trips
     assert link.watchdog == "tripped" and not link.holding
-    # nothing the operator commanded while held was lost: every step is there
+    # the 30 Hz steps were each spread before the hold: every one of them is there
     assert moved[0] == pytest.approx((R @ [0.05 * 2.0, 0, 0])[0], abs=1e-3)
+
+
+def test_what_a_hold_cut_short_is_dropped_not_moved_after_the_silence():
+    clock = Clock()
+    cfg = MasterConfig(timeout=1.0, hold_after=0.25, command_speed=0.2, max_step=0.1)
+    link = MasterLink(cfg, clock=clock)
+    # an 80 mm step (spread over 0.4 s at 0.2 m/s), then 0.5 s of silence, then the same
+    # pose again: the handle did not move after the step
+    s = [
+        (0.0, MasterSample(0.0, pose(), True)),
+        (0.03, MasterSample(0.03, pose([0.08, 0, 0]), True)),
+    ]
+    s += [(0.55, MasterSample(0.55, pose([0.08, 0, 0]), True))]
+    _, cmds = drive(link, clock, s, 1.2)
+    ticks = np.arange(len(cmds)) / 1000
+    assert np.abs(cmds[ticks > 0.03 + 0.25 + 0.0015]).max() == 0.0  # held, and not after
+    assert link.holds == 2 and link.holding  # silent again after the last sample
 
 
 def test_hold_after_must_come_before_the_watchdog():

@@ -1140,7 +1140,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_bounded(0.001, 10.0, "s"),
         default=None,
         help="watchdog: master silence that trips it, s (default 0.05 for OpenIGTLink; 1 "
-        "for the browser handle, which holds the slave from 0.25 s of silence)",
+        "for the browser handle, which holds the slave from 0.25 s of silence when the "
+        "timeout is longer)",
     )
     st.add_argument(
         "--force-max",

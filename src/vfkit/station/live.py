@@ -1076,6 +1076,14 @@ class LiveStation:
                         f"real-time scheduling refused ({e}); run without --realtime, or give "
                         "this user the privilege (e.g. CAP_SYS_NICE or an rtprio limit)"
                     ) from None
+        nice_was = None
+        if realtime and not self.realtime:  # no FIFO class: at least above the page process
+            from vfkit.station.pageproc import PAGE_NICE, raise_priority
+
+            tid = threading.get_native_id()
+            nice_was = os.getpriority(os.PRIO_PROCESS, tid)
+            if not raise_priority(PAGE_NICE - 2):  # this thread only; where the OS allows
+                nice_was = None
         prev_switch = sys.getswitchinterval()
         sys.setswitchinterval(1e-4)  # other threads hand the interpreter back within 0.1 ms
         runner = LoopRunner(
@@ -1102,6 +1110,8 @@ class LiveStation:
             sys.setswitchinterval(prev_switch)
             if was_realtime:  # this thread back in the normal class
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            if nice_was is not None:  # and back to its nice value
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice_was)
         return self.timing()
 
     def timing(self) -> dict:

@@ -688,7 +688,8 @@ class StationPage:
         not answered within :data:`CONTROLLER_LIVENESS`."""
 
         def summary(xs) -> dict:
-            a = np.asarray([x for x in xs if np.isfinite(x)], dtype=float)
+            a = np.asarray(xs, dtype=float)
+            a = a[np.isfinite(a)]
             if a.size == 0:
                 return {"n": 0}
             return {

@@ -20,8 +20,9 @@ Watchdog: when no valid sample has arrived for ``timeout`` s the link trips: zer
 zero force, ``watchdog == "tripped"``; motion resumes only after the operator releases and
 presses engage again (false → true) once samples flow again. With ``hold_after`` set (below
 ``timeout``), a shorter silence first *holds*: from ``hold_after`` s after the last sample
-the commanded twist is zero at once (what is left of the last step waits), and it resumes
-of itself when samples flow again — the link of a master whose sender can be late without
+the commanded twist is zero at once (what was left of the last step is dropped, so nothing
+moves afterwards that the operator did not move again), and it resumes by itself when
+samples flow again — the link of a master whose sender can be late without
 its operator being gone (the browser page: its process shares the CPU with the browser).
 
 Samples are screened before use; rejected ones are counted by reason in :attr:`dropped`
@@ -339,9 +340,9 @@ class MasterLink:
 
     @property
     def holding(self) -> bool:
-        """True while no sample has arrived for ``hold_after`` s (the twist is zero), not yet
-        the watchdog's ``timeout``."""
-        return self._silent_hold and not self._tripped
+        """True while engaged and no sample has arrived for ``hold_after`` s (the twist is
+        zero), not yet the watchdog's ``timeout``."""
+        return self._silent_hold and self.engaged
 
     @property
     def engaged(self) -> bool:
@@ -370,15 +371,18 @@ class MasterLink:
                 self.drop("watchdog timeout")
             self._armed = False
         hold = self.cfg.hold_after is not None and bool(silent > self.cfg.hold_after)
-        if hold and not self._silent_hold and self.engaged:
-            self.holds += 1
+        if hold and not self._silent_hold:
+            if self.engaged:
+                self.holds += 1
+            self._pending[:] = 0.0  # what the last step had left is dropped: after a hold
+            self._left = 0.0  # nothing moves that the operator did not move again
         self._silent_hold = bool(hold)
         wall = 0.0 if self._t_prev is None else max(0.0, now - self._t_prev)
         self._t_prev = now
         dt = wall if step is None else step
         raw = _ZERO6
         if hold and not self._tripped:
-            self._out[:] = 0.0  # holds at once; what is pending waits for the next sample
+            self._out[:] = 0.0  # holds at once
             return self._out.copy()
         if self.engaged and self._left > 0.0 and dt > 0.0:
             k = min(1.0, dt / self._left)
