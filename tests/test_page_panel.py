@@ -148,3 +148,34 @@ def test_the_page_process_raises_its_priority_exactly_where_the_os_allows():
         th.join()
     assert out["raised"] == out["allowed"]
     assert (out["nice"] <= PAGE_NICE) == out["allowed"]
+
+
+def test_a_connection_handler_failing_as_the_page_closes_leaves_no_traceback():
+    """viser's handler raising as its socket ends (its executor already shut down), and the
+    page's on_closed failing (its channel closed): both kept, neither escapes to websockets,
+    which would print a traceback on Ctrl-C."""
+    import asyncio
+
+    from vfkit.station.webguard import PageGuard
+
+    guard = PageGuard("t" * 22)
+
+    class Conn:
+        async def recv(self):
+            return b""
+
+        async def ping(self):
+            return asyncio.get_running_loop().create_future()  # never answered
+
+    async def viser_handler(_conn):
+        raise RuntimeError("cannot schedule new futures after shutdown")
+
+    def on_closed(_conn):
+        raise TypeError("'NoneType' object is not subscriptable")
+
+    guard.on_closed = on_closed
+    served = []  # what websockets' serve() would run for each connection: the guard's handler
+    guard._wrap(lambda handler, *a, **kw: served.append(handler))(viser_handler)
+    asyncio.run(served[0](Conn()))  # raises nothing
+    errors = [e.split(":")[0] for e in guard.handler_errors]
+    assert errors == ["RuntimeError", "on_closed TypeError"]

@@ -705,6 +705,7 @@ class StationPage:
             "pong_age_s": summary(list(self.pong_ages)),
             "beats_withheld": self.beats_withheld,
             "nice": _nice(),
+            "handler_errors": list(self.guard.handler_errors)[-5:],
         }
 
     def _heartbeat(self, rate: float) -> None:
@@ -753,7 +754,8 @@ class StationPage:
     def _announce_controller(self) -> None:
         """Tell the station who controls the page: a change is a transition (disengage)."""
         self.controller_changes += 1
-        self.st.send("controller", client=self._controller)
+        if not self._stop.is_set():  # a page closing has no station to tell any more
+            self.st.send("controller", client=self._controller)
 
     def is_controller(self, client_id: int) -> bool:
         with self._lock:

@@ -315,14 +315,18 @@ class RemoteStation:
         return self._status
 
     def send(self, cmd: str, **args) -> None:
-        """Queue one command for the loop (:meth:`LiveStation.execute`)."""
+        """Queue one command for the loop (:meth:`LiveStation.execute`); nothing once the
+        channel is closed (the page shutting down)."""
         with self._lock:
-            self.ch.put_command({"cmd": cmd, **args})
+            if self.ch.cmd_head is not None:
+                self.ch.put_command({"cmd": cmd, **args})
 
     def push_pose(self, pose: np.ndarray, engage: bool, clutch: bool) -> None:
-        """One browser-handle sample (4×4 pose, robot frame, m) with its buttons."""
+        """One browser-handle sample (4×4 pose, robot frame, m) with its buttons; nothing
+        once the channel is closed."""
         with self._lock:
-            self.ch.put(POSE, time.perf_counter(), time.monotonic(), engage, clutch, pose)
+            if self.ch.head is not None:
+                self.ch.put(POSE, time.perf_counter(), time.monotonic(), engage, clutch, pose)
 
     def set_contour(self, view: dict) -> None:
         """The accepted contour (the status's view: points, origin, normal) as the drawn

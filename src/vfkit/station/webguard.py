@@ -26,6 +26,7 @@ Tokens are 192-bit (``secrets.token_urlsafe(24)``), compared in constant time, n
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import http
 import secrets
@@ -73,6 +74,8 @@ class PageGuard:
         self._by_client: dict[int, object] = {}  # viser's client id → connection
         self._next_client = 0
         self.on_closed: Callable[[object], None] | None = None
+        # connection handlers that raised as their socket ended (kept, the last 100)
+        self.handler_errors: collections.deque = collections.deque(maxlen=100)
 
     # -------------------------------------------------------------- credentials
     def _valid_token(self, text: str | None) -> bool:
@@ -211,12 +214,18 @@ class PageGuard:
                 guard._by_client[cid] = connection
                 try:
                     await handler(connection)
+                except Exception as e:  # noqa: BLE001 - a handler failing as its socket ends
+                    # (viser's callbacks after its shutdown): kept, never a traceback
+                    guard.handler_errors.append(f"{type(e).__name__}: {e}")
                 finally:
                     pinger.cancel()
                     guard._pongs.pop(key, None)
                     guard._by_client.pop(cid, None)
                     if guard.on_closed is not None:
-                        guard.on_closed(connection)
+                        try:
+                            guard.on_closed(connection)
+                        except Exception as e:  # noqa: BLE001 - the page closing meanwhile
+                            guard.handler_errors.append(f"on_closed {type(e).__name__}: {e}")
 
             kwargs["ping_interval"] = None  # the guard's own pings, PING_PERIOD apart
             return serve(guarded_handler, *args, process_request=request_hook, **kwargs)
