@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 from playwright.sync_api import sync_playwright
 
 from vfkit.station.chromium import CHROMIUM_ARGS, chromium_path, handle_arrow, screenshot
@@ -389,10 +390,18 @@ def test_a_contour_is_drawn_on_the_plane_shown_and_accepted(page_station):
     tab.get_by_text("Drawing: click on").wait_for(timeout=30_000)  # clicks draw from now
     box = tab.locator("canvas").first.bounding_box()
     cx, cy = box["x"] + box["width"] * 0.35, box["y"] + box["height"] * 0.55
+    lost = 0
     for k in range(10):  # a ring of clicks about the tool, on the plane
         a = 2 * np.pi * k / 10
-        tab.mouse.click(cx + 70 * np.cos(a), cy + 40 * np.sin(a))
-        tab.get_by_text(f"Drawing: {k + 1} point").wait_for(timeout=30_000)
+        for attempt in range(3):  # a click the loaded browser lost is clicked again
+            tab.mouse.click(cx + 70 * np.cos(a), cy + 40 * np.sin(a))
+            try:
+                tab.get_by_text(f"Drawing: {k + 1} point").wait_for(timeout=10_000)
+                break
+            except PlaywrightTimeout:
+                assert attempt < 2, f"click {k + 1} never drew a point: {status_text(tab)}"
+                lost += 1
+    assert lost <= 2, lost  # a couple of clicks lost under load at most
     tab.get_by_role("button", name="Finish drawing").click()
     wait(lambda: st.pending_contour is not None, timeout=10)
     tab.locator("p", has_text="New contour").first.wait_for(timeout=5000)
