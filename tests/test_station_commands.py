@@ -489,20 +489,23 @@ def test_a_late_page_holds_the_arm_and_resumes_a_silent_one_trips():
         x0 = st.plant.tip()[0]
         beat(True, 1.0, speed=0.02)  # 20 mm/s
         wait(lambda: st.plant.tip()[0] - x0 > 0.01)
-        time.sleep(PAGE_HOLD + 0.05)  # the page goes quiet: held from 0.25 s on
+        quiet = time.monotonic()  # the page goes quiet: held from 0.25 s on
+        wait(lambda: st.status()["holding"], timeout=5)
         s = st.status()
         json.dumps(s)  # the status (what the page reads) stays serialisable while held
+        assert time.monotonic() - quiet >= PAGE_HOLD - 0.01  # not before its 0.25 s
         assert s["holding"] and s["watchdog"] == "ok" and st.engaged
         held = st.plant.tip().copy()
-        time.sleep(0.3)  # 0.6 s of silence in all: still held, the true tool still
+        time.sleep(0.3)  # 0.3 s more of silence: still held, the true tool still
         assert np.linalg.norm(st.plant.tip() - held) < 5e-4
         assert st.link.watchdog == "ok"
         x1 = st.plant.tip()[0]
         beat(True, 0.5, speed=0.02)  # the page again: it drives on, no re-engage
         wait(lambda: st.plant.tip()[0] - x1 > 0.003)
         assert st.status()["holds"] >= 1 and not st.status()["holding"]
-        time.sleep(PAGE_TIMEOUT + 0.3)  # silent past the watchdog: it trips
-        assert st.link.watchdog == "tripped" and not st.engaged
+        quiet = time.monotonic()  # silent past the watchdog: it trips
+        wait(lambda: st.link.watchdog == "tripped", timeout=10)
+        assert time.monotonic() - quiet >= PAGE_TIMEOUT - 0.01 and not st.engaged
     finally:
         st.stop()
         th.join(timeout=10)

@@ -249,6 +249,23 @@ class Plots:
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
 
 
+def gap_summary(xs) -> dict:
+    """Count, p50, p99 and max of durations ``xs`` (s; non-finite ones left out), and how
+    many exceed the page master's hold (0.25 s) and its watchdog (1 s)."""
+    a = np.asarray(xs, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(a.size),
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "over_0.25": int((a > 0.25).sum()),
+        "over_1": int((a > 1.0).sum()),
+    }
+
+
 def _nice() -> int | None:
     """This thread's nice value (the page process's, raised at its start where allowed)."""
     import os
@@ -687,22 +704,9 @@ class StationPage:
         each pass, and how many passes withheld the handle because that tab's websocket had
         not answered within :data:`CONTROLLER_LIVENESS`."""
 
-        def summary(xs) -> dict:
-            a = np.asarray(xs, dtype=float)
-            a = a[np.isfinite(a)]
-            if a.size == 0:
-                return {"n": 0}
-            return {
-                "n": int(a.size),
-                "p50": float(np.percentile(a, 50)),
-                "p99": float(np.percentile(a, 99)),
-                "max": float(a.max()),
-                "over_0.25": int((a > 0.25).sum()),
-            }
-
         return {
-            "beat_gaps_s": summary(list(self.beat_gaps)),
-            "pong_age_s": summary(list(self.pong_ages)),
+            "beat_gaps_s": gap_summary(list(self.beat_gaps)),
+            "pong_age_s": gap_summary(list(self.pong_ages)),
             "beats_withheld": self.beats_withheld,
             "nice": _nice(),
             "handler_errors": list(self.guard.handler_errors)[-5:],

@@ -44,21 +44,6 @@ _COUNT_FRAMES = """() => { if (window.__vfFrames === undefined) { window.__vfFra
   return window.__vfFrames; }"""
 
 
-def _summary(xs) -> dict:
-    a = np.asarray(list(xs), dtype=float)
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        return {"n": 0}
-    return {
-        "n": int(a.size),
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-        "over_0.25": int((a > 0.25).sum()),
-        "over_1": int((a > 1.0).sum()),
-    }
-
-
 class _Hogs:
     """``n`` busy processes (the machine under more load), ended on close."""
 
@@ -104,6 +89,7 @@ def page_soak(
         raise RuntimeError("the page soak needs Playwright: pip install -e '.[test]'") from e
     from vfkit.station.config import PAGE_HOLD, PAGE_TIMEOUT, page_master
     from vfkit.station.live import LiveStation
+    from vfkit.station.page import gap_summary
 
     timeout = PAGE_TIMEOUT if timeout is None else timeout
 
@@ -150,7 +136,7 @@ def page_soak(
             rep["page_heartbeat"] = page.stats()
         except Exception as e:  # noqa: BLE001 - a page process gone: said in the report
             rep["page_heartbeat"] = {"error": f"{type(e).__name__}: {e}"}
-        rep["station_page_gaps_s"] = _summary(st.page_gaps)
+        rep["station_page_gaps_s"] = gap_summary(list(st.page_gaps))
         rep["watchdog_timeouts"] = st.link.dropped.get("watchdog timeout", 0)
         rep["holds"] = st.link.holds
         rep["dropped"] = dict(st.link.dropped)
