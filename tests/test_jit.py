@@ -243,3 +243,37 @@ def test_the_notice_counts_a_task_of_known_size_as_n_of_m(tmp_path):
     assert "compiling" not in again and "compiled" not in again
     edited = run(clone(tmp_path / "b", KERNELS.replace("+ 1", "+ 3")))
     assert "(once, 2 kernels; cached in" in edited  # M from the last first start
+
+
+STATION_SIGNATURES = """
+import importlib, json, sys
+from numba.core.registry import CPUDispatcher
+from vfkit import _jit
+from vfkit.station.config import page_master
+from vfkit.station.live import LiveStation, station_scene
+st = LiveStation("curve", True, station_scene(), page_master(), master_source="page")
+mods = ["vfkit." + f[:-3].replace("/", ".") for f in _jit.KERNEL_SOURCES]
+out = {}
+for name in mods:
+    if name in sys.modules:
+        for k, v in vars(sys.modules[name]).items():
+            if isinstance(v, CPUDispatcher) and v.__module__ == name:
+                out[name + "." + k] = len(v.signatures)
+print(json.dumps(out))
+"""
+
+
+def test_a_station_compiles_each_kernel_once_and_no_resolved_rates_for_its_start_pose():
+    """What a station's start compiles or loads: at most one specialisation per kernel (the
+    closest-point query takes the point as scalars, the rotation update one layout; a
+    kernel called only from others shows 0 when its callers came from the cache), and no
+    resolved-rates kernel, since the closed form already gives the start pose."""
+    got = subprocess.run(
+        [sys.executable, "-c", STATION_SIGNATURES], capture_output=True, text=True, timeout=600
+    )
+    assert got.returncode == 0, got.stderr[-2000:]
+    sigs = json.loads(got.stdout.splitlines()[-1])
+    assert sigs["vfkit.fixtures._kernels.within_law"] == 1  # called from Python: loaded
+    assert sigs["vfkit.control._kernels.task_finish"] == 1
+    assert sigs["vfkit.robot.resolved_rates._pose_step"] == 0
+    assert max(sigs.values()) == 1, {k: n for k, n in sigs.items() if n > 1}

@@ -7,11 +7,11 @@ processes share it, and a notice while kernels compile.
   can be written. A read-only install therefore still caches. If none can be written, kernels
   are compiled in memory on every start (a notice says so).
 * **Staleness.** Numba keys a cached kernel on its own source file only, so a kernel that
-  inlines a function from another file (every fixture law inlines the geometry kernels) would
-  keep running old code after that file is edited. vfkit's cache folder is therefore named by
-  a hash of *all* kernel sources (:data:`KERNEL_SOURCES`) and of the Python, NumPy and Numba
-  versions: any edit moves every kernel to a fresh folder. Folders of other keys unused for
-  :data:`PRUNE_DAYS` days are removed.
+  inlines or calls a function from another file (every fixture law uses the geometry
+  kernels) would keep running old code after that file is edited. vfkit's cache folder is
+  therefore named by a hash of *all* kernel sources (:data:`KERNEL_SOURCES`) and of the
+  Python, NumPy and Numba versions: any edit moves every kernel to a fresh folder. Folders of
+  other keys unused for :data:`PRUNE_DAYS` days are removed.
 * **Content, not place.** Numba's own locators file a kernel under a hash of its source
   file's absolute folder, so a second clone (or a fresh ``git clone``) compiled everything
   again. Kernels declared with :func:`jit` are filed under their module's dotted name

@@ -352,7 +352,9 @@ def exp_rotation(wx, wy, wz, R_in, R_out):
     for i in range(3):
         for j in range(3):
             tmp[i, j] = E[i, 0] * R_in[0, j] + E[i, 1] * R_in[1, j] + E[i, 2] * R_in[2, j]
-    R_out[:, :] = tmp
+    for i in range(3):  # element-wise: a slice copy would compile numba's shape-error text
+        for j in range(3):
+            R_out[i, j] = tmp[i, j]
 
 
 @jit
@@ -496,7 +498,10 @@ def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag, v_min
         k = emax / e
         for i in range(3):
             w_fb[i] *= k
-        exp_rotation(w_fb[0], w_fb[1], w_fb[2], T[:3, :3], R_ref)
+        for i in range(3):  # R_c into R_ref: exp_rotation then compiles for one layout only
+            for j in range(3):
+                R_ref[i, j] = T[i, j]
+        exp_rotation(w_fb[0], w_fb[1], w_fb[2], R_ref, R_ref)
         e = emax
     for i in range(3):
         x[3 + i] += prm[P_ORIENT_GAIN] * w_fb[i]

@@ -67,32 +67,35 @@ def _node_boxes(data, start, end, left, right):
 
 
 @jit(inline="always")
-def _seg_dist2(p, A, D, L2, k):
-    """Squared distance from p to segment k and its parameter t in [0, 1]."""
-    t = ((p[0] - A[k, 0]) * D[k, 0] + (p[1] - A[k, 1]) * D[k, 1] + (p[2] - A[k, 2]) * D[k, 2]) / L2[
-        k
-    ]
+def _seg_dist2(px, py, pz, A, D, L2, k):
+    """Squared distance from (px, py, pz) to segment k and its parameter t in [0, 1]."""
+    t = ((px - A[k, 0]) * D[k, 0] + (py - A[k, 1]) * D[k, 1] + (pz - A[k, 2]) * D[k, 2]) / L2[k]
     if t < 0.0:
         t = 0.0
     elif t > 1.0:
         t = 1.0
-    dx = A[k, 0] + t * D[k, 0] - p[0]
-    dy = A[k, 1] + t * D[k, 1] - p[1]
-    dz = A[k, 2] + t * D[k, 2] - p[2]
+    dx = A[k, 0] + t * D[k, 0] - px
+    dy = A[k, 1] + t * D[k, 1] - py
+    dz = A[k, 2] + t * D[k, 2] - pz
     return dx * dx + dy * dy + dz * dz, t
 
 
 @jit(inline="always")
-def _box_dist2(p, lo, hi, i):
-    s = 0.0
-    for j in range(3):
-        if p[j] < lo[i, j]:
-            d = lo[i, j] - p[j]
-            s += d * d
-        elif p[j] > hi[i, j]:
-            d = p[j] - hi[i, j]
-            s += d * d
-    return s
+def _axis_gap2(x, lo, hi):
+    if x < lo:
+        return (lo - x) * (lo - x)
+    if x > hi:
+        return (x - hi) * (x - hi)
+    return 0.0
+
+
+@jit(inline="always")
+def _box_dist2(px, py, pz, lo, hi, i):
+    return (
+        _axis_gap2(px, lo[i, 0], hi[i, 0])
+        + _axis_gap2(py, lo[i, 1], hi[i, 1])
+        + _axis_gap2(pz, lo[i, 2], hi[i, 2])
+    )
 
 
 def pack_index(A, D, L2, U, VT, lo, hi, half_h, sample_seg, start, end, left, right):
@@ -145,9 +148,11 @@ def new_stack() -> tuple[np.ndarray, np.ndarray]:
     return np.empty(_STACK, dtype=np.int64), np.empty(_STACK, dtype=np.float64)
 
 
-@jit(inline="always")
-def closest_segment(p, F, Iv, hint, stack, sdist):
-    """Exact closest point of p (3,) on the polyline: returns (segment k, t in [0,1], dist²).
+@jit
+def closest_segment(px, py, pz, F, Iv, hint, stack, sdist):
+    """Exact closest point of p = (px, py, pz) on the polyline: returns (segment k, t in
+    [0,1], dist²). The point comes as scalars, so that one compiled code serves every
+    caller whatever its array layout.
 
     ``F``/``Iv`` come from :func:`pack_index`; ``hint`` is a segment to start from (the
     previous answer makes the search short); ``stack``/``sdist`` are scratch buffers from
@@ -155,9 +160,9 @@ def closest_segment(p, F, Iv, hint, stack, sdist):
     """
     A, D, L2, _, _, lo, hi, half_h, sample_seg, start, end, left, right = unpack_index(F, Iv)
     best_k = hint
-    best_d2, best_t = _seg_dist2(p, A, D, L2, hint)
+    best_d2, best_t = _seg_dist2(px, py, pz, A, D, L2, hint)
     stack[0] = 0
-    sdist[0] = _box_dist2(p, lo, hi, 0)
+    sdist[0] = _box_dist2(px, py, pz, lo, hi, 0)
     top = 1
     while top > 0:
         top -= 1
@@ -173,15 +178,15 @@ def closest_segment(p, F, Iv, hint, stack, sdist):
                 if k == last:
                     continue
                 last = k
-                d2, t = _seg_dist2(p, A, D, L2, k)
+                d2, t = _seg_dist2(px, py, pz, A, D, L2, k)
                 if d2 < best_d2:
                     best_d2 = d2
                     best_t = t
                     best_k = k
         else:
             ri = right[i]
-            dl = _box_dist2(p, lo, hi, li)
-            dr = _box_dist2(p, lo, hi, ri)
+            dl = _box_dist2(px, py, pz, lo, hi, li)
+            dr = _box_dist2(px, py, pz, lo, hi, ri)
             b2 = bound * bound
             if dl <= dr:
                 near, dn, far, df = li, dl, ri, dr
@@ -206,7 +211,7 @@ def closest_many(P, F, Iv, out_k, out_t, out_d2):
     stack = np.empty(_STACK, dtype=np.int64)
     sdist = np.empty(_STACK, dtype=np.float64)
     for n in range(P.shape[0]):
-        k, t, d2 = closest_segment(P[n], F, Iv, hint, stack, sdist)
+        k, t, d2 = closest_segment(P[n, 0], P[n, 1], P[n, 2], F, Iv, hint, stack, sdist)
         out_k[n] = k
         out_t[n] = t
         out_d2[n] = d2

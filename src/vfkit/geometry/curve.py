@@ -139,7 +139,7 @@ class Curve:
     # ------------------------------------------------------------------ queries
     def query(self, p: np.ndarray, hint: int = 0) -> tuple[int, float, float]:
         """Compiled closest-segment query: (segment k, t, squared distance). No validation."""
-        return K.closest_segment(p, self._F, self._I, hint, *self._stack)
+        return K.closest_segment(p[0], p[1], p[2], self._F, self._I, hint, *self._stack)
 
     def tangent_at(self, k: int, t: float) -> np.ndarray:
         """Unit tangent (3,) at parameter t of segment k (vertex bisector at t = 0 or 1)."""

@@ -327,6 +327,11 @@ def solve_ik(
         raise ValueError(f"max_iter must be >= 1, got {max_iter}")
     positive(dt, "dt")
     p = ik_params(params)
+    T_c = robot.fk(q)
+    dp = float(np.linalg.norm(T_d[:3, 3] - T_c[:3, 3]))  # eq. II.1
+    dxi = float(np.linalg.norm(orientation_error(T_c[:3, :3], T_d[:3, :3])))  # eq. II.3
+    if dp <= p.eps_p and dxi <= p.eps_xi:  # q0 is already there (a closed-form seed)
+        return IKResult(q, True, dp, dxi, 0)
     prm = p.packed()
     best = np.inf
     since = 0
