@@ -179,3 +179,14 @@ def test_a_connection_handler_failing_as_the_page_closes_leaves_no_traceback():
     asyncio.run(served[0](Conn()))  # raises nothing
     errors = [e.split(":")[0] for e in guard.handler_errors]
     assert errors == ["RuntimeError", "on_closed TypeError"]
+
+
+def test_the_recording_folder_says_what_is_being_written_and_what_was():
+    from vfkit.station.page import _recordings_text
+
+    assert _recordings_text({"recording": None, "recordings": []}) == "No recordings yet."
+    now = _recordings_text(
+        {"recording": "/data/out/b.parquet", "recording_s": 12.34, "recordings": ["/a.parquet"]}
+    )
+    assert "**● Recording** 12.3 s to `/data/out/b.parquet`" in now
+    assert "Recorded: `/a.parquet`" in now

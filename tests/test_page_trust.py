@@ -96,6 +96,26 @@ def test_the_token_is_exchanged_for_an_httponly_session_cookie(guarded):
         assert c.recv(timeout=10)  # the scene flows to an authenticated client
 
 
+def test_every_answer_forbids_other_sites_scripts_connections_and_framing(guarded):
+    _, page = guarded
+    r, _ = get(page, f"/?token={page.token}")
+    session = r.getheader("Set-Cookie").split(";")[0]
+    host = f"127.0.0.1:{page.port}"
+    for path, headers, status in (
+        ("/", {"Cookie": session}, 200),  # viser's own page
+        ("/", {}, 401),  # the guard's answer
+    ):
+        r, _ = get(page, path, headers)
+        assert r.status == status
+        csp = dict(
+            d.strip().split(" ", 1) for d in r.getheader("Content-Security-Policy").split(";")
+        )
+        assert csp["default-src"] == "'self'" and csp["frame-ancestors"] == "'none'"
+        assert csp["connect-src"].split() == ["'self'", f"ws://{host}", "blob:", "data:"]
+        assert not any("http" in v for v in csp.values())  # no other site, for anything
+        assert r.getheader("X-Frame-Options") == "DENY"
+
+
 @pytest.mark.parametrize("with_token", [True, False])
 def test_a_foreign_origin_gets_403_and_no_data(guarded, with_token):
     _, page = guarded

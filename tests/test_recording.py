@@ -40,6 +40,22 @@ def test_a_session_records_every_tick_with_units_and_metadata(tmp_path):
     assert np.nanmax(np.abs(d["curve_distance"])) < 0.01
 
 
+def test_the_metadata_is_strict_json_with_non_finite_numbers_as_strings(tmp_path):
+    path = tmp_path / "t.parquet"
+    rec = Recorder(path, {"activation": float("inf"), "xs": [1.0, float("nan")], "n": 3})
+    rec.close()
+    raw = pq.read_schema(path).metadata[b"metadata"].decode()
+
+    def refuse(name):
+        raise AssertionError(f"not strict JSON: {name}")
+
+    assert json.loads(raw, parse_constant=refuse) == {
+        "activation": "inf",
+        "xs": [1.0, "nan"],
+        "n": 3,
+    }
+
+
 def test_a_recording_is_only_visible_when_complete(tmp_path):
     path = tmp_path / "r.parquet"
     rec = Recorder(path, {"note": "x"}, block=10)

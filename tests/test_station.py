@@ -144,6 +144,27 @@ def test_hard_plane_fixture_keeps_the_tool_on_the_plane_under_random_input(rng):
     assert moved > 0.005  # the in-plane motion was admitted
 
 
+def test_a_fixture_moves_the_arm_only_while_an_operator_drives_it():
+    """The plane law's correction (K_pπ û) pulls the tool onto the plane while a master
+    twist comes, even a zero one; with none (a master not engaged) the arm holds."""
+    arm = station_arm()
+    tip = arm.fk(Q_START)[:3, 3]
+    plane = Plane.from_point_normal(tip - [0.0, 0.0, 0.004], [0, 0, 1])  # 4 mm below
+    plant, ctrl, runner = station(fixtures={"p": PlaneFixture(plane, kp_plane=0.02)})
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok and ctrl.fixture_on("p").ok
+    p0 = plant.tip()
+    runner.source = lambda t, c: None  # nobody drives
+    runner.run(1.0)
+    assert np.linalg.norm(plant.tip() - p0) < 2e-4  # m: held (tracking noise only)
+    assert ctrl.fixture_diag[0] == 2.0  # the law ran (its diagnostics stay live)
+    assert not ctrl.desired_twist.any()
+    runner.source = lambda t, c: np.zeros(6)  # an engaged master, held still
+    runner.run(1.0)
+    assert abs(plane.signed_distance(plant.tip())) < 1e-3  # pulled onto the plane
+    assert np.linalg.norm(plant.tip() - p0) > 3e-3
+
+
 def test_admittance_motion_follows_the_applied_force():
     plant, ctrl, runner = station()
     start(ctrl, runner)

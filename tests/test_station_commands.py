@@ -139,7 +139,10 @@ def test_the_selected_master_alone_drives_the_link_after_a_fresh_engage():
         ch.close(unlink=True)
 
 
-def test_every_transition_clears_engagement_at_once():
+@pytest.fixture
+def stepped():
+    """A page-mastered live station stepped by hand: yields (station, page), page(engage)
+    sending one handle sample and running the master's source once."""
     from vfkit.teleop.netproc import POSE
 
     st = LiveStation("plane", vf=True, master_source="page")
@@ -152,29 +155,63 @@ def test_every_transition_clears_engagement_at_once():
         ch.put(POSE, time.perf_counter(), float(k[0]), engage, False, np.eye(4))
         st._source(0.0, st.ctrl)
 
-    try:
+    st._source(0.0, st.ctrl)
+    yield st, page
+    ch.close(unlink=True)
+
+
+def test_every_transition_clears_engagement_at_once(stepped):
+    st, page = stepped
+    for cmd, why in (
+        ({"cmd": "admittance", "on": True}, "admittance"),
+        ({"cmd": "admittance", "on": False}, "admittance"),
+        ({"cmd": "controller", "client": 3}, "controller"),
+        ({"cmd": "joint_space"}, "mode"),
+        ({"cmd": "estop"}, "mode, fault, motors"),
+    ):
+        page(False)
+        page(True)
+        assert st.engaged, cmd
+        st.execute(cmd)
         st._source(0.0, st.ctrl)
-        for cmd, why in (
-            ({"cmd": "admittance", "on": True}, "admittance"),
-            ({"cmd": "admittance", "on": False}, "admittance"),
-            ({"cmd": "controller", "client": 3}, "controller"),
-            ({"cmd": "joint_space"}, "mode"),
-            ({"cmd": "estop"}, "mode, fault, motors"),
-        ):
-            page(False)
-            page(True)
-            assert st.engaged, cmd
-            st.execute(cmd)
+        assert not st.engaged and st.status()["disengaged_by"] == why, cmd
+        page(True)  # still held: nothing
+        assert not st.engaged, cmd
+        if cmd["cmd"] == "joint_space":
+            for req in ("motors_on", "task_space"):
+                st.execute({"cmd": req})
             st._source(0.0, st.ctrl)
-            assert not st.engaged and st.status()["disengaged_by"] == why, cmd
-            page(True)  # still held: nothing
-            assert not st.engaged, cmd
-            if cmd["cmd"] == "joint_space":
-                for req in ("motors_on", "task_space"):
-                    st.execute({"cmd": req})
-                st._source(0.0, st.ctrl)
-    finally:
-        ch.close(unlink=True)
+
+
+def test_an_engage_during_a_stop_or_outside_task_space_is_refused_with_the_recovery(stepped):
+    st, page = stepped
+    st.execute({"cmd": "estop"})
+    st._source(0.0, st.ctrl)
+    page(False)
+    page(True)
+    assert not st.engaged and st.status()["owner"] is None
+    assert st.refused[-1][0] == "engage" and "acknowledge first" in st.refused[-1][1]
+    st.execute({"cmd": "ack"})
+    st._source(0.0, st.ctrl)
+    page(False)
+    page(True)  # acknowledged, but in joint space now
+    assert not st.engaged and "press Task space" in st.refused[-1][1]
+    n = st.refused_total
+    page(True)  # held on: no new press, no new refusal
+    assert st.refused_total == n
+    from vfkit.station.loop import LoopRunner
+
+    loop = LoopRunner(st.plant, st.ctrl, source=st._source)
+    st.execute({"cmd": "motors_on"})
+    loop.run(0.6)  # the motors ramp in
+    st.execute({"cmd": "task_space"})
+    loop.run(0.01)
+    assert st.ctrl.mode.value == "task", st.refused[-1]
+    page(True)  # still the old press: nothing
+    assert not st.engaged
+    page(False)
+    page(True)  # a fresh press in task space: engaged
+    assert st.engaged and st.status()["owner"] == "page"
 
 
 def test_every_primitive_of_the_station_scene_can_be_switched_on():
@@ -264,14 +301,22 @@ def test_recording_is_started_and_stopped_by_command(running, tmp_path):
 
     st, ch = running
     path = tmp_path / "trial.parquet"
+    ch.put_command({"cmd": "gain", "fixture": "plane", "gain": "k_tau", "value": 0.25})
+    wait(lambda: st.status()["gains"]["plane"]["k_tau"] == 0.25)
     ch.put_command({"cmd": "record_start", "path": str(path)})
     wait(lambda: st.status()["recording"] is not None)
-    time.sleep(0.3)
+    assert st.status()["recording"] == str(path.absolute())
+    wait(lambda: st.status()["recording_s"] > 0.3)  # the length so far, in loop time
+    live = st.status()["gains"]
     ch.put_command({"cmd": "record_stop"})
     wait(lambda: st.status()["recording"] is None)
+    assert st.status()["recordings"] == [str(path.absolute())]
     wait(lambda: path.exists(), timeout=10)
     table, meta = read_recording(path)
     assert table.num_rows > 100 and meta["source"] == "page"
+    assert meta["gains"] == live  # the gains as run (tuned live, the station's force stiffness)
+    assert meta["gains"]["plane"]["k_tau"] == 0.25
+    assert meta["gains"]["plane"]["force_stiffness"] > 0.0
 
 
 def test_the_command_ring_keeps_order_and_counts_what_it_cannot_read():
@@ -454,6 +499,31 @@ def test_a_new_contour_replaces_the_active_one_only_when_accepted(running):
     ch.put_command({"cmd": "contour_reject"})
     wait(lambda: st.refused_total == 4)
     assert "no contour is waiting" in st.refused[-1][1]
+
+
+def test_a_fixture_applied_far_from_the_tool_moves_nothing_until_engaged(running):
+    """A contour drawn 6 cm from the tool and applied as the follow-curve fixture: its
+    correction would pull the tool there, but nobody drives the master, so the arm holds
+    (measured on the plant)."""
+    st, ch = running
+    tip = st.plant.tip().copy()
+    c = st.scene.planes["table"].closest_point(tip) + [0.06, 0.0, 0.0]
+    th = np.linspace(0.0, 2.0 * np.pi, 200)
+    pts = np.column_stack([c[0] + 0.02 * np.cos(th), c[1] + 0.02 * np.sin(th), np.full(200, c[2])])
+    ch.put_command({"cmd": "contour_propose", "points": pts.tolist(), "source": "a test"})
+    wait(lambda: st.pending_contour is not None)
+    ch.put_command({"cmd": "contour_accept"})
+    wait(lambda: st.scene_version == 1)
+    ch.put_command({"cmd": "fixture", "name": "curve"})
+    wait(lambda: st.ctrl.modes.fixture == "curve")
+    assert not st.engaged
+    t_end = time.monotonic() + 1.0
+    worst = 0.0
+    while time.monotonic() < t_end:
+        worst = max(worst, float(np.linalg.norm(st.plant.tip() - tip)))
+        time.sleep(0.01)
+    assert worst < 5e-4, f"the tool moved {worst * 1e3:.2f} mm with nobody engaged"
+    assert st.ctrl.fixture_diag[0] == 2.0  # the law is active (and reported)
 
 
 def test_a_late_page_holds_the_arm_and_resumes_a_silent_one_trips():

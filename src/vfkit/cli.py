@@ -601,9 +601,12 @@ def _cmd_station(a: argparse.Namespace) -> int:
     out = {**st.timing(), **st.status(), "recordings": [str(p) for p in st.recordings]}
     if a.json:  # a latency nobody measured (no master) is null, not NaN: strict JSON
         print(json.dumps({k: None if v != v else v for k, v in out.items()}, allow_nan=False))
-    else:
+    else:  # one line each; the long ones (a contour's points, every gain) cut short
         for k, v in out.items():
-            print(f"{k:26} {v:.4g}" if isinstance(v, float) else f"{k:26} {v}")
+            text = f"{v:.4g}" if isinstance(v, float) else str(v)
+            if len(text) > 100:
+                text = text[:80] + " … (all of it with --json)"
+            print(f"{k:26} {text}")
     return 3 if out["fault"] is not None else 0
 
 

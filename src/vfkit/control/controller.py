@@ -209,6 +209,7 @@ class Controller:
         p[L.P_FRIC_ERR] = c.friction_error_gain
         p[L.P_EFILTER] = c.friction_error_filter
         self._tw_prev = np.zeros(6)  # slew-limited task-space twist of the last tick
+        self._driven = False  # whether the last task-space tick had an operator's input
         self._model, self._data = self.arm.model, self.arm.data
         self._warm: set[int] = set()
         self._warm_kernels()
@@ -548,6 +549,9 @@ class Controller:
     def tick(self, s: Sensors, master_twist: np.ndarray | None = None) -> np.ndarray:
         """Joint torques (n,) N m for this period from the sensors and the master's twist.
 
+        ``master_twist`` None means no operator drives the arm this tick (a master not
+        engaged, clutched, holding or tripped): in task space it then holds, and an active
+        fixture's correction terms do not move it (hand guiding, when on, still drives it).
         Never raises on bad input: a bad twist is rejected and counted, a non-finite
         encoder reading or torque latches a fault (see :meth:`raise_fault`). The returned
         array is the controller's buffer: copy it to keep it.
@@ -677,6 +681,7 @@ class Controller:
         tw = self._tw
         tw[:] = 0.0
         vs, ws, vr, wr = self.v_sat, self.w_sat, self.v_reject, self.w_reject
+        driven = self.admittance.enabled  # the hand guides the arm, or (below) a master twist
         if master_twist is not None:
             # copied into one buffer: whatever array arrives (read-only, unaligned, another
             # dtype), the compiled screen always sees the same type (no compile in the loop)
@@ -698,6 +703,7 @@ class Controller:
                     self._reject("master", code)
                 else:
                     tw += self._tw_in
+                    driven = True
         if self.admittance.enabled:
             self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
             code = screen_twist(self._tw_adm, vs, ws, vr, wr, self._tw_in)
@@ -706,13 +712,16 @@ class Controller:
             else:
                 tw += self._tw_in
             screen_twist(tw, vs, ws, np.inf, np.inf, tw)  # the sum saturates too
+        self._driven = driven
         name = self.modes.fixture
         if name is not None:
             if name is not self._filter_name:  # bind the active fixture's loop entry once
                 self._filter_name = name
                 self._filter = self.fixtures[name].filter_into
             self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
-            tw_d = self._tw_d
+            # undriven, the law's correction terms (K_pπ û, K_pc v̂) would move the arm on
+            # their own: it holds instead; the law still runs for its diagnostics
+            tw_d = self._tw_d if self._driven else tw
         else:
             tw_d = tw
         task_finish(
@@ -745,8 +754,9 @@ class Controller:
     @property
     def desired_twist(self) -> np.ndarray:
         """The last task-space tick's twist after the active fixture (6,), or the commanded
-        twist when no fixture is on. A read-only view."""
-        v = (self._tw_d if self.modes.fixture is not None else self._tw).view()
+        twist when no fixture is on or no operator drove the tick (no accepted master twist,
+        no hand guiding: the arm holds). A read-only view."""
+        v = (self._tw_d if self.modes.fixture is not None and self._driven else self._tw).view()
         v.flags.writeable = False
         return v
 

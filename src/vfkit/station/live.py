@@ -141,6 +141,11 @@ def _flag(c: dict, key: str) -> bool:
     return v
 
 
+def _absolute(path) -> str:
+    """``path`` as an absolute path (str), as the page and the terminal show it."""
+    return str(Path(path).absolute())
+
+
 class LiveStation:
     """A station for a person in the loop (see the module docstring)."""
 
@@ -778,6 +783,9 @@ class LiveStation:
             raise ValueError(f"already recording to {self._recorder.path}")
         meta = dict(task=self.task, operator="master", **(metadata or {}))
         meta.setdefault("scene", self.scene.spec.model_dump(mode="json"))
+        # the gains as the station runs them (the scene file's, tuned live, and the force
+        # feedback's stiffness the station gives a fixture whose file leaves it at 0)
+        meta.setdefault("gains", self._read_gains())
         rec = Recorder(path, meta)
         self._rec_t0 = None
         self._recorder = rec
@@ -842,6 +850,11 @@ class LiveStation:
         self._src_engage[src] = e
         if self._owner is None:
             if e and not prev:
+                why = self._engage_refusal()
+                if why is not None:  # a fresh press again, once the station can move
+                    self.link.drop("engage refused")
+                    self.refuse("engage", why)
+                    return
                 self._owner = src
                 self.link.reanchor()
                 self.link.push(sample, arrival)
@@ -855,6 +868,17 @@ class LiveStation:
             self.link.release()
             return
         self.link.push(sample, arrival)
+
+    def _engage_refusal(self) -> str | None:
+        """Why an engage cannot be taken now (None: it can): a fault or an emergency stop
+        latched, or the planner not in task space (nothing would move, and the change to
+        task space would end the engagement anyway)."""
+        m = self.ctrl.modes
+        if m.fault:
+            return f"the station is stopped ({m.fault}): acknowledge first, then engage"
+        if m.mode.value != "task":
+            return f"the station is in {m.mode.value} space: press Task space, then engage"
+        return None
 
     def _disengage(self, why: str) -> None:
         """A transition (e-stop, fault, acknowledge, motors, space, admittance, scene,
@@ -1002,6 +1026,8 @@ class LiveStation:
             self._src_engage[self._owner] = True
             self._owner = None
             self.disengaged_by = "watchdog"  # what the page's banner names
+        if not self.link.engaged or self.link.holding:
+            return None  # nobody drives: the arm holds, a fixture's correction included
         return twist
 
     def _on_tick(self, t: float, plant: PumaPlant, ctrl: Controller) -> None:
@@ -1179,8 +1205,14 @@ class LiveStation:
                 "path": self.scene_path,
                 "contour": self._active_contour_view,
             },
-            "recording": None if self._recorder is None else str(self._recorder.path),
-            "recordings": [str(r) for r in self.recordings[-5:]],  # the last finished ones
+            # absolute paths: the page's reader is not in the station's working folder
+            "recording": None if self._recorder is None else _absolute(self._recorder.path),
+            "recording_s": (
+                0.0
+                if self._recorder is None or self._rec_t0 is None
+                else float(self.ctrl.t - self._rec_t0)
+            ),
+            "recordings": [_absolute(r) for r in self.recordings[-5:]],  # the last finished
             "loop": {
                 "ticks": self.ticks,
                 "missed": self.missed,

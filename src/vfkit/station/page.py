@@ -1066,6 +1066,7 @@ class StationPage:
             rec = gui.add_button("Record")
             rec_stop = gui.add_button("Stop recording")
             state["recordings"] = gui.add_markdown("No recordings yet.")
+            state["record_button"] = rec
 
         @show_trace.on_update
         def _(_e) -> None:
@@ -1369,13 +1370,11 @@ class StationPage:
                 self._follow_controls(state, s)
             self._show_outcome(state, s, now)
             if "recordings" in state:
-                done = s.get("recordings") or []
-                listed = (
-                    "Recorded: " + ", ".join(f"`{r}`" for r in done[-5:])
-                    if done
-                    else "No recordings yet."
-                )
-                _set(state["recordings"], "content", listed)
+                _set(state["recordings"], "content", _recordings_text(s))
+                now_rec = s.get("recording")
+                label = f"● Recording — {s.get('recording_s', 0.0):.0f} s" if now_rec else "Record"
+                _set(state["record_button"], "label", label)
+                _set(state["record_button"], "color", "red" if now_rec else None)
             if "study" in state and s.get("study") is not None:
                 _set(state["study"], "content", _study_text(s["study"]))
             for i, b in enumerate(state.get("targets", ())):
@@ -1484,6 +1483,18 @@ def _banner(s: dict, engage: bool, dragging: bool = False) -> tuple[str, str, st
     if dragging:
         return "NOT ENGAGED: the tool stays", "orange", "idle"
     return "NOT ENGAGED — press to engage", "gray", "idle"
+
+
+def _recordings_text(s: dict) -> str:
+    """The recording folder's list (markdown): the file being written, with its length so
+    far, then the last finished ones; absolute paths."""
+    out = []
+    if s.get("recording"):
+        out.append(f"**● Recording** {s.get('recording_s', 0.0):.1f} s to `{s['recording']}`")
+    done = s.get("recordings") or []
+    out.append("Recorded: " + ", ".join(f"`{r}`" for r in done[-5:]) if done else "")
+    text = "  \n".join(x for x in out if x)
+    return text or "No recordings yet."
 
 
 def _help_text(s: dict) -> str:

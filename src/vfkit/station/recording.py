@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import queue
 import threading
@@ -215,7 +216,7 @@ def _schema(metadata: dict, extra: tuple[tuple[str, str], ...] = ()):
         "vfkit_version": __version__,
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "units": json.dumps({**dict(COLUMNS), **dict(extra)}),
-        "metadata": json.dumps(metadata, default=_jsonable),
+        "metadata": json.dumps(_strict(metadata), default=_jsonable, allow_nan=False),
     }
     return pa.schema(fields, metadata=meta)
 
@@ -251,6 +252,20 @@ def write_recording(
     pq.write_table(pa.Table.from_arrays(cols, schema=schema), partial, compression="zstd")
     os.replace(partial, path)
     return path
+
+
+def _strict(x):
+    """``x`` with every non-finite float as the string ``"inf"``, ``"-inf"`` or ``"nan"``:
+    strict JSON has no Infinity or NaN (pydantic reads the strings back as floats)."""
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else str(float(x))
+    if isinstance(x, dict):
+        return {k: _strict(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_strict(v) for v in x]
+    if isinstance(x, np.ndarray) and x.dtype.kind == "f":
+        return [_strict(v) for v in x.tolist()]
+    return x
 
 
 def _jsonable(x):

@@ -18,7 +18,10 @@ that server while viser starts it (:meth:`PageGuard.installed`), so that
   (:meth:`PageGuard.pong_age`): the page's watchdog is the controlling client's own
   liveness, not a browser timer that background tabs throttle;
 - a frame that does not decode as a viser message closes that connection (counted), so
-  viser runs its disconnect callbacks and no ghost client is left.
+  viser runs its disconnect callbacks and no ghost client is left;
+- every HTTP answer carries a content security policy (:func:`security_headers`): the page
+  loads and connects to nothing but the station (viser's bundled page asks Google's tag
+  manager for a script; the browser refuses it) and no other site may frame it.
 
 Tokens are 192-bit (``secrets.token_urlsafe(24)``), compared in constant time, never logged.
 """
@@ -198,11 +201,16 @@ class PageGuard:
             from websockets.http11 import Response
 
             def request_hook(connection, request):
+                extra = security_headers(request.headers.get("Host", ""))
                 answer = guard.check(request)
                 if answer is not None:
                     status, reason, headers, body = answer
-                    return Response(int(status), reason, Headers(headers), body)
-                return None if process_request is None else process_request(connection, request)
+                    return Response(int(status), reason, Headers({**headers, **extra}), body)
+                got = None if process_request is None else process_request(connection, request)
+                if isinstance(got, Response):
+                    for k, v in extra.items():
+                        got.headers[k] = v
+                return got
 
             async def guarded_handler(connection):
                 key = id(connection)
@@ -243,6 +251,34 @@ class PageGuard:
             yield
         finally:
             ws_server.serve = original
+
+
+def security_headers(host: str) -> dict[str, str]:
+    """Headers for every HTTP answer of the page served at ``host`` (its ``Host`` header):
+    scripts, styles, images, fonts and connections from the station only (viser's page
+    needs inline scripts and styles, runtime-compiled markdown, WebAssembly and blob:
+    workers and images), the websocket to ``host`` only, no framing by another site, no
+    referrer."""
+    csp = "; ".join(
+        (
+            "default-src 'self'",
+            "script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:",
+            "style-src 'self' 'unsafe-inline'",
+            "img-src 'self' data: blob:",
+            "font-src 'self' data:",
+            f"connect-src 'self' ws://{host} blob: data:",
+            "worker-src 'self' blob:",
+            "frame-ancestors 'none'",
+            "base-uri 'none'",
+            "form-action 'none'",
+        )
+    )
+    return {
+        "Content-Security-Policy": csp,
+        "X-Frame-Options": "DENY",
+        "X-Content-Type-Options": "nosniff",
+        "Referrer-Policy": "no-referrer",
+    }
 
 
 def _plain(status: http.HTTPStatus, text: str) -> tuple[int, str, dict[str, str], bytes]:

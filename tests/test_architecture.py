@@ -1,0 +1,114 @@
+"""The layers of docs/architecture.md, checked on the sources: every ``vfkit`` import (at
+module level or inside a function) points down or sideways as the document lists, and the
+packages import one another without a cycle."""
+
+import ast
+import sys
+from pathlib import Path
+
+import vfkit
+
+ROOT = Path(vfkit.__file__).parent
+
+#: docs/architecture.md's layers, lowest first.
+LAYERS = [
+    {"_config", "_checks", "_jit"},  # helpers: validated configuration, checks, kernels
+    {"geometry", "fixtures", "robot"},  # core
+    {"control", "sim", "scene", "teleop", "specify", "vision"},  # adapters
+    {"station"},
+    {"study", "experiments"},
+    {"cli", "bench", "demo", "__main__", "__init__"},
+]
+#: The imports within a layer that the document allows (package -> what it may import).
+SIDEWAYS = {
+    "fixtures": {"geometry"},
+    "scene": {"control", "sim"},
+    "teleop": {"sim"},
+    "specify": {"scene"},
+    "vision": {"sim", "specify"},
+    "study": set(),
+    "experiments": {"study"},
+    "cli": {"bench", "demo"},
+    "__main__": {"cli"},
+}
+RANK = {pkg: i for i, layer in enumerate(LAYERS) for pkg in layer}
+
+
+def _package(path: Path) -> str:
+    return path.relative_to(ROOT).parts[0].removesuffix(".py")
+
+
+def _imports(path: Path) -> set[str]:
+    """The vfkit packages (first name after ``vfkit.``) that ``path`` imports."""
+    rel = path.relative_to(ROOT).parts
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against the file's package
+                base = rel[: len(rel) - node.level]
+                names = [".".join(("vfkit", *base, *([node.module] if node.module else [])))]
+            elif node.module:
+                names = [node.module]
+        for name in names:
+            parts = name.split(".")
+            if parts[0] == "vfkit" and len(parts) > 1:
+                out.add(parts[1])
+    return out
+
+
+def edges() -> dict[str, dict[str, list[str]]]:
+    """package -> imported package -> the files that import it."""
+    got: dict[str, dict[str, list[str]]] = {}
+    for path in sorted(ROOT.rglob("*.py")):
+        a = _package(path)
+        for b in _imports(path) - {a}:
+            got.setdefault(a, {}).setdefault(b, []).append(str(path.relative_to(ROOT)))
+    return got
+
+
+def test_every_package_is_in_a_layer():
+    pkgs = {_package(p) for p in ROOT.rglob("*.py")}
+    assert pkgs <= set(RANK), sorted(pkgs - set(RANK))
+
+
+def test_nothing_imports_upwards_or_sideways_unlisted():
+    bad = []
+    for a, targets in edges().items():
+        for b, files in targets.items():
+            if RANK[b] > RANK[a]:
+                bad.append(f"{a} imports {b} (a higher layer): {files}")
+            elif RANK[b] == RANK[a] and b not in SIDEWAYS.get(a, set()):
+                bad.append(f"{a} imports {b} (same layer, not listed): {files}")
+    assert not bad, "\n".join(bad)
+
+
+def test_no_package_cycle():
+    g = {a: set(t) for a, t in edges().items()}
+    seen: dict[str, int] = {}  # 1: on the path, 2: done
+
+    def visit(a: str, path: list[str]) -> None:
+        seen[a] = 1
+        for b in sorted(g.get(a, ())):
+            if seen.get(b) == 1:
+                raise AssertionError(" -> ".join([*path, a, b]))
+            if b not in seen:
+                visit(b, [*path, a])
+        seen[a] = 2
+
+    for a in sorted(g):
+        if a not in seen:
+            visit(a, [])
+
+
+def test_the_check_sees_an_upward_import(tmp_path, monkeypatch):
+    """The parser finds a function-level upward import and a relative one."""
+    pkg = tmp_path / "vfkit"
+    (pkg / "geometry").mkdir(parents=True)
+    (pkg / "geometry" / "x.py").write_text(
+        "def f():\n    from vfkit.station import loop\n\nfrom ..study import y\n"
+    )
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", pkg)
+    assert edges() == {"geometry": {"station": ["geometry/x.py"], "study": ["geometry/x.py"]}}
