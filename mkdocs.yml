@@ -24,6 +24,7 @@ nav:
       - Scene files: guide/scenes.md
       - Command line: guide/cli.md
   - Theory: theory.md
+  - Architecture: architecture.md
   - Telemanipulation: teleop.md
   - The seed's study: study.md
   - User-specified fixtures: specify.md
@@ -43,6 +44,7 @@ nav:
       - vfkit.study: api/study.md
       - vfkit.specify: api/specify.md
       - vfkit.vision: api/vision.md
+      - vfkit.experiments: api/experiments.md
 
 plugins:
   - search

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from vfkit.specify.dome import Dome, dome_setup, plan, run_dome_trial
+from vfkit.experiments.dome import Dome, dome_setup, plan, run_dome_trial
 from vfkit.specify.surface import (
     QuadricSurface,
     SurfaceContour,

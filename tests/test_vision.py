@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 
+from vfkit.experiments.camera import _truth, mm_per_px
 from vfkit.vision import (
     CameraModel,
     PointerTracker,
@@ -23,7 +24,6 @@ from vfkit.vision import (
     trace_pointer,
 )
 from vfkit.vision.pipeline import grid_frame, render_frame
-from vfkit.vision.run import _truth, mm_per_px
 from vfkit.vision.scene import DIM_GREEN, GREEN
 
 
@@ -136,8 +136,8 @@ def test_the_tracker_bridges_a_missing_dot_and_ignores_a_glint(still):
 
 
 def test_on_breathing_tissue_the_fixture_follows_without_jumps(monkeypatch):
-    from vfkit.vision import moving
-    from vfkit.vision.moving import breathing_config, draw_contour, run_moving
+    from vfkit.experiments import breathing as moving
+    from vfkit.experiments.breathing import breathing_config, draw_contour, run_moving
 
     scene = VisionScene(breathing_config())
     drawn = (scene, *draw_contour(scene))

@@ -18,6 +18,7 @@ Packages (SI units throughout: m, s, rad, N):
 - :mod:`vfkit.scene` -- TOML scene files, validated.
 - :mod:`vfkit.specify` -- user-specified fixtures: traces to contours, curved tissue.
 - :mod:`vfkit.vision` -- the simulated camera: calibration, structured light, the pointer.
+- :mod:`vfkit.experiments` -- the tasks on a dome phantom, the camera's run, breathing tissue.
 
 Start with ``vfkit demo`` (or ``make run``), ``vfkit run --task curve``, or from Python::
 

@@ -230,7 +230,7 @@ def run(
     say("trace to contour (10,000 points)")
     res.update(_trace_contour())
     say("camera frame (render, segment, register)")
-    from vfkit.vision.run import bench_frame
+    from vfkit.experiments.camera import bench_frame
 
     try:
         res.update(bench_frame())

@@ -143,7 +143,7 @@ def _station_scene(a: argparse.Namespace):
 
 
 def _cmd_vision(a: argparse.Namespace) -> int:
-    from vfkit.vision.run import run_vision
+    from vfkit.experiments.camera import run_vision
     from vfkit.vision.scene import VisionConfig
 
     out = Path(a.out)
@@ -188,7 +188,7 @@ def _cmd_vision(a: argparse.Namespace) -> int:
 
 
 def _cmd_dome(a: argparse.Namespace) -> int:
-    from vfkit.specify.dome import run_dome
+    from vfkit.experiments.dome import run_dome
 
     out = Path(a.out)
     if out.exists() and not out.is_dir():

@@ -203,7 +203,7 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
     import threading
 
     from vfkit.sim import PlantConfig
-    from vfkit.station.config import station_arm
+    from vfkit.sim.rig import station_arm
     from vfkit.teleop.igtl import (
         IGTLServer,
         MasterProtocol,

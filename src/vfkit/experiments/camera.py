@@ -139,7 +139,7 @@ def _run(out: Path, cfg: VisionConfig, scene: VisionScene, moving, seconds, seed
             _contour_figure(scene, contour.points, tr.points, out / "contour.png", mean, haus)
     res["trace"] = traces
     if moving:
-        from vfkit.vision.moving import UPDATES, breathing_config, draw_contour, run_moving
+        from vfkit.experiments.breathing import UPDATES, breathing_config, draw_contour, run_moving
 
         say("drawing on breathing tissue")
         mscene = VisionScene(breathing_config(**_sizes(cfg)))
