@@ -25,7 +25,7 @@ SIDEWAYS = {
     "scene": {"control", "sim"},
     "teleop": {"sim"},
     "specify": {"scene"},
-    "vision": {"sim", "specify"},
+    "vision": {"sim"},
     "study": set(),
     "experiments": {"study"},
     "cli": {"bench", "demo"},

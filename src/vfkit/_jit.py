@@ -64,7 +64,7 @@ KERNEL_SOURCES = (
     "robot/resolved_rates.py",
     "sim/plant.py",
     "study/operator.py",
-    "specify/surface.py",
+    "geometry/surface.py",
 )
 #: Cache folders of other keys older than this are pruned (days).
 PRUNE_DAYS = 14

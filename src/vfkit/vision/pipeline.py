@@ -12,7 +12,7 @@
    connected components, intensity-weighted centroids), each dot is matched to its ray (the
    ray's image segment over the working depth, an assignment by ``linear_sum_assignment``)
    and triangulated with it (the midpoint of the camera ray and the laser ray), and a quadric
-   is fitted to the points (:class:`vfkit.specify.surface.QuadricSurface`).
+   is fitted to the points (:class:`vfkit.geometry.surface.QuadricSurface`).
 3. **The pointer** (:class:`PointerTracker`): the surgeon's green dot moves along the drawn
    path; each frame it is segmented by colour, and tracked by pyramidal Lucas–Kanade optical
    flow (``cv2.calcOpticalFlowPyrLK``) from the last frame, which bridges frames where the
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vfkit.specify.surface import QuadricSurface
+from vfkit.geometry.surface import QuadricSurface
 from vfkit.vision.camera import CameraModel
 from vfkit.vision.scene import DIM_GREEN, GREEN, RED, VisionScene
 
