@@ -5,6 +5,7 @@ fresh engage — through real websocket clients and chromium, bounds on the true
 import http.client
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,6 +115,26 @@ def test_every_answer_forbids_other_sites_scripts_connections_and_framing(guarde
         assert csp["connect-src"].split() == ["'self'", f"ws://{host}", "blob:", "data:"]
         assert not any("http" in v for v in csp.values())  # no other site, for anything
         assert r.getheader("X-Frame-Options") == "DENY"
+
+
+def test_a_session_gets_the_page_s_files_and_nothing_outside_them(guarded):
+    import viser
+
+    _, page = guarded
+    r, _ = get(page, f"/?token={page.token}")
+    session = {"Cookie": r.getheader("Set-Cookie").split(";")[0]}
+    asset = next((Path(viser.__file__).parent / "client" / "build" / "assets").glob("*.css"))
+    assert get(page, f"/assets/{asset.name}", session)[0].status == 200
+    for path in (
+        "/../../../../../../etc/passwd",
+        "/assets/../../../../../../../etc/passwd",
+        "/%2e%2e/%2e%2e/%2e%2e/%2e%2e/%2e%2e/%2e%2e/etc/passwd",
+        "/..%2f..%2f..%2f..%2f..%2f..%2fetc/passwd",
+        "/assets",  # a folder: viser would raise
+        "/proc/self/cmdline",
+    ):
+        r, body = get(page, path, session)
+        assert r.status == 404 and b"root:" not in body, path
 
 
 @pytest.mark.parametrize("with_token", [True, False])

@@ -54,6 +54,9 @@ BAD = [
     ({"cmd": "gain", "fixture": "zzz", "gain": "ka", "value": 1.0}, "unknown fixture"),
     ({"cmd": "gain", "fixture": "plane", "gain": "k_tau", "value": -1.0}, "k_tau must be"),
     ({"cmd": "gain", "fixture": "plane", "gain": "k_tau", "value": "big"}, "must be a number"),
+    ({"cmd": "gain", "fixture": "plane", "gain": "ka", "value": 1e300}, "ka must be in [0, 10]"),
+    ({"cmd": "gain", "fixture": "plane", "gain": "k_tau", "value": 1.5}, "k_tau must be in [0, 1]"),
+    ({"cmd": "gain", "fixture": "plane", "gain": "kp_plane", "value": 5.0}, "in [0, 1]"),
     ({"cmd": "scale", "value": 0.0}, "scale must be in (0, 10]"),
     ({"cmd": "scale", "value": True}, "scale must be a number"),
     ({"cmd": "hand", "position": [0.0, 0.0, "a"]}, "'position' must be [x, y, z]"),
@@ -493,11 +496,17 @@ def test_a_new_contour_replaces_the_active_one_only_when_accepted(running):
     assert st.status()["scene"]["contour"]["source"] == "a test"
     ch.put_command({"cmd": "fixture", "name": "within"})  # the drawn region as the fixture
     wait(lambda: st.ctrl.modes.fixture == "within")
-    ch.put_command({"cmd": "contour_propose", "points": [[0, 0, 0]] * 5})
+    ch.put_command({"cmd": "contour_propose", "points": (c + [[0, 0, 0]] * 5).tolist()})
     wait(lambda: st.refused_total == 3)
     assert "too short" in st.refused[-1][1]
-    ch.put_command({"cmd": "contour_reject"})
+    far = np.column_stack(
+        [c[0] + 200.0 * np.cos(th), c[1] + 200.0 * np.sin(th), np.full(400, c[2])]
+    )
+    ch.put_command({"cmd": "contour_propose", "points": far.tolist()})  # a horizon click's
     wait(lambda: st.refused_total == 4)
+    assert "200.00 m from the task" in st.refused[-1][1] and st.pending_contour is None
+    ch.put_command({"cmd": "contour_reject"})
+    wait(lambda: st.refused_total == 5)
     assert "no contour is waiting" in st.refused[-1][1]
 
 
@@ -617,3 +626,40 @@ def test_without_the_fifo_class_the_loop_thread_runs_above_the_page_process(monk
         assert out["after"] == out["before"]  # given back
     finally:
         st.close()
+
+
+def test_a_status_too_large_for_its_slot_still_arrives_whole_and_valid():
+    import json
+
+    from vfkit.teleop.netproc import STATUS_STRING_MAX, fit_status
+
+    small = {"fault": None, "mode": "task"}
+    assert json.loads(fit_status(small, 1000)) == small  # fits: untouched
+    long = {**small, "refused": [["fixture", "unknown fixture " + "x" * 40_000]]}
+    got = json.loads(fit_status(long, 2000))
+    assert got["mode"] == "task" and len(got["refused"][0][1]) == STATUS_STRING_MAX + 1
+    many = {**small, "points": [[1.0, 2.0, 3.0]] * 100, "names": ["y" * 200] * 30}
+    b = fit_status(many, 3000)
+    got = json.loads(b)
+    assert len(b) <= 3000 and got["cut"] == ["names"] and got["mode"] == "task"
+
+
+def test_a_refusal_quoting_a_huge_name_is_cut_and_the_page_status_keeps_flowing():
+    import json
+
+    from vfkit.station.live import REFUSAL_MAX
+
+    st = LiveStation("plane", vf=True)
+    ch = Channel()
+    st.attach(ch)
+    try:
+        d = st.execute({"cmd": "fixture", "name": "z" * 9000})
+        assert d is None or not getattr(d, "ok", True)
+        st._source(0.0, st.ctrl)
+        name, why = st.refused[-1]
+        assert len(why) <= REFUSAL_MAX + 1 and why.endswith("…")
+        ch.write_status(st.status())
+        text = ch.read_snapshot()[3]
+        assert json.loads(text)["refused"][-1][1] == why  # whole JSON, the refusal in it
+    finally:
+        ch.close(unlink=True)

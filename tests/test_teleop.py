@@ -133,6 +133,24 @@ def test_a_short_silence_holds_at_once_and_resumes_without_a_trip_a_long_one_tri
     assert moved[0] == pytest.approx((R @ [0.05 * 2.0, 0, 0])[0], abs=1e-3)
 
 
+def test_the_smoothed_command_ends_exactly_at_zero_once_the_handle_stops():
+    """The low-pass's tail is cut once it is below TAIL_END: a still handle (its pose
+    re-sent) commands exactly zero, so no gain downstream turns the tail into motion."""
+    from vfkit.teleop.master import TAIL_END
+
+    clock = Clock()
+    link = MasterLink(MasterConfig(timeout=1.0, smoothing=0.02), clock=clock)
+    path = lambda t: [min(t, 0.3) * 0.05, 0.0, 0.0]  # noqa: E731  (moves, then still)
+    _, cmds = drive(link, clock, stream(path, 100.0, until=1.5), 1.5)
+    ticks = np.arange(len(cmds)) / 1000
+    assert np.abs(cmds[(ticks > 0.1) & (ticks < 0.3), 0]).min() > 0.0  # it moved
+    tail = np.abs(cmds[ticks > 0.3]).max(axis=1)
+    assert np.any((tail > 0.0) & (tail < 1e-3))  # the tail decays ...
+    stop = np.argmax(tail == 0.0)
+    assert tail[stop] == 0.0 and not tail[stop:].any()  # ... then is exactly zero, for good
+    assert tail[stop - 1] < 10 * TAIL_END
+
+
 def test_what_a_hold_cut_short_is_dropped_not_moved_after_the_silence():
     clock = Clock()
     cfg = MasterConfig(timeout=1.0, hold_after=0.25, command_speed=0.2, max_step=0.1)

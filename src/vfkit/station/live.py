@@ -42,6 +42,12 @@ from vfkit.station.operator import ScriptedOperator
 from vfkit.station.session import TASKS, start_task_space
 from vfkit.teleop.master import MasterConfig, MasterLink
 
+#: A proposed contour's points must lie within this (m) of the task's centre (the PUMA 560
+#: reaches about 0.9 m): points kilometres apart would make a contour of millions of samples.
+CONTOUR_REACH = 1.0
+#: The longest refusal (name or reason, characters) kept and shown: a reason that quotes a
+#: 9,000-character fixture name is cut here.
+REFUSAL_MAX = 300
 #: What the station's tissue is: the seed's plane, or a dome seen by the simulated camera.
 TISSUES = ("plane", "dome")
 
@@ -272,7 +278,11 @@ class LiveStation:
         self._requests.put((name, action))
 
     def refuse(self, name: str, reason: str) -> None:
-        """Report a refused request (shown by the page and in the status)."""
+        """Report a refused request (shown by the page and in the status); a long name or
+        reason (one that quotes what was sent) is cut to :data:`REFUSAL_MAX` characters."""
+        name, reason = (
+            x if len(x) <= REFUSAL_MAX else x[:REFUSAL_MAX] + "…" for x in (name, reason)
+        )
         self.refused.append((name, reason))
         self.refused_total += 1
         self.outcome = (self.outcome[0] + 1, False, name, reason)
@@ -369,6 +379,20 @@ class LiveStation:
         if not isinstance(pts, list) or len(pts) > 20_000:
             raise ValueError("'points' must be a list of at most 20,000 [x, y, z] (m)")
         source = str(c.get("source") or "the page")[:40]
+        try:
+            P = np.asarray(pts, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("'points' must be a list of [x, y, z] (m)") from None
+        if P.ndim != 2 or P.shape[1:] != (3,) or not np.isfinite(P).all():
+            raise ValueError("'points' must be a list of [x, y, z] finite numbers (m)")
+        planes = self.scene.planes
+        centre = (planes.get("table") or next(iter(planes.values()))).origin
+        far = float(np.max(np.linalg.norm(P - centre, axis=1), initial=0.0))
+        if far > CONTOUR_REACH:
+            raise ValueError(
+                f"a drawn point lies {far:.2f} m from the task, beyond the {CONTOUR_REACH:g} m "
+                "the arm reaches"
+            )
         threading.Thread(  # the checks of vfkit specify, off the loop thread
             target=self._propose, args=(pts, source), name="contour", daemon=True
         ).start()

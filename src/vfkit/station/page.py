@@ -61,6 +61,12 @@ HAND_OFFSET = np.array([0.0, 0.0, 0.06])  # the hand gizmo's rest, above the too
 #: distance (m) from the task's centre.
 VIEW_DIRECTION = np.array([0.5, -0.4, 0.3]) / np.linalg.norm([0.5, -0.4, 0.3])
 VIEW_DISTANCE = 0.45
+#: A drawn point farther than this (m) from the task's centre is not kept (the PUMA 560
+#: reaches about 0.9 m; a click near the plane's horizon lands kilometres out, and the
+#: contour of such points would cost the page process memory in proportion to its length).
+DRAW_REACH = 1.0
+#: The most points one drawing keeps.
+DRAW_POINTS_MAX = 2000
 #: An engage the station has not reported after this long (s) is let go on the page.
 ENGAGE_TIMEOUT = 2.0
 #: How long (s) after the handle's last move the page takes the drag to be over: a handle
@@ -89,13 +95,6 @@ def _quat_wxyz(R: np.ndarray) -> np.ndarray:
 
     q = pin.Quaternion(R)
     return np.array([q.w, q.x, q.y, q.z])
-
-
-def _rot_from_wxyz(wxyz) -> np.ndarray:
-    import pinocchio as pin
-
-    w, x, y, z = (float(v) for v in wxyz)
-    return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
 
 
 def deviation_colours(d: np.ndarray, red: float = TRACE_RED) -> np.ndarray:
@@ -448,6 +447,16 @@ class StationPage:
         self._tissue_node = self.server.scene.add_mesh_simple(
             "/tissue", V, np.array(faces), color=(220, 160, 150), opacity=0.85
         )
+
+    def _task_centre(self) -> np.ndarray:
+        plane = self.st.scene.planes.get("table") or next(iter(self.st.scene.planes.values()))
+        return np.asarray(plane.origin, dtype=float)
+
+    def _within_reach(self, p: np.ndarray) -> bool:
+        """Whether a drawn point (3,) m is finite and within :data:`DRAW_REACH` of the task's
+        centre (a click near the plane's horizon lands kilometres out)."""
+        p = np.asarray(p, dtype=float)
+        return bool(np.isfinite(p).all() and np.linalg.norm(p - self._task_centre()) <= DRAW_REACH)
 
     def _click_point(self, o: np.ndarray, d: np.ndarray) -> np.ndarray | None:
         """Where a click ray (origin o, direction d, world) lands on the tissue: through the
@@ -803,6 +812,7 @@ class StationPage:
             old = self._clients.get(self._controller) if self._controller is not None else None
             self._controller = client_id
             self._engage = False
+            self._clutch = False  # the new controller's box starts unticked: so does this
             self._handle_pose = None
             self._hand = None
             self._view_before_drawing = None  # the old controller's view is not the new one's
@@ -836,6 +846,7 @@ class StationPage:
             if was:
                 self._controller = None  # the heartbeat stops: the station's watchdog trips
                 self._engage = False
+                self._clutch = False
                 self._handle_pose = None
                 self._hand = None
                 self._view_before_drawing = None
@@ -1163,11 +1174,12 @@ class StationPage:
         state["handle_gizmo"] = handle
         with self._lock:
             self._handle_pose = T.copy()
+        R0 = T[:3, :3].copy()  # the handle's orientation: the page offers no rotation
 
         @handle.on_update
         def _(_e) -> None:
             P = np.eye(4)
-            P[:3, :3] = _rot_from_wxyz(handle.wxyz)
+            P[:3, :3] = R0  # a rotation in a handle message was not made on this page
             P[:3, 3] = handle.position
             with self._lock:
                 if cid == self._controller:
@@ -1201,6 +1213,15 @@ class StationPage:
             p = self._click_point(o, d / np.linalg.norm(d))
             if p is None:
                 self._say_drawing(f"Drawing: that click missed {where}.")
+                return
+            if not self._within_reach(p):
+                self._say_drawing(
+                    f"Drawing: that click landed {np.linalg.norm(p - self._task_centre()):.1f} m "
+                    f"from the task, beyond the {DRAW_REACH:g} m the arm reaches: not kept."
+                )
+                return
+            if len(self._clicked) >= DRAW_POINTS_MAX:
+                self._say_drawing(f"Drawing: {DRAW_POINTS_MAX} points at most; *Finish drawing*.")
                 return
             self._clicked.append(p)
             pts = np.array(self._clicked)

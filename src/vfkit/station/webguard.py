@@ -31,12 +31,14 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import functools
 import http
 import secrets
 import threading
 import time
 from collections.abc import Callable, Iterator
-from urllib.parse import parse_qs, urlsplit
+from pathlib import Path
+from urllib.parse import parse_qs, unquote, urlsplit
 
 #: Seconds between pings of each websocket, and the longest a pong may take.
 #: (The page stops the controller's handle after 1 s without a pong; the socket itself is
@@ -206,6 +208,12 @@ class PageGuard:
                 if answer is not None:
                     status, reason, headers, body = answer
                     return Response(int(status), reason, Headers({**headers, **extra}), body)
+                if request.headers.get("Upgrade", "").lower() != "websocket":
+                    if not _served_file(request.path):  # viser's file server would climb out
+                        status, reason, headers, body = _plain(
+                            http.HTTPStatus.NOT_FOUND, "no such file"
+                        )
+                        return Response(status, reason, Headers({**headers, **extra}), body)
                 got = None if process_request is None else process_request(connection, request)
                 if isinstance(got, Response):
                     for k, v in extra.items():
@@ -279,6 +287,30 @@ def security_headers(host: str) -> dict[str, str]:
         "X-Content-Type-Options": "nosniff",
         "Referrer-Policy": "no-referrer",
     }
+
+
+@functools.lru_cache(maxsize=1)
+def _client_root() -> Path:
+    import viser
+
+    return (Path(viser.__file__).parent / "client" / "build").resolve()
+
+
+def _served_file(path: str) -> bool:
+    """Whether the request ``path`` names a file inside viser's page folder (``/`` is its
+    index): viser 0.2.23's static-file server joins the path to its folder unchecked, so
+    ``/../..`` would serve any file the station's user can read, and a folder raises."""
+    rel = unquote(urlsplit(path).path).lstrip("/")
+    if rel in ("", "."):
+        return True
+    if "\x00" in rel or "\\" in rel:
+        return False
+    root = _client_root()
+    try:
+        target = (root / rel).resolve()
+    except (OSError, ValueError):
+        return False
+    return target.is_relative_to(root) and target.is_file()
 
 
 def _plain(status: http.HTTPStatus, text: str) -> tuple[int, str, dict[str, str], bytes]:

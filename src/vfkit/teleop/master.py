@@ -111,6 +111,10 @@ class MasterConfig(ConfigModel):
 
 #: Consistent out-of-skew samples in a row that re-base the sender's clock.
 SKEW_RUN = 5
+#: The low-pass's tail after the last step (m/s, rad/s per component) below which the
+#: command is exactly zero: an exponential never reaches it, and a fixture's K_a or a
+#: controller downstream must not turn what is left into motion.
+TAIL_END = 1e-6
 #: Screening reasons that trip an engaged link instead of only dropping the sample.
 TRIP_REASONS = ("pose jump too fast", "rotation jump too fast")
 
@@ -400,6 +404,8 @@ class MasterLink:
         else:
             a = 1.0 - math.exp(-dt / tau) if dt > 0 else 0.0
             self._out += a * (raw - self._out)
+            if not raw.any() and np.abs(self._out).max() < TAIL_END:
+                self._out[:] = 0.0  # the filter's tail ends: still means exactly still
         return self._out.copy()
 
     def force(self, f_master: np.ndarray) -> np.ndarray:

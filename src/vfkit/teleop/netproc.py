@@ -165,7 +165,7 @@ class Channel:
         s[0] += 1
 
     def write_status(self, status: dict) -> None:
-        b = json.dumps(status).encode()[:_STATUS_BYTES]
+        b = fit_status(status, _STATUS_BYTES)
         s = self.snap
         s[0] += 1
         self.status[: len(b)] = np.frombuffer(b, dtype=np.uint8)
@@ -190,6 +190,39 @@ class Channel:
         self.shm.close()
         if unlink:
             self.shm.unlink()
+
+
+#: Strings longer than this (characters) are cut when a status does not fit its slot.
+STATUS_STRING_MAX = 300
+
+
+def _cut_strings(x, n: int):
+    if isinstance(x, str):
+        return x if len(x) <= n else x[:n] + "…"
+    if isinstance(x, dict):
+        return {k: _cut_strings(v, n) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_cut_strings(v, n) for v in x]
+    return x
+
+
+def fit_status(status: dict, limit: int) -> bytes:
+    """``status`` as JSON of at most ``limit`` bytes, always valid: whole when it fits;
+    else with every string cut to :data:`STATUS_STRING_MAX` characters; else without its
+    largest entries, whose names are listed under ``"cut"`` (a refusal that repeats a
+    9,000-character name must not freeze the page's status or break a client's JSON)."""
+    b = json.dumps(status).encode()
+    if len(b) <= limit:
+        return b
+    s = _cut_strings(status, STATUS_STRING_MAX)
+    cut: list[str] = []
+    while True:
+        b = json.dumps({**s, "cut": cut} if cut else s).encode()
+        if len(b) <= limit or not s:
+            return b if len(b) <= limit else b"{}"
+        big = max(s, key=lambda k: len(json.dumps(s[k])))
+        s = {k: v for k, v in s.items() if k != big}
+        cut.append(big)
 
 
 def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, options: dict) -> None:
