@@ -117,8 +117,23 @@ def test_a_trace_that_cannot_form_a_region_is_refused_with_the_reason(make, reas
         trace_to_contour(make())
 
 
-def _figure_eight():
-    th = np.linspace(0, 2.1 * np.pi, 2000)
+def test_a_drawing_that_goes_on_past_its_start_is_refused_not_cut_to_its_first_lobe():
+    """A figure-eight that returns to its start at its crossing, half-way (one lobe kept
+    and the other cut, before), and a loop drawn twice, are refused; a loop drawn 10 %
+    past its start is cut there, with the length cut reported."""
+    for trace in (_figure_eight(turns=0.98), draw(ellipse, over=1.0, outliers=0.0)[0]):
+        with pytest.raises(TraceError, match="after it first returns to its start") as e:
+            trace_to_contour(trace)
+        assert "figure-eight or a second loop" in str(e.value)
+    P, _ = draw(ellipse, over=0.1, outliers=0.0)
+    c = trace_to_contour(P)
+    loop = c.curve.length
+    assert 0.05 * loop < 1e-3 * c.overlap_mm < 0.15 * loop  # about a tenth of the loop
+    assert c.to_json()["overlap_mm"] == c.overlap_mm
+
+
+def _figure_eight(turns=1.05):
+    th = np.linspace(0, 2 * turns * np.pi, 2000)
     xy = np.column_stack([0.04 * np.sin(th), 0.03 * np.sin(th) * np.cos(th)])
     return CENTER + np.column_stack([xy, np.zeros(len(th))])
 

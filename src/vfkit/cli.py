@@ -242,6 +242,7 @@ def _cmd_specify(a: argparse.Namespace) -> int:
         "outliers": c.outliers,
         "gap_mm": c.gap_mm,
         "overlap_points": c.overlap_points,
+        "overlap_mm": c.overlap_mm,
         "out": str(out),
     }
     if a.json:
@@ -252,6 +253,7 @@ def _cmd_specify(a: argparse.Namespace) -> int:
             f"contour: {len(c.points)} points, {data['length_mm']:.1f} mm long, {what} residual "
             f"{c.residual_mm:.3f} mm, {c.outliers} outliers dropped"
             + (f", a {c.gap_mm:.1f} mm gap closed" if c.gap_mm else "")
+            + f", {c.overlap_mm:.1f} mm drawn past the start discarded ({c.overlap_points} points)"
             + f" -> {out}"
         )
     return 0

@@ -14,8 +14,10 @@ region with a laser on the tissue).
    duplicates (a pause) are merged.
 4. **Closure detection**: the first return of the trace to within ``close_mm`` of its start,
    after at least half of its length, closes the contour, and what follows (the overlap
-   where the drawing closes) is cut. A trace that never returns is closed across its gap if
-   the gap is at most ``gap_fraction`` of its length, and refused otherwise.
+   where the drawing closes) is cut, its length reported (``overlap_mm``). An overlap longer
+   than ``max_overlap_fraction`` of the loop before it (a figure-eight, a second loop) is
+   refused rather than cut to the first lobe. A trace that never returns is closed across
+   its gap if the gap is at most ``gap_fraction`` of its length, and refused otherwise.
 5. **Smoothing and arc-length resampling**: a periodic smoothing spline (scipy ``splprep``)
    with smoothing set from the in-plane noise, resampled every ``spacing_mm``.
 6. **Checks**: the contour must be simple (shapely), enclose an area, and be long enough.
@@ -55,6 +57,10 @@ class TraceParams:
     spacing_mm: float = 1.0
     min_length_mm: float = 20.0
     min_points: int = 20
+    #: The most drawing after the first return to the start, as a fraction of the kept
+    #: contour's length: a loop drawn a little past its start is cut there; a figure-eight
+    #: (half of it after the return) or a second loop is refused, not cut to its first lobe.
+    max_overlap_fraction: float = 0.25
 
 
 @dataclass
@@ -70,6 +76,7 @@ class Contour:
     overlap_points: int = 0  # points cut where the drawing overlapped its start
     surface: dict | None = None  # a fitted curved surface, if any (vfkit.specify.surface)
     extra: dict = field(default_factory=dict)
+    overlap_mm: float = 0.0  # the length of the drawing cut there (mm)
 
     @property
     def plane(self) -> Plane:
@@ -88,6 +95,7 @@ class Contour:
             "outliers": self.outliers,
             "gap_mm": self.gap_mm,
             "overlap_points": self.overlap_points,
+            "overlap_mm": self.overlap_mm,
             "length_mm": 1e3 * self.curve.length,
             "units": "m (robot base frame)",
         }
@@ -185,6 +193,7 @@ def trace_to_contour(
     late = np.nonzero((arc >= 0.5 * total) & (r <= p.close_mm * 1e-3))[0]
     gap = 0.0
     overlap = 0
+    overlap_len = 0.0
     if len(late):
         j = int(late[0])
         # the closest approach within this return, not its first point
@@ -193,6 +202,15 @@ def trace_to_contour(
             run += 1
         j = j + int(np.argmin(r[j : run + 1]))
         overlap = len(xy) - j
+        overlap_len = total - float(arc[j])
+        if overlap_len > p.max_overlap_fraction * float(arc[j]):
+            raise TraceError(
+                f"the trace goes on for {1e3 * overlap_len:.0f} mm after it first returns to "
+                f"its start, {100 * overlap_len / float(arc[j]):.0f} % of the "
+                f"{1e3 * float(arc[j]):.0f} mm loop before it (at most "
+                f"{100 * p.max_overlap_fraction:g} %): a figure-eight or a second loop? Draw "
+                "one closed loop"
+            )
         xy = xy[:j]
     else:
         gap = float(r[-1])
@@ -240,6 +258,7 @@ def trace_to_contour(
         outliers=int(n_in - len(P) + dropped),
         gap_mm=1e3 * gap,
         overlap_points=overlap,
+        overlap_mm=1e3 * overlap_len,
     )
 
 
@@ -375,6 +394,7 @@ def flat_contour(contour: Contour) -> Contour:
         contour.overlap_points,
         None,
         dict(contour.extra),
+        contour.overlap_mm,
     )
 
 
