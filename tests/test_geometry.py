@@ -235,3 +235,21 @@ def test_resample_argument_errors():
         c.resample()
     with pytest.raises(ValueError, match="spacing must be"):
         c.resample(spacing=-1)
+
+
+@given(
+    st.integers(0, 2**31 - 1),
+    st.booleans(),
+    st.lists(st.floats(-3.0, 4.0), min_size=1, max_size=20),
+)
+def test_point_at_of_one_arc_length_is_np_interp_s_number_to_the_bit(seed, closed, fractions):
+    """The scalar path (the scripted operator's, every tick) and the array path agree
+    with np.interp bit for bit: inside, on the knots, at both ends and beyond them."""
+    rng = np.random.default_rng(seed)
+    c = Curve(rng.normal(size=(12, 3)), closed=closed)
+    knots, pts = c._knots()
+    for s in [f * c.length for f in fractions] + list(knots) + [c.length, 0.0, -0.0]:
+        ss = np.mod(s, c.length) if closed else s
+        want = np.array([np.interp(ss, knots, pts[:, j]) for j in range(3)])
+        assert np.array_equal(c.point_at(float(s)), want)
+        assert np.array_equal(c.point_at(np.array([s]))[0], want)

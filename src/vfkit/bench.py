@@ -89,9 +89,36 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "first start of `vfkit station` with an empty kernel cache until it says ready: the "
         "kernels compile (full run, or --cold)",
     ),
+    "closed_loop_floor_ratio": (
+        2.0,
+        "max",
+        "",
+        "closed_loop_tick_us over its floor, measured in the same run: one MuJoCo step of the "
+        "plant + Pinocchio's frame Jacobian + its RNEA at the station's state",
+    ),
+    "run_tick_ratio": (
+        1.5,
+        "max",
+        "",
+        "`vfkit run --task curve --vf on` per simulated tick from outside (an 11 s run minus a "
+        "1 s run, wall time) over closed_loop_tick_us",
+    ),
+    "run_startup_ratio": (
+        2.5,
+        "max",
+        "",
+        "`vfkit run --task curve --vf on --seconds 1` wall time over startup_import_s",
+    ),
+    "study_tick_ratio": (
+        1.3,
+        "max",
+        "",
+        "the default study's wall time x its worker processes per simulated tick, over "
+        "closed_loop_tick_us (full run only)",
+    ),
 }
 #: targets that only the full run (not --quick) measures
-FULL_ONLY = frozenset({"study_wall_s", "startup_cold_s"})
+FULL_ONLY = frozenset({"study_wall_s", "startup_cold_s", "study_tick_ratio"})
 #: measured and reported without a target (a shared, non-real-time machine)
 REPORTED: dict[str, tuple[str, str]] = {
     "vision_frame_s": ("s", "one such camera frame"),
@@ -114,6 +141,12 @@ REPORTED: dict[str, tuple[str, str]] = {
     ),
     "startup_page_s": ("s", "warm start of `vfkit station` until its page answers (median)"),
     "startup_ready_s": ("s", "warm start of `vfkit station` until it says ready (median)"),
+    "closed_loop_floor_us": ("µs", "the floor: MuJoCo step + frame Jacobian + RNEA (medians)"),
+    "floor_mujoco_step_us": ("µs", "one MuJoCo step of the plant (median)"),
+    "floor_jacobian_us": ("µs", "Pinocchio's computeFrameJacobian at the tool (median)"),
+    "floor_rnea_us": ("µs", "Pinocchio's RNEA (median)"),
+    "run_tick_us": ("µs", "`vfkit run` per simulated tick, from outside"),
+    "run_startup_s": ("s", "`vfkit run --seconds 1`, wall time"),
 }
 #: what the deps' import time is measured on
 DEPS_IMPORT = "import mujoco, pinocchio, numba, numpy, scipy"
@@ -237,8 +270,13 @@ def run(
     except Exception as e:  # noqa: BLE001 - no offscreen OpenGL here: the key is not met
         say(f"  the camera could not render: {type(e).__name__}: {e}")
         res.update({"vision_frame_s": float("nan"), "vision_rate_hz": 0.0})
-    say("closed loop")
+    say("closed loop, and its floor (MuJoCo step + frame Jacobian + RNEA)")
     res.update(_closed_loop(seconds=2.0 if quick else 10.0))
+    res.update(_floor(calls))
+    res["closed_loop_floor_ratio"] = res["closed_loop_tick_us"] / res["closed_loop_floor_us"]
+    say("`vfkit run` from outside (1 s and 11 s runs)")
+    res.update(_run_cost(repeats=1 if quick else 3))
+    res["run_tick_ratio"] = res["run_tick_us"] / res["closed_loop_tick_us"]
     say(f"paced 1 kHz loop ({3 if quick else 60} s)")
     res.update(_paced(seconds=3.0 if quick else 60.0))
 
@@ -262,6 +300,10 @@ def run(
         + "warm starts, the deps' import beside them"
     )
     res.update(startup(cold=cold, warm_runs=1 if quick else 3, import_runs=3 if quick else 5))
+    res["run_startup_ratio"] = res["run_startup_s"] / res["startup_import_s"]
+    if "study_wall_s" in res:  # per simulated tick per worker, over the closed loop's tick
+        per_tick = res["study_wall_s"] * res["study_workers"] / res["study_ticks"]
+        res["study_tick_ratio"] = 1e6 * per_tick / res["closed_loop_tick_us"]
     if cold:
         say("cold start (empty kernel cache, fresh process)")
         res.update(_cold_start())
@@ -308,6 +350,54 @@ def _closed_loop(seconds: float) -> dict:
         "closed_loop_tick_us": float(np.median(stats.tick_us)),
         "closed_loop_realtime_factor": stats.realtime_factor,
     }
+
+
+def _floor(calls: int) -> dict:
+    """The closed loop's floor at the station's state (task space, curve fixture on): one
+    MuJoCo step of the plant (on a copy of its data), Pinocchio's frame Jacobian at the
+    tool and its RNEA, each the median per call."""
+    import mujoco
+    import pinocchio as pin
+
+    runner = _station(paced=False)
+    runner.run(0.05)
+    plant, arm = runner.plant, runner.controller.arm
+    d = mujoco.MjData(plant.model)
+    mujoco.mj_copyData(d, plant.model, plant.data)
+    q = np.array(plant.data.qpos[:6], dtype=float)
+    qd = np.array(plant.data.qvel[:6], dtype=float)
+    a = np.zeros(6)
+    step = _median_per_call(lambda i: mujoco.mj_step(plant.model, d), calls)
+    jac = _median_per_call(
+        lambda i: pin.computeFrameJacobian(arm.model, arm.data, q, arm._fid, arm._lwa), calls
+    )
+    rnea = _median_per_call(lambda i: pin.rnea(arm.model, arm.data, q, qd, a), calls)
+    return {
+        "floor_mujoco_step_us": step,
+        "floor_jacobian_us": jac,
+        "floor_rnea_us": rnea,
+        "closed_loop_floor_us": step + jac + rnea,
+    }
+
+
+def _run_cost(repeats: int) -> dict:
+    """`vfkit run` timed from outside, warm kernel cache: a 1 s run (start-up) and an 11 s
+    run; the difference over 10,000 ticks is the per-tick cost (the fastest of
+    ``repeats`` pairs)."""
+    import sys
+
+    def wall(seconds: float) -> float:
+        cmd = [sys.executable, "-m", "vfkit.cli", "run", "--task", "curve", "--vf", "on"]
+        t0 = time.perf_counter()
+        subprocess.run(
+            [*cmd, "--seconds", f"{seconds:g}", "--json"], check=True, capture_output=True
+        )
+        return time.perf_counter() - t0
+
+    wall(1.0)  # fills the kernel cache if this is its first use
+    short = min(wall(1.0) for _ in range(repeats))
+    long = min(wall(11.0) for _ in range(repeats))
+    return {"run_startup_s": short, "run_tick_us": 1e6 * (long - short) / 10_000}
 
 
 def _paced(seconds: float) -> dict:
@@ -390,13 +480,15 @@ def _study() -> dict:
 
     from vfkit.study.protocol import StudyConfig, run_study
 
+    cfg = StudyConfig()
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        res = run_study(StudyConfig(), d)
+        res = run_study(cfg, d)
         wall = time.perf_counter() - t0
     return {
         "study_wall_s": wall,
         "study_trials": len(res["trials"]),
+        "study_ticks": len(res["trials"]) * round(cfg.seconds * 1000.0),  # at 1 kHz
         "study_workers": os.cpu_count(),
     }
 

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import bisect
+import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy.interpolate import splev, splprep
 from scipy.spatial import cKDTree
 
 from vfkit._checks import as_matrix, as_vector, positive
@@ -177,16 +178,54 @@ class Curve:
         s = self.vertex_s[k] + t * self.segment_lengths[k]
         return pts, np.sqrt(d2), s
 
+    def _knots(self) -> tuple[np.ndarray, np.ndarray]:
+        """(arc length at each knot (k,), the knots' points (k, 3)); a closed curve ends
+        with its first point again at ``length``. Built on first use."""
+        got = getattr(self, "_knots_cache", None)
+        if got is None:
+            knots = np.concatenate([self.vertex_s, [self.length]])
+            pts = np.vstack([self.points, self.points[:1]]) if self.closed else self.points
+            if not self.closed:
+                knots = knots[:-1]
+            got = self._knots_cache = (knots, pts, knots.tolist(), pts.tolist())
+        return got[0], got[1]
+
     def point_at(self, s: float | np.ndarray) -> np.ndarray:
-        """Point(s) at arc length s (m) from the first vertex; wraps around closed curves."""
+        """Point(s) at arc length s (m) from the first vertex; wraps around closed curves.
+        A scalar ``s`` gives (3,) (a per-tick call: no array is built but the result),
+        an array (..., 3)."""
+        knots, pts = self._knots()
+        if isinstance(s, float | int) or (isinstance(s, np.ndarray) and s.ndim == 0):
+            return np.array(self._point_at_scalar(float(s)))
         s = np.asarray(s, dtype=np.float64)
-        knots = np.concatenate([self.vertex_s, [self.length]])
-        pts = np.vstack([self.points, self.points[:1]]) if self.closed else self.points
-        if not self.closed:
-            knots = knots[:-1]
         if self.closed:
             s = np.mod(s, self.length)
         return np.stack([np.interp(s, knots, pts[:, j]) for j in range(3)], axis=-1)
+
+    def _point_at_scalar(self, s: float) -> list[float]:
+        """np.interp's arithmetic for one s, on Python floats (the same numbers)."""
+        self._knots()
+        _, _, xs, ps = self._knots_cache
+        if self.closed:
+            s = s % self.length  # np.mod's result for a float and a positive length
+        if not s < xs[-1]:
+            return list(ps[-1]) if s == s else [math.nan] * 3  # right of the last knot
+        if s <= xs[0]:
+            return list(ps[0]) if s == s else [math.nan] * 3
+        j = bisect.bisect_right(xs, s) - 1
+        if xs[j] == s:
+            return list(ps[j])
+        x0, x1, a, b = xs[j], xs[j + 1], ps[j], ps[j + 1]
+        out = []
+        for i in range(3):
+            slope = (b[i] - a[i]) / (x1 - x0)
+            v = slope * (s - x0) + a[i]
+            if v != v:  # as np.interp: from the right knot, else the equal value
+                v = slope * (s - x1) + b[i]
+                if v != v and a[i] == b[i]:
+                    v = a[i]
+            out.append(v)
+        return out
 
     # ------------------------------------------------------------ resampling
     def resample(self, spacing: float | None = None, n: int | None = None) -> Curve:
@@ -226,6 +265,8 @@ class Curve:
         u = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
         u /= u[-1]
         k = min(3, pts.shape[0] - 1)
+        from scipy.interpolate import splev, splprep  # here: its import costs 0.6 s
+
         tck, _ = splprep(pts.T, u=u, s=smoothing, per=int(self.closed), k=k)
         m = n or len(self.points)
         dense = np.column_stack(splev(np.linspace(0, 1, 8 * m + 1), tck))

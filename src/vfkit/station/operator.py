@@ -14,6 +14,9 @@ import numpy as np
 
 from vfkit.geometry import Curve, Plane
 
+#: Tremor draws taken at once (rows of three).
+_NOISE_BLOCK = 1024
+
 
 @dataclass
 class ScriptedOperator:
@@ -48,6 +51,9 @@ class ScriptedOperator:
             area = 0.5 * float(np.sum(u * np.roll(v, -1) - np.roll(u, -1) * v))  # shoelace
             self._outward_sign = 1.0 if area >= 0.0 else -1.0
         self._a = np.exp(-self.dt / self.tremor_tau)
+        self._z: list = []  # a block of the tremor's normal draws, and the next one's index
+        self._k = _NOISE_BLOCK
+        self._normal = [float(x) for x in self.plane.normal]
         self.t0 = 0.0
 
     def _arc(self, t: float) -> float:
@@ -82,12 +88,25 @@ class ScriptedOperator:
         return self.center + k * (on - self.center)
 
     def twist(self, t: float, tip: np.ndarray) -> np.ndarray:
-        """Commanded twist at time t given the tool tip position (3,) the operator sees."""
+        """Commanded twist at time t given the tool tip position (3,) the operator sees.
+
+        Once per control tick: the tremor's normal draws come in blocks (the same stream
+        as one draw of three per tick) and the arithmetic is on floats, element by element
+        as the array expressions it stands for."""
         a = self._a
-        self._noise = a * self._noise + np.sqrt(
-            1 - a * a
-        ) * self.tremor * self._rng.standard_normal(3)
+        if self._k >= _NOISE_BLOCK:
+            self._z = self._rng.standard_normal((_NOISE_BLOCK, 3)).tolist()
+            self._k = 0
+        z = self._z[self._k]
+        self._k += 1
+        c = np.sqrt(1 - a * a) * self.tremor
+        n = self._noise
+        for i in range(3):  # OU tremor: n ← a n + √(1 − a²) σ z
+            n[i] = a * n[i] + c * z[i]
         tt = t - self.t0
-        v = self.gain * (self.reference(tt) - tip) + self._noise
-        v = v + self.drift * np.sin(0.5 * tt) * self.plane.normal
-        return np.concatenate([v, np.zeros(3)])
+        r = self.reference(tt)
+        w = self.drift * np.sin(0.5 * tt)  # the slow drift along the plane normal
+        g, nrm = self.gain, self._normal
+        return np.array(
+            [(g * (r[i] - tip[i]) + n[i]) + w * nrm[i] for i in range(3)] + [0.0, 0.0, 0.0]
+        )
