@@ -248,3 +248,114 @@ def test_two_tabs_one_controller_and_no_motion_without_a_fresh_engage(
             second.close()
         if lurker is not None:
             lurker.close()
+
+
+class RawTab:
+    """A tab without a browser: the page's websocket with a session cookie, keeping the
+    uuid of every GUI element it is sent by label, and sending what a browser's page would
+    (a button press, a box's value, the handle gizmo's pose) — or what a forged one could."""
+
+    def __init__(self, page) -> None:
+        import msgspec
+
+        self._decode = msgspec.msgpack.decode
+        self._encode = msgspec.msgpack.encode
+        r, _ = get(page, f"/?token={page.token}")
+        cookie = r.getheader("Set-Cookie").split(";")[0]
+        self.c = ws(page, additional_headers={"Cookie": cookie}, max_size=None)
+        self.uuids: dict[str, str] = {}
+        threading.Thread(target=self._read, daemon=True).start()
+        self.c.send(camera_message())  # viser counts a client in from its first camera
+
+    def _read(self) -> None:
+        try:
+            while True:
+                self._note(self._decode(self.c.recv()))
+        except Exception:  # noqa: BLE001 - the socket closed: the reader ends
+            return
+
+    def _note(self, x) -> None:
+        if isinstance(x, bytes | bytearray):
+            x = self._decode(x)
+        if isinstance(x, list):
+            for y in x:
+                self._note(y)
+            return
+        if not isinstance(x, dict):
+            return
+        for y in x.get("messages", ()):
+            self._note(y)
+        props = x.get("props")
+        if isinstance(props, dict) and "label" in props and "uuid" in x:
+            self.uuids[props["label"]] = x["uuid"]  # the newest element of that label
+
+    def set(self, label: str, value) -> None:
+        msg = {"type": "GuiUpdateMessage", "uuid": self.uuids[label], "updates": {"value": value}}
+        self.c.send(self._encode(msg))
+
+    def gizmo(self, position, wxyz) -> None:
+        msg = {
+            "type": "TransformControlsUpdateMessage",
+            "name": "/handle",
+            "wxyz": [float(v) for v in wxyz],
+            "position": [float(v) for v in position],
+        }
+        self.c.send(self._encode(msg))
+
+    def close(self) -> None:
+        self.c.close()
+
+
+def press_until(tab: RawTab, label: str, done, timeout: float = 20.0) -> None:
+    """Press ``label`` until ``done()`` (a press in the first instants after a panel is
+    built is not yet wired, as a person's would not be: pressed again after a second)."""
+    t_end = time.monotonic() + timeout
+    while not done():
+        assert time.monotonic() < t_end, f"{label!r} pressed for {timeout:g} s to no effect"
+        tab.set(label, True)
+        t_next = time.monotonic() + 1.0
+        while time.monotonic() < t_next and not done():
+            time.sleep(0.02)
+
+
+def test_a_forged_handle_rotation_turns_nothing_and_a_new_controller_starts_unclutched(
+    guarded,
+):
+    """Found by the attack review: handle messages carrying a rotation (the page offers
+    translation only) turned the tool 46°; a Clutch held by the last controller stayed on
+    for the next. Measured on the plant's joints."""
+    import pinocchio as pin
+
+    from vfkit.station.page import OBSERVER_BANNER, _quat_wxyz
+
+    st, page = guarded
+    wait(lambda: st.page_controller is None, timeout=10)
+    a = RawTab(page)
+    b = None
+    try:
+        wait(lambda: "Engage" in a.uuids, timeout=30)  # the first tab controls
+        arm = st.ctrl.arm
+        R0 = arm.fk(st.plant.data.qpos[:6].copy())[:3, :3]
+        tip = st.plant.tip().copy()
+        press_until(a, "Engage", lambda: st.engaged)
+        for k in range(1, 31):  # a second of handle poses turning to 0.8 rad about z
+            c, s = np.cos(0.8 * k / 30), np.sin(0.8 * k / 30)
+            a.gizmo(tip, _quat_wxyz(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R0))
+            time.sleep(1 / 30)
+        time.sleep(0.5)
+        R1 = arm.fk(st.plant.data.qpos[:6].copy())[:3, :3]
+        assert np.degrees(np.linalg.norm(pin.log3(R0.T @ R1))) < 1.0
+        a.set("Clutch", True)
+        wait(lambda: st.status().get("clutched"), timeout=10)
+        first = st.page_controller
+        b = RawTab(page)
+        wait(lambda: OBSERVER_BANNER in b.uuids, timeout=30)  # an observer
+        press_until(b, OBSERVER_BANNER, lambda: st.page_controller not in (None, first))
+        wait(lambda: "Engage" in b.uuids, timeout=30)  # its controller's panel
+        press_until(b, "Engage", lambda: st.engaged)  # engaged means not clutched
+        assert not st.status().get("clutched")
+    finally:
+        for t in (a, b):
+            if t is not None:
+                t.close()
+        wait(lambda: st.page_controller is None, timeout=10)
