@@ -248,6 +248,8 @@ def test_gains_are_edited_live_and_a_bad_value_is_refused_with_its_reason(page_s
     refused = tab.locator("p", has_text="Refused — gain plane.k_tau").first
     refused.wait_for(timeout=15_000)
     assert "k_tau must be" in refused.inner_text() and fx.k_tau == before
+    # at the top, and in the folder of the box that was edited
+    wait(lambda: tab.locator("p", has_text="Refused — gain plane.k_tau").count() == 2)
     box.fill("0.2")
     box.press("Enter")
     wait(lambda: fx.k_tau == 0.2, timeout=15)  # the law uses it from the next tick

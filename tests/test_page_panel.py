@@ -190,3 +190,14 @@ def test_the_recording_folder_says_what_is_being_written_and_what_was():
     )
     assert "**● Recording** 12.3 s to `/data/out/b.parquet`" in now
     assert "Recorded: `/a.parquet`" in now
+
+
+def test_a_refusal_is_also_shown_in_the_folder_of_the_control_pressed():
+    from vfkit.station.page import _refusal_folder
+
+    assert _refusal_folder("gain plane.k_tau") == "gain plane"
+    assert _refusal_folder("accept contour") == "contour"
+    assert _refusal_folder("contour") == "contour"  # the station's checks of a drawing
+    assert _refusal_folder("record") == _refusal_folder("stop recording") == "record"
+    assert _refusal_folder("load scene") == "scene"
+    assert _refusal_folder("task space") is None  # the drive panel: at the top only

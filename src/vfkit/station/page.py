@@ -1022,6 +1022,8 @@ class StationPage:
             state.update(admittance_box=admittance, admittance_shown=bool(s["admittance"]))
             release = gui.add_button("Release hand")
             gui.add_markdown("Drag the green gizmo above the tool to push the arm.")
+        near: dict = {}  # folder → its own refusal line (the last refusal of what it holds)
+        state["near"] = near
         gain_inputs = []
         for fx_name, gains in s["gains"].items():
             with gui.add_folder(f"Gains: {fx_name}", expand_by_default=False):
@@ -1031,10 +1033,12 @@ class StationPage:
                     box = gui.add_number(g, initial_value=float(value), step=1e-4)
                     gain_inputs.append((fx_name, g, box))
                     box.on_update(self._only_controller(cid, self._gain_callback(fx_name, g, box)))
+                near[f"gain {fx_name}"] = gui.add_markdown("")
         state["gains"] = gain_inputs
         with gui.add_folder("Scene", expand_by_default=False):
             scene_path = gui.add_text("Scene file (.toml)", initial_value="")
             load = gui.add_button("Load scene")
+            near["scene"] = gui.add_markdown("")
         if self.camera is not None:
             with gui.add_folder("Camera", expand_by_default=True):
                 state["camera_text"] = gui.add_markdown("camera: calibrating…")
@@ -1043,6 +1047,7 @@ class StationPage:
                 )
         with gui.add_folder("Contour (draw the region)", expand_by_default=False):
             state["contour"] = gui.add_markdown("No new contour.")
+            near["contour"] = gui.add_markdown("")
             draw = gui.add_button(
                 "Draw on the tissue" if self.camera is not None else "Draw on the plane"
             )
@@ -1078,6 +1083,7 @@ class StationPage:
             rec_stop = gui.add_button("Stop recording")
             state["recordings"] = gui.add_markdown("No recordings yet.")
             state["record_button"] = rec
+            near["record"] = gui.add_markdown("")
 
         @show_trace.on_update
         def _(_e) -> None:
@@ -1445,10 +1451,16 @@ class StationPage:
         r = state.get("refusal")
         if r is None:
             _set(state["refused"], "content", "")
+            for line in state.get("near", {}).values():
+                _set(line, "content", "")
             return
         age = int(now - r[2])
         when = "just now" if age < 2 else f"{age} s ago"
-        _set(state["refused"], "content", f"**Refused — {r[0]}** ({when}): {r[1]}")
+        text = f"**Refused — {r[0]}** ({when}): {r[1]}"
+        _set(state["refused"], "content", text)
+        here = _refusal_folder(r[0])
+        for key, line in state.get("near", {}).items():  # and beside the control pressed
+            _set(line, "content", text if key == here else "")
 
     def close(self) -> None:
         self._stop.set()
@@ -1504,6 +1516,21 @@ def _banner(s: dict, engage: bool, dragging: bool = False) -> tuple[str, str, st
     if dragging:
         return "NOT ENGAGED: the tool stays", "orange", "idle"
     return "NOT ENGAGED — press to engage", "gray", "idle"
+
+
+def _refusal_folder(name: str) -> str | None:
+    """The panel folder whose own refusal line also shows a refusal of request ``name``
+    (the page's label for it): ``contour``, ``record``, ``scene`` or ``gain FIXTURE``; None
+    for the drive panel's controls (their refusal shows at the top only)."""
+    if name.startswith("gain "):
+        return name.split(".", 1)[0]  # "gain plane.k_tau" → "gain plane"
+    if "contour" in name:
+        return "contour"
+    if name.startswith("record") or name == "stop recording":
+        return "record"
+    if name == "load scene":
+        return "scene"
+    return None
 
 
 def _recordings_text(s: dict) -> str:
