@@ -100,8 +100,8 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         1.5,
         "max",
         "",
-        "`vfkit run --task curve --vf on` per simulated tick from outside (an 11 s run minus a "
-        "1 s run, wall time) over closed_loop_tick_us",
+        "`vfkit run --task curve --vf on` in a fresh process: its loop's wall time per "
+        "simulated tick (10 s run, operator and scoring included) over closed_loop_tick_us",
     ),
     "run_startup_ratio": (
         2.5,
@@ -145,7 +145,7 @@ REPORTED: dict[str, tuple[str, str]] = {
     "floor_mujoco_step_us": ("µs", "one MuJoCo step of the plant (median)"),
     "floor_jacobian_us": ("µs", "Pinocchio's computeFrameJacobian at the tool (median)"),
     "floor_rnea_us": ("µs", "Pinocchio's RNEA (median)"),
-    "run_tick_us": ("µs", "`vfkit run` per simulated tick, from outside"),
+    "run_tick_us": ("µs", "`vfkit run`'s loop per simulated tick (a fresh process)"),
     "run_startup_s": ("s", "`vfkit run --seconds 1`, wall time"),
 }
 #: what the deps' import time is measured on
@@ -274,7 +274,7 @@ def run(
     res.update(_closed_loop(seconds=2.0 if quick else 10.0))
     res.update(_floor(calls))
     res["closed_loop_floor_ratio"] = res["closed_loop_tick_us"] / res["closed_loop_floor_us"]
-    say("`vfkit run` from outside (1 s and 11 s runs)")
+    say("`vfkit run` in fresh processes (1 s and 10 s runs)")
     res.update(_run_cost(repeats=1 if quick else 3))
     res["run_tick_ratio"] = res["run_tick_us"] / res["closed_loop_tick_us"]
     say(f"paced 1 kHz loop ({3 if quick else 60} s)")
@@ -381,23 +381,29 @@ def _floor(calls: int) -> dict:
 
 
 def _run_cost(repeats: int) -> dict:
-    """`vfkit run` timed from outside, warm kernel cache: a 1 s run (start-up) and an 11 s
-    run; the difference over 10,000 ticks is the per-tick cost (the fastest of
-    ``repeats`` pairs)."""
+    """`vfkit run --task curve --vf on` in a fresh process, warm kernel cache: the wall time
+    of a 1 s run (start-up, the fastest of ``repeats``), and the wall time per simulated
+    tick of a 10 s run's loop, operator and scoring included (its ``realtime_factor``, the
+    median of ``repeats``; the difference of two wall times would be lost in start-up's
+    jitter on a shared machine)."""
+    import json
     import sys
 
-    def wall(seconds: float) -> float:
+    def run(seconds: float) -> tuple[float, dict]:
         cmd = [sys.executable, "-m", "vfkit.cli", "run", "--task", "curve", "--vf", "on"]
         t0 = time.perf_counter()
-        subprocess.run(
-            [*cmd, "--seconds", f"{seconds:g}", "--json"], check=True, capture_output=True
+        r = subprocess.run(
+            [*cmd, "--seconds", f"{seconds:g}", "--json"],
+            check=True,
+            capture_output=True,
+            text=True,
         )
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, json.loads(r.stdout)
 
-    wall(1.0)  # fills the kernel cache if this is its first use
-    short = min(wall(1.0) for _ in range(repeats))
-    long = min(wall(11.0) for _ in range(repeats))
-    return {"run_startup_s": short, "run_tick_us": 1e6 * (long - short) / 10_000}
+    run(1.0)  # fills the kernel cache if this is its first use
+    short = min(run(1.0)[0] for _ in range(repeats))
+    ticks = [1e3 / run(10.0)[1]["realtime_factor"] for _ in range(repeats)]  # µs per tick
+    return {"run_startup_s": short, "run_tick_us": float(np.median(ticks))}
 
 
 def _paced(seconds: float) -> dict:
