@@ -54,6 +54,9 @@ def test_the_metadata_is_strict_json_with_non_finite_numbers_as_strings(tmp_path
         "xs": [1.0, "nan"],
         "n": 3,
     }
+    _, meta = read_recording(path)  # read back as the floats they were
+    assert meta["activation"] == float("inf") and meta["xs"][0] == 1.0
+    assert np.isnan(meta["xs"][1]) and meta["n"] == 3
 
 
 def test_a_recording_is_only_visible_when_complete(tmp_path):

@@ -268,6 +268,21 @@ def _strict(x):
     return x
 
 
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _unstrict(x):
+    """:func:`_strict` undone: the strings it wrote for non-finite floats are floats again
+    (a study that resumes from its files compares and sums the same numbers)."""
+    if isinstance(x, str):
+        return _NON_FINITE.get(x, x)
+    if isinstance(x, dict):
+        return {k: _unstrict(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_unstrict(v) for v in x]
+    return x
+
+
 def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -287,6 +302,6 @@ def read_recording(path: str | Path):
         "vfkit_version": raw.get("vfkit_version"),
         "created_utc": raw.get("created_utc"),
         "units": json.loads(raw.get("units", "{}")),
-        **json.loads(raw.get("metadata", "{}")),
+        **_unstrict(json.loads(raw.get("metadata", "{}"))),
     }
     return table, meta
