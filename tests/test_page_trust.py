@@ -338,11 +338,13 @@ def test_a_forged_handle_rotation_turns_nothing_and_a_new_controller_starts_uncl
         R0 = arm.fk(st.plant.data.qpos[:6].copy())[:3, :3]
         tip = st.plant.tip().copy()
         press_until(a, "Engage", lambda: st.engaged)
-        for k in range(1, 31):  # a second of handle poses turning to 0.8 rad about z
+        for k in range(1, 31):  # a second of a drag 5 mm along x, turning to 0.8 rad about z
             c, s = np.cos(0.8 * k / 30), np.sin(0.8 * k / 30)
-            a.gizmo(tip, _quat_wxyz(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R0))
-            time.sleep(1 / 30)
-        time.sleep(0.5)
+            turned = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R0
+            a.gizmo(tip + [0.005 * k / 30, 0.0, 0.0], _quat_wxyz(turned))
+            time.sleep(1 / 30)  # the pace of a browser's handle messages
+        # once the tool has followed the drag, every message of it has reached the arm
+        wait(lambda: st.plant.tip()[0] - tip[0] > 0.004, timeout=10)
         R1 = arm.fk(st.plant.data.qpos[:6].copy())[:3, :3]
         assert np.degrees(np.linalg.norm(pin.log3(R0.T @ R1))) < 1.0
         a.set("Clutch", True)

@@ -526,9 +526,9 @@ def test_a_fixture_applied_far_from_the_tool_moves_nothing_until_engaged(running
     ch.put_command({"cmd": "fixture", "name": "curve"})
     wait(lambda: st.ctrl.modes.fixture == "curve")
     assert not st.engaged
-    t_end = time.monotonic() + 1.0
+    t_end = st.ctrl.t + 1.0  # a second of control time, however slowly the machine runs it
     worst = 0.0
-    while time.monotonic() < t_end:
+    while st.ctrl.t < t_end:
         worst = max(worst, float(np.linalg.norm(st.plant.tip() - tip)))
         time.sleep(0.01)
     assert worst < 5e-4, f"the tool moved {worst * 1e3:.2f} mm with nobody engaged"

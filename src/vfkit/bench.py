@@ -368,8 +368,9 @@ def _floor(calls: int) -> dict:
     qd = np.array(plant.data.qvel[:6], dtype=float)
     a = np.zeros(6)
     step = _median_per_call(lambda i: mujoco.mj_step(plant.model, d), calls)
+    fid, frame = arm.tool_frame_id, pin.LOCAL_WORLD_ALIGNED  # as SerialArm.fk_jacobian
     jac = _median_per_call(
-        lambda i: pin.computeFrameJacobian(arm.model, arm.data, q, arm._fid, arm._lwa), calls
+        lambda i: pin.computeFrameJacobian(arm.model, arm.data, q, fid, frame), calls
     )
     rnea = _median_per_call(lambda i: pin.rnea(arm.model, arm.data, q, qd, a), calls)
     return {

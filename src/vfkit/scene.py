@@ -401,6 +401,11 @@ class Scene:
         self.controller = spec.controller
         self.plant = spec.plant
 
+    @property
+    def task_plane(self) -> Plane:
+        """The tasks' plane: ``table`` when the scene names one, else its first plane."""
+        return self.planes.get("table") or next(iter(self.planes.values()))
+
     def __repr__(self) -> str:
         return (
             f"Scene(planes={list(self.planes)}, curves={list(self.curves)}, "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from typing import NamedTuple
 
@@ -178,25 +179,28 @@ class Curve:
         s = self.vertex_s[k] + t * self.segment_lengths[k]
         return pts, np.sqrt(d2), s
 
+    @functools.cached_property
+    def _table(self) -> tuple[np.ndarray, np.ndarray, list, list]:
+        """:meth:`point_at`'s table: arc length at each knot (k,) and the knots' points
+        (k, 3), as arrays and as lists; a closed curve ends with its first point again at
+        ``length``. Built on first use."""
+        knots = np.concatenate([self.vertex_s, [self.length]])
+        pts = np.vstack([self.points, self.points[:1]]) if self.closed else self.points
+        if not self.closed:
+            knots = knots[:-1]
+        return knots, pts, knots.tolist(), pts.tolist()
+
     def _knots(self) -> tuple[np.ndarray, np.ndarray]:
-        """(arc length at each knot (k,), the knots' points (k, 3)); a closed curve ends
-        with its first point again at ``length``. Built on first use."""
-        got = getattr(self, "_knots_cache", None)
-        if got is None:
-            knots = np.concatenate([self.vertex_s, [self.length]])
-            pts = np.vstack([self.points, self.points[:1]]) if self.closed else self.points
-            if not self.closed:
-                knots = knots[:-1]
-            got = self._knots_cache = (knots, pts, knots.tolist(), pts.tolist())
-        return got[0], got[1]
+        """(arc length at each knot (k,), the knots' points (k, 3)) of :meth:`point_at`."""
+        return self._table[0], self._table[1]
 
     def point_at(self, s: float | np.ndarray) -> np.ndarray:
         """Point(s) at arc length s (m) from the first vertex; wraps around closed curves.
         A scalar ``s`` gives (3,) (a per-tick call: no array is built but the result),
         an array (..., 3)."""
-        knots, pts = self._knots()
         if isinstance(s, float | int) or (isinstance(s, np.ndarray) and s.ndim == 0):
             return np.array(self._point_at_scalar(float(s)))
+        knots, pts = self._knots()
         s = np.asarray(s, dtype=np.float64)
         if self.closed:
             s = np.mod(s, self.length)
@@ -204,8 +208,7 @@ class Curve:
 
     def _point_at_scalar(self, s: float) -> list[float]:
         """np.interp's arithmetic for one s, on Python floats (the same numbers)."""
-        self._knots()
-        _, _, xs, ps = self._knots_cache
+        _, _, xs, ps = self._table
         if self.closed:
             s = s % self.length  # np.mod's result for a float and a positive length
         if not s < xs[-1]:

@@ -7,8 +7,15 @@ from __future__ import annotations
 # below the station need them); the station's names for them stay these
 from vfkit.sim.rig import Q_START, TOOL_LENGTH, station_arm
 
-__all__ = ["PAGE_HOLD", "PAGE_MAX_STEP", "PAGE_TIMEOUT", "Q_START", "TOOL_LENGTH"]
-__all__ += ["page_master", "station_arm"]
+__all__ = [
+    "PAGE_HOLD",
+    "PAGE_MAX_STEP",
+    "PAGE_TIMEOUT",
+    "Q_START",
+    "TOOL_LENGTH",
+    "page_master",
+    "station_arm",
+]
 
 #: The browser handle's master link (s): it holds (zero twist) from :data:`PAGE_HOLD` without
 #: a sample and trips the watchdog after :data:`PAGE_TIMEOUT`. The page's heartbeat is the

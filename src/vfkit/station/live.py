@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vfkit.control import Controller, ControllerConfig
+from vfkit.control import Controller, ControllerConfig, Mode
 from vfkit.scene import Scene
 from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
@@ -385,9 +385,7 @@ class LiveStation:
             raise ValueError("'points' must be a list of [x, y, z] (m)") from None
         if P.ndim != 2 or P.shape[1:] != (3,) or not np.isfinite(P).all():
             raise ValueError("'points' must be a list of [x, y, z] finite numbers (m)")
-        planes = self.scene.planes
-        centre = (planes.get("table") or next(iter(planes.values()))).origin
-        far = float(np.max(np.linalg.norm(P - centre, axis=1), initial=0.0))
+        far = float(np.max(np.linalg.norm(P - self.scene.task_plane.origin, axis=1), initial=0.0))
         if far > CONTOUR_REACH:
             raise ValueError(
                 f"a drawn point lies {far:.2f} m from the task, beyond the {CONTOUR_REACH:g} m "
@@ -900,7 +898,7 @@ class LiveStation:
         m = self.ctrl.modes
         if m.fault:
             return f"the station is stopped ({m.fault}): acknowledge first, then engage"
-        if m.mode.value != "task":
+        if m.mode is not Mode.TASK:
             return f"the station is in {m.mode.value} space: press Task space, then engage"
         return None
 

@@ -449,8 +449,7 @@ class StationPage:
         )
 
     def _task_centre(self) -> np.ndarray:
-        plane = self.st.scene.planes.get("table") or next(iter(self.st.scene.planes.values()))
-        return np.asarray(plane.origin, dtype=float)
+        return np.asarray(self.st.scene.task_plane.origin, dtype=float)
 
     def _within_reach(self, p: np.ndarray) -> bool:
         """Whether a drawn point (3,) m is finite and within :data:`DRAW_REACH` of the task's
@@ -470,7 +469,7 @@ class StationPage:
                 return cam.pixel_to_point(*px)
         if cam is not None and cam.surface is not None:
             return cam.surface.intersect_ray(o, d)
-        plane = self.st.scene.planes.get("table") or next(iter(self.st.scene.planes.values()))
+        plane = self.st.scene.task_plane
         den = float(d @ plane.normal)
         if abs(den) < 1e-9:
             return None
@@ -1539,10 +1538,9 @@ def _recordings_text(s: dict) -> str:
     out = []
     if s.get("recording"):
         out.append(f"**● Recording** {s.get('recording_s', 0.0):.1f} s to `{s['recording']}`")
-    done = s.get("recordings") or []
-    out.append("Recorded: " + ", ".join(f"`{r}`" for r in done[-5:]) if done else "")
-    text = "  \n".join(x for x in out if x)
-    return text or "No recordings yet."
+    if s.get("recordings"):
+        out.append("Recorded: " + ", ".join(f"`{r}`" for r in s["recordings"][-5:]))
+    return "  \n".join(out) or "No recordings yet."
 
 
 def _help_text(s: dict) -> str:
