@@ -1,0 +1,158 @@
+"""The page's words: the state banner, the help, the readouts in mm and N, the study's
+prompt, the recordings line, and which folder a refusal belongs to, each from one status
+mapping of the station (pure functions: no widgets, no state).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vfkit.station.page_view import OFFSET_SHOWN
+
+
+def _banner(s: dict, engage: bool, dragging: bool = False) -> tuple[str, str, str]:
+    """The controller's banner for status ``s``: (label, colour, kind); ``kind`` names the
+    state and what pressing the banner does (:meth:`StationPage._banner_action`). Labels
+    are short enough for the panel's width; the readouts say more."""
+    fault = s["fault"]
+    if fault:
+        head = "E-STOP" if "emergency stop" in fault else "FAULT"
+        return f"{head} — press to acknowledge", "red", "fault"
+    if s.get("clutched"):
+        return "CLUTCHED — release Clutch to drive", "yellow", "clutched"
+    if s["engaged"]:
+        if s["mode"] != "task":
+            return f"ENGAGED, but in {s['mode']} space", "yellow", "engaged"
+        return "ENGAGED — drag the handle", "green", "engaged"
+    if s["mode"] != "task":
+        if not s.get("motors_ready", True):
+            return f"{s['mode'].upper()} SPACE — press for Motors on", "gray", "motors"
+        return f"{s['mode'].upper()} SPACE — press for Task space", "gray", "task"
+    if s["master"] not in ("page", "any"):
+        return f"MASTER is {s['master']} — see Master", "gray", "master"
+    if s["watchdog"] == "tripped" and s.get("disengaged_by") == "watchdog":
+        why = s.get("trip_reason") or "watchdog timeout"
+        if "jump" in why:  # a screened jump: the handle moved further than one step may
+            return "HANDLE JUMPED — press to re-engage", "orange", "tripped"
+        if why != "watchdog timeout":
+            return "TRIPPED — press to re-engage", "orange", "tripped"
+        return "WATCHDOG TRIPPED — press to re-engage", "orange", "tripped"
+    if engage:
+        return "ENGAGING…", "gray", "engaging"
+    if dragging:
+        return "NOT ENGAGED: the tool stays", "orange", "idle"
+    return "NOT ENGAGED — press to engage", "gray", "idle"
+
+
+def _refusal_folder(name: str) -> str | None:
+    """The panel folder whose own refusal line also shows a refusal of request ``name``
+    (the page's label for it): ``contour``, ``record``, ``scene`` or ``gain FIXTURE``; None
+    for the drive panel's controls (their refusal shows at the top only)."""
+    if name.startswith("gain "):
+        return name.split(".", 1)[0]  # "gain plane.k_tau" → "gain plane"
+    if "contour" in name:
+        return "contour"
+    if name.startswith("record") or name == "stop recording":
+        return "record"
+    if name == "load scene":
+        return "scene"
+    return None
+
+
+def _recordings_text(s: dict) -> str:
+    """The recording folder's list (markdown): the file being written, with its length so
+    far, then the last finished ones; absolute paths."""
+    out = []
+    if s.get("recording"):
+        out.append(f"**● Recording** {s.get('recording_s', 0.0):.1f} s to `{s['recording']}`")
+    if s.get("recordings"):
+        out.append("Recorded: " + ", ".join(f"`{r}`" for r in s["recordings"][-5:]))
+    return "  \n".join(out) or "No recordings yet."
+
+
+def _help_text(s: dict) -> str:
+    """The drive panel's three lines of help (markdown) for status ``s``."""
+    fixture = s["fixture"]
+    held = (
+        f"The fixture **{fixture}** guides the tool along its geometry: the trace turns "
+        "from green to red as the tool leaves it (red ≥ 5 mm)."
+        if fixture
+        else "No fixture is on: choose one under *Virtual fixture* and *Apply fixture*."
+    )
+    return (
+        "1. Press **Engage**, then drag the handle's arrows at the tool: the tool follows "
+        "the handle's motion.  \n"
+        f"2. {held}  \n"
+        "3. Hold *Clutch* to move the handle back while the tool stays. *Emergency stop* "
+        "halts the arm; the banner then names the recovery."
+    )
+
+
+def _readouts(
+    s: dict,
+    tip: np.ndarray,
+    d_plane: float | None,
+    d_curve: float | None,
+    offset: float | None = None,
+) -> str:
+    """The live readouts (markdown): tool position, the handle's offset from it, the
+    fixture's state and deviations, forces, the loop's timing, the mode. Lengths m in, mm
+    shown."""
+    x, y, z = 1e3 * np.asarray(tip, dtype=float)
+    fx = s["fixture"]
+    state = s.get("fixture_state", "off")
+    if not fx:
+        law = "**Fixture** off"
+    elif state == "active":
+        law = f"**Fixture** {fx}: law **active** (the tool is inside its activation distance)"
+    elif state == "passing":
+        law = f"**Fixture** {fx}: outside its activation distance, the command passes through"
+    else:
+        law = f"**Fixture** {fx}: holding (its input was not finite)"
+    dev = []
+    if d_plane is not None:
+        dev.append(f"plane {1e3 * d_plane:.2f} mm")
+    if d_curve is not None:
+        dev.append(f"curve {1e3 * d_curve:.2f} mm")
+    f_m = float(np.linalg.norm(s["force"]))
+    f_h = float(np.linalg.norm(s.get("hand_force", (0.0, 0.0, 0.0))))
+    loop = s["loop"]
+    mode = s["mode"] + (", motors ready" if s.get("motors_ready") else ", motors not ready")
+    lines = [f"**FAULT:** {s['fault']}"] if s["fault"] else []
+    lines += [
+        f"**Tool** x {x:.1f} · y {y:.1f} · z {z:.1f} mm (robot base frame)",
+        "**Handle** "
+        + (
+            "-"
+            if offset is None
+            else "at the tool"
+            if offset < OFFSET_SHOWN
+            else f"{1e3 * offset:.1f} mm from the tool (the grey line)"
+        ),
+        law,
+        "**Deviation** " + (" · ".join(dev) if dev else "-"),
+        f"**Force** fed back to the master {f_m:.2f} N · simulated hand {f_h:.2f} N",
+        f"**Loop** tick period p99 {1e-3 * loop.get('period_p99_us', 0.0):.2f} ms, longest "
+        f"{1e-3 * loop['period_max_us_1s']:.2f} ms in the last second (nominal "
+        f"{1e-3 * loop.get('nominal_us', 1000.0):.2f}) · {loop['missed']} missed deadlines "
+        "(ticks that started a whole period late)",
+        f"**Mode** {mode} · **master** {s['master']}"
+        + (f" · **recording** `{s['recording']}`" if s["recording"] else "")
+        + (f" · {s['dropped']} master samples dropped" if s["dropped"] else ""),
+    ]
+    return "  \n".join(lines)
+
+
+def _study_text(y: dict) -> str:
+    """The live study's prompt for the page (markdown)."""
+    head = f"**Study** {y['done']}/{y['total']} trials written"
+    if y.get("last_mm") is not None:
+        head += f" · last trial {y['last_mm']:.2f} mm"
+    if y["state"] == "done":
+        return head + "\n\n**Every trial is done.** The results and report are written."
+    line = y.get("prompt", "")
+    if y["state"] == "running":
+        return head + f"\n\n**Recording:** {line} — {y['left_s']:.1f} s left"
+    if y["state"] == "writing":
+        return head + "\n\nWriting the trial…"
+    return head + f"\n\n**Next:** {line}. Press *Start trial* when ready."
