@@ -43,6 +43,9 @@ from vfkit.robot.planner import (
     within_limits_from,
 )
 
+#: The tick's Jacobian frame: world axes at the tool point, rows [v; w] (SerialArm.jacobian)
+_LWA = pin.LOCAL_WORLD_ALIGNED
+
 Gain = Annotated[float, Field(gt=0.0, le=1e6)]
 Gain0 = Annotated[float, Field(ge=0.0, le=1e7)]
 Accel = Annotated[float, Field(gt=0.0, le=1e3)]
@@ -211,6 +214,10 @@ class Controller:
         self._tw_prev = np.zeros(6)  # slew-limited task-space twist of the last tick
         self._driven = False  # whether the last task-space tick had an operator's input
         self._model, self._data = self.arm.model, self.arm.data
+        # the tick's kinematics straight from Pinocchio: the tool frame's id, and its pose in
+        # the data (a reference that each Jacobian's forward pass updates)
+        self._fid = self.arm.tool_frame_id
+        self._oMf = self._data.oMf[self._fid]
         self._warm: set[int] = set()
         self._warm_kernels()
         for fx in self.fixtures.values():
@@ -676,10 +683,10 @@ class Controller:
 
     def _task_space(self, s: Sensors, master_twist: np.ndarray | None) -> None:
         """Task Space subsystem: screened twist → fixture → resolved rates (Figure III.6)."""
-        T, J = self.arm.fk_jacobian(self.q)
-        self.T = T
+        # as SerialArm.fk_jacobian without its argument check (update_state has checked q)
+        J = pin.computeFrameJacobian(self._model, self._data, self.q, self._fid, _LWA)
+        self.T = T = self._oMf.homogeneous
         tw = self._tw
-        tw[:] = 0.0
         vs, ws, vr, wr = self.v_sat, self.w_sat, self.v_reject, self.w_reject
         driven = self.admittance.enabled  # the hand guides the arm, or (below) a master twist
         if master_twist is not None:
@@ -696,14 +703,16 @@ class Controller:
             except Exception:  # noqa: BLE001 - whatever a device sends, the loop goes on
                 m = None
             if m is None:
+                tw[:] = 0.0
                 self._reject("master", 3)
             else:
-                code = screen_twist(m, vs, ws, vr, wr, self._tw_in)
+                code = screen_twist(m, vs, ws, vr, wr, tw)  # a rejected twist leaves tw zero
                 if code:
                     self._reject("master", code)
                 else:
-                    tw += self._tw_in
                     driven = True
+        else:
+            tw[:] = 0.0
         if self.admittance.enabled:
             self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
             code = screen_twist(self._tw_adm, vs, ws, vr, wr, self._tw_in)

@@ -197,6 +197,13 @@ class PumaPlant:
         self._pot = np.empty(self.n)
         self._ft = np.empty(6)
         self._push: tuple[np.ndarray, np.ndarray] | None = None
+        # the tick's views of MuJoCo's buffers (allocated once with the data: each property
+        # access would build a new array), and the brake's engagement per step
+        d = self.data
+        self._qpos, self._qvel = d.qpos[: self.n], d.qvel[: self.n]
+        self._ctrl, self._qfrc, self._sensordata = d.ctrl, d.qfrc_applied, d.sensordata
+        self._engage_step = cfg.timestep / cfg.brake_engage_time
+        self._fric_speed = cfg.friction_speed
 
     # ----------------------------------------------------------------- model
     def _xml(self) -> str:
@@ -266,25 +273,24 @@ class PumaPlant:
 
     def step(self, tau: np.ndarray) -> None:
         """Apply joint torques (6,) N m (saturated at ±tau_max) for one timestep."""
-        d = self.data
-        d.ctrl[:] = tau
+        self._ctrl[:] = tau
         if self._push is not None:
             self._apply_push()
         _applied_torque(
-            d.qpos,
-            d.qvel,
+            self._qpos,
+            self._qvel,
             self.brakes,
             self._lock,
             self._brake_k,
             self._brake_d,
             self._brake,
             self._engage,
-            self.config.timestep / self.config.brake_engage_time,
+            self._engage_step,
             self._fric_bias,
-            self.config.friction_speed,
-            d.qfrc_applied,
+            self._fric_speed,
+            self._qfrc,
         )
-        mujoco.mj_step(self.model, d)
+        mujoco.mj_step(self.model, self.data)
 
     def set_brakes(self, engaged: np.ndarray) -> None:
         """Engage (True) or release each joint's brake; the controller ties them to motors.
@@ -335,16 +341,16 @@ class PumaPlant:
             self._noise_i = 0
         i = self._noise_i
         self._noise_i += 1
-        q = d.qpos[: self.n]
         _read_sensors(
-            q,
+            self._qpos,
             self._q_power_on,
             self.counts_per_rad,
-            self._pot_noise[i],
-            d.sensordata,
+            self._pot_noise,
+            i,
+            self._sensordata,
             self._ft_f,
             self._ft_m,
-            self._ft_noise[i],
+            self._ft_noise,
             self._enc,
             self._pot,
             self._ft,
@@ -439,13 +445,15 @@ def _applied_torque(q, qd, on, lock, k, d, limit, engage, step, bias, vs, out):
 
 
 @jit
-def _read_sensors(q, q0, cpr, pot_noise, sensordata, adr_f, adr_m, ft_noise, enc, pot, ft):
+def _read_sensors(q, q0, cpr, pot_noise, k, sensordata, adr_f, adr_m, ft_noise, enc, pot, ft):
+    """One tick's readings; ``pot_noise`` (m, n) and ``ft_noise`` (m, 6) are the noise
+    blocks, ``k`` this tick's row."""
     for i in range(q.shape[0]):
         enc[i] = np.round((q[i] - q0[i]) * cpr[i]) / cpr[i]  # quantised incremental encoder
-        pot[i] = q[i] + pot_noise[i]  # noisy absolute potentiometer
+        pot[i] = q[i] + pot_noise[k, i]  # noisy absolute potentiometer
     for j in range(3):
-        ft[j] = sensordata[adr_f + j] + ft_noise[j]
-        ft[3 + j] = sensordata[adr_m + j] + ft_noise[3 + j]
+        ft[j] = sensordata[adr_f + j] + ft_noise[k, j]
+        ft[3 + j] = sensordata[adr_m + j] + ft_noise[k, 3 + j]
 
 
 def _f(v) -> str:
