@@ -14,8 +14,12 @@ import platform
 import subprocess
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from vfkit.robot import SerialArm
 
 #: key: (target, "max" or "min", unit, description)
 TARGETS: dict[str, tuple[float, str, str, str]] = {
@@ -192,14 +196,12 @@ def run(
     (:func:`startup`).
     """
     cold = (not quick) if cold is None else cold
-    from vfkit.fixtures import CurveFixture, PlaneFixture, WithinCurveFixture
-    from vfkit.geometry import Curve, Plane
-    from vfkit.robot import RRParams, puma560, rr_step
+    from vfkit.robot import puma560
 
     say = progress or (lambda _m: None)
     calls = 2000 if quick else 20000
     res: dict[str, float | str | dict] = {}
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(1)  # one stream, drawn from in this order by the stages
 
     say("robot kinematics")
     robot = puma560()
@@ -208,6 +210,28 @@ def run(
         lambda i: (robot.fk(Q[i]), robot.jacobian(Q[i])), calls
     )
     res["fk_jacobian_fused_us"] = _median_per_call(lambda i: robot.fk_jacobian(Q[i]), calls)
+    fixtures = _bench_fixtures(res, rng, calls, say)
+    _bench_resolved_rates(res, robot, calls, say)
+    _bench_vectorised(res, fixtures, rng, quick, say)
+    _bench_contour_and_camera(res, say)
+    _bench_loops(res, calls, quick, say)
+    _bench_teleop(res, quick, say)
+    say("reference libraries (raw Pinocchio, Robotics Toolbox)")
+    res.update(_references(robot, Q, calls))
+    _bench_startup(res, quick, cold, say)
+    res["targets"] = evaluate(res)
+    res["all_met"] = all(t["met"] for t in res["targets"].values())
+    res["machine"] = _machine()
+    return res
+
+
+def _bench_fixtures(
+    res: dict, rng: np.random.Generator, calls: int, say: Callable[[str], None]
+) -> dict:
+    """The seed's fixtures' ``filter`` along a trajectory (and at a contour's centre, its
+    costliest place), into ``res``; returns the fixtures by their key."""
+    from vfkit.fixtures import CurveFixture, PlaneFixture, WithinCurveFixture
+    from vfkit.geometry import Curve, Plane
 
     say("fixtures")
     plane = Plane([0.0, 0.0, 0.0], [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
@@ -228,6 +252,14 @@ def run(
     Pc = rng.normal(scale=0.002, size=(calls, 3)) * [1, 1, 0]
     wc = WithinCurveFixture(plane, c1k)
     res["within_filter_centre_us"] = _median_per_call(lambda i: wc.filter(Pc[i], T[i]), calls)
+    return fixtures
+
+
+def _bench_resolved_rates(
+    res: dict, robot: SerialArm, calls: int, say: Callable[[str], None]
+) -> None:
+    """One resolved-rates step of ``robot`` towards a pose nearby, into ``res``."""
+    from vfkit.robot import RRParams, rr_step
 
     say("resolved rates")
     q0 = np.array([0.0, 0.3, 0.2, 0.1, 0.4, 0.1])
@@ -235,12 +267,18 @@ def run(
     prm = RRParams().packed()
     res["rr_step_us"] = _median_per_call(lambda i: rr_step(robot, q0, Td, 1e-3, _prm=prm), calls)
 
+
+def _bench_vectorised(
+    res: dict, fixtures: dict, rng: np.random.Generator, quick: bool, say: Callable[[str], None]
+) -> None:
+    """Samples per second of ``filter_many`` (the seed's laws, and a primitive on the generic
+    law through ``terms_many``), into ``res``."""
+    from vfkit.fixtures import LineFixture  # a primitive on the generic law, via terms_many
+
     say("vectorised evaluation")
     n = 20_000 if quick else 200_000
     Pv = _trajectory(0.05, np.zeros(3), n)
     Tv = rng.normal(scale=0.02, size=(n, 6))
-    from vfkit.fixtures import LineFixture  # a primitive on the generic law, via terms_many
-
     rates = {}
     for name, fx in (
         ("plane", fixtures["plane_filter_us"]),
@@ -260,6 +298,10 @@ def run(
     res["vector_samples_per_s_plane"] = rates["plane"]
     res["vector_samples_per_s_within"] = rates["within"]
 
+
+def _bench_contour_and_camera(res: dict, say: Callable[[str], None]) -> None:
+    """A 10,000-point trace to a contour and one camera frame (0 Hz where nothing can
+    render offscreen), into ``res``."""
     say("trace to contour (10,000 points)")
     res.update(_trace_contour())
     say("camera frame (render, segment, register)")
@@ -270,6 +312,11 @@ def run(
     except Exception as e:  # noqa: BLE001 - no offscreen OpenGL here: the key is not met
         say(f"  the camera could not render: {type(e).__name__}: {e}")
         res.update({"vision_frame_s": float("nan"), "vision_rate_hz": 0.0})
+
+
+def _bench_loops(res: dict, calls: int, quick: bool, say: Callable[[str], None]) -> None:
+    """The closed loop and its floor, ``vfkit run`` in fresh processes, the paced loop and,
+    in a full run, the default study, into ``res``."""
     say("closed loop, and its floor (MuJoCo step + frame Jacobian + RNEA)")
     res.update(_closed_loop(seconds=2.0 if quick else 10.0))
     res.update(_floor(calls))
@@ -279,10 +326,14 @@ def run(
     res["run_tick_ratio"] = res["run_tick_us"] / res["closed_loop_tick_us"]
     say(f"paced 1 kHz loop ({3 if quick else 60} s)")
     res.update(_paced(seconds=3.0 if quick else 60.0))
-
     if not quick:
         say("the default in-silico study (6 users x 3 tasks x (5 + 5) trials of 30 s)")
         res.update(_study())
+
+
+def _bench_teleop(res: dict, quick: bool, say: Callable[[str], None]) -> None:
+    """Teleoperation through OpenIGTLink with the page open (and, in a full run, without
+    real-time scheduling), then under hostile connection attempts, into ``res``."""
     secs = 3.0 if quick else 30.0
     say(f"teleoperation: 1 kHz OpenIGTLink master, the page open in chromium ({secs:g} s)")
     res.update(_teleop(seconds=secs))
@@ -292,8 +343,11 @@ def run(
     secs = 2.0 if quick else 10.0
     say(f"OpenIGTLink under attack: 200 hostile connection attempts ({secs:g} s, and without)")
     res.update(_hostile(seconds=secs))
-    say("reference libraries (raw Pinocchio, Robotics Toolbox)")
-    res.update(_references(robot, Q, calls))
+
+
+def _bench_startup(res: dict, quick: bool, cold: bool, say: Callable[[str], None]) -> None:
+    """``vfkit station``'s start-up (first and warm starts, the deps' import beside them),
+    the ratios over the earlier measurements, and a cold session start, into ``res``."""
     say(
         "vfkit station start-up: "
         + ("first start (empty kernel cache), then " if cold else "")
@@ -307,10 +361,6 @@ def run(
     if cold:
         say("cold start (empty kernel cache, fresh process)")
         res.update(_cold_start())
-    res["targets"] = evaluate(res)
-    res["all_met"] = all(t["met"] for t in res["targets"].values())
-    res["machine"] = _machine()
-    return res
 
 
 def evaluate(res: dict) -> dict[str, dict]:
@@ -870,27 +920,33 @@ def startup(cold: bool = True, warm_runs: int = 3, import_runs: int = 5) -> dict
     return out
 
 
-def _machine() -> dict:
+def _git(*args: str) -> str:
+    """``git ARGS`` in this package's folder: its output, stripped (OSError without git,
+    CalledProcessError outside a checkout)."""
+    return subprocess.run(
+        ["git", *args],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=os.path.dirname(__file__),
+    ).stdout.strip()
+
+
+def _commit() -> str:
+    """The checkout's short commit, ``+dirty`` with changes to tracked files ("unknown"
+    outside a checkout)."""
     commit = "unknown"
     try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=os.path.dirname(__file__),
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=os.path.dirname(__file__),
-        ).stdout.strip()
-        if dirty:
+        commit = _git("rev-parse", "--short", "HEAD")
+        if _git("status", "--porcelain", "--untracked-files=no"):
             commit += "+dirty"
     except (OSError, subprocess.CalledProcessError):
         pass
+    return commit
+
+
+def _machine() -> dict:
+    commit = _commit()
     from importlib import metadata
 
     deps = {}

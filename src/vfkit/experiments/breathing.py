@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -41,6 +42,14 @@ from vfkit.vision.pipeline import (
     trace_pointer,
 )
 from vfkit.vision.scene import VisionConfig, VisionScene
+
+if TYPE_CHECKING:
+    from vfkit.control import Controller
+    from vfkit.geometry.surface import QuadricSurface, SurfaceContour
+    from vfkit.sim import PumaPlant
+    from vfkit.specify.surface import SurfaceCurveFixture
+    from vfkit.study.operator import OperatorModel
+    from vfkit.vision.camera import CameraModel
 
 UPDATES = ("none", "step", "smooth")
 SEMI_AXES = (0.030, 0.020)  # m, the drawn ellipse
@@ -92,25 +101,54 @@ def run_moving(
 ) -> dict:
     """Steps 1–3 (see the module docstring); ``drawn`` reuses :func:`draw_contour`'s result
     (with its scene) for several runs. Returns deviations (mm), twist jumps and rates."""
-    from vfkit.control import Controller, ControllerConfig
-    from vfkit.sim import PlantConfig, PumaPlant
-    from vfkit.specify.surface import SurfaceCurveFixture
-    from vfkit.station.config import Q_START, station_arm
-    from vfkit.station.loop import LoopRunner
-    from vfkit.station.session import start_task_space
-    from vfkit.study.calibrate import population_users
-    from vfkit.study.operator import OperatorModel
-    from vfkit.study.trial import STATION_FORCE_STIFFNESS
+    from vfkit.study.trial import run_operator
 
     if update not in UPDATES:
         raise ValueError(f"update must be one of {', '.join(UPDATES)}, got {update!r}")
     if drawn is None:
         scene = VisionScene(config or breathing_config())
         drawn = (scene, *draw_contour(scene, seed=seed))
-    scene, cal, reg0, tr, contour, sc, drawing_error = drawn
-    surf0 = reg0.surface
-    frame = (surf0.origin, surf0.E)
-    rate = scene.config.rate_hz
+    scene, cal, reg0, _, _, sc, drawing_error = drawn
+    st = _station(scene, reg0.surface, sc, seconds, seed, ramp)
+    follow = _Follower(update, scene, cal.camera, reg0.surface, st)
+    w0 = time.perf_counter()
+    run_operator(st.plant, st.ctrl, st.op, seconds, follow.on_tick)
+    wall = time.perf_counter() - w0
+    return _result(update, seconds, drawing_error, scene, st, follow, wall)
+
+
+class _Station(NamedTuple):
+    """Step 3's station: the surface curve fixture, the plant, the controller (in task space,
+    the fixture on), the operator model following the moving tissue, the control period
+    (s) and the tissue's time at each tick (s)."""
+
+    fx: SurfaceCurveFixture
+    plant: PumaPlant
+    ctrl: Controller
+    op: OperatorModel
+    dt: float
+    tau: np.ndarray
+
+
+def _station(
+    scene: VisionScene,
+    surf0: QuadricSurface,
+    sc: SurfaceContour,
+    seconds: float,
+    seed: int,
+    ramp: float,
+) -> _Station:
+    """Step 3's station on the first registration ``surf0`` with the contour ``sc`` drawn on
+    it: the operator's intended path moves as the tissue under it does."""
+    from vfkit.control import Controller, ControllerConfig
+    from vfkit.sim import PlantConfig, PumaPlant
+    from vfkit.specify.surface import SurfaceCurveFixture
+    from vfkit.station.config import Q_START, station_arm
+    from vfkit.station.session import start_task_space
+    from vfkit.study.calibrate import population_users
+    from vfkit.study.operator import OperatorModel
+    from vfkit.study.trial import STATION_FORCE_STIFFNESS
+
     fx = SurfaceCurveFixture(sc, k_tau=0.1, force_stiffness=STATION_FORCE_STIFFNESS, ramp=ramp)
     pc = PlantConfig(seed=seed)
     cc = ControllerConfig().model_copy(update={"tool_mass": pc.tool_mass})
@@ -137,115 +175,154 @@ def run_moving(
     d = ctrl.fixture_on("curve")
     if not d.ok:
         raise RuntimeError(f"the fixture was refused: {d.reason}")
-    tips = np.empty((n, 3))
-    twists = np.empty((n, 6))
-    masters = np.empty((n, 6))
-    k_box = [0]
-    every = max(1, int(round(1.0 / (rate * dt))))
-    state = {
-        "c_prev": surf0.c.copy(),
-        "c_new": surf0.c.copy(),
-        "k_new": 0,
-        "frames": 0,
-        "failed": 0,
-        "wall": 0.0,
-        "v_prev": np.zeros(6),
-        "v_new": np.zeros(6),
-    }
+    return _Station(fx, plant, ctrl, op, dt, tau)
 
-    jump = np.zeros(n)  # the fixture's output change from the geometry update alone (m/s)
-    updated = np.zeros(n, dtype=bool)
 
-    def set_surface(k, surface, c_dot=None):
-        # the same tool position and command before and after: what the update changes
-        p, cmd = tips[k], np.array(ctrl.commanded_twist)
-        before = fx.filter(p, cmd).twist[:3]
-        fx.set_surface(surface, c_dot)
-        jump[k] = np.linalg.norm(fx.filter(p, cmd).twist[:3] - before)
-        updated[k] = True
+class _Follower:
+    """Step 3's tick observer: keeps the tool tip, the fixture's twist and the operator's
+    command of every tick and, at the camera's rate, re-registers the tissue and updates
+    the fixture's surface as ``update`` says (module docstring)."""
 
-    def on_tick(t, pl, c):
-        k = k_box[0]
-        tips[k] = pl.tip()
-        twists[k] = c.desired_twist
-        masters[k] = c.commanded_twist
-        k_box[0] = k + 1
-        if update == "none":
+    def __init__(
+        self,
+        update: str,
+        scene: VisionScene,
+        camera: CameraModel,
+        surf0: QuadricSurface,
+        st: _Station,
+    ) -> None:
+        self.update, self.scene, self.camera, self.surf0 = update, scene, camera, surf0
+        self.fx, self.ctrl, self.dt, self.tau = st.fx, st.ctrl, st.dt, st.tau
+        n = len(st.tau) - 2
+        self.frame = (surf0.origin, surf0.E)
+        self.every = max(1, int(round(1.0 / (scene.config.rate_hz * st.dt))))
+        self.tips = np.empty((n, 3))
+        self.twists = np.empty((n, 6))
+        self.masters = np.empty((n, 6))
+        self.k = 0  # ticks seen
+        self.state = {
+            "c_prev": surf0.c.copy(),
+            "c_new": surf0.c.copy(),
+            "k_new": 0,
+            "frames": 0,
+            "failed": 0,
+            "wall": 0.0,
+            "v_prev": np.zeros(6),
+            "v_new": np.zeros(6),
+        }
+        self.jump = np.zeros(n)  # the fixture's output change from the geometry update alone (m/s)
+        self.updated = np.zeros(n, dtype=bool)
+
+    def on_tick(self, t: float, pl: PumaPlant, c: Controller) -> None:
+        k = self.k
+        self.tips[k] = pl.tip()
+        self.twists[k] = c.desired_twist
+        self.masters[k] = c.commanded_twist
+        self.k = k + 1
+        if self.update == "none":
             return
-        if k % every == 0:  # a camera frame: see the grid, re-register in the kept frame
-            w0 = time.perf_counter()
-            scene.set_tissue(tau[k])
-            img, _ = render_frame(scene)
-            try:
-                c_k = register(scene, cal.camera, frame=frame, img=img).surface.c
-            except VisionError:
-                state["failed"] += 1
-                c_k = None
-            state["wall"] += time.perf_counter() - w0
-            state["frames"] += 1
+        if k % self.every == 0:  # a camera frame: see the grid, re-register in the kept frame
+            c_k = self._register(k)
             if c_k is not None:
-                if update == "step":
-                    set_surface(k, surf0.with_coefficients(c_k))
+                if self.update == "step":
+                    self._set_surface(k, self.surf0.with_coefficients(c_k))
                     return
-                # smooth: from where the fixture is now to the new registration over the
-                # next frame, the rate fed forward blended from the last frame's to this one's
-                a = max((k - state["k_new"]) / every, 0.0)
-                if a > 1.0:  # the last frame failed: the surface was standing still
-                    state["v_prev"] = np.zeros(6)
-                else:
-                    state["v_prev"] = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
-                state["c_prev"] = _blend(state, k, every)
-                state["c_new"], state["k_new"] = c_k, k
-                state["v_new"] = (c_k - state["c_prev"]) / (every * dt)
-        if update == "smooth":
-            c_now = _blend(state, k + 1, every)
-            a = (k + 1 - state["k_new"]) / every
-            if a > 1.0:  # no new registration came (a frame failed): the surface stands still
-                c_dot = np.zeros(6)
-            else:
-                c_dot = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
-            set_surface(k, surf0.with_coefficients(c_now), c_dot)
+                self._next_registration(k, c_k)
+        if self.update == "smooth":
+            self._glide(k)
 
-    w0 = time.perf_counter()
-    LoopRunner(
-        plant,
-        ctrl,
-        source=lambda t, c: op.twist(plant.tip(), c.force_feedback),
-        on_tick=on_tick,
-        stop_on_fault=True,
-    ).run(seconds)
-    wall = time.perf_counter() - w0
-    k = k_box[0]
-    tips, twists, tt = tips[:k], twists[:k], tau[:k]
+    def _register(self, k: int) -> np.ndarray | None:
+        """The camera's frame at tick k re-registered in the kept frame: the surface's new
+        coefficients (6,), or None where the registration failed."""
+        state = self.state
+        w0 = time.perf_counter()
+        self.scene.set_tissue(self.tau[k])
+        img, _ = render_frame(self.scene)
+        try:
+            c_k = register(self.scene, self.camera, frame=self.frame, img=img).surface.c
+        except VisionError:
+            state["failed"] += 1
+            c_k = None
+        state["wall"] += time.perf_counter() - w0
+        state["frames"] += 1
+        return c_k
+
+    def _next_registration(self, k: int, c_k: np.ndarray) -> None:
+        """smooth: from where the fixture is now to the new registration over the next
+        frame, the rate fed forward blended from the last frame's to this one's."""
+        state, every = self.state, self.every
+        a = max((k - state["k_new"]) / every, 0.0)
+        if a > 1.0:  # the last frame failed: the surface was standing still
+            state["v_prev"] = np.zeros(6)
+        else:
+            state["v_prev"] = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
+        state["c_prev"] = _blend(state, k, every)
+        state["c_new"], state["k_new"] = c_k, k
+        state["v_new"] = (c_k - state["c_prev"]) / (every * self.dt)
+
+    def _glide(self, k: int) -> None:
+        """smooth: the fixture's surface one tick further towards the newest registration,
+        with the blended rate fed forward."""
+        state, every = self.state, self.every
+        c_now = _blend(state, k + 1, every)
+        a = (k + 1 - state["k_new"]) / every
+        if a > 1.0:  # no new registration came (a frame failed): the surface stands still
+            c_dot = np.zeros(6)
+        else:
+            c_dot = state["v_prev"] + a * (state["v_new"] - state["v_prev"])
+        self._set_surface(k, self.surf0.with_coefficients(c_now), c_dot)
+
+    def _set_surface(
+        self, k: int, surface: QuadricSurface, c_dot: np.ndarray | None = None
+    ) -> None:
+        # the same tool position and command before and after: what the update changes
+        p, cmd = self.tips[k], np.array(self.ctrl.commanded_twist)
+        before = self.fx.filter(p, cmd).twist[:3]
+        self.fx.set_surface(surface, c_dot)
+        self.jump[k] = np.linalg.norm(self.fx.filter(p, cmd).twist[:3] - before)
+        self.updated[k] = True
+
+
+def _result(
+    update: str,
+    seconds: float,
+    drawing_error: tuple[float, float],
+    scene: VisionScene,
+    st: _Station,
+    follow: _Follower,
+    wall: float,
+) -> dict:
+    """:func:`run_moving`'s result: the true tip's deviations from the moving tissue and
+    path, the updates' twist jumps, the commanded twist's steps, the camera's rates."""
+    k, dt, state = follow.k, st.dt, follow.state
+    jump, updated = follow.jump[:k], follow.updated[:k]
+    tips, twists, tt = follow.tips[:k], follow.twists[:k], st.tau[:k]
     off, along = _deviation(scene, tips[::20], tt[::20])
     settle = int(round(1.0 / dt))  # the first second: the operator takes hold
     steps = 1e3 * np.linalg.norm(np.diff(twists[settle:, :3], axis=0), axis=1)  # mm/s a tick
+    commands = 1e3 * np.linalg.norm(np.diff(follow.masters[settle:k, :3], axis=0), axis=1)
     return {
         "update": update,
         "seconds": seconds,
-        "fault": ctrl.fault_log[0][1] if ctrl.fault_log else None,
+        "fault": st.ctrl.fault_log[0][1] if st.ctrl.fault_log else None,
         "drawing_error_mm": list(drawing_error),
         "surface_mm": float(1e3 * np.mean(np.abs(off))),
         "contour_mm": float(1e3 * np.mean(along)),
         "contour_max_mm": float(1e3 * np.max(along)),
         # the largest change of the fixture's output that a geometry update made in one tick
-        "update_jump_mm_s": float(1e3 * jump[:k].max()),
+        "update_jump_mm_s": float(1e3 * jump.max()),
         # ... its median and 99th percentile over the ticks that updated the geometry
-        "update_jump_median_mm_s": _pct(1e3 * jump[:k][updated[:k]], 50),
-        "update_jump_p99_mm_s": _pct(1e3 * jump[:k][updated[:k]], 99),
-        "updates": int(updated[:k].sum()),
+        "update_jump_median_mm_s": _pct(1e3 * jump[updated], 50),
+        "update_jump_p99_mm_s": _pct(1e3 * jump[updated], 99),
+        "updates": int(updated.sum()),
         # the commanded twist's largest and 99.9th-percentile change in one tick (after 1 s)
         "twist_step_max_mm_s": float(steps.max()),
         "twist_step_p999_mm_s": float(np.percentile(steps, 99.9)),
         # ... and the operator's own command's, before the fixture
-        "command_step_p999_mm_s": float(
-            np.percentile(
-                1e3 * np.linalg.norm(np.diff(masters[settle:k, :3], axis=0), axis=1), 99.9
-            )
-        ),
+        "command_step_p999_mm_s": float(np.percentile(commands, 99.9)),
         "camera_frames": state["frames"],
         "registrations_failed": state["failed"],
-        "camera_hz_sim": rate if update != "none" else 0.0,
+        "camera_hz_sim": scene.config.rate_hz if update != "none" else 0.0,
         "camera_hz_wall": state["frames"] / state["wall"] if state["wall"] else 0.0,
         "wall_s": wall,
         "series_contour_mm": (1e3 * along).round(4).tolist(),

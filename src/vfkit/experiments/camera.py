@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vfkit.experiments._plots import figure, finish_series
 from vfkit.vision.camera import mujoco_camera
 from vfkit.vision.pipeline import (
     calibrate,
@@ -173,17 +174,8 @@ def _disc(scene: VisionScene, xy: np.ndarray) -> np.ndarray:
     return scene.tissue_point(np.concatenate(pts), 0.0)
 
 
-def _figure(w: float, h: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(w, h), dpi=110)
-    FigureCanvasAgg(fig)
-    return fig
-
-
 def _camera_figure(img: np.ndarray, path: Path) -> None:
-    fig = _figure(6.4, 5.0)
+    fig = figure(6.4, 5.0)
     ax = fig.add_subplot(1, 1, 1)
     ax.imshow(img)
     red = segment(img, "red")
@@ -198,28 +190,18 @@ def _camera_figure(img: np.ndarray, path: Path) -> None:
 
 
 def _contour_figure(scene, contour, trace, path: Path, mean: float, haus: float) -> None:
-    fig = _figure(6.0, 4.6)
+    fig = figure(6.0, 4.6)
     ax = fig.add_subplot(1, 1, 1)
     top = scene.top0
-    t = _truth(scene)
-    ax.plot(1e3 * (t[:, 0] - top[0]), 1e3 * (t[:, 1] - top[1]), "k-", lw=2, label="drawn path")
-    ax.plot(
-        1e3 * (trace[:, 0] - top[0]),
-        1e3 * (trace[:, 1] - top[1]),
-        ".",
-        color="tab:green",
-        ms=3,
-        label="trace seen by the camera",
-    )
+
+    def mm(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x and y (mm) of points (n, 3) m from the tissue's top."""
+        return 1e3 * (X[:, 0] - top[0]), 1e3 * (X[:, 1] - top[1])
+
+    ax.plot(*mm(_truth(scene)), "k-", lw=2, label="drawn path")
+    ax.plot(*mm(trace), ".", color="tab:green", ms=3, label="trace seen by the camera")
     c = np.vstack([contour, contour[:1]])
-    ax.plot(
-        1e3 * (c[:, 0] - top[0]),
-        1e3 * (c[:, 1] - top[1]),
-        "-",
-        color="tab:orange",
-        lw=1,
-        label="contour",
-    )
+    ax.plot(*mm(c), "-", color="tab:orange", lw=1, label="contour")
     ax.set_aspect("equal")
     ax.set_xlabel("x from the top (mm)")
     ax.set_ylabel("y from the top (mm)")
@@ -231,7 +213,7 @@ def _contour_figure(scene, contour, trace, path: Path, mean: float, haus: float)
 
 
 def _moving_figure(runs: dict, path: Path) -> None:
-    fig = _figure(11.0, 3.8)
+    fig = figure(11.0, 3.8)
     colours = {"none": "tab:red", "step": "tab:gray", "smooth": "tab:blue"}
     for i, (key, title) in enumerate(
         (
@@ -249,11 +231,7 @@ def _moving_figure(runs: dict, path: Path) -> None:
                 lw=0.9,
                 label=f"update {u}: mean {np.mean(y):.2f} mm",
             )
-        ax.set_title(title, fontsize=9)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("mm")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        finish_series(ax, title, "mm")
     fig.tight_layout()
     fig.savefig(path)
 

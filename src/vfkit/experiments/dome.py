@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vfkit.experiments._plots import figure, finish_series
 from vfkit.geometry import Curve
 from vfkit.specify.surface import (
     QuadricSurface,
@@ -137,9 +138,9 @@ def run_dome_trial(job: dict) -> dict:
     from vfkit.control import Controller, ControllerConfig
     from vfkit.sim import PlantConfig, PumaPlant
     from vfkit.station.config import Q_START, station_arm
-    from vfkit.station.loop import LoopRunner
     from vfkit.station.session import start_task_space
     from vfkit.study.operator import OperatorModel, OperatorParams
+    from vfkit.study.trial import run_operator
 
     task, cond = job["task"], job["condition"]
     if task not in TASKS or cond not in ("none", "vf"):
@@ -176,13 +177,7 @@ def run_dome_trial(job: dict) -> dict:
         tips[k_box[0]] = pl.tip()
         k_box[0] += 1
 
-    LoopRunner(
-        plant,
-        ctrl,
-        source=lambda t, c: op.twist(plant.tip(), c.force_feedback),
-        on_tick=on_tick,
-        stop_on_fault=True,
-    ).run(job["seconds"])
+    run_operator(plant, ctrl, op, job["seconds"], on_tick)
     fault = ctrl.fault_log[0][1] if ctrl.fault_log else None
     tips = tips[: k_box[0]]
     _, off = dome.foot(tips)
@@ -303,11 +298,7 @@ def summarise(results: list[dict]) -> dict:
 
 def dome_figure(results: list[dict], path: str | Path) -> Path:
     """Deviation over time per task (user 1; every user's faint), without and with."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(12, 3.6), dpi=110)
-    FigureCanvasAgg(fig)
+    fig = figure(12, 3.6)
     titles = {
         "surface": "surface task: distance from the dome",
         "curve": "curve task: distance from the drawn contour",
@@ -334,11 +325,7 @@ def dome_figure(results: list[dict], path: str | Path) -> Path:
                     alpha=1 if j == 0 else 0.35,
                     label=label,
                 )
-        ax.set_title(titles[task], fontsize=9)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("deviation (mm)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        finish_series(ax, titles[task], "deviation (mm)")
     fig.tight_layout()
     fig.savefig(path)
     return Path(path)

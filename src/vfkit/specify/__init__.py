@@ -136,32 +136,13 @@ def trace_to_contour(
     """The contour of a traced stream of points (n, 3) m (see the module docstring).
     ``t`` (n,) s orders the points when given."""
     p = params or TraceParams()
-    P = _check_points(points)
-    if t is not None:
-        tt = np.asarray(t, dtype=float).ravel()
-        if tt.shape != (len(P),) or not np.isfinite(tt).all():
-            raise TraceError(f"t must be {len(P)} finite times, got shape {tt.shape}")
-        P = P[np.argsort(tt, kind="stable")]
+    P = _in_drawing_order(_check_points(points), t)
     if len(P) < p.min_points:
         raise TraceError(f"the trace is too short: {len(P)} points (at least {p.min_points})")
     n_in = len(P)
     # 1. the plane, refitted without the points far from it
-    c, nrm, s = fit_plane(P)
-    if s[0] <= 0 or s[1] / s[0] < 1e-3:
-        raise TraceError("the trace is collinear: it encloses no region")
-    d = (P - c) @ nrm
-    mad = float(np.median(np.abs(d - np.median(d)))) * 1.4826
-    keep = np.abs(d) <= max(p.plane_outlier_mm * 1e-3, 6.0 * mad)
-    P = P[keep]
-    c, nrm, s = fit_plane(P)
-    if s[1] / s[0] < 1e-3:
-        raise TraceError("the trace is collinear: it encloses no region")
-    e1 = np.cross(nrm, [1.0, 0.0, 0.0])
-    if np.linalg.norm(e1) < 1e-6:
-        e1 = np.cross(nrm, [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(nrm, e1)
-    E = np.column_stack([e1, e2])
+    P, c, nrm = _robust_plane(P, p.plane_outlier_mm * 1e-3)
+    E = _plane_axes(nrm)
     xy = (P - c) @ E
     # 2. jumps: a point far from both its neighbours in drawing order
     kept = _drop_jumps(xy, p.jump_outlier_mm * 1e-3)
@@ -177,9 +158,71 @@ def trace_to_contour(
         )
     # lengths are measured along a running mean (odd window): a dense noisy trace zigzags,
     # and its raw chords would add up to several times its length
+    w = max(5, (len(xy) // 200) | 1)
+    # 4. closure: the first return to the start after half the length; else bridge the gap
+    xy, gap, overlap, overlap_len = _close(xy, w, p)
+    # 5. averaged in arc-length bins, smoothed and resampled evenly
+    out_xy = _smooth_loop(xy, w, p.spacing_mm * 1e-3)
+    # 6. a simple region
+    _check_region(out_xy, p.min_length_mm * 1e-3)
+    pts3 = c + out_xy @ E.T
+    keep_d = (P - c) @ nrm
+    return Contour(
+        points=pts3,
+        origin=c,
+        normal=nrm,
+        residual_mm=float(1e3 * np.sqrt(np.mean(keep_d**2))),
+        outliers=int(n_in - len(P) + dropped),
+        gap_mm=1e3 * gap,
+        overlap_points=overlap,
+        overlap_mm=1e3 * overlap_len,
+    )
+
+
+def _in_drawing_order(P: np.ndarray, t: object | None) -> np.ndarray:
+    """The points (n, 3) sorted by their times ``t`` (n,) s (stable), or as given."""
+    if t is None:
+        return P
+    tt = np.asarray(t, dtype=float).ravel()
+    if tt.shape != (len(P),) or not np.isfinite(tt).all():
+        raise TraceError(f"t must be {len(P)} finite times, got shape {tt.shape}")
+    return P[np.argsort(tt, kind="stable")]
+
+
+def _robust_plane(P: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 1: the points kept, the plane's centroid and unit normal, refitted without the
+    points farther from the first fit than max(``floor`` m, 6 × the residuals' MAD);
+    a collinear trace is refused."""
+    c, nrm, s = fit_plane(P)
+    if s[0] <= 0 or s[1] / s[0] < 1e-3:
+        raise TraceError("the trace is collinear: it encloses no region")
+    d = (P - c) @ nrm
+    mad = float(np.median(np.abs(d - np.median(d)))) * 1.4826
+    keep = np.abs(d) <= max(floor, 6.0 * mad)
+    P = P[keep]
+    c, nrm, s = fit_plane(P)
+    if s[1] / s[0] < 1e-3:
+        raise TraceError("the trace is collinear: it encloses no region")
+    return P, c, nrm
+
+
+def _plane_axes(nrm: np.ndarray) -> np.ndarray:
+    """Two orthonormal in-plane axes (3, 2) of the plane with unit normal ``nrm``."""
+    e1 = np.cross(nrm, [1.0, 0.0, 0.0])
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.cross(nrm, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(nrm, e1)
+    return np.column_stack([e1, e2])
+
+
+def _close(xy: np.ndarray, w: int, p: TraceParams) -> tuple[np.ndarray, float, int, float]:
+    """Step 4 on the in-plane trace (n, 2) m, lengths along its running mean of ``w``
+    points: the trace cut at its closest approach to its start within its first return
+    after half its length (else kept whole and its gap bridged), the gap (m), the points
+    and the length (m) cut; refuses a trace too short, a figure-eight or an open one."""
     from scipy.ndimage import uniform_filter1d
 
-    w = max(5, (len(xy) // 200) | 1)
     pre = uniform_filter1d(xy, size=w, axis=0, mode="nearest")
     seg = np.linalg.norm(np.diff(pre, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
@@ -188,7 +231,6 @@ def trace_to_contour(
         raise TraceError(
             f"the trace is too short: {1e3 * total:.1f} mm long (at least {p.min_length_mm:g} mm)"
         )
-    # 4. closure: the first return to the start after half the length; else bridge the gap
     r = np.linalg.norm(pre - pre[0], axis=1)
     late = np.nonzero((arc >= 0.5 * total) & (r <= p.close_mm * 1e-3))[0]
     gap = 0.0
@@ -221,45 +263,44 @@ def trace_to_contour(
             )
     if len(xy) < p.min_points:
         raise TraceError("the trace is too short to close")
-    # 5. averaged in arc-length bins (a dense, noisy trace zigzags: its chords are shorter
-    # than its noise), then a smoothing spline scaled to the bins' remaining noise, resampled
-    # evenly; bins of half the output spacing first, wider while the result crosses itself
-    from shapely.geometry import LinearRing, Polygon
+    return xy, gap, overlap, overlap_len
+
+
+def _smooth_loop(xy: np.ndarray, w: int, spacing: float) -> np.ndarray | None:
+    """Step 5 on the closed in-plane trace (n, 2) m: averaged in arc-length bins (a dense,
+    noisy trace zigzags: its chords are shorter than its noise), then a smoothing spline
+    scaled to the bins' remaining noise, resampled every ``spacing`` m; bins of half the
+    spacing first, wider while the result crosses itself. None if every width crosses."""
+    from scipy.ndimage import uniform_filter1d
+    from shapely.geometry import LinearRing
 
     pre = uniform_filter1d(xy, size=w, axis=0, mode="wrap")  # now closed
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pre, axis=0), axis=1))])
-    out_xy = None
     for width in (0.5, 1.0, 2.0, 4.0):
-        b = _bin_average(xy, arc, width * p.spacing_mm * 1e-3)
+        b = _bin_average(xy, arc, width * spacing)
         if len(b) < 8:
             break
         loop = Curve(np.column_stack([b, np.zeros(len(b))]), closed=True)
-        m = max(16, int(round(loop.length / (p.spacing_mm * 1e-3))))
+        m = max(16, int(round(loop.length / spacing)))
         try:
             smooth = loop.smooth(smoothing=len(b) * _noise(b) ** 2, n=m)
         except (ValueError, TypeError):
             continue
-        spaced = smooth.resample(n=max(16, int(round(smooth.length / (p.spacing_mm * 1e-3)))))
+        spaced = smooth.resample(n=max(16, int(round(smooth.length / spacing))))
         if LinearRing(spaced.points[:, :2]).is_simple:
-            out_xy = spaced.points[:, :2]
-            break
-    # 6. a simple region
+            return spaced.points[:, :2]
+    return None
+
+
+def _check_region(out_xy: np.ndarray | None, min_length: float) -> None:
+    """Step 6: the smoothed contour (m, 2) m must be simple and enclose an area of at least
+    (``min_length`` m)² / 100."""
+    from shapely.geometry import Polygon
+
     if out_xy is None:
         raise TraceError("the trace crosses itself: a region needs a simple closed contour")
-    if Polygon(out_xy).area < (p.min_length_mm * 1e-3) ** 2 / 100.0:
+    if Polygon(out_xy).area < min_length**2 / 100.0:
         raise TraceError("the trace encloses no area (it doubles back on itself)")
-    pts3 = c + out_xy @ E.T
-    keep_d = (P - c) @ nrm
-    return Contour(
-        points=pts3,
-        origin=c,
-        normal=nrm,
-        residual_mm=float(1e3 * np.sqrt(np.mean(keep_d**2))),
-        outliers=int(n_in - len(P) + dropped),
-        gap_mm=1e3 * gap,
-        overlap_points=overlap,
-        overlap_mm=1e3 * overlap_len,
-    )
 
 
 def _drop_jumps(xy: np.ndarray, floor: float) -> np.ndarray:

@@ -18,8 +18,12 @@ import os
 import queue
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 #: Version of the recording schema (docs/recording.md); bump on any incompatible change.
 SCHEMA_VERSION = 1
@@ -149,14 +153,7 @@ class Recorder:
                 item = self._q.get()
                 if item is None:
                     break
-                num, status, mode, fixture, engaged = item
-                cols = [pa.array(num[:, i]) for i in range(_N)]
-                cols += [
-                    pa.array(status, pa.int8()),
-                    pa.array(mode).dictionary_encode().cast(schema.field("mode").type),
-                    pa.array(fixture).dictionary_encode().cast(schema.field("fixture").type),
-                    pa.array(engaged),
-                ]
+                cols = _columns(schema, *item)
                 writer.write_table(pa.Table.from_arrays(cols, schema=schema))
         except BaseException as e:  # reported by close(); the loop never sees it
             self._error = e
@@ -221,6 +218,29 @@ def _schema(metadata: dict, extra: tuple[tuple[str, str], ...] = ()):
     return pa.schema(fields, metadata=meta)
 
 
+def _columns(
+    schema: pa.Schema,
+    num: np.ndarray,
+    status: np.ndarray,
+    mode: list[str],
+    fixture: list[str],
+    engaged: np.ndarray,
+) -> list[pa.Array]:
+    """The arrow columns of the recording schema's rows (``extra`` columns not included):
+    ``num`` (rows, len(COLUMNS)) in :data:`COLUMNS` order, then the fixture status, mode,
+    fixture and engaged columns, the two names dictionary-encoded as ``schema`` says."""
+    import pyarrow as pa
+
+    cols = [pa.array(num[:, i]) for i in range(_N)]
+    cols += [
+        pa.array(status, pa.int8()),
+        pa.array(mode).dictionary_encode().cast(schema.field("mode").type),
+        pa.array(fixture).dictionary_encode().cast(schema.field("fixture").type),
+        pa.array(engaged),
+    ]
+    return cols
+
+
 def write_recording(
     path: str | Path,
     num: np.ndarray,
@@ -240,13 +260,7 @@ def write_recording(
     path = Path(path)
     extra = extra or {}
     schema = _schema(metadata, tuple((k, u) for k, (_, u) in extra.items()))
-    cols = [pa.array(num[:, i]) for i in range(_N)]
-    cols += [
-        pa.array(status, pa.int8()),
-        pa.array(mode).dictionary_encode().cast(schema.field("mode").type),
-        pa.array(fixture).dictionary_encode().cast(schema.field("fixture").type),
-        pa.array(engaged),
-    ]
+    cols = _columns(schema, num, status, mode, fixture, engaged)
     cols += [pa.array(np.asarray(v, dtype=np.float64)) for v, _ in extra.values()]
     partial = path.with_name(path.name + ".partial")
     pq.write_table(pa.Table.from_arrays(cols, schema=schema), partial, compression="zstd")

@@ -7,6 +7,9 @@ the scripted operator work for ``seconds``. Deviations are scored on the real to
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from vfkit._checks import as_matrix
@@ -16,6 +19,9 @@ from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
 from vfkit.station.loop import LoopRunner
 from vfkit.station.operator import ScriptedOperator
+
+if TYPE_CHECKING:
+    from vfkit.station.recording import Recorder
 
 TASKS = ("plane", "curve", "within")
 #: Longest session (s of simulated time) :func:`run_task` accepts: about 11.6 days.
@@ -82,35 +88,11 @@ def run_task(
     :class:`~vfkit.station.loop.LoopRunner`). The result's ``"fault"`` is the reason of a
     fault latched during the run (the run stops there), else None.
     """
-    if task not in TASKS:
-        raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    scene = scene or packaged_scene()
-    if "table" not in scene.planes:
-        raise ValueError("the scene needs a plane named 'table'")
-    if "circle" not in scene.curves:
-        raise ValueError("the scene needs a curve named 'circle'")
-    if vf and task not in scene.fixtures:
-        raise ValueError(f"the scene has no fixture named {task!r}")
-    plane, curve = scene.planes["table"], scene.curves["circle"]
-    # one code path for scenes: a scene's [plant] and [controller] tables apply unless the
-    # caller passes settings explicitly (vfkit run --scene does exactly this call)
-    plant_config = plant_config or scene.plant
-    controller_config = controller_config or scene.controller
-    pc = (plant_config or PlantConfig()).model_copy(update={"seed": seed})
-    cc = controller_config or ControllerConfig()
-    if "tool_mass" not in cc.model_fields_set:  # the F/T weight compensation's tool: the plant's
-        cc = cc.model_copy(update={"tool_mass": pc.tool_mass})
-    if abs(cc.dt - pc.timestep) > 1e-12:
-        raise ValueError(f"controller.dt = {cc.dt} s must equal plant.timestep = {pc.timestep} s")
-    if not (np.isfinite(seconds) and pc.timestep <= seconds <= MAX_SESSION_SECONDS):
-        raise ValueError(
-            f"seconds must be between one control period ({pc.timestep:g} s) and "
-            f"{MAX_SESSION_SECONDS:g} s, got {seconds!r}"
-        )
+    scene = _session_scene(task, vf, seed, scene)
+    pc, cc = _session_configs(scene, seed, seconds, plant_config, controller_config)
     plant = PumaPlant(pc, q0=Q_START)
     ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
+    plane, curve = scene.planes["table"], scene.curves["circle"]
     op = ScriptedOperator(task, plane, curve, seed=seed, dt=pc.timestep)
     start_task_space(plant, ctrl, op.reference(0.0))
     if vf:
@@ -122,46 +104,24 @@ def run_task(
     if record is not None:
         from vfkit.station.recording import Recorder
 
-        rec = Recorder(
-            record,
-            dict(
-                task=task,
-                condition="vf" if vf else "no_vf",
-                seconds=seconds,
-                seed=seed,
-                scene=scene.spec.model_dump(mode="json"),
-                controller=cc.model_dump(mode="json"),
-                plant=pc.model_dump(mode="json"),
-                operator="scripted",
-            ),
+        meta = dict(
+            task=task,
+            condition="vf" if vf else "no_vf",
+            seconds=seconds,
+            seed=seed,
+            scene=scene.spec.model_dump(mode="json"),
+            controller=cc.model_dump(mode="json"),
+            plant=pc.model_dump(mode="json"),
+            operator="scripted",
         )
-
-    def on_tick(t, pl, c):
-        tip = pl.tip()
-        scorer.add(tip)
-        if rec is not None:
-            d = pl.data
-            rec.add(
-                t - op.t0,  # s since the trial started
-                d.qpos[:6],
-                d.qvel[:6],
-                tip,
-                c.commanded_twist,
-                c.desired_twist,
-                c.force_feedback,
-                c.fixture_diag,
-                "fault" if c.modes.fault is not None else c.modes.mode.value,
-                c.modes.fixture,
-                True,
-            )
-
+        rec = Recorder(record, meta)
     op.t0 = plant.t
     runner = LoopRunner(
         plant,
         ctrl,
         source=lambda t, c: op.twist(t, plant.tip()),
         paced=paced,
-        on_tick=on_tick,
+        on_tick=_observer(scorer, rec, op),
         deadline=deadline,
         deadline_misses=deadline_misses,
         stop_on_fault=True,
@@ -188,6 +148,78 @@ def run_task(
     if path is not None:
         out["recording"] = str(path)
     return out
+
+
+def _session_scene(task: str, vf: bool, seed: object, scene: Scene | None) -> Scene:
+    """:func:`run_task`'s task, seed and scene checked (the packaged seed scene when None):
+    a plane ``table``, a curve ``circle`` and, with ``vf``, a fixture named like the task."""
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    scene = scene or packaged_scene()
+    if "table" not in scene.planes:
+        raise ValueError("the scene needs a plane named 'table'")
+    if "circle" not in scene.curves:
+        raise ValueError("the scene needs a curve named 'circle'")
+    if vf and task not in scene.fixtures:
+        raise ValueError(f"the scene has no fixture named {task!r}")
+    return scene
+
+
+def _session_configs(
+    scene: Scene,
+    seed: int,
+    seconds: float,
+    plant_config: PlantConfig | None,
+    controller_config: ControllerConfig | None,
+) -> tuple[PlantConfig, ControllerConfig]:
+    """The session's plant (seeded) and controller settings, checked against each other
+    and against ``seconds``."""
+    # one code path for scenes: a scene's [plant] and [controller] tables apply unless the
+    # caller passes settings explicitly (vfkit run --scene does exactly this call)
+    plant_config = plant_config or scene.plant
+    controller_config = controller_config or scene.controller
+    pc = (plant_config or PlantConfig()).model_copy(update={"seed": seed})
+    cc = controller_config or ControllerConfig()
+    if "tool_mass" not in cc.model_fields_set:  # the F/T weight compensation's tool: the plant's
+        cc = cc.model_copy(update={"tool_mass": pc.tool_mass})
+    if abs(cc.dt - pc.timestep) > 1e-12:
+        raise ValueError(f"controller.dt = {cc.dt} s must equal plant.timestep = {pc.timestep} s")
+    if not (np.isfinite(seconds) and pc.timestep <= seconds <= MAX_SESSION_SECONDS):
+        raise ValueError(
+            f"seconds must be between one control period ({pc.timestep:g} s) and "
+            f"{MAX_SESSION_SECONDS:g} s, got {seconds!r}"
+        )
+    return pc, cc
+
+
+def _observer(
+    scorer: TrackScore, rec: Recorder | None, op: ScriptedOperator
+) -> Callable[[float, PumaPlant, Controller], None]:
+    """The session's tick observer: every tool tip to ``scorer`` and, with a recorder
+    ``rec``, every tick to the recording (its time since the trial started)."""
+
+    def on_tick(t: float, pl: PumaPlant, c: Controller) -> None:
+        tip = pl.tip()
+        scorer.add(tip)
+        if rec is not None:
+            d = pl.data
+            rec.add(
+                t - op.t0,  # s since the trial started
+                d.qpos[:6],
+                d.qvel[:6],
+                tip,
+                c.commanded_twist,
+                c.desired_twist,
+                c.force_feedback,
+                c.fixture_diag,
+                "fault" if c.modes.fault is not None else c.modes.mode.value,
+                c.modes.fixture,
+                True,
+            )
+
+    return on_tick
 
 
 class TrackScore:

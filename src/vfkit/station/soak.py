@@ -155,6 +155,20 @@ ADVERSARIAL = (
 )
 
 
+#: The driver's requests that take no argument and draw no random number: the choice (of
+#: 0..18) -> (the controller's method, the request's name in the history).
+_PLAIN_REQUESTS = {
+    2: ("enable_motors", "enable_all"),
+    3: ("enable_motors", "enable_all"),
+    4: ("task_mode", "task"),
+    5: ("task_mode", "task"),
+    6: ("joint_mode", "joint"),
+    7: ("gravity_on", "gravity_on"),
+    8: ("gravity_off", "gravity_off"),
+    17: ("initialise", "initialise"),
+}
+
+
 class Driver:
     """Random requests and inputs for a station (used by the soak and the property test)."""
 
@@ -217,21 +231,10 @@ class Driver:
             m[r.integers(0, 6)] = True
             c.disable_motors(m)
             return "disable_one"
-        if choice in (2, 3):
-            c.enable_motors()
-            return "enable_all"
-        if choice in (4, 5):
-            c.task_mode()
-            return "task"
-        if choice == 6:
-            c.joint_mode()
-            return "joint"
-        if choice == 7:
-            c.gravity_on()
-            return "gravity_on"
-        if choice == 8:
-            c.gravity_off()
-            return "gravity_off"
+        if choice in _PLAIN_REQUESTS:
+            method, name = _PLAIN_REQUESTS[choice]
+            getattr(c, method)()
+            return name
         if choice == 9:
             c.fixture_on(str(r.choice(["plane", "curve", "within", "nope"])))
             return "fixture"
@@ -270,9 +273,6 @@ class Driver:
                 return "estop"
             c.acknowledge()
             return "acknowledge"
-        if choice == 17:
-            c.initialise()
-            return "initialise"
         if r.random() < 0.5:
             self.kind = "raise"
             return "twist_source_raises"

@@ -26,7 +26,10 @@ import numpy as np
 from vfkit.station.recording import COLUMNS, fill_row
 from vfkit.study.protocol import StudyConfig, _done, _manifest, _write_json, plan, summarise
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
-from vfkit.study.trial import metrics
+from vfkit.study.trial import SIMULATED_TRACKER, metrics, tracker_columns, trial_metadata
+
+#: The tracker a trial file names when a real one measured it.
+NDI_TRACKER = "NDI tracker (scikit-surgerynditracker)"
 
 TASK_PROMPTS = {
     "plane": "follow the plane",
@@ -224,7 +227,6 @@ class LiveStudy:
 
     # ------------------------------------------------------------ writer thread
     def _finish(self) -> None:
-        from vfkit import __version__
         from vfkit.station.recording import write_recording
 
         spec = self.current
@@ -245,27 +247,9 @@ class LiveStudy:
                 "fault": None,
                 "tracker_frames": int(seen.sum()),
             }
-            model = (
-                "simulated NDI Polaris Vicra"
-                if self.tracker is None
-                else ("NDI tracker (scikit-surgerynditracker)")
-            )
-            meta = {
-                "task": spec.task,
-                "user": spec.user,
-                "trial": spec.trial,
-                "condition": spec.condition,
-                "order": spec.order,
-                "seed": spec.seed,
-                "seconds": spec.seconds,
-                "record_rate_hz": VICRA_RATE_HZ,
-                "live": True,
-                "tracker": {"model": model, "rate_hz": VICRA_RATE_HZ},
-                "gains": self._gains,  # as they were when the trial started
-                "operator": None,
-                "vfkit_version": __version__,
-                "metrics": m,
-            }
+            model = SIMULATED_TRACKER if self.tracker is None else NDI_TRACKER
+            gains = self._gains  # as they were when the trial started
+            meta = trial_metadata(spec, VICRA_RATE_HZ, model, gains, None, m, live=True)
             write_recording(
                 self._path(spec),
                 self._num[:rows],
@@ -274,7 +258,7 @@ class LiveStudy:
                 self._fixture,
                 np.ones(rows, dtype=bool),
                 meta,
-                {"trk_x": (trk[:, 0], "m"), "trk_y": (trk[:, 1], "m"), "trk_z": (trk[:, 2], "m")},
+                tracker_columns(trk),
             )
         except Exception as e:  # noqa: BLE001 - the trial is not counted; reported
             why = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"

@@ -66,6 +66,11 @@ def _deviation_over_time(out: Path, res: dict, task: str, scene):
     return fig
 
 
+#: The two conditions of :func:`_predicted_vs_seed`: (name, colour, how the simulated mean
+#: came about: fitted on the seed's without-VF columns, predicted with VF).
+_CONDITIONS = (("without", "tab:red", "fitted"), ("with", "tab:blue", "predicted"))
+
+
 def _predicted_vs_seed(res: dict):
     from matplotlib.figure import Figure
 
@@ -81,24 +86,12 @@ def _predicted_vs_seed(res: dict):
         u = np.array([t["user"] for t in tests])
         if len(u) == 0:
             continue
-        s_wo = [seed[task, k]["without"].mean() for k in u]
-        s_w = [seed[task, k]["with"].mean() for k in u]
-        ax.plot(u - 0.1, s_wo, "s", color="tab:red", mfc="none", label="seed, without VF")
-        ax.plot(u - 0.1, s_w, "s", color="tab:blue", mfc="none", label="seed, with VF")
-        ax.plot(
-            u + 0.1,
-            [t["mean_without_mm"] for t in tests],
-            "o",
-            color="tab:red",
-            label="simulated, without VF (fitted)",
-        )
-        ax.plot(
-            u + 0.1,
-            [t["mean_with_mm"] for t in tests],
-            "o",
-            color="tab:blue",
-            label="simulated, with VF (predicted)",
-        )
+        for cond, colour, _ in _CONDITIONS:
+            s = [seed[task, k][cond].mean() for k in u]
+            ax.plot(u - 0.1, s, "s", color=colour, mfc="none", label=f"seed, {cond} VF")
+        for cond, colour, how in _CONDITIONS:
+            m = [t[f"mean_{cond}_mm"] for t in tests]
+            ax.plot(u + 0.1, m, "o", color=colour, label=f"simulated, {cond} VF ({how})")
         ax.set_yscale("log")
         ax.yaxis.set_major_formatter(ScalarFormatter())
         ax.yaxis.set_minor_formatter(ScalarFormatter())

@@ -21,6 +21,7 @@ import csv
 import math
 from dataclasses import asdict, dataclass
 from importlib import resources
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -69,19 +70,7 @@ def seed_test(x: object, y: object, confidence: float = 0.95) -> TestResult:
     ci = stats.ttest_ind(a, b, equal_var=False).confidence_interval(confidence)
     s_av = (a.std(ddof=1) + b.std(ddof=1)) / 2.0  # Cohen's d_av: the mean of the two SDs
     diff = float(a.mean() - b.mean())
-    return TestResult(
-        "welch",
-        float(r.pvalue),
-        float(r.statistic),
-        float(r.df),
-        diff,
-        float(ci.low),
-        float(ci.high),
-        confidence,
-        diff / s_av if s_av > 0 else math.inf,
-        "cohen_d_av",
-        int(min(a.size, b.size)),
-    )
+    return _result("welch", r, ci, confidence, diff, s_av, "cohen_d_av", int(min(a.size, b.size)))
 
 
 def paired_test(x: object, y: object, confidence: float = 0.95) -> TestResult:
@@ -92,8 +81,23 @@ def paired_test(x: object, y: object, confidence: float = 0.95) -> TestResult:
     d = a - b
     sd = float(d.std(ddof=1))
     diff = float(d.mean())
+    return _result("paired", r, ci, confidence, diff, sd, "cohen_d_z", int(a.size))
+
+
+def _result(
+    test: str,
+    r: Any,
+    ci: Any,
+    confidence: float,
+    diff: float,
+    spread: float,
+    effect_name: str,
+    n: int,
+) -> TestResult:
+    """A :class:`TestResult` from scipy's test ``r`` and interval ``ci``: the effect size is
+    the mean difference over ``spread`` (inf for a zero spread)."""
     return TestResult(
-        "paired",
+        test,
         float(r.pvalue),
         float(r.statistic),
         float(r.df),
@@ -101,9 +105,9 @@ def paired_test(x: object, y: object, confidence: float = 0.95) -> TestResult:
         float(ci.low),
         float(ci.high),
         confidence,
-        diff / sd if sd > 0 else math.inf,
-        "cohen_d_z",
-        int(a.size),
+        diff / spread if spread > 0 else math.inf,
+        effect_name,
+        n,
     )
 
 

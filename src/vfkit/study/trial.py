@@ -13,6 +13,7 @@ written whole and atomically (``.partial``, then renamed), its metadata carrying
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +31,8 @@ from vfkit.study.operator import OperatorModel, OperatorParams
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
 
 CONDITIONS = ("no_vf", "vf")
+#: The tracker a trial file names when the simulated Vicra measured it.
+SIMULATED_TRACKER = "simulated NDI Polaris Vicra"
 #: The seed's table metric per task (Chapter IV): the plane task's mean deviation from the
 #: plane; the others' weighted deviation, mean curve deviation + 0.75 × mean plane deviation
 #: (within: curve deviation outside the contour only).
@@ -184,9 +187,6 @@ def run_trial(
     k_box = [0]
     tracker = SimulatedVicra(lambda: _tool_pose(plant), lambda: plant.t - t0, seed=int(seeds[2]))
 
-    def source(t, c):
-        return op.twist(plant.tip(), c.force_feedback)
-
     def on_tick(t, pl, c):
         k = k_box[0]
         tip = pl.tip()
@@ -201,8 +201,7 @@ def run_trial(
             trk_pts.append(p)
         k_box[0] = k + 1
 
-    runner = LoopRunner(plant, ctrl, source=source, on_tick=on_tick, stop_on_fault=True)
-    runner.run(spec.seconds)
+    run_operator(plant, ctrl, op, spec.seconds, on_tick)
     fault = ctrl.fault_log[0][1] if ctrl.fault_log else None
     k = k_box[0]
     out = {
@@ -214,27 +213,18 @@ def run_trial(
         "tracker_frames": len(trk_pts),
     }
     if path is not None and fault is None:  # a faulted trial is never kept
-        from vfkit import __version__
         from vfkit.station.recording import write_recording
 
         used = (k + every - 1) // every
         fx = scene.fixtures.get(spec.task)
-        meta = {
-            "task": spec.task,
-            "user": spec.user,
-            "trial": spec.trial,
-            "condition": spec.condition,
-            "order": spec.order,
-            "seed": spec.seed,
-            "seconds": spec.seconds,
-            "record_rate_hz": 1.0 / (every * dt),
-            "tracker": {"model": "simulated NDI Polaris Vicra", "rate_hz": VICRA_RATE_HZ},
-            "gains": fx.gains() if fx is not None else {},
-            "operator": spec.params.model_dump(),
-            "vfkit_version": __version__,
-            "metrics": out,
-            **(metadata or {}),
-        }
+        meta = trial_metadata(
+            spec,
+            1.0 / (every * dt),
+            SIMULATED_TRACKER,
+            fx.gains() if fx is not None else {},
+            spec.params.model_dump(),
+            out,
+        )
         mode = "task" if fault is None else "fault"
         write_recording(
             path,
@@ -243,14 +233,67 @@ def run_trial(
             [mode] * used,
             [spec.task if spec.condition == "vf" else ""] * used,
             np.ones(used, dtype=bool),
-            meta,
-            {
-                "trk_x": (trk[:used, 0], "m"),
-                "trk_y": (trk[:used, 1], "m"),
-                "trk_z": (trk[:used, 2], "m"),
-            },
+            {**meta, **(metadata or {})},
+            tracker_columns(trk[:used]),
         )
     return out
+
+
+def run_operator(
+    plant: PumaPlant,
+    ctrl: Controller,
+    op: OperatorModel,
+    seconds: float,
+    on_tick: Callable[[float, PumaPlant, Controller], None],
+) -> None:
+    """Run the loop for ``seconds`` with the operator model's hand on the master (its twist
+    at the true tool tip, reacting to the force feedback), ``on_tick(t, plant, ctrl)`` after
+    every tick; stops at a latched fault."""
+    LoopRunner(
+        plant,
+        ctrl,
+        source=lambda t, c: op.twist(plant.tip(), c.force_feedback),
+        on_tick=on_tick,
+        stop_on_fault=True,
+    ).run(seconds)
+
+
+def trial_metadata(
+    spec: TrialSpec,
+    record_rate_hz: float,
+    tracker_model: str,
+    gains: dict[str, float],
+    operator: dict | None,
+    metrics: dict,
+    live: bool = False,
+) -> dict:
+    """A trial file's metadata (the module docstring): the trial's identity and length, the
+    row rate, the tracker, the fixture's gains, the operator model's parameters (None at the
+    station), the vfkit version and the metrics; ``live`` marks a trial at the station."""
+    from vfkit import __version__
+
+    return {
+        "task": spec.task,
+        "user": spec.user,
+        "trial": spec.trial,
+        "condition": spec.condition,
+        "order": spec.order,
+        "seed": spec.seed,
+        "seconds": spec.seconds,
+        "record_rate_hz": record_rate_hz,
+        **({"live": True} if live else {}),
+        "tracker": {"model": tracker_model, "rate_hz": VICRA_RATE_HZ},
+        "gains": gains,
+        "operator": operator,
+        "vfkit_version": __version__,
+        "metrics": metrics,
+    }
+
+
+def tracker_columns(trk: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
+    """The trial file's tracker columns ``trk_x``, ``trk_y``, ``trk_z`` (m) of the tracker's
+    positions (rows, 3), as :func:`~vfkit.station.recording.write_recording`'s ``extra``."""
+    return {f"trk_{a}": (trk[:, i], "m") for i, a in enumerate("xyz")}
 
 
 def _task_time(tips: np.ndarray, ref: np.ndarray, plane, seconds: float) -> dict:
