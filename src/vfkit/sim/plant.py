@@ -204,6 +204,9 @@ class PumaPlant:
         self._ctrl, self._qfrc, self._sensordata = d.ctrl, d.qfrc_applied, d.sensordata
         self._engage_step = cfg.timestep / cfg.brake_engage_time
         self._fric_speed = cfg.friction_speed
+        #: The true tool tip (3,) m as MuJoCo holds it: a view that every step updates, for
+        #: per-tick readers (an operator model, a scorer); read it, copy it to keep it.
+        self.tip_view = d.site_xpos[self._tip]
 
     # ----------------------------------------------------------------- model
     def _xml(self) -> str:

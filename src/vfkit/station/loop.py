@@ -168,10 +168,11 @@ class LoopRunner:
         seen = -1  # apply the controller's brake state on the first tick
         events = [e for e in self.events if not e.done]
         clock = time.perf_counter_ns
+        paced, on_tick, stop_on_fault = self.paced, self.on_tick, self.stop_on_fault
         t_wall0 = clock()
         deadline = t_wall0
         for i in range(n):
-            if self.paced:
+            if paced:
                 deadline += period_ns
                 now = clock()
                 if now > deadline + period_ns:
@@ -233,14 +234,14 @@ class LoopRunner:
             t3 = clock()
             tick_ns[i] = (t3 - t2) + (t2 - t1) + (t1 - t0)
             ctrl_ns[i] = t2 - t1
-            if self.on_tick is not None:
-                self.on_tick(t, plant, ctrl)
-            if self.stop_on_fault and ctrl.modes.fault is not None:
+            if on_tick is not None:
+                on_tick(t, plant, ctrl)
+            if stop_on_fault and ctrl.modes.fault is not None:
                 n = i + 1
                 tick_ns, ctrl_ns, starts = tick_ns[:n], ctrl_ns[:n], starts[:n]
                 break
         wall = (clock() - t_wall0) * 1e-9
-        periods = np.diff(starts) / 1e3 if self.paced and n > 1 else np.empty(0)
+        periods = np.diff(starts) / 1e3 if paced and n > 1 else np.empty(0)
         return LoopStats(
             n,
             n * self.period,

@@ -72,6 +72,15 @@ class ScriptedOperator:
         m = self._outward_sign * np.cross(tan, self.plane.normal)
         return m / np.linalg.norm(m)
 
+    def outward_many(self, s: np.ndarray) -> np.ndarray:
+        """The unit in-plane normals (n, 3) pointing out of the curve at arc lengths s (n,)
+        m: :meth:`_outward` for many, in one pass."""
+        h = min(1e-4, 0.01 * self.curve.length)
+        s = np.asarray(s, dtype=np.float64)
+        tan = self.curve.point_at(s + h) - self.curve.point_at(s - h)
+        m = self._outward_sign * np.cross(tan, self.plane.normal)
+        return m / np.linalg.norm(m, axis=1, keepdims=True)
+
     def reference(self, t: float) -> np.ndarray:
         """Where the operator wants the tool at time t (s) from the start of the task, moving
         along the curve by arc length at ``speed``: on the curve (curve), along the rim and a

@@ -181,7 +181,7 @@ class OperatorModel:
         if self.task == "curve":
             return on
         if self.task == "within":
-            out = np.array([op._outward(float(x)) for x in (s[:: max(1, len(s) // 2000)])])
+            out = op.outward_many(s[:: max(1, len(s) // 2000)])
             idx = np.minimum(np.arange(len(s)) // max(1, len(s) // 2000), len(out) - 1)
             reach = op.radius * (
                 self.params.overshoot - 0.06 + 0.06 * np.sin(0.7 * t)
@@ -196,7 +196,7 @@ class OperatorModel:
         curve = op.curve
         step = max(1, len(s) // 2000)
         ss = s[::step] if curve.closed else _fold(s[::step], curve.length)
-        m = np.array([op._outward(float(x)) for x in ss])
+        m = op.outward_many(ss)
         idx = np.minimum(np.arange(len(s)) // step, len(m) - 1)
         return m[idx]
 

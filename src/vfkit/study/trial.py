@@ -187,10 +187,11 @@ def run_trial(
     k_box = [0]
     tracker = SimulatedVicra(lambda: _tool_pose(plant), lambda: plant.t - t0, seed=int(seeds[2]))
 
+    tip_now = plant.tip_view  # the true tip after each step
+
     def on_tick(t, pl, c):
         k = k_box[0]
-        tip = pl.tip()
-        tips[k] = tip
+        tips[k] = tip_now
         if k % every == 0:
             i = k // every
             status[i] = fill_row(num[i], t - t0, pl, c)
@@ -249,10 +250,11 @@ def run_operator(
     """Run the loop for ``seconds`` with the operator model's hand on the master (its twist
     at the true tool tip, reacting to the force feedback), ``on_tick(t, plant, ctrl)`` after
     every tick; stops at a latched fault."""
+    tip = plant.tip_view  # the operator's kernel copies what it sees
     LoopRunner(
         plant,
         ctrl,
-        source=lambda t, c: op.twist(plant.tip(), c.force_feedback),
+        source=lambda t, c: op.twist(tip, c.force_feedback),
         on_tick=on_tick,
         stop_on_fault=True,
     ).run(seconds)
