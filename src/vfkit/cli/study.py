@@ -1,0 +1,406 @@
+"""The study commands: ``vfkit study`` (in silico, or ``--live`` with participants at the
+station's page and an optional NDI tracker), ``sweep`` (a fixture gain varied),
+``calibrate`` (the operator population fitted) and ``tables`` (the seed's statistics
+recomputed), each with its parser and its handler."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from ._common import (
+    TASKS,
+    _count,
+    _file_in_folder,
+    _int_at_least,
+    _page_access_args,
+    _parallel_args,
+    _port,
+    _progress_bar,
+    _results_folder,
+    _say,
+    _seconds,
+    _seed,
+    _station_scene,
+    _write_atomic,
+)
+from ._page import _early_page_process, _page_access, _say_page
+
+TYPE_CHECKING = False  # typing is not imported at run time: vfkit --help stays fast
+if TYPE_CHECKING:
+    from typing import Any
+
+    from ._common import AddParser
+
+
+def _cmd_tables(a: argparse.Namespace) -> int:
+    """vfkit tables: the seed's Tables IV.2-IV.4 recomputed; exit 1 unless all reproduce."""
+    from vfkit.study.stats import recompute_seed_tables
+
+    rows = recompute_seed_tables()
+    if a.json:
+        keys = ("task", "user", "p_seed_printed", "p_seed_test", "p_paired")
+        print(json.dumps([{k: r[k] for k in keys} for r in rows]))
+        return 0 if all(r["reproduced"] for r in rows) else 1
+    print(
+        "The seed's Tables IV.2-IV.4 recomputed from their tabulated data. The seed's test is "
+        "Welch's\nunequal-variance two-sample t-test, right-tailed (MATLAB ttest2 with "
+        "'Vartype','unequal',\n'Tail','right'); the seed calls it a paired t-test. p_paired "
+        "is the paired t-test on trial k\nwithout VF against trial k with VF, right-tailed. "
+        "Means in mm; d: Cohen's d_av (Welch), d_z (paired);\nCI: 95 % of the mean "
+        "difference (mm)."
+    )
+    head = (
+        f"{'task':7}{'user':>5}{'printed':>11}{'Welch':>11}{'same':>6}{'d_av':>7}"
+        f"{'CI (Welch)':>17}{'paired':>11}{'d_z':>7}{'without':>9}{'with':>7}"
+    )
+    print(head)
+    for r in rows:
+        s, pr = r["seed_test"], r["paired"]
+        ci = f"[{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
+        print(
+            f"{r['task']:7}{r['user']:>5}{r['p_seed_printed']:>11.6f}"
+            f"{r['p_seed_test_truncated']:>11.6f}{'yes' if r['reproduced'] else 'NO':>6}"
+            f"{s['effect']:>7.2f}{ci:>17}{r['p_paired']:>11.6f}{pr['effect']:>7.2f}"
+            f"{r['mean_without_mm']:>9.3f}{r['mean_with_mm']:>7.3f}"
+        )
+    n = sum(r["reproduced"] for r in rows)
+    print(f"{n} of {len(rows)} printed p-values reproduced (the seed truncates to 6 decimals)")
+    return 0 if n == len(rows) else 1
+
+
+def _study_config(a: argparse.Namespace) -> Any:
+    """The StudyConfig of vfkit study's options; trial length from the scene's [trial]."""
+    from vfkit.study.protocol import StudyConfig
+
+    seconds = a.seconds
+    if a.scene is not None:
+        from vfkit.scene import load_scene
+
+        trial = load_scene(a.scene).spec.trial  # the scene's [trial] table, if any
+        if seconds is None and trial is not None:
+            seconds = trial.seconds
+    return StudyConfig(
+        users=a.users,
+        trials=a.trials,
+        seconds=30.0 if seconds is None else seconds,
+        seed=a.seed,
+        record_rate=a.record_rate,
+        scene=None if a.scene is None else str(Path(a.scene).resolve()),
+        contour=None if a.contour is None else str(Path(a.contour).resolve()),
+    )
+
+
+def _cmd_study(a: argparse.Namespace) -> int:
+    """vfkit study: the seed's protocol, simulated (or --live), its tests and report."""
+    from vfkit.study.protocol import run_study
+
+    cfg = _study_config(a)
+    out = _results_folder(a.out)
+    if a.live:
+        return _study_live(a, cfg, out)
+
+    def progress(done: int, total: int, eta: float) -> None:
+        if not a.json:
+            _progress_bar(done, total, "" if eta != eta else f", about {eta:.0f} s left")
+
+    res = run_study(cfg, out, workers=a.workers, ray_address=a.ray, progress=progress)
+    if not a.json:
+        print(file=sys.stderr)
+    if a.report:
+        from vfkit.study.protocol import _scene_source
+        from vfkit.study.report import write_report
+        from vfkit.study.trial import study_scene
+
+        path = write_report(out, res, study_scene(*_scene_source(cfg)))
+        if not a.json:
+            print(f"report: {path}", file=sys.stderr)
+    keys = ("task", "user", "mean_without_mm", "mean_with_mm", "p_seed_test", "p_paired")
+    tests = [{k: t[k] for k in keys} for t in res["tests"]]
+    if a.json:
+        print(json.dumps({"tests": tests, "out": str(out)}))
+    else:
+        print(
+            f"{'task':7}{'user':>5}{'without (mm)':>14}{'with (mm)':>11}{'p (seed)':>11}"
+            f"{'p (paired)':>12}"
+        )
+        for t in tests:
+            print(
+                f"{t['task']:7}{t['user']:>5}{t['mean_without_mm']:>14.3f}"
+                f"{t['mean_with_mm']:>11.3f}{t['p_seed_test']:>11.6f}{t['p_paired']:>12.6f}"
+            )
+    return 0
+
+
+def _registration(path: str) -> tuple[Any, Any]:
+    """A tracker registration file: (T_tracker_robot (4, 4) m, tip_mm (3,))."""
+    import numpy as np
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        T = np.asarray(data["T_tracker_robot"], dtype=float)
+        tip = np.asarray(data.get("tip_mm", [0.0, 0.0, 0.0]), dtype=float)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"--registration {path}: {e}") from None
+    R = T[:3, :3] if T.shape == (4, 4) else None
+    rigid = R is not None and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+    if not (rigid and np.isfinite(T).all() and np.allclose(T[3], [0, 0, 0, 1])):
+        raise ValueError(f"--registration {path}: T_tracker_robot must be a rigid 4x4 transform")
+    if tip.shape != (3,) or not np.isfinite(tip).all():
+        raise ValueError(f"--registration {path}: tip_mm must be [x, y, z]")
+    return T, tip
+
+
+def _live_tracker(a: argparse.Namespace) -> Any:
+    """vfkit study --live's tracker thread: None for the simulated Vicra, else the NDI
+    tracker of --rom, --tracker-port and --registration."""
+    if a.tracker != "ndi":
+        return None
+    if not a.rom:
+        raise ValueError("--tracker ndi needs --rom FILE.rom (the tool's NDI ROM file)")
+    if not a.registration:
+        raise ValueError(
+            '--tracker ndi needs --registration FILE.json: {"T_tracker_robot": 4x4 '
+            '(the robot base in the tracker\'s frame, m), "tip_mm": [x, y, z] (the tool '
+            "tip in the marker's frame)}; without it the tracker's positions are not in "
+            "the robot's frame"
+        )
+    T, tip = _registration(a.registration)
+    from vfkit.study.live import TrackerThread
+    from vfkit.study.tracker import ndi_tracker
+
+    return TrackerThread(ndi_tracker(a.rom, a.tracker_port), T, tip)
+
+
+def _study_live(a: argparse.Namespace, cfg: Any, out: Path) -> int:
+    """vfkit study --live: the protocol with real participants at the station's page."""
+    import threading
+
+    access = _page_access(a)
+    _early_page_process()
+    from vfkit.station.live import LiveStation
+    from vfkit.study.live import LiveStudy
+
+    tracker = _live_tracker(a)
+    scene = _station_scene(a)
+    from vfkit.station.config import page_master
+
+    st = LiveStation("plane", vf=False, scene=scene, master=page_master(), master_source="page")
+    try:
+        study = LiveStudy(st, cfg, out, tracker=tracker)
+        page = st.serve_page(host=a.host, port=a.port, **access)
+        net = st.serve_igtl(port=a.igtl_port)
+    except BaseException:
+        st.close()
+        raise
+    print(
+        f"OpenIGTLink on {net.port}; {study.status()['done']}/{len(study.specs)} trials "
+        "already written; Ctrl-C stops",
+        file=sys.stderr,
+        flush=True,
+    )
+    _say_page(page, a, "study page")
+
+    def stop_when_done() -> None:
+        while study.state != "done" and not st._stop.is_set():
+            time.sleep(0.2)
+        time.sleep(2.0)
+        st.stop()
+
+    threading.Thread(target=stop_when_done, daemon=True).start()
+    try:
+        st.run(None, realtime="auto")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        st.close()
+        if tracker is not None:
+            tracker.close()
+    y = study.status()
+    msg = f"{y['done']}/{y['total']} trials written to {out}"
+    if a.json:
+        print(json.dumps({"done": y["done"], "total": y["total"], "out": str(out)}))
+    else:
+        print(msg + ("; results.json and report.html too" if y["state"] == "done" else ""))
+    return 0
+
+
+def _cmd_sweep(a: argparse.Namespace) -> int:
+    """vfkit sweep: a fixture gain varied over the simulated population."""
+    from vfkit.study.sweep import SweepConfig, run_sweep
+
+    try:
+        values = [float(v) for v in a.values.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(
+            f"--values must be numbers separated by commas, got {a.values!r}"
+        ) from None
+    cfg = SweepConfig(
+        task=a.task,
+        gain=a.gain,
+        values=values,
+        users=a.users,
+        trials=a.trials,
+        seconds=a.seconds,
+        seed=a.seed,
+    )
+
+    def progress(done: int, total: int) -> None:
+        if not a.json:
+            print(f"\r{done}/{total} trials", end="", file=sys.stderr, flush=True)
+
+    res = run_sweep(cfg, a.out, workers=a.workers, ray_address=a.ray, progress=progress)
+    if a.json:
+        print(json.dumps(res))
+        return 0
+    print(file=sys.stderr)
+    w = res["without_vf"]
+    print(
+        f"{cfg.task}: {cfg.gain} swept over {len(values)} values, {cfg.users} users x "
+        f"{cfg.trials} trials each; figure: {Path(a.out) / 'sweep.png'}"
+    )
+    print(f"{'value':>12}{'table (mm)':>12}{'task time (s)':>15}")
+    print(f"{'without VF':>12}{w['table_mm']:>12.3f}{w['task_time_s']:>15.2f}")
+    for p in res["points"]:
+        print(f"{p['value']:>12.6g}{p['table_mm']:>12.3f}{p['task_time_s']:>15.2f}")
+    return 0
+
+
+def _cmd_calibrate(a: argparse.Namespace) -> int:
+    """vfkit calibrate: the operator population fitted on the seed's without-VF columns."""
+    from vfkit.study.calibrate import calibrate
+
+    out = _file_in_folder(a.out)
+    say = _say(a.json)
+    say(f"calibrating the 6 seed users on the without-VF columns ({a.rounds} rounds)")
+    cal = calibrate(rounds=a.rounds, trials=a.trials, seconds=a.seconds, seed=a.seed, progress=say)
+    _write_atomic(out, json.dumps(cal, indent=1))
+    if a.json:
+        print(json.dumps(cal))
+    else:
+        say(f"written: {out}")
+    return 0
+
+
+def _live_args(sy: argparse.ArgumentParser) -> None:
+    """vfkit study's --live options: the page, OpenIGTLink and the tracker."""
+    sy.add_argument(
+        "--live",
+        action="store_true",
+        help="real participants at the station: the page prompts each trial",
+    )
+    sy.add_argument("--host", default="127.0.0.1", help="--live: the page's host")
+    _page_access_args(sy)
+    sy.add_argument("--port", type=_port, default=8080, help="--live: the page's port")
+    sy.add_argument("--igtl-port", type=_port, default=18944, help="--live: OpenIGTLink port")
+    sy.add_argument(
+        "--tracker",
+        choices=("sim", "ndi"),
+        default="sim",
+        help="--live: the simulated Vicra (sim) or a real NDI tracker (ndi)",
+    )
+    sy.add_argument("--rom", metavar="FILE.rom", help="--tracker ndi: the tool's ROM file")
+    sy.add_argument("--tracker-port", default=None, help="--tracker ndi: its serial port")
+    sy.add_argument(
+        "--registration",
+        metavar="FILE.json",
+        help="--tracker ndi: {T_tracker_robot: 4x4 m, tip_mm: [x, y, z]} (required)",
+    )
+
+
+def _add_study(sub: argparse._SubParsersAction) -> None:
+    """vfkit study's parser."""
+    sy = sub.add_parser(
+        "study", help="the seed's protocol in silico: simulated users, trials, tests, report"
+    )
+    sy.add_argument("--users", type=_count, default=6, help="simulated users (6)")
+    sy.add_argument(
+        "--trials", type=_int_at_least(2), default=5, help="trials per condition, task and user (5)"
+    )
+    sy.add_argument("--out", required=True, metavar="DIR", help="the study folder (resumable)")
+    sy.add_argument("--seed", type=_seed, default=0, help="study seed (0)")
+    sy.add_argument(
+        "--seconds",
+        type=_seconds(600.0),
+        default=None,
+        help="simulated seconds per trial (the scene's [trial] seconds, else 30)",
+    )
+    sy.add_argument(
+        "--scene",
+        metavar="FILE.toml",
+        default=None,
+        help="the tasks: plane 'table', closed curve 'circle', fixtures plane, curve and "
+        "within, [trial] seconds (default: the seed's tasks)",
+    )
+    sy.add_argument(
+        "--record-rate",
+        type=float,
+        default=20.0,
+        help="rows per second in each trial file (20, the tracker's rate)",
+    )
+    _parallel_args(sy)
+    sy.add_argument("--no-report", dest="report", action="store_false", help="skip DIR/report.html")
+    sy.add_argument("--json", action="store_true", help="print one JSON object")
+    sy.add_argument(
+        "--contour", metavar="FILE.json", help="a drawn region as the tasks' plane and curve"
+    )
+    _live_args(sy)
+    sy.set_defaults(func=_cmd_study)
+
+
+def _trial_seconds_arg(p: argparse.ArgumentParser) -> None:
+    """--seconds: simulated seconds per trial, 30 unless given."""
+    p.add_argument(
+        "--seconds", type=_seconds(600.0), default=30.0, help="simulated seconds per trial (30)"
+    )
+
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    """vfkit sweep's parser."""
+    sw = sub.add_parser("sweep", help="vary a fixture gain over the simulated population")
+    sw.add_argument("--task", choices=TASKS, required=True, help="the task whose fixture is swept")
+    sw.add_argument("--gain", required=True, help="a gain of the task's fixture, e.g. k_tau")
+    sw.add_argument("--values", required=True, help="comma-separated values, e.g. 0.01,0.1,1")
+    sw.add_argument("--out", required=True, metavar="DIR", help="the sweep folder (resumable)")
+    sw.add_argument("--users", type=_count, default=6, help="simulated users (6)")
+    sw.add_argument("--trials", type=_count, default=2, help="trials per user and value (2)")
+    _trial_seconds_arg(sw)
+    sw.add_argument("--seed", type=_seed, default=0, help="sweep seed (0)")
+    _parallel_args(sw)
+    sw.add_argument("--json", action="store_true", help="print the results as JSON")
+    sw.set_defaults(func=_cmd_sweep)
+
+
+def _add_calibrate(sub: argparse._SubParsersAction) -> None:
+    """vfkit calibrate's parser."""
+    cb = sub.add_parser(
+        "calibrate", help="fit the operator population on the seed's without-VF columns"
+    )
+    cb.add_argument("--out", required=True, metavar="FILE.json", help="the calibration file")
+    cb.add_argument("--rounds", type=_count, default=5, help="fixed-point rounds (5)")
+    cb.add_argument("--trials", type=_count, default=3, help="trials per task and round")
+    _trial_seconds_arg(cb)
+    cb.add_argument("--seed", type=_seed, default=0, help="calibration seed (0)")
+    cb.add_argument("--json", action="store_true", help="print the calibration as JSON")
+    cb.set_defaults(func=_cmd_calibrate)
+
+
+def _add_tables(sub: argparse._SubParsersAction) -> None:
+    """vfkit tables' parser."""
+    tb = sub.add_parser(
+        "tables", help="recompute the seed's Tables IV.2-IV.4 and name the test it ran"
+    )
+    tb.add_argument("--json", action="store_true", help="one JSON list of (task, user) objects")
+    tb.set_defaults(func=_cmd_tables)
+
+
+#: This group's commands: name -> the function that adds its parser to ``sub``.
+PARSERS: dict[str, AddParser] = {
+    "study": _add_study,
+    "sweep": _add_sweep,
+    "calibrate": _add_calibrate,
+    "tables": _add_tables,
+}
