@@ -64,6 +64,7 @@ KERNEL_SOURCES = (
     "robot/resolved_rates.py",
     "sim/plant.py",
     "study/operator.py",
+    "station/operator.py",
     "geometry/surface.py",
 )
 #: Cache folders of other keys older than this are pruned (days).

@@ -8,14 +8,18 @@ at the real tool (what a person sees), not at the controller's estimate.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from vfkit._jit import jit
 from vfkit.geometry import Curve, Plane
 
 #: Tremor draws taken at once (rows of three).
 _NOISE_BLOCK = 1024
+#: Ticks of reference, drift and tremor computed at once.
+_WINDOW = 8192
 
 
 @dataclass
@@ -32,7 +36,6 @@ class ScriptedOperator:
     speed: float = 0.02  # m/s, reference speed along the path
     dt: float = 1e-3
     seed: int = 0
-    _noise: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
 
     def __post_init__(self) -> None:
         if self.task not in ("plane", "curve", "within"):
@@ -50,27 +53,18 @@ class ScriptedOperator:
             u, v = self.plane.coordinates(pts).T  # n = x1 × x2 / |x1 × x2|: same orientation
             area = 0.5 * float(np.sum(u * np.roll(v, -1) - np.roll(u, -1) * v))  # shoelace
             self._outward_sign = 1.0 if area >= 0.0 else -1.0
-        self._a = np.exp(-self.dt / self.tremor_tau)
-        self._z: list = []  # a block of the tremor's normal draws, and the next one's index
-        self._k = _NOISE_BLOCK
-        self._normal = [float(x) for x in self.plane.normal]
+        a = float(np.exp(-self.dt / self.tremor_tau))
+        # the compiled tick's state: gain, OU factors, plane normal, last row, tremor (3)
+        self._state = np.array(
+            [self.gain, a, math.sqrt(1 - a * a) * self.tremor, *self.plane.normal, -1, 0, 0, 0],
+            dtype=np.float64,
+        )
+        self._z = np.empty((0, 3))  # the tremor's draws from tick _z_from on
+        self._z_from = 0
+        self._ref = np.empty((0, 3))  # the window: references, drifts, draws from tick _w0
+        self._w0, self._k_now = 0, 0
+        self._out = np.zeros(6)
         self.t0 = 0.0
-
-    def _arc(self, t: float) -> float:
-        """Arc length (m) of the reference at time t: round a closed curve, back and forth
-        along an open one."""
-        s = self.speed * t
-        if self.curve.closed:
-            return s
-        L = self.curve.length
-        s = s % (2.0 * L)
-        return s if s <= L else 2.0 * L - s
-
-    def _outward(self, s: float) -> np.ndarray:
-        h = min(1e-4, 0.01 * self.curve.length)
-        tan = self.curve.point_at(s + h) - self.curve.point_at(s - h)
-        m = self._outward_sign * np.cross(tan, self.plane.normal)
-        return m / np.linalg.norm(m)
 
     def outward_many(self, s: np.ndarray) -> np.ndarray:
         """The unit in-plane normals (n, 3) pointing out of the curve at arc lengths s (n,)
@@ -86,36 +80,66 @@ class ScriptedOperator:
         along the curve by arc length at ``speed``: on the curve (curve), along the rim and a
         little past it (within: from 9 % of the mean radius inside to 3 % outside), in and out
         between the curve and its centroid (plane). ``reference(0)`` is where the task starts."""
-        s = self._arc(t)
+        return self.references(np.array([float(t)]))[0]
+
+    def references(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`reference` at many times t (n,) s: (n, 3) m."""
+        t = np.asarray(t, dtype=np.float64)
+        s = self.speed * t
+        if not self.curve.closed:  # back and forth along an open curve
+            L = self.curve.length
+            s = np.mod(s, 2.0 * L)
+            s = np.where(s <= L, s, 2.0 * L - s)
         on = self.curve.point_at(s)
         if self.task == "curve":
             return on
         if self.task == "within":
-            delta = self.radius * (-0.03 + 0.06 * np.sin(0.7 * t))  # pushes up to 3 % past the rim
-            return on + delta * self._outward(s)
+            delta = self.radius * (-0.03 + 0.06 * np.sin(0.7 * t))  # up to 3 % past the rim
+            return on + delta[:, None] * self.outward_many(s)
         k = 0.75 + 0.25 * np.cos(0.3 * t)
-        return self.center + k * (on - self.center)
+        return self.center + k[:, None] * (on - self.center)
 
     def twist(self, t: float, tip: np.ndarray) -> np.ndarray:
-        """Commanded twist at time t given the tool tip position (3,) the operator sees.
+        """Commanded twist (6,) at time t (s, the plant's) given the tool tip position (3,)
+        the operator sees; the operator's buffer, overwritten by the next call (copy it to
+        keep it).
 
-        Once per control tick: the tremor's normal draws come in blocks (the same stream
-        as one draw of three per tick) and the arithmetic is on floats, element by element
-        as the array expressions it stands for."""
-        a = self._a
-        if self._k >= _NOISE_BLOCK:
-            self._z = self._rng.standard_normal((_NOISE_BLOCK, 3)).tolist()
-            self._k = 0
-        z = self._z[self._k]
-        self._k += 1
-        c = np.sqrt(1 - a * a) * self.tremor
-        n = self._noise
-        for i in range(3):  # OU tremor: n ← a n + √(1 − a²) σ z
-            n[i] = a * n[i] + c * z[i]
-        tt = t - self.t0
-        r = self.reference(tt)
-        w = self.drift * np.sin(0.5 * tt)  # the slow drift along the plane normal
-        g, nrm = self.gain, self._normal
-        return np.array(
-            [(g * (r[i] - tip[i]) + n[i]) + w * nrm[i] for i in range(3)] + [0.0, 0.0, 0.0]
-        )
+        The operator's tick k = round((t − t0)/dt) picks its reference, drift and tremor
+        draw from a window of :data:`_WINDOW` ticks computed at once (the tremor's normal
+        draws in blocks of :data:`_NOISE_BLOCK`, one row of three per tick); the tremor's
+        Ornstein-Uhlenbeck state advances once per tick, whatever the number of calls."""
+        k = int(round((t - self.t0) / self.dt))
+        k = max(k, self._k_now)  # time runs forwards: an earlier t is the last tick again
+        if k >= self._w0 + self._ref.shape[0]:
+            self._window(k)
+        _scripted_tick(k - self._w0, k, tip, self._ref, self._w, self._zw, self._state, self._out)
+        self._k_now = k
+        return self._out
+
+    def _window(self, k: int) -> None:
+        """References, drifts and tremor draws for ticks k … k + _WINDOW − 1."""
+        tt = (k + np.arange(_WINDOW)) * self.dt
+        self._ref = np.ascontiguousarray(self.references(tt))
+        self._w = self.drift * np.sin(0.5 * tt)  # the slow drift along the plane normal
+        need = k + _WINDOW - self._z_from
+        while self._z.shape[0] < need:  # the draws in blocks, as one stream
+            block = self._rng.standard_normal((_NOISE_BLOCK, 3))
+            self._z = np.concatenate([self._z, block])
+        self._zw = np.ascontiguousarray(self._z[k - self._z_from : k - self._z_from + _WINDOW])
+        self._z, self._z_from = self._z[k - self._z_from :], k  # what the next window needs
+        self._w0 = k
+
+
+@jit
+def _scripted_tick(i, k, tip, ref, w, z, state, out):  # pragma: no cover - compiled
+    """Tick k (window row i) of the scripted operator: the tremor's OU state
+    n ← a n + √(1 − a²) σ z advanced once for a new tick, then the twist
+    g (r − tip) + n + w n̂ (state: [gain, a, √(1 − a²) σ, n̂ (3), last tick, n (3)])."""
+    g, a, c = state[0], state[1], state[2]
+    if k != state[6]:
+        for j in range(3):
+            state[7 + j] = a * state[7 + j] + c * z[i, j]
+        state[6] = k
+    for j in range(3):
+        out[j] = (g * (ref[i, j] - tip[j]) + state[7 + j]) + w[i] * state[3 + j]
+        out[3 + j] = 0.0

@@ -116,10 +116,11 @@ def run_task(
         )
         rec = Recorder(record, meta)
     op.t0 = plant.t
+    tip = plant.tip_view  # the true tip (the operator's kernel reads it)
     runner = LoopRunner(
         plant,
         ctrl,
-        source=lambda t, c: op.twist(t, plant.tip()),
+        source=lambda t, c: op.twist(t, tip),
         paced=paced,
         on_tick=_observer(scorer, rec, op),
         deadline=deadline,
@@ -201,7 +202,7 @@ def _observer(
     ``rec``, every tick to the recording (its time since the trial started)."""
 
     def on_tick(t: float, pl: PumaPlant, c: Controller) -> None:
-        tip = pl.tip()
+        tip = pl.tip_view  # copied by the scorer and the recorder
         scorer.add(tip)
         if rec is not None:
             d = pl.data
