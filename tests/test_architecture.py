@@ -112,3 +112,42 @@ def test_the_check_sees_an_upward_import(tmp_path, monkeypatch):
     )
     monkeypatch.setattr(sys.modules[__name__], "ROOT", pkg)
     assert edges() == {"geometry": {"station": ["geometry/x.py"], "study": ["geometry/x.py"]}}
+
+
+#: The longest function docs/architecture.md allows (lines, signature and docstring included).
+FUNCTION_MAX = 120
+#: A longer file needs its row in docs/architecture.md's "Files over 600 lines".
+FILE_MAX = 600
+DOC = ROOT.parents[1] / "docs" / "architecture.md"
+
+
+def _long_functions(root: Path) -> list[str]:
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = node.end_lineno - node.lineno + 1
+                if n > FUNCTION_MAX:
+                    out.append(f"{path.relative_to(root)}:{node.lineno} {node.name} ({n} lines)")
+    return out
+
+
+def test_no_function_is_longer_than_the_document_allows():
+    assert not _long_functions(ROOT), _long_functions(ROOT)
+
+
+def test_every_long_file_has_its_reason_in_the_document():
+    section = DOC.read_text(encoding="utf-8").split("## Files over 600 lines", 1)[1]
+    listed = {row.split("`")[1] for row in section.splitlines() if row.startswith("| `")}
+    long = {
+        str(p.relative_to(ROOT))
+        for p in ROOT.rglob("*.py")
+        if len(p.read_text(encoding="utf-8").splitlines()) > FILE_MAX
+    }
+    assert long <= listed, sorted(long - listed)
+
+
+def test_the_length_check_sees_a_long_function(tmp_path):
+    body = "\n".join(f"    x{i} = {i}" for i in range(FUNCTION_MAX))
+    (tmp_path / "m.py").write_text(f"def f():\n{body}\n\ndef g():\n    return 1\n")
+    assert _long_functions(tmp_path) == [f"m.py:1 f ({FUNCTION_MAX + 1} lines)"]
