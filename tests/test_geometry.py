@@ -171,6 +171,18 @@ def test_inside_and_signed_distance_match_shapely(seed):
         assert sd == pytest.approx(dist if inside else -dist, abs=1e-9)
 
 
+@given(st.integers(0, 10_000))
+def test_signed_distances_of_many_points_are_the_single_points_ones(seed):
+    rng = np.random.default_rng(seed)
+    P = star_polygon(rng)
+    assume(Polygon(P[:, :2]).is_valid)
+    view = Curve(P, closed=True).planar_view(XY)
+    Q = np.column_stack([rng.uniform(-1.2, 1.2, (40, 2)), 0.2 + rng.normal(size=40)])
+    many = view.signed_distances(Q)
+    assert many.shape == (40,)
+    np.testing.assert_allclose(many, [view.signed_distance(q) for q in Q], rtol=0, atol=1e-12)
+
+
 def test_clockwise_and_counter_clockwise_contours_agree():
     sq = np.array([[0, 0, 0.2], [1, 0, 0.2], [1, 1, 0.2], [0, 1, 0.2]])
     for pts in (sq, sq[::-1]):

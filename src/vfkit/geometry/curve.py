@@ -357,6 +357,22 @@ class _PlanarView:
         k, t, d2 = self.flat.query(q)
         return float(_signed(q, self.flat.index, self.out_seg, self.out_vert, k, t, d2))
 
+    def signed_distances(self, P: np.ndarray) -> np.ndarray:
+        """:meth:`signed_distance` of many points P (N, 3) m: (N,) m, positive inside."""
+        Q = np.ascontiguousarray(self.plane.closest_point(np.asarray(P, dtype=np.float64)))
+        n = Q.shape[0]
+        k, t, d2 = np.empty(n, dtype=np.int64), np.empty(n), np.empty(n)
+        K.closest_many(Q, self.flat._F, self.flat._I, k, t, d2)
+        ix, nv = self.flat.index, len(self.out_vert)
+        N = np.where(
+            (t <= 0.0)[:, None],
+            self.out_vert[k],
+            np.where((t >= 1.0)[:, None], self.out_vert[(k + 1) % nv], self.out_seg[k]),
+        )
+        side = np.einsum("ij,ij->i", Q - (ix.A[k] + t[:, None] * ix.D[k]), N)
+        d = np.sqrt(d2)
+        return np.where(side > 0.0, -d, d)
+
 
 def _signed(q, ix, out_seg, out_vert, k, t, d2):
     n = out_vert[k] if t <= 0.0 else out_vert[(k + 1) % len(out_vert)] if t >= 1.0 else out_seg[k]

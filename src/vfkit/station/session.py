@@ -296,7 +296,7 @@ def deviations(task: str, track: np.ndarray, scene: Scene) -> tuple[np.ndarray, 
     dp = np.abs(plane.signed_distance(track)) * 1e3
     if task == "within":  # only deviations outside the contour count (Chapter IV)
         view = curve.planar_view(plane)
-        dc = np.array([max(0.0, -view.signed_distance(p)) for p in track]) * 1e3
+        dc = np.maximum(0.0, -view.signed_distances(track)) * 1e3
     else:
         _, d, _ = curve.closest_points(plane.closest_point(track))
         dc = d * 1e3
