@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -129,11 +130,10 @@ def test_run_prints_the_metrics_as_json(tmp_path):
         assert np.isfinite(res[key])
     assert res["task"] == "curve" and res["vf"] is True and res["realtime_factor"] > 1
     scene = tmp_path / "hard.toml"
-    text = seed_scene_text().replace(
-        '[fixtures.plane]\ntype = "plane"\nplane = "table"\nka = 1.0\nk_tau = 0.1',
-        '[fixtures.plane]\ntype = "plane"\nplane = "table"\nka = 1.0\nk_tau = 0.0',
+    text, n = re.subn(  # the plane fixture's k_tau, whatever its comment
+        r"(\[fixtures\.plane\][^\[]*?\nk_tau = )0\.1", r"\g<1>0.0", seed_scene_text()
     )
-    assert "k_tau = 0.0" in text
+    assert n == 1
     scene.write_text(text)
     r = vfkit("run", "--task", "plane", "--seconds", "1", "--scene", str(scene), "--json")
     assert r.returncode == 0, r.stderr

@@ -515,9 +515,32 @@ def packaged_scene(name: str = "seed_tasks") -> Scene:
     return loads_scene(f.read_text(), source=f"{name}.toml")
 
 
-def load_scene(path: str | Path) -> Scene:
-    """Read and build a scene TOML file; SceneError (a ValueError) says what is wrong."""
+def packaged_scenes() -> list[str]:
+    """The names of the scenes shipped with vfkit (``seed_tasks``, its variants, ...)."""
+    from importlib import resources
+
+    d = resources.files("vfkit").joinpath("scenes")
+    return sorted(f.name.removesuffix(".toml") for f in d.iterdir() if f.name.endswith(".toml"))
+
+
+def scene_file(path: str | Path) -> Path:
+    """The scene file ``path`` names: a file, or a packaged scene's name (``seed_tasks``,
+    ``seed_tasks_equations``: see :func:`packaged_scenes`) where no such file exists."""
     p = Path(path)
+    name = str(path)
+    if not p.exists() and "/" not in name and not name.endswith(".toml"):
+        from importlib import resources
+
+        f = resources.files("vfkit").joinpath(f"scenes/{name}.toml")
+        if f.is_file():
+            return Path(str(f))
+    return p
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and build a scene TOML file (or a packaged scene by name, :func:`scene_file`);
+    SceneError (a ValueError) says what is wrong."""
+    p = scene_file(path)
     try:
         if p.is_dir():
             raise SceneError(f"scene file {p} is a folder; give a .toml file")
@@ -526,7 +549,10 @@ def load_scene(path: str | Path) -> Scene:
             raise SceneError(f"scene file {p} is {size:,} bytes (at most {MAX_SCENE_BYTES:,})")
         raw = p.read_bytes()
     except OSError as e:
-        raise SceneError(f"cannot read scene file {p}: {e.strerror or e}") from None
+        hint = ""
+        if "/" not in str(path) and not str(path).endswith(".toml"):
+            hint = f" (a packaged scene is one of: {', '.join(packaged_scenes())})"
+        raise SceneError(f"cannot read scene file {p}: {e.strerror or e}{hint}") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:

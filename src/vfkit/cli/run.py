@@ -290,7 +290,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "--scene",
         metavar="FILE",
         help="scene TOML with a plane 'table', a curve 'circle' and a fixture named like the "
-        "task; its [plant] and [controller] tables apply (default: the packaged seed scene)",
+        "task; its [plant] and [controller] tables apply (default: the packaged seed scene, "
+        "the fixture as Appendix B applies it; seed_tasks_equations: the equations alone)",
     )
     r.add_argument(
         "--contour",

@@ -333,7 +333,8 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
         metavar="FILE.toml",
         default=None,
         help="the tasks: plane 'table', closed curve 'circle', fixtures plane, curve and "
-        "within, [trial] seconds (default: the seed's tasks)",
+        "within, [trial] seconds (default: the seed's tasks with Appendix B's fixture; "
+        "seed_tasks_equations: the equations alone)",
     )
     sy.add_argument(
         "--record-rate",

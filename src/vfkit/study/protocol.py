@@ -65,7 +65,9 @@ def _scene_source(config: StudyConfig) -> tuple[str | None, str | None]:
 
     text, base = None, None
     if config.scene is not None:
-        p = Path(config.scene)
+        from vfkit.scene import scene_file
+
+        p = scene_file(config.scene)
         try:
             text = p.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as e:
