@@ -14,7 +14,7 @@ from scipy import signal as sps
 
 from vfkit.station.recording import read_recording
 from vfkit.study.operator import OperatorModel, OperatorParams, _ou, _tremor, min_jerk_arc
-from vfkit.study.protocol import StudyConfig, plan, run_study, trial_seed
+from vfkit.study.protocol import TASKS, StudyConfig, plan, run_study, trial_seed
 from vfkit.study.tracker import SimulatedVicra, tool_position
 from vfkit.study.trial import TrialSpec, metrics, run_trial, study_scene
 
@@ -127,7 +127,7 @@ def test_the_fixture_reduces_the_table_metric_in_every_task():
 
 # ------------------------------------------------------------------------------ protocol
 def test_the_plan_is_randomised_recorded_and_seeded_by_identity():
-    cfg = StudyConfig(users=2, trials=3, seconds=1.0, seed=5)
+    cfg = StudyConfig(users=2, trials=3, seconds=1.0, seed=5, order="random")
     a, b = plan(cfg), plan(cfg)
     assert [s.name for s in a] == [s.name for s in b]
     assert len(a) == 2 * 3 * 2 * 3 and len({s.name for s in a}) == len(a)
@@ -140,6 +140,24 @@ def test_the_plan_is_randomised_recorded_and_seeded_by_identity():
     assert [s.name for s in other] != [s.name for s in a]
     s = a[0]
     assert s.seed == trial_seed(5, s.user, s.task, s.condition, s.trial)
+
+
+def test_the_seeds_order_is_the_default_and_changes_only_the_recorded_order():
+    cfg = StudyConfig(users=2, trials=3, seconds=1.0, seed=5)
+    assert cfg.order == "seed"
+    seeded, rnd = plan(cfg), plan(cfg.model_copy(update={"order": "random"}))
+    for user in (1, 2):
+        mine = [(s.task, s.condition, s.trial) for s in seeded if s.user == user]
+        # Chapter IV: the tasks in turn, five (here three) without, then as many with
+        assert mine == [
+            (task, cond, k) for task in TASKS for cond in ("no_vf", "vf") for k in (1, 2, 3)
+        ]
+    by_name = {s.name: s for s in rnd}
+    assert {s.name for s in seeded} == set(by_name)
+    for s in seeded:  # the same trials, the same seeds and operators: only the order moves
+        r = by_name[s.name]
+        assert (r.seed, r.params, r.seconds) == (s.seed, s.params, s.seconds)
+    assert [s.name for s in seeded] != [s.name for s in rnd]
 
 
 def _small(tmp_path, name):
@@ -213,8 +231,16 @@ def test_the_study_command_line_and_its_report(tmp_path):
             "mean_with_mm",
             "p_seed_test",
             "p_paired",
+            "p_holm",
         }
         assert t["user"] == 1 and t["mean_with_mm"] < t["mean_without_mm"]
+        assert t["p_seed_test"] <= t["p_holm"] <= min(1.0, 3 * t["p_seed_test"])
+    assert [g["task"] for g in res["group"]] == ["plane", "curve", "within"]
+    for g in res["group"]:  # one user: no test across users, null in strict JSON
+        assert set(g) == {"task", "p_paired_users", "p_mixed", "effect_mm", "effect_mm_ci"}
+        assert g["p_paired_users"] is None and g["p_mixed"] is None
+        assert g["effect_mm_ci"] == [None, None] and g["effect_mm"] > 0
+    assert "NaN" not in (out / "results.json").read_text()
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 4 and "http" not in html.split("<body>")[1]
     assert {p.name for p in (out / "figures").glob("*.png")} == {
@@ -511,3 +537,24 @@ def test_a_tracker_that_fails_or_stalls_gives_no_positions():
     M[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]
     M[:3, 3] = [500.0, 0.0, 0.0]
     assert np.allclose(tool_position(M, None, np.array([0.0, 0.0, 100.0])), [0.6, 0.0, 0.0])
+
+
+def test_the_seed_tasks_apply_appendix_b_and_the_equations_are_a_variant():
+    from vfkit.scene import load_scene, packaged_scene
+
+    appb, eq = packaged_scene(), load_scene("seed_tasks_equations")
+    for name in ("plane", "curve", "within"):
+        a, e = appb.fixtures[name], eq.fixtures[name]
+        assert a.gains()["activation_distance"] == 0.01  # epsilon_plane
+        assert e.gains()["activation_distance"] == math.inf
+        assert a.gains()["eps_plane"] == e.gains()["eps_plane"] == 0.001
+        assert e.k_tau_schedule is None and e.pull_away_ratio is None
+    for name in ("plane", "within"):  # k_tau_computed multiplies null_P_pi in modes 1 and 3
+        assert appb.fixtures[name].k_tau_schedule == (500.0, -0.002)
+        assert appb.fixtures[name].pull_away_ratio == 2.0
+    curve = appb.fixtures["curve"]  # mode 2: plain k_tau on all but the tangent
+    assert curve.k_tau_schedule is None and curve.pull_away_ratio is None
+    assert curve.gains()["k_tau"] == curve.gains()["plane_k_tau"] == 0.1
+    assert eq.fixtures["curve"].gains()["plane_k_tau"] == 0.0
+    with pytest.raises(ValueError, match="a packaged scene is one of: seed_tasks, "):
+        load_scene("seed_task")

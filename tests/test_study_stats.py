@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from vfkit.study.stats import (
+    TASKS,
     paired_test,
     recompute_seed_tables,
     seed_table_data,
@@ -102,3 +103,65 @@ def test_vfkit_tables_json():
         [sys.executable, "-m", "vfkit", "tables"], capture_output=True, text=True
     ).stdout
     assert "Welch" in text and "18 of 18 printed p-values reproduced" in text
+
+
+def _trials(effect: float, users: int = 6, k: int = 5, seed: int = 0) -> list[dict]:
+    """Synthetic trials: per user a level, the fixture lowering it by ``effect`` mm on
+    average (each user by a different amount), noise per trial."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for task in TASKS:
+        for u in range(1, users + 1):
+            level, gain = rng.uniform(2.0, 6.0), effect * rng.uniform(0.6, 1.4)
+            for _ in range(k):
+                out.append(
+                    dict(task=task, user=u, condition="no_vf", table_mm=level + rng.normal(0, 0.5))
+                )
+                out.append(
+                    dict(
+                        task=task,
+                        user=u,
+                        condition="vf",
+                        table_mm=level - gain + rng.normal(0, 0.5),
+                    )
+                )
+    return out
+
+
+def test_the_group_tests_find_an_effect_across_users_and_its_size():
+    from vfkit.study.stats import group_tests
+
+    for g in group_tests(_trials(2.0)):
+        lo, hi = g["effect_mm_ci"]
+        assert lo < g["effect_mm"] < hi and lo < 2.0 < hi  # the CI holds the true reduction
+        assert g["p_paired_users"] < 0.01 and g["p_mixed"] < 0.01
+        assert g["mixed_effect_mm"] == pytest.approx(g["effect_mm"], rel=0.05)
+    for g in group_tests(_trials(0.0, seed=1)):  # no effect: nothing to find
+        assert g["p_paired_users"] > 0.01 and g["p_mixed"] > 0.01
+
+
+def test_one_user_has_no_test_across_users():
+    from vfkit.study.stats import group_tests
+
+    for g in group_tests(_trials(2.0, users=1)):
+        assert math.isnan(g["p_paired_users"]) and math.isnan(g["p_mixed"])
+        assert g["effect_mm"] > 0
+
+
+def test_holms_correction_steps_down():
+    from vfkit.study.stats import holm
+
+    # sorted p (0.01, 0.03, 0.04, 0.5) × (4, 3, 2, 1), made monotone: 0.04, 0.09, 0.09, 0.5
+    np.testing.assert_allclose(holm([0.01, 0.04, 0.03, 0.5]), [0.04, 0.09, 0.09, 0.5])
+    with pytest.raises(ValueError, match="finite"):
+        holm([0.1, float("nan")])
+
+
+def test_across_its_six_users_the_seeds_curve_effect_is_not_significant():
+    from vfkit.study.stats import seed_group_tests
+
+    g = {x["task"]: x for x in seed_group_tests()}
+    assert g["plane"]["p_paired_users"] < 0.001 and g["within"]["p_paired_users"] < 0.001
+    lo, hi = g["curve"]["effect_mm_ci"]  # one user (3) carries most of the curve's effect
+    assert lo < 0.0 < hi and 0.01 < g["curve"]["p_paired_users"] < 0.05
+    assert g["curve"]["effect_mm"] == pytest.approx(10.03, abs=0.01)

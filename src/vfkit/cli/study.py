@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
 def _cmd_tables(a: argparse.Namespace) -> int:
     """vfkit tables: the seed's Tables IV.2-IV.4 recomputed; exit 1 unless all reproduce."""
-    from vfkit.study.stats import recompute_seed_tables
+    from vfkit.study.stats import recompute_seed_tables, seed_group_tests
 
     rows = recompute_seed_tables()
     if a.json:
@@ -69,11 +69,23 @@ def _cmd_tables(a: argparse.Namespace) -> int:
         )
     n = sum(r["reproduced"] for r in rows)
     print(f"{n} of {len(rows)} printed p-values reproduced (the seed truncates to 6 decimals)")
+    print(
+        "\nAcross the six users (not in the seed): the mean reduction with its 95 % CI, the "
+        "paired t-test\non the users' means and a mixed model of every trial (right-tailed)."
+    )
+    print(f"{'task':7}{'reduction (mm)':>16}{'95 % CI':>18}{'p (paired)':>12}{'p (mixed)':>11}")
+    for g in seed_group_tests():
+        lo, hi = g["effect_mm_ci"]
+        print(
+            f"{g['task']:7}{g['effect_mm']:>16.3f}{f'[{lo:.2f}, {hi:.2f}]':>18}"
+            f"{g['p_paired_users']:>12.6f}{g['p_mixed']:>11.2e}"
+        )
     return 0 if n == len(rows) else 1
 
 
 def _study_config(a: argparse.Namespace) -> Any:
     """The StudyConfig of vfkit study's options; trial length from the scene's [trial]."""
+    from vfkit.scene import scene_file
     from vfkit.study.protocol import StudyConfig
 
     seconds = a.seconds
@@ -89,14 +101,15 @@ def _study_config(a: argparse.Namespace) -> Any:
         seconds=30.0 if seconds is None else seconds,
         seed=a.seed,
         record_rate=a.record_rate,
-        scene=None if a.scene is None else str(Path(a.scene).resolve()),
+        scene=None if a.scene is None else str(scene_file(a.scene).resolve()),
         contour=None if a.contour is None else str(Path(a.contour).resolve()),
+        order=a.order,
     )
 
 
 def _cmd_study(a: argparse.Namespace) -> int:
     """vfkit study: the seed's protocol, simulated (or --live), its tests and report."""
-    from vfkit.study.protocol import run_study
+    from vfkit.study.protocol import run_study, strict
 
     cfg = _study_config(a)
     out = _results_folder(a.out)
@@ -119,19 +132,30 @@ def _cmd_study(a: argparse.Namespace) -> int:
         if not a.json:
             print(f"report: {path}", file=sys.stderr)
     keys = ("task", "user", "mean_without_mm", "mean_with_mm", "p_seed_test", "p_paired")
-    tests = [{k: t[k] for k in keys} for t in res["tests"]]
+    tests = [{k: t[k] for k in (*keys, "p_holm")} for t in res["tests"]]
+    gkeys = ("task", "p_paired_users", "p_mixed", "effect_mm", "effect_mm_ci")
+    group = [{k: g[k] for k in gkeys} for g in res["group"]]
     if a.json:
-        print(json.dumps({"tests": tests, "out": str(out)}))
-    else:
+        print(json.dumps(strict({"tests": tests, "group": group, "out": str(out)})))
+        return 0
+    print(
+        f"{'task':7}{'user':>5}{'without (mm)':>14}{'with (mm)':>11}{'p (seed)':>11}"
+        f"{'p (Holm)':>11}{'p (paired)':>12}"
+    )
+    for t in tests:
         print(
-            f"{'task':7}{'user':>5}{'without (mm)':>14}{'with (mm)':>11}{'p (seed)':>11}"
-            f"{'p (paired)':>12}"
+            f"{t['task']:7}{t['user']:>5}{t['mean_without_mm']:>14.3f}"
+            f"{t['mean_with_mm']:>11.3f}{t['p_seed_test']:>11.6f}{t['p_holm']:>11.6f}"
+            f"{t['p_paired']:>12.6f}"
         )
-        for t in tests:
-            print(
-                f"{t['task']:7}{t['user']:>5}{t['mean_without_mm']:>14.3f}"
-                f"{t['mean_with_mm']:>11.3f}{t['p_seed_test']:>11.6f}{t['p_paired']:>12.6f}"
-            )
+    print("\nacross users (the users' means, paired; a mixed model of every trial):")
+    print(f"{'task':7}{'reduction (mm)':>16}{'95 % CI':>18}{'p (paired)':>12}{'p (mixed)':>11}")
+    for g in group:
+        lo, hi = g["effect_mm_ci"]
+        print(
+            f"{g['task']:7}{g['effect_mm']:>16.3f}{f'[{lo:.2f}, {hi:.2f}]':>18}"
+            f"{g['p_paired_users']:>12.6f}{g['p_mixed']:>11.2e}"
+        )
     return 0
 
 
@@ -335,6 +359,14 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
         help="the tasks: plane 'table', closed curve 'circle', fixtures plane, curve and "
         "within, [trial] seconds (default: the seed's tasks with Appendix B's fixture; "
         "seed_tasks_equations: the equations alone)",
+    )
+    sy.add_argument(
+        "--order",
+        choices=("seed", "random"),
+        default="seed",
+        help="each user's trial order: the seed's (the tasks in turn, five trials without "
+        "the fixture, then five with; default) or random; in silico it changes only the "
+        "recorded order",
     )
     sy.add_argument(
         "--record-rate",

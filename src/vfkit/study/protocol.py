@@ -17,10 +17,12 @@ reruns the others; its results equal an uninterrupted run's.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -43,6 +45,9 @@ class StudyConfig(ConfigModel):
     record_rate: float = Field(20.0, gt=0.0, le=1000.0)  # Hz, rows of each trial file
     scene: str | None = None  # a scene .toml (None: the packaged seed tasks)
     contour: str | None = None  # a contour.json: the drawn region as plane and curve
+    # "seed": per user, the tasks in the seed's order, five trials without then five with
+    # (Chapter IV); "random": the tasks in a random order, the conditions shuffled together
+    order: Literal["seed", "random"] = "seed"
 
 
 def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
@@ -89,8 +94,11 @@ def _scene_source(config: StudyConfig) -> tuple[str | None, str | None]:
 
 
 def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> list[TrialSpec]:
-    """Every trial of the study, in each user's randomised order: the tasks in a random
-    order, and within a task the K + K trials of both conditions shuffled together.
+    """Every trial of the study, in each user's order (``config.order``): the seed's (the
+    tasks as Chapter IV lists them, K trials without the fixture, then K with), or random
+    (the tasks in a random order, the K + K trials of both conditions shuffled together).
+    In silico the order is cosmetic: a trial's seed depends on its identity only and the
+    operator model neither learns nor tires, so only the recorded ``order`` differs.
     ``params[u - 1]``: user u's operator (default: the population's calibrated users)."""
     if params is None:
         from vfkit.study.calibrate import population_users
@@ -103,9 +111,10 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
     for user in range(1, config.users + 1):
         rng = np.random.default_rng([config.seed, user, 7])
         order = 0
-        for task in rng.permutation(TASKS):
+        seeded = config.order == "seed"
+        for task in TASKS if seeded else rng.permutation(TASKS):
             block = [(c, k) for c in CONDITIONS for k in range(1, config.trials + 1)]
-            for i in rng.permutation(len(block)):
+            for i in range(len(block)) if seeded else rng.permutation(len(block)):
                 cond, k = block[i]
                 order += 1
                 specs.append(
@@ -140,9 +149,21 @@ def _manifest(config: StudyConfig, specs: list[TrialSpec]) -> dict:
     }
 
 
+def strict(x: object) -> object:
+    """``x`` with every non-finite float as None: strict JSON (a test that cannot be done,
+    such as the across-user test of a one-user study, is null, not NaN)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: strict(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [strict(v) for v in x]
+    return x
+
+
 def _write_json(path: Path, data: object) -> None:
     tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(data, indent=1))
+    tmp.write_text(json.dumps(strict(data), indent=1, allow_nan=False))
     os.replace(tmp, path)
 
 
@@ -315,7 +336,7 @@ def _run_ray(todo: list, address: str):
 
 def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
     """Per-trial metrics and, per task and user, the table metric's means and tests."""
-    from vfkit.study.stats import paired_test, seed_test
+    from vfkit.study.stats import group_tests, holm, paired_test, seed_test
 
     trials = []
     for s in specs:
@@ -349,4 +370,6 @@ def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
                     "paired": pr.as_dict(),
                 }
             )
-    return {"trials": trials, "tests": tests}
+    for entry, p_holm in zip(tests, holm([e["p_seed_test"] for e in tests]), strict=True):
+        entry["p_holm"] = float(p_holm)  # the seed's test, corrected across all of them
+    return {"trials": trials, "tests": tests, "group": group_tests(trials)}

@@ -114,7 +114,7 @@ def _table_html(res: dict) -> str:
     head = (
         "<tr><th>task</th><th>user</th><th>without VF (mm)</th><th>with VF (mm)</th>"
         "<th>seed: without</th><th>seed: with</th><th>p, seed's test</th>"
-        "<th>p, paired</th><th>seed's printed p</th></tr>"
+        "<th>p, Holm (all tests)</th><th>p, paired</th><th>seed's printed p</th></tr>"
     )
     rows = []
     for t in res["tests"]:
@@ -127,8 +127,36 @@ def _table_html(res: dict) -> str:
             f"{s['without'].mean():.3f}" if s else "—",
             f"{s['with'].mean():.3f}" if s else "—",
             f"{t['p_seed_test']:.6f}",
+            _num(t.get("p_holm"), ".6f"),
             f"{t['p_paired']:.6f}",
             s["p_printed"] if s else "—",
+        ]
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    return f"<table>{head}{''.join(rows)}</table>"
+
+
+def _num(x: object, fmt: str) -> str:
+    """A number as ``fmt``, or "—" where there is none (None, NaN)."""
+    return "—" if not isinstance(x, float | int) or x != x else format(x, fmt)
+
+
+def _group_html(res: dict) -> str:
+    """Across users, per task: the mean reduction with its CI, the paired test on the
+    users' means and the mixed model's p."""
+    head = (
+        "<tr><th>task</th><th>users</th><th>mean reduction (mm)</th><th>95 % CI (mm)</th>"
+        "<th>p, paired on user means</th><th>p, mixed model</th></tr>"
+    )
+    rows = []
+    for g in res.get("group", []):
+        lo, hi = g["effect_mm_ci"]
+        cells = [
+            g["task"],
+            g["users"],
+            _num(g["effect_mm"], ".3f"),
+            f"[{_num(lo, '.3f')}, {_num(hi, '.3f')}]",
+            _num(g["p_paired_users"], ".2e"),
+            _num(g["p_mixed"], ".2e"),
         ]
         rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
     return f"<table>{head}{''.join(rows)}</table>"
@@ -168,6 +196,12 @@ prediction (the population was calibrated on the seed's without-VF columns only)
 test is Welch's unequal-variance two-sample t-test, right-tailed; "paired" is the paired
 t-test on trial k without VF against trial k with VF.</p>
 <h2>Per task and user</h2>{_table_html(res)}
+<p>Holm's correction is over all the per-user tests of the seed's test.</p>
+<h2>Across users</h2>{_group_html(res)}
+<p>The paired t-test (right-tailed) on the users' mean deviations without and with the
+fixture; the linear mixed model of every trial's deviation on the condition, with a random
+intercept and a random fixture effect per user (statsmodels, REML; right-tailed Wald
+test).</p>
 <h2>Calibration</h2>{cal}
 <h2>Figures</h2>{"".join(parts)}
 </body></html>"""

@@ -111,6 +111,87 @@ def _result(
     )
 
 
+def holm(p: object) -> np.ndarray:
+    """Holm's step-down correction of the p-values p (n,) for n tests (statsmodels'
+    ``multipletests``, method "holm"): controls the family-wise error rate at the level
+    each corrected p is compared with."""
+    from statsmodels.stats.multitest import multipletests
+
+    a = np.asarray(p, dtype=float).ravel()
+    if a.size == 0:
+        return a
+    if not np.isfinite(a).all():
+        raise ValueError("the p-values must be finite")
+    return np.asarray(multipletests(a, method="holm")[1], dtype=float)
+
+
+def mixed_model_p(y: object, vf: object, user: object) -> tuple[float, float, bool]:
+    """A linear mixed model of a trial's deviation y (n,) mm on the condition vf (n,) (1 with
+    the fixture, 0 without) with a random intercept and a random fixture effect per ``user``
+    (n,) (statsmodels' ``MixedLM``, REML; users differ in their level and in how much the
+    fixture helps them): (the fixture's fixed effect in mm, its right-tailed p for H1: the
+    fixture lowers y, from the Wald z, whether the fit converged). NaN where the model
+    cannot be fitted (one user, or a singular fit)."""
+    import warnings
+
+    from statsmodels.regression.mixed_linear_model import MixedLM
+
+    y = np.asarray(y, dtype=float)
+    X = np.column_stack([np.ones(len(y)), np.asarray(vf, dtype=float)])
+    g = np.asarray(user)
+    if len(np.unique(g)) < 2 or len(y) < 4:
+        return math.nan, math.nan, False
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # convergence notes: the result is checked below
+            r = MixedLM(y, X, groups=g, exog_re=X).fit(reml=True)
+        coef, z = float(r.params[1]), float(r.tvalues[1])
+    except (ValueError, np.linalg.LinAlgError):
+        return math.nan, math.nan, False
+    if not (math.isfinite(coef) and math.isfinite(z)):
+        return math.nan, math.nan, False
+    # right-tailed on "with < without": z < 0
+    return coef, float(stats.norm.cdf(z)), bool(r.converged)
+
+
+def group_tests(trials: list[dict], confidence: float = 0.95) -> list[dict]:
+    """The fixture's effect across users, per task, from the trials' table metrics
+    (``task``, ``user``, ``condition`` "no_vf"/"vf", ``table_mm``): the paired t-test on the
+    users' means (right-tailed, H1: lower with the fixture), the mixed model's p
+    (:func:`mixed_model_p`), and the mean reduction over users with its two-sided
+    ``confidence`` interval (t, n − 1 degrees of freedom), in mm."""
+    out = []
+    for task in TASKS:
+        rows = [t for t in trials if t["task"] == task]
+        users = sorted({t["user"] for t in rows})
+        m_no, m_vf = [], []
+        for u in users:
+            mine = [t for t in rows if t["user"] == u]
+            m_no.append(np.mean([t["table_mm"] for t in mine if t["condition"] == "no_vf"]))
+            m_vf.append(np.mean([t["table_mm"] for t in mine if t["condition"] == "vf"]))
+        d = np.asarray(m_no) - np.asarray(m_vf)
+        entry = {"task": task, "users": len(users), "effect_mm": float(d.mean())}
+        if len(users) >= 2:
+            r = stats.ttest_rel(m_no, m_vf, alternative="greater")
+            ci = stats.ttest_rel(m_no, m_vf).confidence_interval(confidence)
+            entry["p_paired_users"] = float(r.pvalue)
+            entry["effect_mm_ci"] = [float(ci.low), float(ci.high)]
+        else:
+            entry["p_paired_users"] = math.nan
+            entry["effect_mm_ci"] = [math.nan, math.nan]
+        coef, p_mixed, converged = mixed_model_p(
+            [t["table_mm"] for t in rows],
+            [1.0 if t["condition"] == "vf" else 0.0 for t in rows],
+            [t["user"] for t in rows],
+        )
+        entry["p_mixed"] = p_mixed
+        entry["mixed_effect_mm"] = -coef if math.isfinite(coef) else math.nan
+        entry["mixed_converged"] = converged
+        entry["confidence"] = confidence
+        out.append(entry)
+    return out
+
+
 def truncate(p: float, digits: int = 6) -> float:
     """``p`` truncated (not rounded) to ``digits`` decimals, as the seed prints it."""
     scale = 10**digits
@@ -138,6 +219,18 @@ def seed_table_data() -> dict[tuple[str, int], dict]:
         d["without"] = np.array(d["without"])
         d["with"] = np.array(d["with"])
     return out
+
+
+def seed_group_tests() -> list[dict]:
+    """:func:`group_tests` on the seed's own trials (Tables IV.2–IV.4): the fixture's effect
+    across its six users."""
+    trials = [
+        {"task": task, "user": user, "condition": cond, "table_mm": float(v)}
+        for (task, user), d in seed_table_data().items()
+        for cond, key in (("no_vf", "without"), ("vf", "with"))
+        for v in d[key]
+    ]
+    return group_tests(trials)
 
 
 def recompute_seed_tables() -> list[dict]:
