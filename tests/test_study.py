@@ -240,7 +240,10 @@ def test_the_study_command_line_and_its_report(tmp_path):
         assert set(g) == {"task", "p_paired_users", "p_mixed", "effect_mm", "effect_mm_ci"}
         assert g["p_paired_users"] is None and g["p_mixed"] is None
         assert g["effect_mm_ci"] == [None, None] and g["effect_mm"] > 0
+    for r in res["power"]:  # one user: how many users is not known, how many trials is
+        assert r["users_needed"] is None and r["trials_needed"] >= 2
     assert "NaN" not in (out / "results.json").read_text()
+    assert "<h2>Power</h2>" in (out / "report.html").read_text()
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 4 and "http" not in html.split("<body>")[1]
     assert {p.name for p in (out / "figures").glob("*.png")} == {

@@ -165,3 +165,29 @@ def test_across_its_six_users_the_seeds_curve_effect_is_not_significant():
     lo, hi = g["curve"]["effect_mm_ci"]  # one user (3) carries most of the curve's effect
     assert lo < 0.0 < hi and 0.01 < g["curve"]["p_paired_users"] < 0.05
     assert g["curve"]["effect_mm"] == pytest.approx(10.03, abs=0.01)
+
+
+def test_the_power_analysis_asks_for_more_users_when_they_differ_more():
+    from statsmodels.stats.power import TTestPower
+
+    from vfkit.study.stats import power_analysis
+
+    tight = {r["task"]: r for r in power_analysis(_trials(2.0))}
+    for r in tight.values():  # the n found is the smallest with 80 % power
+        n, d = r["users_needed"], r["effect_d_users"]
+        assert TTestPower().power(d, n, 0.05, alternative="larger") >= 0.8
+        if n > 2:
+            assert TTestPower().power(d, n - 1, 0.05, alternative="larger") < 0.8
+        assert r["trials_needed"] >= 2
+    small = {r["task"]: r for r in power_analysis(_trials(0.3))}
+    for task in TASKS:  # a smaller effect among as varied users needs more of them
+        assert small[task]["users_needed"] > tight[task]["users_needed"]
+    for r in power_analysis(_trials(2.0, users=1)):
+        assert math.isnan(r["users_needed"]) and r["trials_needed"] >= 2
+
+
+def test_the_seeds_curve_task_had_fewer_users_than_its_power_needs():
+    from vfkit.study.stats import power_analysis, seed_trials
+
+    r = {x["task"]: x for x in power_analysis(seed_trials())}
+    assert r["curve"]["users_needed"] > 6 >= r["plane"]["users_needed"]

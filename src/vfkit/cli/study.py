@@ -38,7 +38,12 @@ if TYPE_CHECKING:
 
 def _cmd_tables(a: argparse.Namespace) -> int:
     """vfkit tables: the seed's Tables IV.2-IV.4 recomputed; exit 1 unless all reproduce."""
-    from vfkit.study.stats import recompute_seed_tables, seed_group_tests
+    from vfkit.study.stats import (
+        power_analysis,
+        recompute_seed_tables,
+        seed_group_tests,
+        seed_trials,
+    )
 
     rows = recompute_seed_tables()
     if a.json:
@@ -80,7 +85,24 @@ def _cmd_tables(a: argparse.Namespace) -> int:
             f"{g['task']:7}{g['effect_mm']:>16.3f}{f'[{lo:.2f}, {hi:.2f}]':>18}"
             f"{g['p_paired_users']:>12.6f}{g['p_mixed']:>11.2e}"
         )
+    _print_power(power_analysis(seed_trials()), "the seed's")
     return 0 if n == len(rows) else 1
+
+
+def _print_power(rows: list[dict], whose: str) -> None:
+    """The power analysis's lines: users and trials for 80 % power at alpha 0.05."""
+    print(
+        f"\nPower from {whose} trials (alpha 0.05, power 0.8, right-tailed): users for the "
+        "paired test\non user means, trials per condition for a typical user's test."
+    )
+    print(f"{'task':7}{'d (users)':>11}{'users':>7}{'d (trials)':>12}{'trials':>8}")
+    for r in rows:
+        users = "-" if r["users_needed"] != r["users_needed"] else f"{r['users_needed']:.0f}"
+        trials = "-" if r["trials_needed"] != r["trials_needed"] else f"{r['trials_needed']:.0f}"
+        print(
+            f"{r['task']:7}{r['effect_d_users']:>11.2f}{users:>7}"
+            f"{r['effect_d_trials']:>12.2f}{trials:>8}"
+        )
 
 
 def _study_config(a: argparse.Namespace) -> Any:
@@ -136,7 +158,8 @@ def _cmd_study(a: argparse.Namespace) -> int:
     gkeys = ("task", "p_paired_users", "p_mixed", "effect_mm", "effect_mm_ci")
     group = [{k: g[k] for k in gkeys} for g in res["group"]]
     if a.json:
-        print(json.dumps(strict({"tests": tests, "group": group, "out": str(out)})))
+        out_json = {"tests": tests, "group": group, "power": res["power"], "out": str(out)}
+        print(json.dumps(strict(out_json)))
         return 0
     print(
         f"{'task':7}{'user':>5}{'without (mm)':>14}{'with (mm)':>11}{'p (seed)':>11}"
@@ -156,6 +179,7 @@ def _cmd_study(a: argparse.Namespace) -> int:
             f"{g['task']:7}{g['effect_mm']:>16.3f}{f'[{lo:.2f}, {hi:.2f}]':>18}"
             f"{g['p_paired_users']:>12.6f}{g['p_mixed']:>11.2e}"
         )
+    _print_power(res["power"], "the simulated")
     return 0
 
 

@@ -336,7 +336,7 @@ def _run_ray(todo: list, address: str):
 
 def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
     """Per-trial metrics and, per task and user, the table metric's means and tests."""
-    from vfkit.study.stats import group_tests, holm, paired_test, seed_test
+    from vfkit.study.stats import group_tests, holm, paired_test, power_analysis, seed_test
 
     trials = []
     for s in specs:
@@ -372,4 +372,9 @@ def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
             )
     for entry, p_holm in zip(tests, holm([e["p_seed_test"] for e in tests]), strict=True):
         entry["p_holm"] = float(p_holm)  # the seed's test, corrected across all of them
-    return {"trials": trials, "tests": tests, "group": group_tests(trials)}
+    return {
+        "trials": trials,
+        "tests": tests,
+        "group": group_tests(trials),
+        "power": power_analysis(trials),
+    }

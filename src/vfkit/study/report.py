@@ -162,6 +162,25 @@ def _group_html(res: dict) -> str:
     return f"<table>{head}{''.join(rows)}</table>"
 
 
+def _power_html(res: dict) -> str:
+    """Users and trials for 80 % power, per task, from the simulated population."""
+    head = (
+        "<tr><th>task</th><th>d_z of the users' reductions</th><th>users needed</th>"
+        "<th>d of a typical user's trials</th><th>trials per condition needed</th></tr>"
+    )
+    rows = []
+    for r in res.get("power", []):
+        cells = [
+            r["task"],
+            _num(r["effect_d_users"], ".2f"),
+            _num(r["users_needed"], ".0f"),
+            _num(r["effect_d_trials"], ".2f"),
+            _num(r["trials_needed"], ".0f"),
+        ]
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    return f"<table>{head}{''.join(rows)}</table>"
+
+
 def write_report(out: str | Path, res: dict, scene=None) -> Path:
     """Write ``out/report.html`` and ``out/figures/*.png`` for the study results ``res``
     (:func:`vfkit.study.protocol.run_study`'s) of a study on ``scene`` (default: the seed's
@@ -202,6 +221,10 @@ t-test on trial k without VF against trial k with VF.</p>
 fixture; the linear mixed model of every trial's deviation on the condition, with a random
 intercept and a random fixture effect per user (statsmodels, REML; right-tailed Wald
 test).</p>
+<h2>Power</h2>{_power_html(res)}
+<p>For a study with real participants, from this population: the participants the paired test
+on user means needs, and the trials per condition a typical participant's own test needs,
+to find the fixture's effect at α = 0.05 with 80 % power (right-tailed).</p>
 <h2>Calibration</h2>{cal}
 <h2>Figures</h2>{"".join(parts)}
 </body></html>"""

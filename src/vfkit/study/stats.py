@@ -221,16 +221,85 @@ def seed_table_data() -> dict[tuple[str, int], dict]:
     return out
 
 
-def seed_group_tests() -> list[dict]:
-    """:func:`group_tests` on the seed's own trials (Tables IV.2–IV.4): the fixture's effect
-    across its six users."""
-    trials = [
+#: The largest sample a power analysis searches (participants, or trials per condition).
+POWER_N_MAX = 10_000
+
+
+def _smallest_n(power_of, target: float) -> float:
+    """The smallest n ≥ 2 with power_of(n) ≥ target (NaN beyond POWER_N_MAX)."""
+    lo, hi = 2, 2
+    while power_of(hi) < target:
+        if hi >= POWER_N_MAX:
+            return math.nan
+        lo, hi = hi, min(2 * hi, POWER_N_MAX)
+    while lo < hi:  # power grows with n: bisect on [lo, hi]
+        mid = (lo + hi) // 2
+        lo, hi = (mid + 1, hi) if power_of(mid) < target else (lo, mid)
+    return float(hi)
+
+
+def power_analysis(trials: list[dict], alpha: float = 0.05, power: float = 0.8) -> list[dict]:
+    """How many participants and trials detect the fixture's effect, per task, from a
+    (simulated) population's trials (as :func:`group_tests` takes them): the users the
+    paired t-test on user means needs (right-tailed; d_z = mean over SD of the users'
+    reductions), and the trials per condition a typical user (the median d over users: the
+    mean difference over the pooled SD of its trials) needs for the seed's two-sample test,
+    right-tailed (statsmodels' t-test power), at ``alpha`` with ``power``. NaN where it
+    cannot be said (one user, no spread, no effect, or more than POWER_N_MAX)."""
+    from statsmodels.stats.power import TTestIndPower, TTestPower
+
+    out = []
+    for task in TASKS:
+        rows = [t for t in trials if t["task"] == task]
+        red, d_trial = [], []
+        for u in sorted({t["user"] for t in rows}):
+            mine = [t for t in rows if t["user"] == u]
+            x = np.array([t["table_mm"] for t in mine if t["condition"] == "no_vf"])
+            y = np.array([t["table_mm"] for t in mine if t["condition"] == "vf"])
+            red.append(x.mean() - y.mean())
+            s = math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2.0) if min(x.size, y.size) > 1 else 0.0
+            d_trial.append((x.mean() - y.mean()) / s if s > 0 else math.nan)
+        red_a = np.asarray(red)
+        sd = float(red_a.std(ddof=1)) if red_a.size > 1 else 0.0
+        dz = float(red_a.mean()) / sd if sd > 0 else math.nan
+        dt = float(np.nanmedian(d_trial)) if np.isfinite(d_trial).any() else math.nan
+        users = trials_n = math.nan
+        if math.isfinite(dz) and dz > 0:
+            users = _smallest_n(
+                lambda n, d=dz: TTestPower().power(d, n, alpha, alternative="larger"), power
+            )
+        if math.isfinite(dt) and dt > 0:
+            trials_n = _smallest_n(
+                lambda n, d=dt: TTestIndPower().power(d, n, alpha, alternative="larger"), power
+            )
+        out.append(
+            {
+                "task": task,
+                "alpha": alpha,
+                "power": power,
+                "effect_d_users": dz,
+                "users_needed": users,
+                "effect_d_trials": dt,
+                "trials_needed": trials_n,
+            }
+        )
+    return out
+
+
+def seed_trials() -> list[dict]:
+    """The seed's own trials (Tables IV.2–IV.4) as :func:`group_tests` takes them."""
+    return [
         {"task": task, "user": user, "condition": cond, "table_mm": float(v)}
         for (task, user), d in seed_table_data().items()
         for cond, key in (("no_vf", "without"), ("vf", "with"))
         for v in d[key]
     ]
-    return group_tests(trials)
+
+
+def seed_group_tests() -> list[dict]:
+    """:func:`group_tests` on the seed's own trials: the fixture's effect across its six
+    users."""
+    return group_tests(seed_trials())
 
 
 def recompute_seed_tables() -> list[dict]:
