@@ -561,3 +561,24 @@ def test_the_seed_tasks_apply_appendix_b_and_the_equations_are_a_variant():
     assert eq.fixtures["curve"].gains()["plane_k_tau"] == 0.0
     with pytest.raises(ValueError, match="a packaged scene is one of: seed_tasks, "):
         load_scene("seed_task")
+
+
+def test_the_holdout_fits_on_three_seed_trials_and_predicts_the_other_two():
+    from vfkit.study.calibrate import holdout, seed_targets
+    from vfkit.study.stats import seed_table_data
+
+    with pytest.raises(ValueError, match="disjoint"):
+        holdout(fit=(1, 2, 3), test=(3, 4))
+    res = holdout(rounds=1, trials=2, predict_trials=2, seconds=0.5, workers=2)
+    assert res["fit_trials"] == [1, 2, 3] and res["test_trials"] == [4, 5]
+    assert res["calibration"]["on"].endswith("trials 1, 2, 3")
+    fit, data = seed_targets((1, 2, 3)), seed_table_data()
+    assert len(res["rows"]) == 18
+    for r in res["rows"]:
+        x = np.asarray(data[(r["task"], r["user"])]["without"])
+        assert r["fit_mm"] == pytest.approx(fit[r["user"]][r["task"]])
+        assert r["fit_mm"] == pytest.approx(x[:3].mean())
+        assert r["held_out_mm"] == pytest.approx(x[3:].mean())
+        assert r["error_mm"] == pytest.approx(r["predicted_mm"] - r["held_out_mm"])
+        assert r["within_2se"] == (abs(r["error_mm"]) <= 2 * r["held_out_se_mm"])
+        assert r["predicted_mm"] > 0 and r["simulated_sd_mm"] >= 0

@@ -323,6 +323,8 @@ def _cmd_calibrate(a: argparse.Namespace) -> int:
 
     out = _file_in_folder(a.out)
     say = _say(a.json)
+    if a.holdout:
+        return _holdout(a, out, say)
     say(f"calibrating the 6 seed users on the without-VF columns ({a.rounds} rounds)")
     cal = calibrate(rounds=a.rounds, trials=a.trials, seconds=a.seconds, seed=a.seed, progress=say)
     _write_atomic(out, json.dumps(cal, indent=1))
@@ -330,6 +332,32 @@ def _cmd_calibrate(a: argparse.Namespace) -> int:
         print(json.dumps(cal))
     else:
         say(f"written: {out}")
+    return 0
+
+
+def _holdout(a: argparse.Namespace, out: Path, say: Any) -> int:
+    """vfkit calibrate --holdout: fit on the seed's trials 1-3, predict its trials 4-5."""
+    from vfkit.study.calibrate import holdout
+
+    say(f"calibrating on the seed's trials 1-3 ({a.rounds} rounds), predicting trials 4-5")
+    res = holdout(rounds=a.rounds, trials=a.trials, seconds=a.seconds, seed=a.seed, progress=say)
+    _write_atomic(out, json.dumps(res, indent=1))
+    if a.json:
+        print(json.dumps({k: v for k, v in res.items() if k != "calibration"}))
+        return 0
+    print(
+        f"{'task':7}{'user':>5}{'fit on 1-3':>12}{'predicted':>11}{'held out 4-5':>14}"
+        f"{'error':>8}{'2 SE':>7}{'SD seed/sim':>14}"
+    )
+    for r in res["rows"]:
+        sds = f"{r['seed_sd_mm']:.2f}/{r['simulated_sd_mm']:.2f}"
+        print(
+            f"{r['task']:7}{r['user']:>5}{r['fit_mm']:>12.2f}{r['predicted_mm']:>11.2f}"
+            f"{r['held_out_mm']:>14.2f}{r['error_mm']:>+8.2f}{2 * r['held_out_se_mm']:>7.2f}"
+            f"{sds:>14}"
+        )
+    n = sum(r["within_2se"] for r in res["rows"])
+    say(f"{n} of {len(res['rows'])} predictions within 2 SE of the held-out mean; written: {out}")
     return 0
 
 
@@ -442,6 +470,12 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     _trial_seconds_arg(cb)
     cb.add_argument("--seed", type=_seed, default=0, help="calibration seed (0)")
     cb.add_argument("--json", action="store_true", help="print the calibration as JSON")
+    cb.add_argument(
+        "--holdout",
+        action="store_true",
+        help="identifiability: fit on the seed's trials 1-3 only and predict its trials 4-5 "
+        "(--out gets the check and its calibration)",
+    )
     cb.set_defaults(func=_cmd_calibrate)
 
 

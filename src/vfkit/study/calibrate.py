@@ -42,17 +42,22 @@ from vfkit.study.trial import TrialSpec, run_trial
 FITTED = ("depth_sd", "lateral_sd", "within_lateral_sd")
 
 
-def seed_targets() -> dict[int, dict[str, float]]:
-    """Per user, each task's mean table metric without VF (mm) in the seed's tables."""
+def seed_targets(trials: tuple[int, ...] | None = None) -> dict[int, dict[str, float]]:
+    """Per user, each task's mean table metric without VF (mm) in the seed's tables, over
+    its ``trials`` (1-based trial numbers; None: all five)."""
     data = seed_table_data()
     out: dict[int, dict[str, float]] = {}
     for (task, user), d in data.items():
-        out.setdefault(user, {})[task] = float(np.mean(d["without"]))
+        x = np.asarray(d["without"], dtype=float)
+        if trials is not None:
+            x = x[[k - 1 for k in trials]]
+        out.setdefault(user, {})[task] = float(np.mean(x))
     return out
 
 
 def _simulate(params: OperatorParams, trials: int, seconds: float, seed: int) -> dict:
-    """Mean metrics per task of ``trials`` simulated without-VF trials."""
+    """Mean metrics per task of ``trials`` simulated without-VF trials, and the table
+    metric's SD over them (``table_sd_mm``; NaN for one trial)."""
     out = {}
     for task in ("plane", "curve", "within"):
         ms = [
@@ -64,6 +69,8 @@ def _simulate(params: OperatorParams, trials: int, seconds: float, seed: int) ->
             for key in ms[0]
             if isinstance(ms[0][key], float)
         }
+        tm = [m["table_mm"] for m in ms]
+        out[task]["table_sd_mm"] = float(np.std(tm, ddof=1)) if len(tm) > 1 else float("nan")
     return out
 
 
@@ -136,13 +143,15 @@ def calibrate(
     seed: int = 0,
     progress: Callable[[str], None] | None = None,
     workers: int | None = None,
+    on_trials: tuple[int, ...] | None = None,
 ) -> dict:
-    """Fit every seed user (see the module docstring); returns the calibration record."""
+    """Fit every seed user (see the module docstring); returns the calibration record.
+    ``on_trials``: fit on the means of these seed trials only (1-based; None: all five)."""
     import concurrent.futures as cf
     import multiprocessing as mp
     import os
 
-    targets = seed_targets()
+    targets = seed_targets(on_trials)
     users = {}
     jobs = [(targets[u], rounds, trials, seconds, seed + u, u) for u in sorted(targets)]
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
@@ -159,9 +168,12 @@ def calibrate(
             "target_mm": targets[user],
             "simulated_mm": {t: sim[t]["table_mm"] for t in sim},
         }
+    on = "the seed's without-VF columns (Tables IV.2-IV.4)"
+    if on_trials is not None:
+        on += f", trials {', '.join(map(str, on_trials))}"
     return {
         "fitted": list(FITTED),
-        "on": "the seed's without-VF columns (Tables IV.2-IV.4)",
+        "on": on,
         "rounds": rounds,
         "trials_per_round": trials,
         "seconds": seconds,
@@ -198,3 +210,65 @@ def population_users(n: int, seed: int = 0, calibration: dict | None = None) -> 
             upd = {k: float(v) for k, v in zip(FITTED, draw, strict=True)}
             out.append(OperatorParams(**draw_skill(rng), **upd))
     return out
+
+
+def _predict(job: tuple) -> dict:
+    params, trials, seconds, seed = job
+    return _simulate(OperatorParams(**params), trials, seconds, seed)
+
+
+def holdout(
+    fit: tuple[int, ...] = (1, 2, 3),
+    test: tuple[int, ...] = (4, 5),
+    rounds: int = 5,
+    trials: int = 3,
+    predict_trials: int = 10,
+    seconds: float = 30.0,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+    workers: int | None = None,
+) -> dict:
+    """Identifiability, out of sample: the population calibrated on the seed's trials ``fit``
+    only, then ``predict_trials`` fresh simulated trials per user and task (other seeds than
+    the fit's) against the seed's held-out trials ``test``. Per user and task: the predicted
+    and the held-out mean (mm), the error, the held-out mean's standard error from the seed's
+    own trial-to-trial spread over all five trials (what two trials can pin down), and the
+    simulated against the seed's per-trial SD."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import os
+
+    if set(fit) & set(test) or not fit or not test:
+        raise ValueError(f"fit {fit} and test {test} trials must be disjoint and not empty")
+    cal = calibrate(rounds, trials, seconds, seed, progress, workers, on_trials=fit)
+    data = seed_table_data()
+    users = sorted(map(int, cal["users"]))
+    jobs = [
+        (cal["users"][str(u)]["params"], predict_trials, seconds, seed + 1000 + u) for u in users
+    ]
+    n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+        sims = list(pool.map(_predict, jobs))
+    rows = []
+    for u, sim in zip(users, sims, strict=True):
+        for task in ("plane", "curve", "within"):
+            x = np.asarray(data[(task, u)]["without"], dtype=float)
+            held = float(np.mean(x[[k - 1 for k in test]]))
+            sd = float(np.std(x, ddof=1))
+            se = sd / np.sqrt(len(test))
+            pred = float(sim[task]["table_mm"])
+            rows.append(
+                {
+                    "user": u,
+                    "task": task,
+                    "fit_mm": cal["users"][str(u)]["target_mm"][task],
+                    "predicted_mm": pred,
+                    "held_out_mm": held,
+                    "error_mm": pred - held,
+                    "held_out_se_mm": se,
+                    "within_2se": bool(abs(pred - held) <= 2 * se),
+                    "seed_sd_mm": sd,
+                    "simulated_sd_mm": float(sim[task]["table_sd_mm"]),
+                }
+            )
+    return {"fit_trials": list(fit), "test_trials": list(test), "calibration": cal, "rows": rows}
