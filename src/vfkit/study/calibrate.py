@@ -147,16 +147,10 @@ def calibrate(
 ) -> dict:
     """Fit every seed user (see the module docstring); returns the calibration record.
     ``on_trials``: fit on the means of these seed trials only (1-based; None: all five)."""
-    import concurrent.futures as cf
-    import multiprocessing as mp
-    import os
-
     targets = seed_targets(on_trials)
     users = {}
     jobs = [(targets[u], rounds, trials, seconds, seed + u, u) for u in sorted(targets)]
-    n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
-        fitted = list(pool.map(_fit, jobs))
+    fitted = _pool_map(_fit, jobs, workers)
     for user, (p, sim) in zip(sorted(targets), fitted, strict=True):
         if progress is not None:
             progress(
@@ -212,6 +206,17 @@ def population_users(n: int, seed: int = 0, calibration: dict | None = None) -> 
     return out
 
 
+def _pool_map(fn: Callable, jobs: list, workers: int | None) -> list:
+    """``fn`` over ``jobs`` in spawned processes (one per core, at most one per job)."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import os
+
+    n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(fn, jobs))
+
+
 def _predict(job: tuple) -> dict:
     params, trials, seconds, seed = job
     return _simulate(OperatorParams(**params), trials, seconds, seed)
@@ -234,10 +239,6 @@ def holdout(
     and the held-out mean (mm), the error, the held-out mean's standard error from the seed's
     own trial-to-trial spread over all five trials (what two trials can pin down), and the
     simulated against the seed's per-trial SD."""
-    import concurrent.futures as cf
-    import multiprocessing as mp
-    import os
-
     if set(fit) & set(test) or not fit or not test:
         raise ValueError(f"fit {fit} and test {test} trials must be disjoint and not empty")
     cal = calibrate(rounds, trials, seconds, seed, progress, workers, on_trials=fit)
@@ -246,9 +247,7 @@ def holdout(
     jobs = [
         (cal["users"][str(u)]["params"], predict_trials, seconds, seed + 1000 + u) for u in users
     ]
-    n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
-        sims = list(pool.map(_predict, jobs))
+    sims = _pool_map(_predict, jobs, workers)
     rows = []
     for u, sim in zip(users, sims, strict=True):
         for task in ("plane", "curve", "within"):
