@@ -582,3 +582,37 @@ def test_the_holdout_fits_on_three_seed_trials_and_predicts_the_other_two():
         assert r["error_mm"] == pytest.approx(r["predicted_mm"] - r["held_out_mm"])
         assert r["within_2se"] == (abs(r["error_mm"]) <= 2 * r["held_out_se_mm"])
         assert r["predicted_mm"] > 0 and r["simulated_sd_mm"] >= 0
+
+
+def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
+    from vfkit.study.sensitivity import PARAMETERS, SensitivityConfig, run_sensitivity
+
+    cfg = SensitivityConfig(users=1, trials=1, seconds=0.3)
+    res = run_sensitivity(cfg, tmp_path, workers=1)
+    assert (
+        set(res["parameters"])
+        == set(PARAMETERS)
+        == {
+            "deadband_mm",
+            "within_k_tau",
+            "k_stiffness",
+        }
+    )
+    for name, p in res["parameters"].items():
+        assert [pt["value"] for pt in p["points"]] == list(PARAMETERS[name]["values"])
+        assert len(p["points"]) <= 5 and p["default"] in PARAMETERS[name]["values"]
+        for pt in p["points"]:
+            assert set(pt) == {"value", *p["tasks"]} and all(pt[t] > 0 for t in p["tasks"])
+    for task, b in res["band"].items():
+        vals = [pt[task] for p in res["parameters"].values() for pt in p["points"] if task in pt]
+        assert b["low_mm"] == min(vals) and b["high_mm"] == max(vals)
+        assert b["seed_with_mm"] > 0
+    files = sorted((tmp_path / "trials").glob("*.parquet"))
+    assert len(files) == 5 * 3 + 5 * 1 + 5 * 3
+    assert any("force_stiffness=0.0" in f.name for f in files)
+    stamps = {f: f.stat().st_mtime_ns for f in files}
+    assert run_sensitivity(cfg, tmp_path, workers=1) == res  # resumed: nothing rerun
+    assert {f: f.stat().st_mtime_ns for f in files} == stamps
+    assert (tmp_path / "sensitivity.png").stat().st_size > 10_000
+    with pytest.raises(ValueError, match="other settings"):
+        run_sensitivity(cfg.model_copy(update={"seed": 1}), tmp_path, workers=1)

@@ -137,6 +137,8 @@ def _cmd_study(a: argparse.Namespace) -> int:
     out = _results_folder(a.out)
     if a.live:
         return _study_live(a, cfg, out)
+    if a.sensitivity:
+        return _sensitivity(a, cfg, out)
 
     def progress(done: int, total: int, eta: float) -> None:
         if not a.json:
@@ -180,6 +182,36 @@ def _cmd_study(a: argparse.Namespace) -> int:
             f"{g['p_paired_users']:>12.6f}{g['p_mixed']:>11.2e}"
         )
     _print_power(res["power"], "the simulated")
+    return 0
+
+
+def _sensitivity(a: argparse.Namespace, cfg: Any, out: Path) -> int:
+    """vfkit study --sensitivity: the with-VF prediction over the unprinted parameters."""
+    from vfkit.study.protocol import strict
+    from vfkit.study.sensitivity import SensitivityConfig, run_sensitivity
+
+    if cfg.scene is not None or cfg.contour is not None:
+        raise ValueError("--sensitivity runs on the seed's tasks: leave out --scene and --contour")
+    sc = SensitivityConfig(users=cfg.users, trials=2, seconds=cfg.seconds, seed=cfg.seed)
+
+    def progress(done: int, total: int) -> None:
+        if not a.json:
+            _progress_bar(done, total, "")
+
+    res = run_sensitivity(sc, out, workers=a.workers, ray_address=a.ray, progress=progress)
+    if (out / "results.json").exists() and a.report:  # a study in the same folder: its report
+        from vfkit.study.report import write_report
+
+        write_report(out, json.loads((out / "results.json").read_text()))
+    if a.json:
+        print(json.dumps(strict(res)))
+        return 0
+    print(file=sys.stderr)
+    print(f"{'task':7}{'predicted with VF, band (mm)':>30}{'seed with VF (mm)':>19}")
+    for task, b in res["band"].items():
+        band = f"{b['low_mm']:.2f} - {b['high_mm']:.2f}"
+        print(f"{task:7}{band:>30}{b['seed_with_mm']:>19.2f}")
+    print(f"figure: {out / 'sensitivity.png'}", file=sys.stderr)
     return 0
 
 
@@ -411,6 +443,12 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
         help="the tasks: plane 'table', closed curve 'circle', fixtures plane, curve and "
         "within, [trial] seconds (default: the seed's tasks with Appendix B's fixture; "
         "seed_tasks_equations: the equations alone)",
+    )
+    sy.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="the with-VF prediction over every unprinted parameter, one at a time at 5 "
+        "values (--users users, 2 trials each): DIR/sensitivity.json and .png",
     )
     sy.add_argument(
         "--order",

@@ -215,6 +215,33 @@ def pending(specs: list[TrialSpec], out: Path, record_rate: float) -> tuple[dict
     return results, todo
 
 
+def run_planned(
+    specs: list[TrialSpec],
+    out: Path,
+    manifest: str,
+    settings: dict,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, dict]:
+    """Run (or resume) planned trials in ``out/trials`` for a sweep-like run whose
+    ``settings`` are kept in ``out/manifest`` (another run's folder is refused); returns the
+    metrics by trial name. A faulted trial stops the run (it would not be counted)."""
+    (out / "trials").mkdir(parents=True, exist_ok=True)
+    mpath = out / manifest
+    if mpath.exists() and json.loads(mpath.read_text()) != settings:
+        raise ValueError(f"{out} holds a run with other settings ({manifest}); use another folder")
+    mpath.write_text(json.dumps(settings))
+    results, todo = pending(specs, out, 20.0)
+    for name, m in execute(todo, workers, ray_address):
+        if m.get("fault") is not None:
+            raise RuntimeError(f"trial {name} faulted ({m['fault']}); it is not counted")
+        results[name] = m
+        if progress is not None:
+            progress(len(results), len(specs))
+    return results
+
+
 def _work(args: tuple) -> tuple[str, dict]:
     spec, path, rate = args
     return spec.name, run_trial(spec, path=path, record_rate=rate)

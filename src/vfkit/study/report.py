@@ -204,6 +204,13 @@ def write_report(out: str | Path, res: dict, scene=None) -> Path:
             f'<figure><img alt="{name}" src="data:image/png;base64,'
             f'{base64.b64encode(png).decode()}"><figcaption>{name}</figcaption></figure>'
         )
+    sens = out / "sensitivity.png"  # vfkit study --sensitivity in the same folder
+    if sens.is_file():
+        parts.append(
+            '<figure><img alt="sensitivity" src="data:image/png;base64,'
+            f'{base64.b64encode(sens.read_bytes()).decode()}"><figcaption>sensitivity: the '
+            "with-VF prediction over each unprinted parameter</figcaption></figure>"
+        )
     cal = _calibration_html()
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>vfkit study</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}

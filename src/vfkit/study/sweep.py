@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field
 
 from vfkit._config import ConfigModel
-from vfkit.study.protocol import TASKS, execute, pending, trial_seed
+from vfkit.study.protocol import TASKS, run_planned, trial_seed
 from vfkit.study.trial import TrialSpec, study_scene
 
 
@@ -96,19 +96,10 @@ def run_sweep(
 ) -> dict:
     """Run (or resume) the sweep in ``out``; returns (and writes) its results."""
     out = Path(out)
-    (out / "trials").mkdir(parents=True, exist_ok=True)
     specs = plan_sweep(cfg)
-    manifest = out / "sweep_config.json"
-    if manifest.exists() and json.loads(manifest.read_text()) != cfg.model_dump():
-        raise ValueError(f"{out} holds a sweep with other settings; use another folder")
-    manifest.write_text(json.dumps(cfg.model_dump()))
-    results, todo = pending(specs, out, 20.0)
-    for name, m in execute(todo, workers, ray_address):
-        if m.get("fault") is not None:
-            raise RuntimeError(f"sweep trial {name} faulted ({m['fault']}); it is not counted")
-        results[name] = m
-        if progress is not None:
-            progress(len(results), len(specs))
+    results = run_planned(
+        specs, out, "sweep_config.json", cfg.model_dump(), workers, ray_address, progress
+    )
 
     def summary(rows: list[dict]) -> dict:
         dev = np.array([r["table_mm"] for r in rows])
