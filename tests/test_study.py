@@ -616,3 +616,40 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
     assert (tmp_path / "sensitivity.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="other settings"):
         run_sensitivity(cfg.model_copy(update={"seed": 1}), tmp_path, workers=1)
+
+
+def test_counterbalanced_orders_balance_the_tasks_and_the_first_condition():
+    from collections import Counter
+
+    cfg = StudyConfig(users=12, trials=2, seconds=1.0, order="counterbalanced")
+    specs = plan(cfg)
+    firsts, pairs, cond_first = Counter(), Counter(), Counter()
+    for user in range(1, 13):
+        mine = [s for s in specs if s.user == user]
+        tasks = list(dict.fromkeys(s.task for s in mine))
+        assert sorted(tasks) == sorted(TASKS)
+        firsts[tasks[0]] += 1
+        pairs.update(zip(tasks, tasks[1:], strict=False))
+        for task in TASKS:  # within a task the conditions come as two blocks
+            conds = [s.condition for s in mine if s.task == task]
+            assert conds in (["no_vf"] * 2 + ["vf"] * 2, ["vf"] * 2 + ["no_vf"] * 2)
+        cond_first[(tasks[0], mine[0].condition)] += 1
+    assert set(firsts.values()) == {4}  # each task first for a third of the participants
+    assert len(pairs) == 6 and set(pairs.values()) == {4}  # each task after each other alike
+    assert set(cond_first.values()) == {2}  # each first task with each condition first alike
+    assert {s.seed for s in specs} == {
+        s.seed for s in plan(cfg.model_copy(update={"order": "seed"}))
+    }
+
+
+def test_participant_ids_are_recorded_with_their_trials_and_tests(tmp_path):
+    cfg = StudyConfig(users=2, trials=2, seconds=0.5, participants=["P07", "P12"])
+    res = run_study(cfg, tmp_path, workers=1)
+    assert {(t["user"], t["participant"]) for t in res["trials"]} == {(1, "P07"), (2, "P12")}
+    assert {(t["user"], t["participant"]) for t in res["tests"]} == {(1, "P07"), (2, "P12")}
+    with pytest.raises(ValueError, match="2 different IDs"):
+        StudyConfig(users=2, participants=["P07"])
+    with pytest.raises(ValueError, match="with a repeat"):
+        StudyConfig(users=2, participants=["P07", "P07"])
+    with pytest.raises(ValueError):
+        StudyConfig(users=1, participants=["not an id"])

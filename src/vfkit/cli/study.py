@@ -111,6 +111,12 @@ def _study_config(a: argparse.Namespace) -> Any:
     from vfkit.study.protocol import StudyConfig
 
     seconds = a.seconds
+    ids = a.participants
+    if ids is not None and (len(ids) != a.users or len(set(ids)) != len(ids)):
+        raise ValueError(
+            f"--participants needs {a.users} different IDs, one per user (--users {a.users}), "
+            f"got {len(ids)}" + (" with a repeat" if len(set(ids)) != len(ids) else "")
+        )
     if a.scene is not None:
         from vfkit.scene import load_scene
 
@@ -125,7 +131,8 @@ def _study_config(a: argparse.Namespace) -> Any:
         record_rate=a.record_rate,
         scene=None if a.scene is None else str(scene_file(a.scene).resolve()),
         contour=None if a.contour is None else str(Path(a.contour).resolve()),
-        order=a.order,
+        order=a.order or ("counterbalanced" if a.live else "seed"),
+        participants=a.participants,
     )
 
 
@@ -419,6 +426,18 @@ def _live_args(sy: argparse.ArgumentParser) -> None:
     )
 
 
+def _participant_ids(text: str) -> list[str]:
+    """--participants: comma-separated IDs (checked against --users by StudyConfig)."""
+    ids = [x.strip() for x in text.split(",")]
+    bad = [x for x in ids if not x or len(x) > 40 or not all(c.isalnum() or c in "_.-" for c in x)]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            "participant IDs are 1-40 letters, digits, _ . or -, separated by commas; "
+            f"got {bad[0]!r}"
+        )
+    return ids
+
+
 def _add_study(sub: argparse._SubParsersAction) -> None:
     """vfkit study's parser."""
     sy = sub.add_parser(
@@ -452,11 +471,19 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
     )
     sy.add_argument(
         "--order",
-        choices=("seed", "random"),
-        default="seed",
+        choices=("seed", "random", "counterbalanced"),
+        default=None,
         help="each user's trial order: the seed's (the tasks in turn, five trials without "
-        "the fixture, then five with; default) or random; in silico it changes only the "
-        "recorded order",
+        "the fixture, then five with; the default in silico, where the order changes only "
+        "what is recorded), random, or counterbalanced across participants (a balanced "
+        "Latin square of the tasks, the first condition alternating; the default with --live)",
+    )
+    sy.add_argument(
+        "--participants",
+        type=_participant_ids,
+        default=None,
+        metavar="ID,ID,...",
+        help="the participants' IDs, user 1 first, one per --users (letters, digits, _ . -)",
     )
     sy.add_argument(
         "--record-rate",

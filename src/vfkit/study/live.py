@@ -270,7 +270,7 @@ class LiveStudy:
             self.last = m["table_mm"]
         self.current = None
         if self._next() is None:
-            res = summarise(self.specs, self.results)
+            res = summarise(self.specs, self.results, self.config.participants)
             _write_json(self.out / "results.json", res)
             try:
                 from vfkit.study.report import write_report
@@ -300,12 +300,15 @@ class LiveStudy:
             else str(self.tracker.error),
         }
         if spec is not None:
+            ids = self.config.participants
+            who = f"User {spec.user}" if ids is None else f"Participant {ids[spec.user - 1]}"
             out.update(
                 name=spec.name,
                 user=spec.user,
+                participant=None if ids is None else ids[spec.user - 1],
                 task=spec.task,
                 condition=spec.condition,
-                prompt=f"User {spec.user}, trial {len(self.results) + 1} of {len(self.specs)}: "
+                prompt=f"{who}, trial {len(self.results) + 1} of {len(self.specs)}: "
                 f"{TASK_PROMPTS[spec.task]}, "
                 + ("with the virtual fixture" if spec.condition == "vf" else "without assistance")
                 + f" ({spec.seconds:g} s)",

@@ -22,10 +22,10 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from vfkit._config import ConfigModel
 from vfkit.study.operator import OperatorParams
@@ -46,8 +46,23 @@ class StudyConfig(ConfigModel):
     scene: str | None = None  # a scene .toml (None: the packaged seed tasks)
     contour: str | None = None  # a contour.json: the drawn region as plane and curve
     # "seed": per user, the tasks in the seed's order, five trials without then five with
-    # (Chapter IV); "random": the tasks in a random order, the conditions shuffled together
-    order: Literal["seed", "random"] = "seed"
+    # (Chapter IV); "random": the tasks in a random order, the conditions shuffled together;
+    # "counterbalanced" (for real participants): the tasks' order from a balanced Latin
+    # square over the participants, and which condition comes first alternating
+    order: Literal["seed", "random", "counterbalanced"] = "seed"
+    # the participants' IDs, user 1 first (None: the users' numbers); recorded with each
+    # trial and test
+    participants: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,40}$")]] | None = None
+
+    @model_validator(mode="after")
+    def _participants_match(self) -> StudyConfig:
+        p = self.participants
+        if p is not None and (len(p) != self.users or len(set(p)) != len(p)):
+            raise ValueError(
+                f"participants needs {self.users} different IDs (one per user), got {len(p)}"
+                + (" with a repeat" if len(set(p)) != len(p) else "")
+            )
+        return self
 
 
 def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
@@ -111,11 +126,8 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
     for user in range(1, config.users + 1):
         rng = np.random.default_rng([config.seed, user, 7])
         order = 0
-        seeded = config.order == "seed"
-        for task in TASKS if seeded else rng.permutation(TASKS):
-            block = [(c, k) for c in CONDITIONS for k in range(1, config.trials + 1)]
-            for i in range(len(block)) if seeded else rng.permutation(len(block)):
-                cond, k = block[i]
+        for task, block in _user_order(config, user, rng):
+            for cond, k in block:
                 order += 1
                 specs.append(
                     TrialSpec(
@@ -132,6 +144,29 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
                     )
                 )
     return specs
+
+
+#: A balanced Latin square (Williams) for the three tasks: its three rows and their
+#: mirror images, so that over every six participants each task comes first, second and
+#: third twice, and each task follows each other task equally often.
+TASK_SQUARE = ((0, 1, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0), (0, 2, 1), (1, 0, 2))
+
+
+def _user_order(config: StudyConfig, user: int, rng: np.random.Generator) -> list:
+    """User ``user``'s tasks in order, each with its (condition, trial) block in order."""
+    k_all = range(1, config.trials + 1)
+    if config.order == "random":
+        out = []
+        for task in rng.permutation(TASKS):
+            block = [(c, k) for c in CONDITIONS for k in k_all]
+            out.append((str(task), [block[i] for i in rng.permutation(len(block))]))
+        return out
+    if config.order == "seed":
+        return [(task, [(c, k) for c in CONDITIONS for k in k_all]) for task in TASKS]
+    i = user - 1  # counterbalanced: the square's row, and the first condition alternating
+    conds = CONDITIONS if (i // len(TASK_SQUARE) + i) % 2 == 0 else CONDITIONS[::-1]
+    row = TASK_SQUARE[i % len(TASK_SQUARE)]
+    return [(TASKS[j], [(c, k) for c in conds for k in k_all]) for j in row]
 
 
 def _manifest(config: StudyConfig, specs: list[TrialSpec]) -> dict:
@@ -333,7 +368,7 @@ def run_study(
             f"{len(faulted)} trial(s) faulted and were not counted (the study is resumable "
             "once the cause is fixed): " + "; ".join(faulted[:5])
         )
-    res = summarise(specs, results)
+    res = summarise(specs, results, config.participants)
     _write_json(out / "results.json", res)
     return res
 
@@ -361,14 +396,20 @@ def _run_ray(todo: list, address: str):
             ray.shutdown()
 
 
-def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
-    """Per-trial metrics and, per task and user, the table metric's means and tests."""
+def summarise(
+    specs: list[TrialSpec], results: dict[str, dict], participants: list[str] | None = None
+) -> dict:
+    """Per-trial metrics and, per task and user, the table metric's means and tests;
+    ``participants[u - 1]``: user u's ID, recorded with its trials and tests."""
     from vfkit.study.stats import group_tests, holm, paired_test, power_analysis, seed_test
+
+    def who(user: int) -> dict:
+        return {} if participants is None else {"participant": participants[user - 1]}
 
     trials = []
     for s in specs:
         m = results[s.name]
-        trials.append({**s.identity(), **m})
+        trials.append({**s.identity(), **who(s.user), **m})
     tests = []
     users = sorted({s.user for s in specs})
     for task in TASKS:
@@ -389,6 +430,7 @@ def summarise(specs: list[TrialSpec], results: dict[str, dict]) -> dict:
                 {
                     "task": task,
                     "user": user,
+                    **who(user),
                     "mean_without_mm": float(np.mean(x)),
                     "mean_with_mm": float(np.mean(y)),
                     "p_seed_test": st.p,
