@@ -595,6 +595,7 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
         == {
             "deadband_mm",
             "within_k_tau",
+            "registration",
             "k_stiffness",
         }
     )
@@ -608,8 +609,9 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
         assert b["low_mm"] == min(vals) and b["high_mm"] == max(vals)
         assert b["seed_with_mm"] > 0
     files = sorted((tmp_path / "trials").glob("*.parquet"))
-    assert len(files) == 5 * 3 + 5 * 1 + 5 * 3
+    assert len(files) == 5 * 3 + 5 * 1 + 5 * 3 + 5 * 3
     assert any("force_stiffness=0.0" in f.name for f in files)
+    assert sum("-reg" in f.name for f in files) == 4 * 3  # registration × 1, 2, 4, 8
     stamps = {f: f.stat().st_mtime_ns for f in files}
     assert run_sensitivity(cfg, tmp_path, workers=1) == res  # resumed: nothing rerun
     assert {f: f.stat().st_mtime_ns for f in files} == stamps
@@ -653,3 +655,27 @@ def test_participant_ids_are_recorded_with_their_trials_and_tests(tmp_path):
         StudyConfig(users=2, participants=["P07", "P07"])
     with pytest.raises(ValueError):
         StudyConfig(users=1, participants=["not an id"])
+
+
+def test_a_lab_registration_is_drawn_per_session_and_moves_only_the_tracked_points(tmp_path):
+    from vfkit.study.registration import paired_point_fit, register
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(8, 3))
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(
+        paired_point_fit(A, A @ R.T + [1.0, 2.0, 3.0])[:3], np.c_[R, [1, 2, 3]], atol=1e-12
+    )
+    centre = np.array([0.52, -0.15, 0.40])
+    assert register(rng, centre, scale=0.0).tre_mm == 0.0
+    tre = [register(rng, centre).tre_mm for _ in range(200)]
+    assert 0.02 < np.median(tre) < 0.25  # 8 fiducials about the task, by the specs
+    cfg = StudyConfig(users=2, trials=2, seconds=0.5, registration="lab")
+    res = run_study(cfg, tmp_path / "lab", workers=1)
+    ideal = run_study(cfg.model_copy(update={"registration": "ideal"}), tmp_path / "id", workers=1)
+    assert [r["user"] for r in res["registration"]] == [1, 2] and "registration" not in ideal
+    regs = {s.user: s.registration for s in plan(cfg)}
+    assert regs[1] != regs[2] and all(len(r) == 16 for r in regs.values())
+    for a, b in zip(res["trials"], ideal["trials"], strict=True):
+        assert a["true_table_mm"] == b["true_table_mm"]  # the arm did the same
+        assert a["table_mm"] != b["table_mm"]  # the tracker saw it through another frame

@@ -133,6 +133,7 @@ def _study_config(a: argparse.Namespace) -> Any:
         contour=None if a.contour is None else str(Path(a.contour).resolve()),
         order=a.order or ("counterbalanced" if a.live else "seed"),
         participants=a.participants,
+        registration=a.registration_model,
     )
 
 
@@ -477,6 +478,13 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
         "the fixture, then five with; the default in silico, where the order changes only "
         "what is recorded), random, or counterbalanced across participants (a balanced "
         "Latin square of the tasks, the first condition alternating; the default with --live)",
+    )
+    sy.add_argument(
+        "--registration-model",
+        choices=("ideal", "lab"),
+        default="ideal",
+        help="in silico, the tracker-to-robot registration: ideal (the identity; default) or "
+        "lab (8 fiducials touched by the PUMA, seen by the Vicra, fitted; one per session)",
     )
     sy.add_argument(
         "--participants",

@@ -53,6 +53,10 @@ class StudyConfig(ConfigModel):
     # the participants' IDs, user 1 first (None: the users' numbers); recorded with each
     # trial and test
     participants: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,40}$")]] | None = None
+    # the tracker-to-robot registration: "ideal" (the identity) or "lab" (fiducials touched
+    # and fitted with the PUMA's and the Vicra's errors, one draw per participant's session;
+    # vfkit.study.registration)
+    registration: Literal["ideal", "lab"] = "ideal"
 
     @model_validator(mode="after")
     def _participants_match(self) -> StudyConfig:
@@ -123,6 +127,7 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
         raise ValueError(f"{config.users} users need as many operators, got {len(params)}")
     text, base = _scene_source(config)
     specs: list[TrialSpec] = []
+    regs = registrations(config)
     for user in range(1, config.users + 1):
         rng = np.random.default_rng([config.seed, user, 7])
         order = 0
@@ -141,9 +146,26 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
                         order,
                         text,
                         base,
+                        registration=None if regs is None else tuple(regs[user - 1].as_list()),
                     )
                 )
     return specs
+
+
+def registrations(config: StudyConfig, scale: float = 1.0) -> list | None:
+    """Each participant's session registration (``config.registration`` "lab"; None for
+    "ideal"), drawn from the study seed and the user about the task's centre, its errors
+    × ``scale``."""
+    if config.registration == "ideal":
+        return None
+    from vfkit.study.registration import register
+    from vfkit.study.trial import study_scene
+
+    centre = study_scene(*_scene_source(config)).planes["table"].origin
+    return [
+        register(np.random.default_rng([config.seed, user, 31]), centre, scale)
+        for user in range(1, config.users + 1)
+    ]
 
 
 #: A balanced Latin square (Williams) for the three tasks: its three rows and their
@@ -231,6 +253,9 @@ def _done(path: Path, spec: TrialSpec | None = None) -> dict | None:
         if (meta.get("operator") or None) != (spec.params.model_dump() if spec.params else None):
             return None
         if spec.gains and any(meta.get("gains", {}).get(g) != v for g, v in spec.gains.items()):
+            return None
+        reg = None if spec.registration is None else list(spec.registration)
+        if meta.get("registration") != reg:
             return None
     return m
 
@@ -369,6 +394,11 @@ def run_study(
             "once the cause is fixed): " + "; ".join(faulted[:5])
         )
     res = summarise(specs, results, config.participants)
+    regs = registrations(config)
+    if regs is not None:  # each session's registration, as a lab would report it
+        res["registration"] = [
+            {"user": u, "fre_mm": r.fre_mm, "tre_mm": r.tre_mm} for u, r in enumerate(regs, 1)
+        ]
     _write_json(out / "results.json", res)
     return res
 

@@ -11,8 +11,9 @@ value, the band over all values, and the seed's with-VF mean beside it. Trial fi
 ``DIR/trials`` (resumable, as a study's), the results to ``DIR/sensitivity.json`` and the
 figure to ``DIR/sensitivity.png`` (and into ``DIR/report.html`` when a study shares the folder).
 
-The sensing chain's errors (registration, marker lever arm, kinematic model) are not
-parameters of the model yet, so they are not swept here.
+The tracker-to-robot registration's error is swept as a multiple of a lab's
+(:mod:`vfkit.study.registration`); the rest of the sensing chain (the marker's lever arm, the
+kinematic model's error) is not a parameter of the model yet, so it is not swept here.
 """
 
 from __future__ import annotations
@@ -26,7 +27,14 @@ import numpy as np
 from pydantic import Field
 
 from vfkit._config import ConfigModel
-from vfkit.study.protocol import TASKS, run_planned, strict, trial_seed
+from vfkit.study.protocol import (
+    TASKS,
+    StudyConfig,
+    registrations,
+    run_planned,
+    strict,
+    trial_seed,
+)
 
 #: name → (what it is, the tasks it acts on, the fixture gains it sets, its values, the
 #: study's value, why this range).
@@ -52,6 +60,16 @@ PARAMETERS: dict[str, dict] = {
         "scale": 1.0,
         "default": 0.1,
         "why": "printed as '–' in Table IV.1; 0 (rigid) to three times the other tasks' 0.1",
+    },
+    "registration": {
+        "label": "registration error (× a lab's: the PUMA's and the Vicra's specifications)",
+        "tasks": ("plane", "curve", "within"),
+        "gains": {t: () for t in ("plane", "curve", "within")},
+        "values": (0.0, 1.0, 2.0, 4.0, 8.0),
+        "scale": 1.0,
+        "default": 0.0,
+        "why": "never described by the seed; 1: 8 fiducials about the task by the specs, "
+        "larger: a poorer registration (fewer or clustered fiducials, a tip calibration error)",
     },
     "k_stiffness": {
         "label": "force feedback stiffness K_stiffness (N/m; 0: off)",
@@ -80,12 +98,15 @@ def plan_sensitivity(cfg: SensitivityConfig) -> list:
     from vfkit.study.trial import TrialSpec
 
     params = population_users(cfg.users, cfg.seed)
+    lab = StudyConfig(users=cfg.users, seed=cfg.seed, registration="lab")
     specs = []
     for name, p in PARAMETERS.items():
         for v in p["values"]:
+            regs = registrations(lab, float(v)) if name == "registration" and v else None
             for task in p["tasks"]:
-                gains = {g: float(v) * p["scale"] for g in p["gains"][task]}
+                gains = {g: float(v) * p["scale"] for g in p["gains"][task]} or None
                 for user in range(1, cfg.users + 1):
+                    reg = None if regs is None else tuple(regs[user - 1].as_list())
                     for k in range(1, cfg.trials + 1):
                         specs.append(
                             TrialSpec(
@@ -97,7 +118,8 @@ def plan_sensitivity(cfg: SensitivityConfig) -> list:
                                 cfg.seconds,
                                 params[user - 1],
                                 gains=gains,
-                                kind=f"sens_{name}",
+                                kind=f"sens_{name}_{v:g}",
+                                registration=reg,
                             )
                         )
     return specs
@@ -131,9 +153,7 @@ def run_sensitivity(
                 mine = [
                     results[s.name]["table_mm"]
                     for s in specs
-                    if s.kind == f"sens_{name}"
-                    and s.task == task
-                    and s.gains == {g: float(v) * p["scale"] for g in p["gains"][task]}
+                    if s.kind == f"sens_{name}_{v:g}" and s.task == task
                 ]
                 row[task] = float(np.mean(mine))
             points.append(row)

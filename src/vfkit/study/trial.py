@@ -59,6 +59,9 @@ class TrialSpec:
     scene_base: str | None = None  # the folder its relative paths (csv curves) start from
     gains: dict[str, float] | None = None  # the task fixture's gains to set (a sweep)
     kind: str = "study"  # "study" or "sweep": part of the file name
+    # the tracker-to-robot registration the tracked positions go through: its 16 numbers
+    # (vfkit.study.registration; None: the ideal registration, the identity)
+    registration: tuple[float, ...] | None = None
 
     def identity(self) -> dict:
         """The trial's name and identity (task, user, trial, condition, order, seed), as
@@ -80,6 +83,11 @@ class TrialSpec:
             base = f"{self.kind}-{base}"
         if self.gains:
             base += "".join(f"-{k}={v!r}" for k, v in sorted(self.gains.items()))
+        if self.registration is not None:  # a registration of its own: a file of its own
+            import hashlib
+
+            key = hashlib.sha256(repr(tuple(self.registration)).encode()).hexdigest()[:8]
+            base += f"-reg{key}"
         return base
 
 
@@ -188,6 +196,7 @@ def run_trial(
     tracker = SimulatedVicra(lambda: _tool_pose(plant), lambda: plant.t - t0, seed=int(seeds[2]))
 
     tip_now = plant.tip_view  # the true tip after each step
+    T_reg = None if spec.registration is None else np.reshape(spec.registration, (4, 4))
 
     def on_tick(t, pl, c):
         k = k_box[0]
@@ -197,7 +206,7 @@ def run_trial(
             status[i] = fill_row(num[i], t - t0, pl, c)
         if k % trk_every == 0:  # a tracker frame (on a row: trk_every is a multiple)
             _, _, _, tracking, _ = tracker.get_frame()
-            p = tool_position(tracking[0])
+            p = tool_position(tracking[0], T_reg)
             trk[k // every] = p
             trk_pts.append(p)
         k_box[0] = k + 1
@@ -287,6 +296,7 @@ def trial_metadata(
         "tracker": {"model": tracker_model, "rate_hz": VICRA_RATE_HZ},
         "gains": gains,
         "operator": operator,
+        **({} if spec.registration is None else {"registration": list(spec.registration)}),
         "vfkit_version": __version__,
         "metrics": metrics,
     }
