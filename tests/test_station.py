@@ -4,6 +4,7 @@ import time
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from vfkit.control import Controller, ControllerConfig, Mode
@@ -11,7 +12,7 @@ from vfkit.fixtures import PlaneFixture
 from vfkit.geometry import Plane
 from vfkit.scene import packaged_scene as seed_scene
 from vfkit.sim import BoxPhantom, PlanePhantom, PlantConfig, PumaPlant
-from vfkit.station import Q_START, LoopRunner, station_arm
+from vfkit.station import Q_START, LoopRunner, ScriptedOperator, station_arm
 from vfkit.station.session import start_task_space
 
 
@@ -333,3 +334,36 @@ def test_track_score_streams_in_constant_memory_and_matches_the_whole_track():
         assert got["rms_dev_curve_mm"] == pytest.approx(np.sqrt(np.mean(dc**2)), rel=1e-12)
         assert got["max_dev_plane_mm"] == dp.max()
         assert got["weighted_dev_mm"] == pytest.approx(dc.mean() + 0.75 * dp.mean(), rel=1e-12)
+
+
+def test_a_copied_plant_and_controller_act_on_their_own_data():
+    import copy
+
+    plant = PumaPlant(PlantConfig(), q0=Q_START)
+    twin = copy.deepcopy(plant)
+    twin.step(np.full(6, 3.0))
+    assert np.allclose(twin.data.ctrl, 3.0) and np.allclose(plant.data.ctrl, 0.0)
+    assert np.shares_memory(twin.tip_view, twin.data.site_xpos)
+    assert not np.shares_memory(twin.tip_view, plant.data.site_xpos)
+    ctrl = Controller(station_arm(plant=PlantConfig()), ControllerConfig())
+    other = copy.deepcopy(ctrl)
+    pin.computeFrameJacobian(
+        other._model, other._data, ctrl.q + 0.3, other._fid, pin.LOCAL_WORLD_ALIGNED
+    )
+    assert np.allclose(other._oMf.homogeneous, other._data.oMf[other._fid].homogeneous)
+    assert not np.allclose(other._oMf.homogeneous, ctrl._oMf.homogeneous)
+
+
+def test_the_scripted_operator_starts_afresh_when_its_start_moves_and_jumps_cheaply():
+    from vfkit.scene import packaged_scene
+
+    sc = packaged_scene()
+    op = ScriptedOperator("curve", sc.planes["table"], sc.curves["circle"], tremor=0.0, drift=0.0)
+    tip = op.reference(0.0)
+    for k in range(3000):
+        op.twist(k * 1e-3, tip)
+    op.t0 = 3.0  # the task starts again: tick 0 is at t = 3 s
+    np.testing.assert_allclose(op.twist(3.0, tip)[:3], 0.0, atol=1e-12)  # at its start
+    far = op.twist(3.0 + 3600.0, tip)  # an hour ahead: the window follows, memory stays small
+    np.testing.assert_allclose(far[:3], op.gain * (op.reference(3600.0) - tip), atol=1e-9)
+    assert op._z.shape[0] <= 2 * 8192 + 64 * 1024

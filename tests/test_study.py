@@ -636,6 +636,14 @@ def test_counterbalanced_orders_balance_the_tasks_and_the_first_condition():
             conds = [s.condition for s in mine if s.task == task]
             assert conds in (["no_vf"] * 2 + ["vf"] * 2, ["vf"] * 2 + ["no_vf"] * 2)
         cond_first[(tasks[0], mine[0].condition)] += 1
+    six = plan(cfg.model_copy(update={"users": 6}))
+    by_place = Counter()  # within every six: each task, in each place, meets each first
+    for user in range(1, 7):
+        mine = [s for s in six if s.user == user]
+        for place, task in enumerate(dict.fromkeys(s.task for s in mine)):
+            first = next(s.condition for s in mine if s.task == task)
+            by_place[(task, place, first)] += 1
+    assert len(by_place) == 3 * 3 * 2 and set(by_place.values()) == {1}
     assert set(firsts.values()) == {4}  # each task first for a third of the participants
     assert len(pairs) == 6 and set(pairs.values()) == {4}  # each task after each other alike
     assert set(cond_first.values()) == {2}  # each first task with each condition first alike
@@ -679,3 +687,12 @@ def test_a_lab_registration_is_drawn_per_session_and_moves_only_the_tracked_poin
     for a, b in zip(res["trials"], ideal["trials"], strict=True):
         assert a["true_table_mm"] == b["true_table_mm"]  # the arm did the same
         assert a["table_mm"] != b["table_mm"]  # the tracker saw it through another frame
+
+
+def test_the_seeds_trials_are_numbered_one_to_five():
+    from vfkit.study.calibrate import seed_targets
+
+    assert seed_targets((4, 5))[3]["curve"] == pytest.approx(40.72, abs=0.01)
+    for bad in ((0, 1), (6,), ()):
+        with pytest.raises(ValueError, match="numbered 1-5"):
+            seed_targets(bad)

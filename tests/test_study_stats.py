@@ -153,8 +153,10 @@ def test_holms_correction_steps_down():
 
     # sorted p (0.01, 0.03, 0.04, 0.5) × (4, 3, 2, 1), made monotone: 0.04, 0.09, 0.09, 0.5
     np.testing.assert_allclose(holm([0.01, 0.04, 0.03, 0.5]), [0.04, 0.09, 0.09, 0.5])
-    with pytest.raises(ValueError, match="finite"):
-        holm([0.1, float("nan")])
+    # a test that could not be done (NaN) stays NaN and is not counted among the tests
+    np.testing.assert_allclose(holm([0.01, math.nan, 0.04]), [0.02, math.nan, 0.04])
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        holm([0.1, 1.5])
 
 
 def test_across_its_six_users_the_seeds_curve_effect_is_not_significant():

@@ -224,6 +224,11 @@ class Controller:
             self._warm_up(fx)
 
     # ---------------------------------------------------------------- requests
+    def __setstate__(self, state: dict) -> None:
+        """A copy (``copy.deepcopy``, pickle) reads its tool pose from its own data."""
+        self.__dict__.update(state)
+        self._oMf = self._data.oMf[self._fid]
+
     def _do(self, d: Decision, **kw) -> Decision:
         for e in d.effects:
             getattr(self, f"_fx_{e}")(**kw)

@@ -197,16 +197,24 @@ class PumaPlant:
         self._pot = np.empty(self.n)
         self._ft = np.empty(6)
         self._push: tuple[np.ndarray, np.ndarray] | None = None
-        # the tick's views of MuJoCo's buffers (allocated once with the data: each property
-        # access would build a new array), and the brake's engagement per step
+        self._engage_step = cfg.timestep / cfg.brake_engage_time
+        self._fric_speed = cfg.friction_speed
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        """The tick's views of MuJoCo's buffers (allocated once with the data: each property
+        access would build a new array); bound again when the plant is copied."""
         d = self.data
         self._qpos, self._qvel = d.qpos[: self.n], d.qvel[: self.n]
         self._ctrl, self._qfrc, self._sensordata = d.ctrl, d.qfrc_applied, d.sensordata
-        self._engage_step = cfg.timestep / cfg.brake_engage_time
-        self._fric_speed = cfg.friction_speed
         #: The true tool tip (3,) m as MuJoCo holds it: a view that every step updates, for
         #: per-tick readers (an operator model, a scorer); read it, copy it to keep it.
         self.tip_view = d.site_xpos[self._tip]
+
+    def __setstate__(self, state: dict) -> None:
+        """A copy (``copy.deepcopy``, pickle) views its own data, not the original's."""
+        self.__dict__.update(state)
+        self._bind_views()
 
     # ----------------------------------------------------------------- model
     def _xml(self) -> str:

@@ -64,7 +64,24 @@ class ScriptedOperator:
         self._ref = np.empty((0, 3))  # the window: references, drifts, draws from tick _w0
         self._w0, self._k_now = 0, 0
         self._out = np.zeros(6)
-        self.t0 = 0.0
+        self._t0 = 0.0
+
+    @property
+    def t0(self) -> float:
+        """The plant time (s) the task starts at: tick 0 of the reference."""
+        return self._t0
+
+    @t0.setter
+    def t0(self, value: float) -> None:
+        if value == self._t0:
+            return
+        used = min(self._z.shape[0], max(0, self._k_now + 1 - self._z_from))
+        if self._state[6] < 0:
+            used = 0  # no tick yet: nothing drawn was used
+        self._z, self._z_from = self._z[used:], 0  # the stream goes on from the next draw
+        self._ref, self._w0, self._k_now = np.empty((0, 3)), 0, 0
+        self._state[6] = -1.0  # the next tick is a new one
+        self._t0 = float(value)
 
     def outward_many(self, s: np.ndarray) -> np.ndarray:
         """The unit in-plane normals (n, 3) pointing out of the curve at arc lengths s (n,)
@@ -121,10 +138,13 @@ class ScriptedOperator:
         tt = (k + np.arange(_WINDOW)) * self.dt
         self._ref = np.ascontiguousarray(self.references(tt))
         self._w = self.drift * np.sin(0.5 * tt)  # the slow drift along the plane normal
-        need = k + _WINDOW - self._z_from
-        while self._z.shape[0] < need:  # the draws in blocks, as one stream
-            block = self._rng.standard_normal((_NOISE_BLOCK, 3))
-            self._z = np.concatenate([self._z, block])
+        while self._z_from + self._z.shape[0] < k + _WINDOW:  # the draws, as one stream
+            short = k + _WINDOW - self._z_from - self._z.shape[0]
+            rows = _NOISE_BLOCK * min(64, -(-short // _NOISE_BLOCK))  # whole blocks, ≤ 64
+            self._z = np.concatenate([self._z, self._rng.standard_normal((rows, 3))])
+            drop = min(self._z.shape[0], k - self._z_from)  # rows before tick k: never needed
+            if drop > 0:  # a jump ahead costs its draws, not their memory
+                self._z, self._z_from = self._z[drop:], self._z_from + drop
         self._zw = np.ascontiguousarray(self._z[k - self._z_from : k - self._z_from + _WINDOW])
         self._z, self._z_from = self._z[k - self._z_from :], k  # what the next window needs
         self._w0 = k

@@ -45,6 +45,8 @@ FITTED = ("depth_sd", "lateral_sd", "within_lateral_sd")
 def seed_targets(trials: tuple[int, ...] | None = None) -> dict[int, dict[str, float]]:
     """Per user, each task's mean table metric without VF (mm) in the seed's tables, over
     its ``trials`` (1-based trial numbers; None: all five)."""
+    if trials is not None and (not trials or any(k not in range(1, 6) for k in trials)):
+        raise ValueError(f"the seed's trials are numbered 1-5, got {tuple(trials)}")
     data = seed_table_data()
     out: dict[int, dict[str, float]] = {}
     for (task, user), d in data.items():

@@ -185,8 +185,12 @@ def _user_order(config: StudyConfig, user: int, rng: np.random.Generator) -> lis
         return out
     if config.order == "seed":
         return [(task, [(c, k) for c in CONDITIONS for k in k_all]) for task in TASKS]
-    i = user - 1  # counterbalanced: the square's row, and the first condition alternating
-    conds = CONDITIONS if (i // len(TASK_SQUARE) + i) % 2 == 0 else CONDITIONS[::-1]
+    # counterbalanced: the square's row; the first condition without the fixture for its three
+    # rows and with it for their mirrors (so each task, in each place, meets each condition
+    # first once in every six participants), swapped in the next six
+    i = user - 1
+    without_first = (i % len(TASK_SQUARE) < 3) != ((i // len(TASK_SQUARE)) % 2 == 1)
+    conds = CONDITIONS if without_first else CONDITIONS[::-1]
     row = TASK_SQUARE[i % len(TASK_SQUARE)]
     return [(TASKS[j], [(c, k) for c in conds for k in k_all]) for j in row]
 

@@ -126,9 +126,9 @@ def _table_html(res: dict) -> str:
             f"{t['mean_with_mm']:.3f}",
             f"{s['without'].mean():.3f}" if s else "—",
             f"{s['with'].mean():.3f}" if s else "—",
-            f"{t['p_seed_test']:.6f}",
+            _num(t["p_seed_test"], ".6f"),
             _num(t.get("p_holm"), ".6f"),
-            f"{t['p_paired']:.6f}",
+            _num(t["p_paired"], ".6f"),
             s["p_printed"] if s else "—",
         ]
         rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")

@@ -112,17 +112,20 @@ def _result(
 
 
 def holm(p: object) -> np.ndarray:
-    """Holm's step-down correction of the p-values p (n,) for n tests (statsmodels'
-    ``multipletests``, method "holm"): controls the family-wise error rate at the level
-    each corrected p is compared with."""
+    """Holm's step-down correction of the p-values p (n,) (statsmodels' ``multipletests``,
+    method "holm"): controls the family-wise error rate at the level each corrected p is
+    compared with. A NaN p (a test that could not be done: no spread) stays NaN and is not
+    counted among the tests."""
     from statsmodels.stats.multitest import multipletests
 
     a = np.asarray(p, dtype=float).ravel()
-    if a.size == 0:
-        return a
-    if not np.isfinite(a).all():
-        raise ValueError("the p-values must be finite")
-    return np.asarray(multipletests(a, method="holm")[1], dtype=float)
+    if np.isinf(a).any() or ((a < 0) | (a > 1)).any():
+        raise ValueError("the p-values must be in [0, 1] (or NaN for a test not done)")
+    out = np.full(a.shape, np.nan)
+    ok = np.isfinite(a)
+    if ok.any():
+        out[ok] = multipletests(a[ok], method="holm")[1]
+    return out
 
 
 def mixed_model_p(y: object, vf: object, user: object) -> tuple[float, float, bool]:

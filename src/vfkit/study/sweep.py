@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field
 
 from vfkit._config import ConfigModel
-from vfkit.study.protocol import TASKS, run_planned, trial_seed
+from vfkit.study.protocol import TASKS, run_planned, strict, trial_seed
 from vfkit.study.trial import TrialSpec, study_scene
 
 
@@ -119,7 +119,7 @@ def run_sweep(
         points.append({"value": float(v), **summary(rows)})
     res = {"config": cfg.model_dump(), "without_vf": summary(ref), "points": points}
     tmp = out / "sweep.json.partial"
-    tmp.write_text(json.dumps(res, indent=1))
+    tmp.write_text(json.dumps(strict(res), indent=1, allow_nan=False))
     os.replace(tmp, out / "sweep.json")
     _plot(res, out / "sweep.png")
     return res
