@@ -696,3 +696,12 @@ def test_the_seeds_trials_are_numbered_one_to_five():
     for bad in ((0, 1), (6,), ()):
         with pytest.raises(ValueError, match="numbered 1-5"):
             seed_targets(bad)
+
+
+def test_a_live_study_refuses_the_simulated_registration(capsys, tmp_path):
+    from vfkit.cli import main
+
+    out = tmp_path / "never-made"
+    assert main(["study", "--live", "--registration-model", "lab", "--out", str(out)]) == 2
+    assert "a live study uses the lab's own" in capsys.readouterr().err
+    assert not out.exists()  # refused before anything was written

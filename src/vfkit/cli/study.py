@@ -111,6 +111,11 @@ def _study_config(a: argparse.Namespace) -> Any:
     from vfkit.study.protocol import StudyConfig
 
     seconds = a.seconds
+    if a.live and a.registration_model != "ideal":
+        raise ValueError(
+            "--registration-model is the simulated tracker's registration; a live study uses "
+            "the lab's own (--registration FILE.json with --tracker ndi)"
+        )
     ids = a.participants
     if ids is not None and (len(ids) != a.users or len(set(ids)) != len(ids)):
         raise ValueError(
