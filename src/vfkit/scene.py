@@ -507,12 +507,18 @@ def _build_fixture(fs, planes, curves, where) -> Fixture:
 
 def packaged_scene(name: str = "seed_tasks") -> Scene:
     """A scene shipped with vfkit (``seed_tasks``: the seed's three tasks, Table IV.1)."""
+    f = _packaged(name)
+    if f is None:
+        raise SceneError(f"no packaged scene named {name!r}")
+    return loads_scene(f.read_text(), source=f"{name}.toml")
+
+
+def _packaged(name: str):
+    """The packaged scene file ``name`` (a Traversable), or None where there is none."""
     from importlib import resources
 
     f = resources.files("vfkit").joinpath(f"scenes/{name}.toml")
-    if not f.is_file():
-        raise SceneError(f"no packaged scene named {name!r}")
-    return loads_scene(f.read_text(), source=f"{name}.toml")
+    return f if f.is_file() else None
 
 
 def packaged_scenes() -> list[str]:
@@ -529,10 +535,8 @@ def scene_file(path: str | Path) -> Path:
     p = Path(path)
     name = str(path)
     if not p.exists() and "/" not in name and not name.endswith(".toml"):
-        from importlib import resources
-
-        f = resources.files("vfkit").joinpath(f"scenes/{name}.toml")
-        if f.is_file():
+        f = _packaged(name)
+        if f is not None:
             return Path(str(f))
     return p
 

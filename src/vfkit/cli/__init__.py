@@ -92,6 +92,20 @@ def _report(kind: str, message: str) -> None:
     print(f"vfkit: {kind}: {message}", file=sys.stderr)
 
 
+def _readable(e: ValueError) -> str:
+    """A bad input's message: a settings model's validation errors one per line, each as
+    "field: what is wrong" (pydantic's own text adds its internals), else the message."""
+    errors = getattr(e, "errors", None)
+    if not callable(errors) or not hasattr(e, "title"):  # not a pydantic ValidationError
+        return str(e)
+    lines = []
+    for err in errors():
+        where = ".".join(str(x) for x in err.get("loc", ()))
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        lines.append(f"{where}: {msg}" if where else msg)
+    return "\n".join(lines) or str(e)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (see the module docstring)."""
     args = build_parser().parse_args(argv)  # usage errors exit 2 here, with argparse's message
@@ -104,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         if isinstance(e, ValueError):  # includes SceneError: bad input, named in the message
-            _report("error", str(e))
+            _report("error", _readable(e))
             return 2
         if isinstance(e, OSError):
             where = f" {e.filename}" if e.filename else ""

@@ -116,12 +116,6 @@ def _study_config(a: argparse.Namespace) -> Any:
             "--registration-model is the simulated tracker's registration; a live study uses "
             "the lab's own (--registration FILE.json with --tracker ndi)"
         )
-    ids = a.participants
-    if ids is not None and (len(ids) != a.users or len(set(ids)) != len(ids)):
-        raise ValueError(
-            f"--participants needs {a.users} different IDs, one per user (--users {a.users}), "
-            f"got {len(ids)}" + (" with a repeat" if len(set(ids)) != len(ids) else "")
-        )
     if a.scene is not None:
         from vfkit.scene import load_scene
 

@@ -157,6 +157,17 @@ def mixed_model_p(y: object, vf: object, user: object) -> tuple[float, float, bo
     return coef, float(stats.norm.cdf(z)), bool(r.converged)
 
 
+def _by_user(rows: list[dict]) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """One task's trials by user: (user, table metrics without the fixture, with it)."""
+    out = []
+    for u in sorted({t["user"] for t in rows}):
+        mine = [t for t in rows if t["user"] == u]
+        x = np.array([t["table_mm"] for t in mine if t["condition"] == "no_vf"], dtype=float)
+        y = np.array([t["table_mm"] for t in mine if t["condition"] == "vf"], dtype=float)
+        out.append((u, x, y))
+    return out
+
+
 def group_tests(trials: list[dict], confidence: float = 0.95) -> list[dict]:
     """The fixture's effect across users, per task, from the trials' table metrics
     (``task``, ``user``, ``condition`` "no_vf"/"vf", ``table_mm``): the paired t-test on the
@@ -166,12 +177,10 @@ def group_tests(trials: list[dict], confidence: float = 0.95) -> list[dict]:
     out = []
     for task in TASKS:
         rows = [t for t in trials if t["task"] == task]
-        users = sorted({t["user"] for t in rows})
-        m_no, m_vf = [], []
-        for u in users:
-            mine = [t for t in rows if t["user"] == u]
-            m_no.append(np.mean([t["table_mm"] for t in mine if t["condition"] == "no_vf"]))
-            m_vf.append(np.mean([t["table_mm"] for t in mine if t["condition"] == "vf"]))
+        per_user = _by_user(rows)
+        users = [u for u, _, _ in per_user]
+        m_no = [float(x.mean()) for _, x, _ in per_user]
+        m_vf = [float(y.mean()) for _, _, y in per_user]
         d = np.asarray(m_no) - np.asarray(m_vf)
         entry = {"task": task, "users": len(users), "effect_mm": float(d.mean())}
         if len(users) >= 2:
@@ -253,12 +262,8 @@ def power_analysis(trials: list[dict], alpha: float = 0.05, power: float = 0.8) 
 
     out = []
     for task in TASKS:
-        rows = [t for t in trials if t["task"] == task]
         red, d_trial = [], []
-        for u in sorted({t["user"] for t in rows}):
-            mine = [t for t in rows if t["user"] == u]
-            x = np.array([t["table_mm"] for t in mine if t["condition"] == "no_vf"])
-            y = np.array([t["table_mm"] for t in mine if t["condition"] == "vf"])
+        for _, x, y in _by_user([t for t in trials if t["task"] == task]):
             red.append(x.mean() - y.mean())
             s = math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2.0) if min(x.size, y.size) > 1 else 0.0
             d_trial.append((x.mean() - y.mean()) / s if s > 0 else math.nan)
