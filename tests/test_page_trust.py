@@ -158,6 +158,28 @@ def test_a_host_name_that_is_not_the_stations_is_refused(guarded):
     assert r.status == 302
 
 
+def test_a_repeated_host_header_is_refused_plainly(guarded):
+    """Found by the attack review: two Host headers made the guard raise (HTTP 500 and a
+    traceback in the station's log); which one would have been checked?"""
+    import socket
+
+    _, page = guarded
+    own = f"127.0.0.1:{page.port}"
+    for second in (f"evil.example:{page.port}", own):
+        with socket.create_connection(("127.0.0.1", page.port), timeout=10) as s:
+            s.sendall(
+                f"GET /?token={page.token} HTTP/1.1\r\nHost: {own}\r\nHost: {second}\r\n"
+                "Connection: close\r\n\r\n".encode()
+            )
+            answer = b""
+            while b"repeated" not in answer and (chunk := s.recv(4096)):  # until the body
+                answer += chunk
+        assert answer.startswith(b"HTTP/1.1 400"), answer[:80]
+        assert b"the Host header is repeated" in answer
+    r, _ = get(page, f"/?token={page.token}", {"Host": own})
+    assert r.status == 302  # and the page goes on answering
+
+
 def test_an_undecodable_frame_drops_that_client_and_leaves_no_ghost(guarded):
     st, page = guarded
     wait(lambda: st.page_controller is None, timeout=10)

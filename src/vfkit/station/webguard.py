@@ -73,7 +73,7 @@ class PageGuard:
         self.hosts = {h.lower() for h in (*LOOPBACK_HOSTS, *hosts) if h}
         self._sessions: set[str] = set()
         self._lock = threading.Lock()
-        self.refused: dict[str, int] = {"host": 0, "origin": 0, "token": 0}
+        self.refused: dict[str, int] = {"host": 0, "origin": 0, "token": 0, "repeated": 0}
         self.undecodable = 0  # connections closed for a frame that did not decode
         self._pongs: dict[int, float] = {}  # id(connection) → monotonic time of its last pong
         self._by_client: dict[int, object] = {}  # viser's client id → connection
@@ -113,6 +113,10 @@ class PageGuard:
         """None when ``request`` (websockets' Request: path, headers) may go on to viser,
         else the (status, reason, headers, body) to answer instead."""
         headers = request.headers
+        for name in _SINGLE_HEADERS:  # two Hosts (or Origins): which one would be checked?
+            if len(headers.get_all(name)) > 1:
+                self.refused["repeated"] += 1
+                return _plain(http.HTTPStatus.BAD_REQUEST, f"the {name} header is repeated")
         host = headers.get("Host", "")
         if _host_name(host) not in self.hosts:
             self.refused["host"] += 1
@@ -203,8 +207,9 @@ class PageGuard:
             from websockets.http11 import Response
 
             def request_hook(connection, request):
-                extra = security_headers(request.headers.get("Host", ""))
-                answer = guard.check(request)
+                answer = guard.check(request)  # first: it refuses a repeated Host
+                host = request.headers.get_all("Host")
+                extra = security_headers(host[0] if len(host) == 1 else "")
                 if answer is not None:
                     status, reason, headers, body = answer
                     return Response(int(status), reason, Headers({**headers, **extra}), body)
@@ -311,6 +316,10 @@ def _served_file(path: str) -> bool:
     except (OSError, ValueError):
         return False
     return target.is_relative_to(root) and target.is_file()
+
+
+#: Headers the guard decides on: a request that repeats one is refused (400).
+_SINGLE_HEADERS = ("Host", "Origin", "Cookie", "Upgrade")
 
 
 def _plain(status: http.HTTPStatus, text: str) -> tuple[int, str, dict[str, str], bytes]:
