@@ -201,3 +201,40 @@ def test_a_refusal_is_also_shown_in_the_folder_of_the_control_pressed():
     assert _refusal_folder("record") == _refusal_folder("stop recording") == "record"
     assert _refusal_folder("load scene") == "scene"
     assert _refusal_folder("task space") is None  # the drive panel: at the top only
+
+
+def _raised(fn):
+    try:
+        fn()
+    except Exception as e:  # noqa: BLE001 - the exception itself is what is tested
+        return e
+    raise AssertionError("nothing was raised")
+
+
+def test_viser_event_race_is_counted_apart_and_other_errors_are_kept_with_their_line():
+    import asyncio
+
+    from vfkit.station.page_view import describe_error, library_race
+
+    class Waiter:  # a waiter whose wake-up drops another: what the event loop's thread does
+        def __init__(self, waiters):
+            self.waiters = waiters
+
+        def done(self):
+            return False
+
+        def set_result(self, _):
+            self.waiters.append(object())
+
+    event = asyncio.Event()
+    event._waiters.append(Waiter(event._waiters))  # Event.set walks this deque
+    race = _raised(event.set)
+    assert isinstance(race, RuntimeError) and library_race(race)
+
+    def ours():
+        raise RuntimeError("deque mutated during iteration")  # the same words, our own code
+
+    own = _raised(ours)
+    assert not library_race(own) and not library_race(_raised(lambda: 1 / 0))
+    text = describe_error(own)
+    assert text.startswith("RuntimeError: deque mutated") and "test_page_panel.py:" in text

@@ -91,8 +91,10 @@ from vfkit.station.page_view import (
     _panel_pose,
     _plane_axes,
     _quat_wxyz,
+    describe_error,
     deviation_colours,
     gap_summary,
+    library_race,
 )
 
 #: What this module gives callers: the page, and its parts' names where they have always
@@ -175,6 +177,7 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         self.beat_gaps: collections.deque = collections.deque(maxlen=200_000)
         self.pong_ages: collections.deque = collections.deque(maxlen=200_000)
         self.beats_withheld = 0
+        self.library_races = 0  # viser's Event.set race, apart from the errors (library_race)
         self._lock = threading.Lock()
         self._trace = collections.deque(maxlen=TRACE_SAMPLES)  # (t, tip (3,), dev, d_pl, d_cv)
         self._loop = collections.deque(maxlen=int(10 * view_rate))  # (t, period max µs)
@@ -236,7 +239,7 @@ class StationPage(PageClients, PagePanel, PageDrawing):
                 if img is not None:
                     self._show_camera_image(img, cam.status())
             except Exception as e:  # noqa: BLE001 - kept, never raised
-                self.errors.append(f"camera view: {type(e).__name__}: {e}")
+                self._keep_error(e, "camera view: ")
             self._stop.wait(1.0 / rate)
 
     def _show_camera_image(self, img: np.ndarray, status: dict) -> None:
@@ -392,6 +395,14 @@ class StationPage(PageClients, PagePanel, PageDrawing):
             return max(outside, d_pl), d_pl, outside
         return max(d_cv, d_pl), d_pl, d_cv
 
+    def _keep_error(self, e: BaseException, where: str = "") -> None:
+        """Keep a refresh's exception (never raised: the page goes on), or count it when it
+        is viser's known thread race (:func:`library_race`)."""
+        if library_race(e):
+            self.library_races += 1
+        else:
+            self.errors.append(where + describe_error(e))
+
     def _view(self, rate: float) -> None:
         period = 1.0 / rate
         next_plot = time.monotonic()
@@ -399,7 +410,7 @@ class StationPage(PageClients, PagePanel, PageDrawing):
             try:
                 self._view_once(time.monotonic() >= next_plot)
             except Exception as e:  # a closing server, a client gone: kept, never raised
-                self.errors.append(f"{type(e).__name__}: {e}")
+                self._keep_error(e)
             if time.monotonic() >= next_plot:
                 next_plot = time.monotonic() + self._plot_period
             time.sleep(period)
@@ -519,6 +530,7 @@ class StationPage(PageClients, PagePanel, PageDrawing):
             "beat_gaps_s": gap_summary(list(self.beat_gaps)),
             "pong_age_s": gap_summary(list(self.pong_ages)),
             "beats_withheld": self.beats_withheld,
+            "library_races": self.library_races,
             "nice": _nice(),
             "handler_errors": list(self.guard.handler_errors)[-5:],
         }

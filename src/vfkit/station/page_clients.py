@@ -66,7 +66,7 @@ class PageClients:
                 if hand is not None and live and self.st.status()["admittance"]:
                     self.st.send("hand", position=[float(x) for x in hand - HAND_OFFSET])
             except Exception as e:  # noqa: BLE001 - a full ring, a closing channel: kept
-                self.errors.append(f"{type(e).__name__}: {e}")
+                self._keep_error(e)
             time.sleep(period)
 
     # -------------------------------------------------------------------- the panel

@@ -7,7 +7,9 @@ ignores a client gone). Nothing here holds the page's state (:mod:`vfkit.station
 from __future__ import annotations
 
 import io
+import os
 import threading
+import traceback
 
 import numpy as np
 
@@ -208,6 +210,27 @@ class Plots:
         self.ax_d.draw_artist(self.l_curve)
         self.ax_t.draw_artist(self.l_period)
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
+
+
+def library_race(e: BaseException) -> bool:
+    """Whether ``e`` is viser's known thread race rather than a failed refresh: viser's
+    message buffer stores each message and then sets an ``asyncio.Event`` from the calling
+    thread; ``Event.set`` walks the event's waiters while the server's event loop may add or
+    drop one, and then raises ``RuntimeError: deque mutated during iteration`` from
+    ``asyncio/locks.py``. The message is already buffered when it raises, so the browser
+    gets it with the next one (the view sends many a second); the page counts these
+    apart from its errors."""
+    if not (isinstance(e, RuntimeError) and "deque mutated during iteration" in str(e)):
+        return False
+    frames = traceback.extract_tb(e.__traceback__)
+    return bool(frames) and frames[-1].filename.endswith(os.path.join("asyncio", "locks.py"))
+
+
+def describe_error(e: BaseException) -> str:
+    """``Type: message (file:line)``, the line where ``e`` was raised, for a kept error."""
+    frames = traceback.extract_tb(e.__traceback__)
+    at = f" ({os.path.basename(frames[-1].filename)}:{frames[-1].lineno})" if frames else ""
+    return f"{type(e).__name__}: {e}{at}"
 
 
 def gap_summary(xs) -> dict:
