@@ -55,11 +55,17 @@ def test_an_operator_is_deterministic_and_its_twist_finite():
     b = OperatorModel("curve", plane, curve, OperatorParams(), 2.0, seed=4)
     c = OperatorModel("curve", plane, curve, OperatorParams(), 2.0, seed=5)
     assert np.array_equal(a.target, b.target) and not np.array_equal(a.target, c.target)
+    still = OperatorModel("curve", plane, curve, OperatorParams(tilt_sd=0.0), 2.0, seed=4)
     tip = a.start.copy()
+    turn = []
     for _ in range(200):
         v = a.twist(tip, np.zeros(3))
-        assert np.isfinite(v).all() and v[3:].tolist() == [0.0, 0.0, 0.0]
+        assert np.isfinite(v).all()
+        assert still.twist(tip, np.zeros(3))[3:].tolist() == [0.0, 0.0, 0.0]  # a still wrist
+        turn.append(v[3:].copy())
         tip = tip + v[:3] * 1e-3
+    # the hand's turn integrates to its orientation's wander (1 degree RMS per axis)
+    assert 0.0 < np.abs(np.sum(turn, axis=0) * 1e-3).max() < np.radians(5)
     with pytest.raises(ValueError, match="task must be one of"):
         OperatorModel("nope", plane, curve, OperatorParams(), 1.0)
 
@@ -495,8 +501,9 @@ def test_damaged_or_foreign_trial_files_are_rerun_never_trusted(tmp_path):
 
     shutil.copytree(ref_dir / "trials", d / "trials")
     names = sorted(p.name for p in (d / "trials").glob("*.parquet"))
+    theirs = sorted((tmp_path / "other" / "trials").glob("*.parquet"))
     (d / "trials" / names[0]).write_bytes(b"not a parquet file")  # damaged
-    shutil.copy(tmp_path / "other" / "trials" / names[1], d / "trials" / names[1])  # foreign
+    shutil.copy(theirs[1], d / "trials" / names[1])  # foreign: another study's, renamed
     (d / "trials" / names[2]).unlink()  # missing
     assert run_study(cfg, d, workers=1) == ref  # the three are rerun, the rest kept
 
@@ -596,6 +603,9 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
             "deadband_mm",
             "within_k_tau",
             "registration",
+            "kinematic_error_mm",
+            "marker_lever",
+            "tilt_deg",
             "k_stiffness",
         }
     )
@@ -609,9 +619,13 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
         assert b["low_mm"] == min(vals) and b["high_mm"] == max(vals)
         assert b["seed_with_mm"] > 0
     files = sorted((tmp_path / "trials").glob("*.parquet"))
-    assert len(files) == 5 * 3 + 5 * 1 + 5 * 3 + 5 * 3
+    # each parameter's study value is one trial per task, run once for every parameter
+    assert len(files) == 3 + 4 * 3 * 6 + 4 * 1
     assert any("force_stiffness=0.0" in f.name for f in files)
-    assert sum("-reg" in f.name for f in files) == 4 * 3  # registration × 1, 2, 4, 8
+    assert sum(f.name.startswith("sens-") for f in files) == 3
+    assert all("-ch" in f.name for f in files)  # every trial through a sensing chain
+    chains = {f.name.split("-ch")[1] for f in files}
+    assert len(chains) == 1 + 4 + 4 + 4  # the study's, and 4 other values of three parts
     stamps = {f: f.stat().st_mtime_ns for f in files}
     assert run_sensitivity(cfg, tmp_path, workers=1) == res  # resumed: nothing rerun
     assert {f: f.stat().st_mtime_ns for f in files} == stamps
@@ -678,7 +692,7 @@ def test_a_lab_registration_is_drawn_per_session_and_moves_only_the_tracked_poin
     assert register(rng, centre, scale=0.0).tre_mm == 0.0
     tre = [register(rng, centre).tre_mm for _ in range(200)]
     assert 0.02 < np.median(tre) < 0.25  # 8 fiducials about the task, by the specs
-    cfg = StudyConfig(users=2, trials=2, seconds=0.5, registration="lab")
+    cfg = StudyConfig(users=2, trials=2, seconds=0.5, kinematic_error_mm=0.0, marker_mm=(0, 0, 0))
     res = run_study(cfg, tmp_path / "lab", workers=1)
     ideal = run_study(cfg.model_copy(update={"registration": "ideal"}), tmp_path / "id", workers=1)
     assert [r["user"] for r in res["registration"]] == [1, 2] and "registration" not in ideal
@@ -702,6 +716,14 @@ def test_a_live_study_refuses_the_simulated_registration(capsys, tmp_path):
     from vfkit.cli import main
 
     out = tmp_path / "never-made"
-    assert main(["study", "--live", "--registration-model", "lab", "--out", str(out)]) == 2
-    assert "a live study uses the lab's own" in capsys.readouterr().err
+    for opt in (["--registration-model", "lab"], ["--kinematic-error-mm", "1"], ["--ideal-chain"]):
+        assert main(["study", "--live", *opt, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert opt[0] in err and "a live study uses the lab's own" in err
     assert not out.exists()  # refused before anything was written
+    assert main(["study", "--ideal-chain", "--marker-mm", "0,0,0", "--out", str(out)]) == 2
+    assert "--ideal-chain leaves no chain to set" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["study", "--marker-mm", "40,0", "--out", str(out)])
+    assert "need X,Y,Z: three numbers in mm" in capsys.readouterr().err
+    assert not out.exists()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -105,17 +106,49 @@ def _print_power(rows: list[dict], whose: str) -> None:
         )
 
 
+def _triple_mm(text: str) -> tuple[float, float, float]:
+    """X,Y,Z in mm (three finite numbers)."""
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"need X,Y,Z: three numbers in mm, got {text!r}")
+    return v  # type: ignore[return-value]
+
+
 def _study_config(a: argparse.Namespace) -> Any:
     """The StudyConfig of vfkit study's options; trial length from the scene's [trial]."""
     from vfkit.scene import scene_file
     from vfkit.study.protocol import StudyConfig
 
     seconds = a.seconds
-    if a.live and a.registration_model != "ideal":
+    chain = {
+        "--registration-model": a.registration_model,
+        "--kinematic-error-mm": a.kinematic_error_mm,
+        "--marker-mm": a.marker_mm,
+        "--ideal-chain": a.ideal_chain or None,
+    }
+    given = [k for k, v in chain.items() if v is not None]
+    if a.live and given:
         raise ValueError(
-            "--registration-model is the simulated tracker's registration; a live study uses "
-            "the lab's own (--registration FILE.json with --tracker ndi)"
+            f"{given[0]} sets the simulated sensing chain; a live study uses the lab's own "
+            "(--registration FILE.json with --tracker ndi)"
         )
+    if a.ideal_chain and len(given) > 1:
+        raise ValueError(f"--ideal-chain leaves no chain to set: drop {given[0]}")
+    over: dict[str, Any] = {}
+    if a.ideal_chain:
+        from vfkit.study.protocol import IDEAL_CHAIN
+
+        over = dict(IDEAL_CHAIN)
+    for key, v in (
+        ("registration", a.registration_model),
+        ("kinematic_error_mm", a.kinematic_error_mm),
+        ("marker_mm", a.marker_mm),
+    ):
+        if v is not None:
+            over[key] = v
     if a.scene is not None:
         from vfkit.scene import load_scene
 
@@ -132,7 +165,7 @@ def _study_config(a: argparse.Namespace) -> Any:
         contour=None if a.contour is None else str(Path(a.contour).resolve()),
         order=a.order or ("counterbalanced" if a.live else "seed"),
         participants=a.participants,
-        registration=a.registration_model,
+        **over,
     )
 
 
@@ -481,9 +514,32 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
     sy.add_argument(
         "--registration-model",
         choices=("ideal", "lab"),
-        default="ideal",
-        help="in silico, the tracker-to-robot registration: ideal (the identity; default) or "
-        "lab (8 fiducials touched by the PUMA, seen by the Vicra, fitted; one per session)",
+        default=None,
+        help="in silico, the tracker-to-robot registration: lab (8 fiducials touched by the "
+        "PUMA, seen by the Vicra, fitted; one per session; the default) or ideal (the same "
+        "fit without measurement errors)",
+    )
+    sy.add_argument(
+        "--kinematic-error-mm",
+        type=float,
+        default=None,
+        metavar="MM",
+        help="in silico, the controller's kinematic model error: tip position RMS over the "
+        "fiducials before registration (mm; default 2; 0: the model is the robot)",
+    )
+    sy.add_argument(
+        "--marker-mm",
+        type=_triple_mm,
+        default=None,
+        metavar="X,Y,Z",
+        help="in silico, the tracked marker's offset from the tool tip, tool frame (mm; "
+        "default 40,0,-60; 0,0,0: the tracker sees the tip)",
+    )
+    sy.add_argument(
+        "--ideal-chain",
+        action="store_true",
+        help="in silico, no sensing chain: the tracker sees the tip through the identity and "
+        "the controller's model is the robot",
     )
     sy.add_argument(
         "--participants",

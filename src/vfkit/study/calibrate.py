@@ -57,13 +57,24 @@ def seed_targets(trials: tuple[int, ...] | None = None) -> dict[int, dict[str, f
     return out
 
 
-def _simulate(params: OperatorParams, trials: int, seconds: float, seed: int) -> dict:
-    """Mean metrics per task of ``trials`` simulated without-VF trials, and the table
-    metric's SD over them (``table_sd_mm``; NaN for one trial)."""
+def seed_chains(ideal: bool = False) -> list:
+    """The seed users' sensing chains (users 1–6 of a default study, seed 0:
+    :func:`vfkit.study.protocol.sessions`), as the calibration simulates them; Nones for
+    the ideal chain."""
+    from vfkit.study.protocol import StudyConfig, sessions
+
+    got = None if ideal else sessions(StudyConfig(users=6, seed=0))
+    return [None] * 6 if got is None else [c for c, _ in got]
+
+
+def _simulate(params: OperatorParams, trials: int, seconds: float, seed: int, chain=None) -> dict:
+    """Mean metrics per task of ``trials`` simulated without-VF trials through the sensing
+    chain ``chain`` (:class:`vfkit.study.chain.Session`; None: ideal), and the table metric's
+    SD over them (``table_sd_mm``; NaN for one trial)."""
     out = {}
     for task in ("plane", "curve", "within"):
         ms = [
-            run_trial(TrialSpec(task, 0, k, "no_vf", seed + 97 * k, seconds, params))
+            run_trial(TrialSpec(task, 0, k, "no_vf", seed + 97 * k, seconds, params, chain=chain))
             for k in range(1, trials + 1)
         ]
         out[task] = {
@@ -84,13 +95,15 @@ def calibrate_user(
     seed: int = 0,
     start: OperatorParams | None = None,
     progress: Callable[[str], None] | None = None,
+    chain=None,
 ) -> tuple[OperatorParams, dict]:
-    """Fit one user's perception parameters to ``target`` (task → without-VF mean, mm);
-    returns the parameters and the last round's simulated means."""
+    """Fit one user's perception parameters to ``target`` (task → without-VF mean, mm),
+    simulated through ``chain`` (None: the ideal chain); returns the parameters and the last
+    round's simulated means."""
     p = start or OperatorParams()
     sim: dict = {}
     for r in range(rounds + 1):
-        sim = _simulate(p, trials, seconds, seed)  # common random numbers across rounds
+        sim = _simulate(p, trials, seconds, seed, chain)  # common random numbers across rounds
         if r == rounds:  # the fit's own result, after the last update
             break
         plane_sim = sim["plane"]["mean_dev_plane_mm"]
@@ -134,8 +147,8 @@ def skill_of(user: int) -> OperatorParams:
 
 
 def _fit(job: tuple) -> tuple[OperatorParams, dict]:
-    target, rounds, trials, seconds, seed, user = job
-    return calibrate_user(target, rounds, trials, seconds, seed, start=skill_of(user))
+    target, rounds, trials, seconds, seed, user, chain = job
+    return calibrate_user(target, rounds, trials, seconds, seed, start=skill_of(user), chain=chain)
 
 
 def calibrate(
@@ -146,12 +159,17 @@ def calibrate(
     progress: Callable[[str], None] | None = None,
     workers: int | None = None,
     on_trials: tuple[int, ...] | None = None,
+    ideal_chain: bool = False,
 ) -> dict:
-    """Fit every seed user (see the module docstring); returns the calibration record.
+    """Fit every seed user (see the module docstring) through the study's sensing chain
+    (:func:`seed_chains`; ``ideal_chain``: none); returns the calibration record.
     ``on_trials``: fit on the means of these seed trials only (1-based; None: all five)."""
     targets = seed_targets(on_trials)
     users = {}
-    jobs = [(targets[u], rounds, trials, seconds, seed + u, u) for u in sorted(targets)]
+    chains = seed_chains(ideal_chain)
+    jobs = [
+        (targets[u], rounds, trials, seconds, seed + u, u, chains[u - 1]) for u in sorted(targets)
+    ]
     fitted = _pool_map(_fit, jobs, workers)
     for user, (p, sim) in zip(sorted(targets), fitted, strict=True):
         if progress is not None:
@@ -174,6 +192,7 @@ def calibrate(
         "trials_per_round": trials,
         "seconds": seconds,
         "seed": seed,
+        "chain": "ideal" if ideal_chain else "the study's default (vfkit.study.chain)",
         "users": users,
     }
 
@@ -220,8 +239,8 @@ def _pool_map(fn: Callable, jobs: list, workers: int | None) -> list:
 
 
 def _predict(job: tuple) -> dict:
-    params, trials, seconds, seed = job
-    return _simulate(OperatorParams(**params), trials, seconds, seed)
+    params, trials, seconds, seed, chain = job
+    return _simulate(OperatorParams(**params), trials, seconds, seed, chain)
 
 
 def holdout(
@@ -246,8 +265,10 @@ def holdout(
     cal = calibrate(rounds, trials, seconds, seed, progress, workers, on_trials=fit)
     data = seed_table_data()
     users = sorted(map(int, cal["users"]))
+    chains = seed_chains()
     jobs = [
-        (cal["users"][str(u)]["params"], predict_trials, seconds, seed + 1000 + u) for u in users
+        (cal["users"][str(u)]["params"], predict_trials, seconds, seed + 1000 + u, chains[u - 1])
+        for u in users
     ]
     sims = _pool_map(_predict, jobs, workers)
     rows = []

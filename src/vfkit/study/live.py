@@ -24,7 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from vfkit.station.recording import COLUMNS, fill_row
-from vfkit.study.protocol import StudyConfig, _done, _manifest, _write_json, plan, summarise
+from vfkit.study.protocol import (
+    IDEAL_CHAIN,
+    StudyConfig,
+    _done,
+    _manifest,
+    _write_json,
+    plan,
+    summarise,
+)
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
 from vfkit.study.trial import SIMULATED_TRACKER, metrics, tracker_columns, trial_metadata
 
@@ -89,6 +97,7 @@ class LiveStudy:
 
     def __init__(self, station, config: StudyConfig, out: str | Path, tracker=None) -> None:
         self.st = station
+        config = config.model_copy(update=IDEAL_CHAIN)  # the lab's rig is the chain
         self.config = config
         self.out = Path(out)
         (self.out / "trials").mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,11 @@ The model (sources and figures in ``docs/study.md``):
   velocity (eq. II.32's commanded twist is what the master sends).
 - **Tremor.** Physiological tremor, 8–12 Hz band-limited, ``tremor_rms`` metres RMS per axis,
   added to the hand's motion.
+- **Hand rotation.** The master's orientation is passed through to the tool (the seed's
+  ``twist(4:6)``, Appendix B): the hand's orientation wanders about its start by an
+  Ornstein–Uhlenbeck rotation vector per axis (``tilt_sd`` rad, ``tilt_tau`` s), commanded as
+  its rate. The tool turns about its tip, so the tip is untouched; a tracked marker off the
+  tip (:mod:`vfkit.study.chain`) moves with the turn.
 - **Force feedback.** The hand holding the master yields to the master force like a spring of
   ``arm_stiffness`` (N/m): its velocity gains (dF/dt)/K_arm, low-passed. This parameter acts
   only when a fixture gives force feedback; it is taken from the literature and frozen, never
@@ -61,6 +66,9 @@ class OperatorParams(ConfigModel):
     lateral_tau: float = Field(2.0, gt=0.0, le=60.0)  # s
     within_lateral_sd: float | None = Field(None, ge=0.0, le=0.05)  # m; None: lateral_sd
     overshoot: float = Field(0.03, ge=-0.5, le=0.5)  # within: reach past the rim / radius
+    # rad RMS per axis: the hand's orientation about its start (unsourced: docs/study.md)
+    tilt_sd: float = Field(0.0175, ge=0.0, le=0.3)
+    tilt_tau: float = Field(2.0, gt=0.0, le=60.0)  # s, its correlation time
     arm_stiffness: float = Field(300.0, gt=0.0, le=1e4)  # N/m, the hand's yield (frozen)
     force_filter: float = Field(0.02, gt=0.0, le=1.0)  # s, low-pass of the yield
 
@@ -155,6 +163,8 @@ class OperatorModel:
         target = ref + depth[:, None] * normal + lat[:, None] * across
         vff = np.gradient(target, dt, axis=0)
         trem = _tremor(rng, n, dt, params)
+        tilt = np.stack([_ou(rng, n, dt, params.tilt_sd, params.tilt_tau) for _ in range(3)], 1)
+        self.wff = np.ascontiguousarray(np.gradient(tilt, dt, axis=0))  # rad/s, the turn
         self.target = np.ascontiguousarray(target + trem)
         self.vff = np.ascontiguousarray(vff + np.gradient(trem, dt, axis=0))
         self.start = ref[0].copy()
@@ -217,7 +227,15 @@ class OperatorModel:
             self._hist[:] = tip  # before the first sight the tool is where it starts
             self._seeded = True
         _operator_tick(
-            self._state, tip, force, self._hist, self.target, self.vff, self._scal, self._out
+            self._state,
+            tip,
+            force,
+            self._hist,
+            self.target,
+            self.vff,
+            self.wff,
+            self._scal,
+            self._out,
         )
         return self._out
 
@@ -229,9 +247,10 @@ def _fold(s: np.ndarray, length: float) -> np.ndarray:
 
 
 @jit
-def _operator_tick(state, tip, force, hist, target, vff, scal, out):  # pragma: no cover
+def _operator_tick(state, tip, force, hist, target, vff, wff, scal, out):  # pragma: no cover
     """One operator tick: remember the tip, see the delayed one, command the feed-forward
-    velocity plus the visual correction plus the hand's yield to the master force."""
+    velocity plus the visual correction plus the hand's yield to the master force, and the
+    hand's turn (``wff``, rad/s)."""
     k = int(state[0])
     n = target.shape[0]
     kk = k if k < n else n - 1
@@ -251,7 +270,7 @@ def _operator_tick(state, tip, force, hist, target, vff, scal, out):  # pragma: 
     out[0] = vff[kk, 0] + gain * (target[kk, 0] - seen0) + state[4]
     out[1] = vff[kk, 1] + gain * (target[kk, 1] - seen1) + state[5]
     out[2] = vff[kk, 2] + gain * (target[kk, 2] - seen2) + state[6]
-    out[3] = 0.0
-    out[4] = 0.0
-    out[5] = 0.0
+    out[3] = wff[kk, 0]
+    out[4] = wff[kk, 1]
+    out[5] = wff[kk, 2]
     state[0] = k + 1

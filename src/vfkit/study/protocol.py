@@ -25,9 +25,10 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from vfkit._config import ConfigModel
+from vfkit.study.chain import KINEMATIC_RMS, MARKER_OFFSET
 from vfkit.study.operator import OperatorParams
 from vfkit.study.trial import CONDITIONS, TrialSpec, run_trial
 
@@ -53,10 +54,30 @@ class StudyConfig(ConfigModel):
     # the participants' IDs, user 1 first (None: the users' numbers); recorded with each
     # trial and test
     participants: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,40}$")]] | None = None
-    # the tracker-to-robot registration: "ideal" (the identity) or "lab" (fiducials touched
-    # and fitted with the PUMA's and the Vicra's errors, one draw per participant's session;
-    # vfkit.study.registration)
-    registration: Literal["ideal", "lab"] = "ideal"
+    # the sensing chain (vfkit.study.chain): the tracker-to-robot registration, "lab"
+    # (fiducials touched and fitted with the PUMA's and the Vicra's errors, one draw per
+    # participant's session; vfkit.study.registration) or "ideal" (the same fit without
+    # measurement errors); the controller's kinematic error (mm RMS before registration;
+    # 0: the model is the robot); the tracked marker's offset from the tip (mm, tool frame)
+    registration: Literal["ideal", "lab"] = "lab"
+    kinematic_error_mm: float = Field(KINEMATIC_RMS * 1e3, ge=0.0, le=20.0)
+    marker_mm: tuple[float, float, float] = tuple(1e3 * x for x in MARKER_OFFSET)
+
+    @field_validator("marker_mm")
+    @classmethod
+    def _marker_on_the_tool(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(math.isfinite(x) and abs(x) <= 300.0 for x in v):
+            raise ValueError(f"marker_mm must be 3 finite offsets within 300 mm, got {v}")
+        return v
+
+    @property
+    def ideal_chain(self) -> bool:
+        """Whether the tracker sees the tip itself through the identity (no sensing chain)."""
+        return (
+            self.registration == "ideal"
+            and self.kinematic_error_mm == 0.0
+            and not any(self.marker_mm)
+        )
 
     @model_validator(mode="after")
     def _participants_match(self) -> StudyConfig:
@@ -67,6 +88,11 @@ class StudyConfig(ConfigModel):
                 + (" with a repeat" if len(set(p)) != len(p) else "")
             )
         return self
+
+
+#: The settings of no sensing chain (:attr:`StudyConfig.ideal_chain`): a live study's, where
+#: the rig itself is the chain, and ``vfkit study --ideal-chain``.
+IDEAL_CHAIN = {"registration": "ideal", "kinematic_error_mm": 0.0, "marker_mm": (0.0, 0.0, 0.0)}
 
 
 def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
@@ -127,7 +153,7 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
         raise ValueError(f"{config.users} users need as many operators, got {len(params)}")
     text, base = _scene_source(config)
     specs: list[TrialSpec] = []
-    regs = registrations(config)
+    chains = sessions(config)
     for user in range(1, config.users + 1):
         rng = np.random.default_rng([config.seed, user, 7])
         order = 0
@@ -146,26 +172,45 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
                         order,
                         text,
                         base,
-                        registration=None if regs is None else tuple(regs[user - 1].as_list()),
+                        chain=None if chains is None else chains[user - 1][0],
                     )
                 )
     return specs
 
 
-def registrations(config: StudyConfig, scale: float = 1.0) -> list | None:
-    """Each participant's session registration (``config.registration`` "lab"; None for
-    "ideal"), drawn from the study seed and the user about the task's centre, its errors
-    × ``scale``."""
-    if config.registration == "ideal":
+def sessions(
+    config: StudyConfig,
+    scale: float = 1.0,
+    kinematic_mm: float | None = None,
+    marker_mm: tuple[float, float, float] | None = None,
+) -> list | None:
+    """Each participant's sensing chain (:class:`vfkit.study.chain.Session`) with its
+    registration's report (:class:`vfkit.study.registration.Registration`), as pairs; None
+    for the ideal chain (:attr:`StudyConfig.ideal_chain`). The robot's kinematic error is
+    one draw per study seed (one PUMA), the registration one per participant's session,
+    about the task's centre, its measurement errors × ``scale`` (0 for "ideal").
+    ``kinematic_mm`` and ``marker_mm`` replace the config's (a sensitivity sweep)."""
+    kin = config.kinematic_error_mm if kinematic_mm is None else kinematic_mm
+    marker = config.marker_mm if marker_mm is None else marker_mm
+    if config.registration == "ideal" and kin == 0.0 and not any(marker):
         return None
+    from vfkit.study.chain import Session, kinematic_deltas
     from vfkit.study.registration import register
     from vfkit.study.trial import study_scene
 
+    if config.registration == "ideal":
+        scale = 0.0
     centre = study_scene(*_scene_source(config)).planes["table"].origin
-    return [
-        register(np.random.default_rng([config.seed, user, 31]), centre, scale)
-        for user in range(1, config.users + 1)
-    ]
+    deltas = kinematic_deltas(np.random.default_rng([config.seed, 37]), kin * 1e-3)
+    deltas = None if kin == 0.0 else deltas
+    m = None if not any(marker) else tuple(float(x) * 1e-3 for x in marker)
+    out = []
+    for user in range(1, config.users + 1):
+        rng = np.random.default_rng([config.seed, user, 31])
+        reg = register(rng, centre, scale, deltas=deltas, marker=m)
+        kin_t = None if deltas is None else tuple(float(x) for x in deltas.ravel())
+        out.append((Session(tuple(reg.as_list()), kin_t, m), reg))
+    return out
 
 
 #: A balanced Latin square (Williams) for the three tasks: its three rows and their
@@ -204,7 +249,7 @@ def _manifest(config: StudyConfig, specs: list[TrialSpec]) -> dict:
     return {
         "manifest_version": MANIFEST_VERSION,
         "vfkit_version": __version__,
-        "config": config.model_dump(),
+        "config": config.model_dump(mode="json"),
         "scene_sha256": None if text is None else hashlib.sha256(text.encode()).hexdigest(),
         "trials": [{**s.identity(), "operator": s.params.model_dump()} for s in specs],
     }
@@ -258,8 +303,7 @@ def _done(path: Path, spec: TrialSpec | None = None) -> dict | None:
             return None
         if spec.gains and any(meta.get("gains", {}).get(g) != v for g, v in spec.gains.items()):
             return None
-        reg = None if spec.registration is None else list(spec.registration)
-        if meta.get("registration") != reg:
+        if meta.get("chain") != (None if spec.chain is None else spec.chain.as_dict()):
             return None
     return m
 
@@ -398,10 +442,11 @@ def run_study(
             "once the cause is fixed): " + "; ".join(faulted[:5])
         )
     res = summarise(specs, results, config.participants)
-    regs = registrations(config)
-    if regs is not None:  # each session's registration, as a lab would report it
+    chains = sessions(config)
+    if chains is not None:  # each session's registration, as a lab would report it
         res["registration"] = [
-            {"user": u, "fre_mm": r.fre_mm, "tre_mm": r.tre_mm} for u, r in enumerate(regs, 1)
+            {"user": u, "fre_mm": r.fre_mm, "tre_mm": r.tre_mm}
+            for u, (_, r) in enumerate(chains, 1)
         ]
     _write_json(out / "results.json", res)
     return res

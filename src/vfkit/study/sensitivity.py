@@ -11,9 +11,11 @@ value, the band over all values, and the seed's with-VF mean beside it. Trial fi
 ``DIR/trials`` (resumable, as a study's), the results to ``DIR/sensitivity.json`` and the
 figure to ``DIR/sensitivity.png`` (and into ``DIR/report.html`` when a study shares the folder).
 
-The tracker-to-robot registration's error is swept as a multiple of a lab's
-(:mod:`vfkit.study.registration`); the rest of the sensing chain (the marker's lever arm, the
-kinematic model's error) is not a parameter of the model yet, so it is not swept here.
+The sensing chain (:mod:`vfkit.study.chain`) is swept part by part: the registration's
+measurement errors as a multiple of a lab's (:mod:`vfkit.study.registration`), the
+controller's kinematic error, the marker's lever arm (a multiple of the study's offset), and
+the hand's rotation that the lever turns into tracked motion. A parameter's study value is
+the same trial for every parameter (one file, run once).
 """
 
 from __future__ import annotations
@@ -30,8 +32,8 @@ from vfkit._config import ConfigModel
 from vfkit.study.protocol import (
     TASKS,
     StudyConfig,
-    registrations,
     run_planned,
+    sessions,
     strict,
     trial_seed,
 )
@@ -64,12 +66,41 @@ PARAMETERS: dict[str, dict] = {
     "registration": {
         "label": "registration error (× a lab's: the PUMA's and the Vicra's specifications)",
         "tasks": ("plane", "curve", "within"),
-        "gains": {t: () for t in ("plane", "curve", "within")},
+        "chain": "scale",
         "values": (0.0, 1.0, 2.0, 4.0, 8.0),
         "scale": 1.0,
-        "default": 0.0,
+        "default": 1.0,
         "why": "never described by the seed; 1: 8 fiducials about the task by the specs, "
         "larger: a poorer registration (fewer or clustered fiducials, a tip calibration error)",
+    },
+    "kinematic_error_mm": {
+        "label": "controller's kinematic error before registration (mm RMS)",
+        "tasks": ("plane", "curve", "within"),
+        "chain": "kinematic_mm",
+        "values": (0.0, 0.5, 1.0, 2.0, 4.0),
+        "scale": 1.0,
+        "default": 2.0,
+        "why": "the seed used the nominal DH table; published PUMA 560 calibrations start from "
+        "a few mm and leave a few tenths of a mm",
+    },
+    "marker_lever": {
+        "label": "marker's offset from the tip (× the study's 40 mm off axis, 60 mm up)",
+        "tasks": ("plane", "curve", "within"),
+        "chain": "marker",
+        "values": (0.0, 0.5, 1.0, 1.5, 2.0),
+        "scale": 1.0,
+        "default": 1.0,
+        "why": "the seed says only that a passive marker was mounted on the tool",
+    },
+    "tilt_deg": {
+        "label": "hand's rotation passed through to the tool (deg RMS per axis)",
+        "tasks": ("plane", "curve", "within"),
+        "operator": "tilt_sd",
+        "values": (0.0, 0.5, 1.0, 2.0, 4.0),
+        "scale": float(np.pi / 180.0),
+        "default": 1.0,
+        "why": "the seed passes the Omega 7's orientation through and never measured it; "
+        "unsourced, 0 (a still wrist) to 4 degrees",
     },
     "k_stiffness": {
         "label": "force feedback stiffness K_stiffness (N/m; 0: off)",
@@ -92,21 +123,47 @@ class SensitivityConfig(ConfigModel):
     seed: int = Field(0, ge=0)
 
 
-def plan_sensitivity(cfg: SensitivityConfig) -> list:
-    """Every with-VF trial of the sensitivity, with its parameter's gains set."""
-    from vfkit.study.calibrate import population_users
-    from vfkit.study.trial import TrialSpec
+def _chains(cfg: SensitivityConfig, name: str, v: float) -> list:
+    """Each user's sensing chain at value ``v`` of parameter ``name`` (the study's chain
+    for the other parameters)."""
+    study = StudyConfig(users=cfg.users, seed=cfg.seed)
+    part = PARAMETERS[name].get("chain")
+    if part == "scale":
+        got = sessions(study.model_copy(update={"registration": "ideal" if v == 0 else "lab"}), v)
+    elif part == "kinematic_mm":
+        got = sessions(study, kinematic_mm=v)
+    elif part == "marker":
+        got = sessions(study, marker_mm=tuple(v * x for x in study.marker_mm))
+    else:
+        got = sessions(study)
+    return [None] * cfg.users if got is None else [c for c, _ in got]
 
-    params = population_users(cfg.users, cfg.seed)
-    lab = StudyConfig(users=cfg.users, seed=cfg.seed, registration="lab")
-    specs = []
+
+def plan_sensitivity(cfg: SensitivityConfig) -> list:
+    """Every with-VF trial of the sensitivity, with its parameter's value set."""
+    from vfkit.study.calibrate import population_users
+    from vfkit.study.trial import TrialSpec, study_scene
+
+    users = population_users(cfg.users, cfg.seed)
+    scene = study_scene()
+    specs, chains = [], {}
     for name, p in PARAMETERS.items():
         for v in p["values"]:
-            regs = registrations(lab, float(v)) if name == "registration" and v else None
+            default = v == p["default"]  # the study's value: one trial for every parameter
+            key = (p.get("chain"), None if default else v)
+            if key not in chains:
+                chains[key] = _chains(cfg, name, v if p.get("chain") else 0.0)
             for task in p["tasks"]:
-                gains = {g: float(v) * p["scale"] for g in p["gains"][task]} or None
+                gains = {g: float(v) * p["scale"] for g in p.get("gains", {}).get(task, ())}
+                if default and all(
+                    np.isclose(scene.fixtures[task].gains()[g], x) for g, x in gains.items()
+                ):
+                    gains = {}
+                op = p.get("operator")
                 for user in range(1, cfg.users + 1):
-                    reg = None if regs is None else tuple(regs[user - 1].as_list())
+                    params = users[user - 1]
+                    if op is not None and not default:
+                        params = params.model_copy(update={op: float(v) * p["scale"]})
                     for k in range(1, cfg.trials + 1):
                         specs.append(
                             TrialSpec(
@@ -116,10 +173,10 @@ def plan_sensitivity(cfg: SensitivityConfig) -> list:
                                 "vf",
                                 trial_seed(cfg.seed, user, task, "vf", k),
                                 cfg.seconds,
-                                params[user - 1],
-                                gains=gains,
-                                kind=f"sens_{name}_{v:g}",
-                                registration=reg,
+                                params,
+                                gains=gains or None,
+                                kind="sens" if default else f"sens_{name}_{v:g}",
+                                chain=chains[key][user - 1],
                             )
                         )
     return specs
@@ -150,10 +207,9 @@ def run_sensitivity(
         for v in p["values"]:
             row = {"value": float(v)}
             for task in p["tasks"]:
+                kind = "sens" if v == p["default"] else f"sens_{name}_{v:g}"
                 mine = [
-                    results[s.name]["table_mm"]
-                    for s in specs
-                    if s.kind == f"sens_{name}_{v:g}" and s.task == task
+                    results[s.name]["table_mm"] for s in specs if (s.kind, s.task) == (kind, task)
                 ]
                 row[task] = float(np.mean(mine))
             points.append(row)

@@ -22,11 +22,12 @@ import numpy as np
 from vfkit.control import Controller, ControllerConfig
 from vfkit.scene import Scene, packaged_scene
 from vfkit.sim import PlantConfig, PumaPlant
-from vfkit.station.config import Q_START, station_arm
+from vfkit.station.config import Q_START
 from vfkit.station.live import STATION_FORCE_STIFFNESS
 from vfkit.station.loop import LoopRunner
 from vfkit.station.recording import COLUMNS, fill_row
 from vfkit.station.session import deviations, start_task_space
+from vfkit.study.chain import Session, marker_position, model_arm
 from vfkit.study.operator import OperatorModel, OperatorParams
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
 
@@ -59,9 +60,15 @@ class TrialSpec:
     scene_base: str | None = None  # the folder its relative paths (csv curves) start from
     gains: dict[str, float] | None = None  # the task fixture's gains to set (a sweep)
     kind: str = "study"  # "study" or "sweep": part of the file name
-    # the tracker-to-robot registration the tracked positions go through: its 16 numbers
-    # (vfkit.study.registration; None: the ideal registration, the identity)
-    registration: tuple[float, ...] | None = None
+    # the sensing chain (vfkit.study.chain.Session: the registration the tracked positions
+    # go through, the controller's kinematic error, the marker; None: the tracker sees the
+    # tip through the identity and the controller's model is the robot)
+    chain: Session | None = None
+
+    @property
+    def registration(self) -> tuple[float, ...] | None:
+        """The registration's 16 numbers (tracker ← robot, row by row), None if ideal."""
+        return None if self.chain is None else self.chain.registration
 
     def identity(self) -> dict:
         """The trial's name and identity (task, user, trial, condition, order, seed), as
@@ -83,11 +90,8 @@ class TrialSpec:
             base = f"{self.kind}-{base}"
         if self.gains:
             base += "".join(f"-{k}={v!r}" for k, v in sorted(self.gains.items()))
-        if self.registration is not None:  # a registration of its own: a file of its own
-            import hashlib
-
-            key = hashlib.sha256(repr(tuple(self.registration)).encode()).hexdigest()[:8]
-            base += f"-reg{key}"
+        if self.chain is not None:  # a sensing chain of its own: a file of its own
+            base += f"-ch{self.chain.key()}"
         return base
 
 
@@ -169,7 +173,9 @@ def run_trial(
     plane, curve = scene.planes["table"], scene.curves["circle"]
     op = OperatorModel(spec.task, plane, curve, spec.params, spec.seconds, int(seeds[1]), dt)
     plant = PumaPlant(pc, q0=Q_START)
-    ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
+    chain = spec.chain or Session()
+    arm = model_arm(None if chain.kinematics is None else np.array(chain.kinematics), pc)
+    ctrl = Controller(arm, cc, fixtures=scene.fixtures)
     start_task_space(plant, ctrl, op.start)
     if spec.condition == "vf":
         d = ctrl.fixture_on(spec.task)
@@ -193,10 +199,12 @@ def run_trial(
     trk_pts: list[np.ndarray] = []
     t0 = plant.t
     k_box = [0]
-    tracker = SimulatedVicra(lambda: _tool_pose(plant), lambda: plant.t - t0, seed=int(seeds[2]))
+    tracker = SimulatedVicra(
+        lambda: _marker_pose(plant, chain.marker), lambda: plant.t - t0, seed=int(seeds[2])
+    )
 
     tip_now = plant.tip_view  # the true tip after each step
-    T_reg = None if spec.registration is None else np.reshape(spec.registration, (4, 4))
+    T_reg = None if chain.registration is None else np.reshape(chain.registration, (4, 4))
 
     def on_tick(t, pl, c):
         k = k_box[0]
@@ -296,7 +304,7 @@ def trial_metadata(
         "tracker": {"model": tracker_model, "rate_hz": VICRA_RATE_HZ},
         "gains": gains,
         "operator": operator,
-        **({} if spec.registration is None else {"registration": list(spec.registration)}),
+        **({} if spec.chain is None else {"chain": spec.chain.as_dict()}),
         "vfkit_version": __version__,
         "metrics": metrics,
     }
@@ -326,8 +334,11 @@ def _task_time(tips: np.ndarray, ref: np.ndarray, plane, seconds: float) -> dict
     return {"progress": prog, "task_time_s": seconds / prog if prog > 0 else None}
 
 
-def _tool_pose(plant: PumaPlant) -> np.ndarray:
-    """The marker's pose: the true tool tip (4×4, robot frame; orientation not tracked)."""
+def _marker_pose(plant: PumaPlant, marker) -> np.ndarray:
+    """The marker's true pose (4×4, robot frame): the tool's orientation, at ``marker``
+    (3, tool frame, m) from the true tip (None: at the tip)."""
+    truth = plant.truth()
     T = np.eye(4)
-    T[:3, 3] = plant.tip()
+    T[:3, :3] = truth["R_tip"]
+    T[:3, 3] = marker_position(truth["tip"], truth["R_tip"], marker)
     return T

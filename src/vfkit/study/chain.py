@@ -1,0 +1,175 @@
+"""The study's simulated sensing chain: what stands between where the tool is and the
+numbers a trial is scored on, each part as a lab would have it.
+
+- **The controller's kinematic model** is not the robot. The fixtures hold the tip the
+  controller *computes* from its DH table; the real PUMA 560 differs from any table. The
+  model here is the plant's DH table with every link's d, a, α and joint offset perturbed
+  (:func:`kinematic_deltas`), scaled so that the model's tip position error over the
+  registration's fiducials is :data:`KINEMATIC_RMS` (m RMS) before any registration.
+- **The marker is not the tip.** The seed tracked "a passive optical marker mounted to the
+  tool" (Chapter IV) and never says where. The marker sits at :data:`MARKER_OFFSET` (tool
+  frame, m) from the constrained point; the tracker reports the marker, so a turn of the
+  tool (the master's orientation is passed through, :mod:`vfkit.study.operator`) moves the
+  tracked point while the fixture holds the tip.
+- **The registration** (:mod:`vfkit.study.registration`) is a paired-point fit of the
+  robot's fiducials, as its own model puts the tool on them, to where the tracker sees the
+  marker then. It absorbs the marker's offset at the registration's orientation (tool down)
+  and the rigid part of the kinematic error; what it cannot absorb stays in every tracked
+  point, as it did in the seed's.
+
+:class:`Session` holds one participant's chain (its registration, the robot's kinematic
+error, the marker); :func:`sessions` draws a study's. The robot and the tool are the same for
+every participant (one PUMA, one tool: one kinematic error per study seed); the registration
+is drawn per participant's session.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+#: The controller's tip position error (m RMS over the fiducials), its DH table against the
+#: robot, before registration: the order of published PUMA 560 calibrations' starting
+#: errors with a nominal table (a few mm; e.g. Veitschegger & Wu 1988), and well above what
+#: they leave after calibration (a few tenths of a mm). The seed used the nominal table
+#: (Table III.1) and says nothing of a calibration. docs/study.md gives the band swept.
+KINEMATIC_RMS = 2e-3
+#: The marker's offset from the tool tip in the tool frame (m): 60 mm up the stylus from the
+#: tip (z runs from the flange to the tip) and 40 mm off its axis, where a marker clamped on a
+#: 0.10 m stylus would sit. Chosen, not printed by the seed; docs/study.md gives the band.
+MARKER_OFFSET = (0.04, 0.0, -0.06)
+#: Angles are drawn as lengths over this arm (m): an angle error of δ rad moves the tip
+#: about δ × this, so lengths and angles share one scale.
+_ARM_REACH = 0.5
+
+
+@dataclass(frozen=True)
+class Session:
+    """One participant's sensing chain: ``registration`` (16 numbers, the 4×4 estimate of
+    the tracker←robot transform; None: ideal), ``kinematics`` (the controller's DH table
+    minus the robot's: (d, a, α, offset) per link, 24 numbers, m and rad; None: exact) and
+    ``marker`` (3, tool frame, m; None: the marker on the tip)."""
+
+    registration: tuple[float, ...] | None = None
+    kinematics: tuple[float, ...] | None = None
+    marker: tuple[float, float, float] | None = None
+
+    @property
+    def ideal(self) -> bool:
+        return self.registration is None and self.kinematics is None and self.marker is None
+
+    def key(self) -> str:
+        """A short hash naming this chain (a trial file's name carries it)."""
+        text = repr((self.registration, self.kinematics, self.marker))
+        return hashlib.sha256(text.encode()).hexdigest()[:8]
+
+    def as_dict(self) -> dict:
+        """The chain's numbers for a trial file's metadata (only the parts that are set)."""
+        out = {}
+        for k in ("registration", "kinematics", "marker"):
+            v = getattr(self, k)
+            if v is not None:
+                out[k] = [float(x) for x in v]
+        return out
+
+
+def kinematic_deltas(rng: np.random.Generator, rms: float, plant=None) -> np.ndarray:
+    """The controller's DH table minus the robot's (6, 4): (δd, δa, δα, δθ) per link (m,
+    rad), random in direction, scaled so that the model's tip position error over the
+    registration's fiducials (tool down) is ``rms`` m RMS."""
+    if not (np.isfinite(rms) and rms >= 0.0):
+        raise ValueError(f"kinematic error must be a finite RMS >= 0 m, got {rms!r}")
+    unit = rng.standard_normal((6, 4))
+    unit[:, 2:] /= _ARM_REACH
+    if rms == 0.0:
+        return np.zeros((6, 4))
+    probe = 1e-4 / np.sqrt(np.mean(unit * unit))
+    err = tip_errors(unit * probe, plant)
+    return unit * probe * rms / float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
+
+
+def model_arm(deltas: np.ndarray | None, plant=None):
+    """The controller's arm: the station's (:func:`vfkit.sim.rig.station_arm` for the plant
+    config ``plant``) with ``deltas`` (6, 4) added to its links' (d, a, α, offset)."""
+    from vfkit.sim.rig import station_arm
+
+    arm = station_arm(plant=plant)
+    if deltas is None:
+        return arm
+    from vfkit.robot.model import SerialArm
+
+    D = np.asarray(deltas, dtype=float).reshape(6, 4)
+    links = [
+        lk.with_(d=lk.d + e[0], a=lk.a + e[1], alpha=lk.alpha + e[2], offset=lk.offset + e[3])
+        for lk, e in zip(arm.links, D, strict=True)
+    ]
+    return SerialArm(
+        links,
+        name=arm.name + "_model",
+        base=arm.base,
+        tool=arm.tool,
+        gravity=tuple(arm.model.gravity.linear),
+    )
+
+
+def where_truly(points: np.ndarray, deltas: np.ndarray | None, plant=None) -> np.ndarray:
+    """Where the tool tip truly is (n, 3) m when the controller's model (``deltas``) puts it
+    at ``points`` (n, 3) with the tool down: the model's inverse kinematics, the robot's
+    forward kinematics."""
+    from vfkit.sim.rig import Q_START, station_arm
+
+    P = np.atleast_2d(np.asarray(points, dtype=float))
+    if deltas is None:
+        return P.copy()
+    from vfkit.robot.resolved_rates import RRParams
+
+    truth, model = station_arm(plant=plant), model_arm(deltas, plant)
+    T = model.fk(Q_START)
+    out = np.empty_like(P)
+    tight = RRParams(eps_p=1e-8, eps_xi=1e-6, v_min=1e-5, w_min=1e-4)  # far below the errors
+    for i, p in enumerate(P):
+        T[:3, 3] = p
+        ik = model.ik(T, Q_START, params=tight)
+        if not ik.converged:
+            raise ValueError(f"the model cannot reach {p.tolist()} with the tool down")
+        out[i] = truth.fk(ik.q)[:3, 3]
+    return out
+
+
+def tip_errors(deltas: np.ndarray, plant=None) -> np.ndarray:
+    """The model's tip position error (8, 3) m at the registration's fiducials about the
+    seed tasks' centre: where the model's forward kinematics puts the tip minus where the
+    robot's does, at the robot's joint values for each fiducial (tool down)."""
+    from vfkit.sim.rig import Q_START, station_arm
+    from vfkit.study.registration import fiducials
+
+    truth, model = station_arm(plant=plant), model_arm(deltas, plant)
+    T = truth.fk(Q_START)
+    out = []
+    for p in fiducials(_task_centre()):
+        T[:3, 3] = p
+        q = truth.ik(T, Q_START).q
+        out.append(model.fk(q)[:3, 3] - truth.fk(q)[:3, 3])
+    return np.array(out)
+
+
+def _task_centre() -> np.ndarray:
+    from vfkit.scene import packaged_scene
+
+    return np.asarray(packaged_scene().planes["table"].origin, dtype=float)
+
+
+def marker_position(p_tip: np.ndarray, R_tool: np.ndarray, marker) -> np.ndarray:
+    """The marker's position (3,) m: the tip ``p_tip`` (3,) plus ``marker`` (3, tool frame)
+    turned by the tool's orientation ``R_tool`` (3, 3); the tip itself for None."""
+    p = np.asarray(p_tip, dtype=float)
+    return p.copy() if marker is None else p + np.asarray(R_tool, float) @ np.asarray(marker)
+
+
+def tool_down() -> np.ndarray:
+    """The tool's orientation (3, 3) at the tasks' start and at the registration (down)."""
+    from vfkit.sim.rig import Q_START, station_arm
+
+    return station_arm().fk(Q_START)[:3, :3]

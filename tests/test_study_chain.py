@@ -1,0 +1,96 @@
+"""The study's sensing chain: the controller's kinematic error, the tracked marker off the
+tip, and the registration that absorbs what is rigid in them (vfkit.study.chain)."""
+
+import numpy as np
+import pytest
+
+from vfkit.scene import packaged_scene
+from vfkit.study.chain import (
+    MARKER_OFFSET,
+    Session,
+    kinematic_deltas,
+    marker_position,
+    tip_errors,
+    tool_down,
+    where_truly,
+)
+from vfkit.study.protocol import StudyConfig, sessions
+from vfkit.study.registration import fiducials, register
+
+CENTRE = np.asarray(packaged_scene().planes["table"].origin, dtype=float)  # the tasks' centre
+
+
+def test_the_kinematic_error_has_the_stated_size_and_the_model_reaches_where_it_is_told():
+    d = kinematic_deltas(np.random.default_rng(4), 2e-3)
+    e = tip_errors(d)
+    assert np.sqrt(np.mean(np.sum(e * e, axis=1))) == pytest.approx(2e-3, rel=0.05)
+    assert not np.any(kinematic_deltas(np.random.default_rng(4), 0.0))
+    with pytest.raises(ValueError, match="finite RMS"):
+        kinematic_deltas(np.random.default_rng(4), -1.0)
+    F = fiducials(CENTRE)[:3]
+    np.testing.assert_array_equal(where_truly(F, None), F)
+    P = where_truly(F, d)
+    off = np.linalg.norm(P - F, axis=1)
+    assert (off > 2e-4).all() and (off < 1e-2).all()  # the robot is not where its model says
+    # to first order the robot is off its model's point by minus the model's error there
+    e8 = tip_errors(d)
+    np.testing.assert_allclose(where_truly(fiducials(CENTRE), d), fiducials(CENTRE) - e8, atol=2e-5)
+
+
+def test_the_registration_absorbs_the_marker_offset_and_the_rigid_part_of_the_model_error():
+    rng = np.random.default_rng(5)
+    marker = register(rng, CENTRE, scale=0.0, marker=MARKER_OFFSET)
+    assert marker.fre_mm < 1e-6 and marker.tre_mm < 1e-6  # a rigid offset: fitted away
+    np.testing.assert_allclose(
+        marker.T_tracker_robot[:3, 3], tool_down() @ np.array(MARKER_OFFSET), atol=1e-9
+    )
+    d = kinematic_deltas(np.random.default_rng(6), 2e-3)
+    kin = register(rng, CENTRE, scale=0.0, deltas=d)
+    raw = np.linalg.norm(where_truly(CENTRE[None], d)[0] - CENTRE) * 1e3
+    assert kin.fre_mm > 0.01  # the model's error is not all rigid
+    assert kin.tre_mm < 0.5 * raw  # but most of it, at the task, is
+
+
+def test_a_turn_of_the_tool_moves_the_marker_and_not_the_tip():
+    R0 = tool_down()
+    tip = np.array([0.5, 0.0, 0.3])
+    np.testing.assert_array_equal(marker_position(tip, R0, None), tip)
+    a = np.radians(2.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    moved = marker_position(tip, Rx @ R0, MARKER_OFFSET) - marker_position(tip, R0, MARKER_OFFSET)
+    r = R0 @ np.array(MARKER_OFFSET)  # the lever in the robot frame; the turn is about x
+    assert np.linalg.norm(moved) == pytest.approx(np.hypot(r[1], r[2]) * 2 * np.sin(a / 2))
+
+
+def test_a_study_has_one_robot_and_a_registration_per_session():
+    cfg = StudyConfig(users=2, seed=3)
+    (a, ra), (b, rb) = sessions(cfg)
+    assert a.kinematics == b.kinematics and a.marker == b.marker  # one PUMA, one tool
+    assert a.registration != b.registration and ra.fre_mm > 0 and rb.tre_mm > 0
+    assert a.key() != b.key() and isinstance(a, Session) and a.as_dict()["marker"] == list(a.marker)
+    other = sessions(cfg.model_copy(update={"seed": 4}))[0][0]
+    assert other.kinematics != a.kinematics  # another study seed: another robot's error
+    ideal = cfg.model_copy(update={"registration": "ideal"})
+    assert sessions(ideal)[0][1].tre_mm < ra.tre_mm + 1.0  # no measurement errors
+    none = cfg.model_copy(
+        update={"registration": "ideal", "kinematic_error_mm": 0.0, "marker_mm": (0, 0, 0)}
+    )
+    assert none.ideal_chain and sessions(none) is None
+    with pytest.raises(ValueError, match="marker_mm"):
+        StudyConfig(marker_mm=(0.0, 0.0, 1e4))
+
+
+def test_through_the_chain_the_tracker_sees_the_marker_and_the_fixture_holds_the_model_tip():
+    from vfkit.study.calibrate import population_users
+    from vfkit.study.trial import TrialSpec, run_trial
+
+    p = population_users(1)[0]
+    chain = sessions(StudyConfig(users=1))[0][0]
+    ideal = run_trial(TrialSpec("plane", 1, 1, "vf", 11, 2.0, p))
+    tracked = run_trial(TrialSpec("plane", 1, 1, "vf", 11, 2.0, p, chain=chain))
+    # without a chain the tracker sees the true tip (its noise aside)
+    assert abs(ideal["table_mm"] - ideal["true_table_mm"]) < 0.2
+    # through it the true tip is off the plane by the model's error, and the tracked marker
+    # is neither the tip nor the ideal: the registration left some, the turn added some
+    assert tracked["true_table_mm"] > ideal["true_table_mm"] + 0.1
+    assert abs(tracked["table_mm"] - tracked["true_table_mm"]) > 0.05
