@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import run, specify, study, tools
+from . import lab, run, specify, study, tools
 from ._common import MAX_DEMO_SECONDS, MAX_RUN_SECONDS
 
 # vfkit export looks the writer up here at call time, so that it can be replaced (tests do)
@@ -50,6 +50,7 @@ COMMANDS = (
     "study",
     "sweep",
     "calibrate",
+    "register",
     "specify",
     "dome",
     "vision",
@@ -80,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--debug", action="store_true", help="show a Python traceback when a command fails"
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    adders = {**tools.PARSERS, **run.PARSERS, **study.PARSERS, **specify.PARSERS}
+    adders = {**tools.PARSERS, **run.PARSERS, **study.PARSERS, **lab.PARSERS, **specify.PARSERS}
     assert sorted(adders) == sorted(COMMANDS), "COMMANDS lists every group's command once"
     for name in COMMANDS:
         adders[name](sub)

@@ -29,6 +29,7 @@ from ._common import (
     _write_atomic,
 )
 from ._page import _early_page_process, _page_access, _say_page
+from .lab import _live_tracker
 
 TYPE_CHECKING = False  # typing is not imported at run time: vfkit --help stays fast
 if TYPE_CHECKING:
@@ -253,46 +254,6 @@ def _sensitivity(a: argparse.Namespace, cfg: Any, out: Path) -> int:
         print(f"{task:7}{band:>30}{b['seed_with_mm']:>19.2f}")
     print(f"figure: {out / 'sensitivity.png'}", file=sys.stderr)
     return 0
-
-
-def _registration(path: str) -> tuple[Any, Any]:
-    """A tracker registration file: (T_tracker_robot (4, 4) m, tip_mm (3,))."""
-    import numpy as np
-
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        T = np.asarray(data["T_tracker_robot"], dtype=float)
-        tip = np.asarray(data.get("tip_mm", [0.0, 0.0, 0.0]), dtype=float)
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"--registration {path}: {e}") from None
-    R = T[:3, :3] if T.shape == (4, 4) else None
-    rigid = R is not None and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
-    if not (rigid and np.isfinite(T).all() and np.allclose(T[3], [0, 0, 0, 1])):
-        raise ValueError(f"--registration {path}: T_tracker_robot must be a rigid 4x4 transform")
-    if tip.shape != (3,) or not np.isfinite(tip).all():
-        raise ValueError(f"--registration {path}: tip_mm must be [x, y, z]")
-    return T, tip
-
-
-def _live_tracker(a: argparse.Namespace) -> Any:
-    """vfkit study --live's tracker thread: None for the simulated Vicra, else the NDI
-    tracker of --rom, --tracker-port and --registration."""
-    if a.tracker != "ndi":
-        return None
-    if not a.rom:
-        raise ValueError("--tracker ndi needs --rom FILE.rom (the tool's NDI ROM file)")
-    if not a.registration:
-        raise ValueError(
-            '--tracker ndi needs --registration FILE.json: {"T_tracker_robot": 4x4 '
-            '(the robot base in the tracker\'s frame, m), "tip_mm": [x, y, z] (the tool '
-            "tip in the marker's frame)}; without it the tracker's positions are not in "
-            "the robot's frame"
-        )
-    T, tip = _registration(a.registration)
-    from vfkit.study.live import TrackerThread
-    from vfkit.study.tracker import ndi_tracker
-
-    return TrackerThread(ndi_tracker(a.rom, a.tracker_port), T, tip)
 
 
 def _study_live(a: argparse.Namespace, cfg: Any, out: Path) -> int:

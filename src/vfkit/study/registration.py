@@ -104,3 +104,57 @@ def register(
     c = np.asarray(centre, dtype=float)
     tre = float(np.linalg.norm(T[:3, :3] @ c + T[:3, 3] - seen(c[None])[0])) * 1e3
     return Registration(T, fre, tre)
+
+
+def pivot_calibration(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The tool tip in the marker's frame from poses of a tool pivoting about its tip:
+    marker rotations ``R`` (n, 3, 3) and positions ``p`` (n, 3) (any one unit, e.g. mm).
+    Solves R_i t + p_i = c in least squares for the tip t (marker frame) and the pivot c
+    (tracker frame); returns (t (3,), c (3,), RMS residual, the 3-D standard error of t from
+    the fit's covariance). Refuses fewer than 10 poses or a pivot through less than 10
+    degrees (the tip along the unturned axis is not seen)."""
+    R, p = np.asarray(R, dtype=float), np.asarray(p, dtype=float)
+    if R.ndim != 3 or R.shape[1:] != (3, 3) or p.shape != (len(R), 3):
+        raise ValueError(f"need rotations (n, 3, 3) and positions (n, 3), got {R.shape}, {p.shape}")
+    if len(R) < 10:
+        raise ValueError(f"a pivot calibration needs at least 10 poses, got {len(R)}")
+    turn = max(
+        np.degrees(np.arccos(np.clip((np.trace(Ri.T @ Rj) - 1.0) / 2.0, -1.0, 1.0)))
+        for Ri, Rj in zip(R, R[::-1], strict=True)
+    )
+    if turn < 10.0:
+        raise ValueError(
+            f"the tool turned through {turn:.1f} degrees only: pivot it about its tip through "
+            "at least 10 degrees (20-30 in every direction is better)"
+        )
+    A = np.concatenate([R, -np.broadcast_to(np.eye(3), R.shape)], axis=2).reshape(-1, 6)
+    x, *_ = np.linalg.lstsq(A, -p.reshape(-1), rcond=None)
+    res = A @ x + p.reshape(-1)
+    var = float(res @ res) / max(1, len(res) - 6)  # per coordinate
+    se = float(np.sqrt(var * np.trace(np.linalg.inv(A.T @ A)[:3, :3])))
+    return x[:3], x[3:], float(np.sqrt(np.mean(np.sum(res.reshape(-1, 3) ** 2, axis=1)))), se
+
+
+def fit_errors(A: np.ndarray, B: np.ndarray, T: np.ndarray, target: np.ndarray) -> dict:
+    """A paired-point fit's errors: FRE (RMS residual of ``T`` mapping fiducials ``A``
+    (n, 3) onto ``B`` (n, 3)), the fiducial localisation error it implies (FLE² = FRE² n /
+    (n − 2)) and the expected TRE at ``target`` (3,) (Fitzpatrick, West & Maurer 1998:
+    TRE² = FLE²/n · (1 + Σ_k d_k² / (3 f_k²)), d_k and f_k the target's and the
+    fiducials' RMS distances from the k-th principal axis of the fiducials), all in the
+    units of the points."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    n = len(A)
+    fit = A @ T[:3, :3].T + T[:3, 3]
+    fre = float(np.sqrt(np.mean(np.sum((fit - B) ** 2, axis=1))))
+    fle2 = fre * fre * n / (n - 2) if n > 2 else float("nan")
+    c = A.mean(axis=0)
+    _, _, Vt = np.linalg.svd(A - c)
+    r = np.asarray(target, dtype=float) - c
+    ratio = 0.0
+    for k in range(3):
+        ax = Vt[k]
+        d2 = float(r @ r - (r @ ax) ** 2)  # the target's squared distance from axis k
+        f2 = float(np.mean(np.sum((A - c) ** 2, axis=1) - ((A - c) @ ax) ** 2))
+        ratio += d2 / f2 if f2 > 0 else np.inf
+    tre = float(np.sqrt(fle2 / n * (1.0 + ratio / 3.0)))
+    return {"fre": fre, "fle": float(np.sqrt(fle2)), "tre_expected": tre}

@@ -146,7 +146,13 @@ def plan_sensitivity(cfg: SensitivityConfig) -> list:
 
     users = population_users(cfg.users, cfg.seed)
     scene = study_scene()
-    specs, chains = [], {}
+    specs, chains, names = [], {}, set()
+
+    def add(spec: TrialSpec) -> None:  # the study's values are one trial for every parameter
+        if spec.name not in names:
+            names.add(spec.name)
+            specs.append(spec)
+
     for name, p in PARAMETERS.items():
         for v in p["values"]:
             default = v == p["default"]  # the study's value: one trial for every parameter
@@ -165,7 +171,7 @@ def plan_sensitivity(cfg: SensitivityConfig) -> list:
                     if op is not None and not default:
                         params = params.model_copy(update={op: float(v) * p["scale"]})
                     for k in range(1, cfg.trials + 1):
-                        specs.append(
+                        add(
                             TrialSpec(
                                 task,
                                 user,

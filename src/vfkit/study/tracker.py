@@ -10,7 +10,11 @@ them); :func:`tool_position` turns one into the tool position in the robot frame
 the tracker-to-robot registration.
 
 The simulated Vicra: 20 Hz frames, position noise 0.25 mm RMS (3D), NDI's figures for the
-Polaris Vicra (the seed quotes 0.2 mm); a frame is timestamped with the simulated time.
+Polaris Vicra (the seed quotes 0.2 mm); a frame is timestamped with the simulated time. Given
+the tool's marker geometry (``markers_mm``), each marker is measured with that noise and the
+tool's pose is the least-squares fit of the geometry to them, as NDI's systems compute it
+(the Vicra user guide's "error value for each tool transformation"), so that its
+orientation is noisy too; without it the tool's origin is measured directly.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ class SimulatedVicra:
         rms: float = VICRA_RMS_M,
         seed: int = 0,
         port_handle: int = 1,
+        markers_mm: np.ndarray | None = None,
     ) -> None:
         if not (math.isfinite(rms) and rms >= 0.0):
             raise ValueError(f"tracker noise must be a finite RMS >= 0 m, got {rms!r}")
@@ -48,14 +53,27 @@ class SimulatedVicra:
         self.rng = np.random.default_rng(seed)
         self.port_handle = port_handle
         self.frame = 0
+        self.markers = None if markers_mm is None else np.asarray(markers_mm, dtype=float)
+        if self.markers is not None and (self.markers.ndim != 2 or len(self.markers) < 3):
+            raise ValueError(f"a tool needs at least 3 markers (n, 3) mm, got {self.markers.shape}")
 
     def get_frame(self) -> tuple[list, list, list, list, list]:
         """(port_handles, timestamps s, frame_numbers, tracking 4×4 in mm, quality)."""
         T = self.T @ np.asarray(self.source(), dtype=float)
         T = T.copy()
-        T[:3, 3] = (T[:3, 3] + self.sigma * self.rng.standard_normal(3)) * 1e3
+        if self.markers is None:
+            T[:3, 3] = (T[:3, 3] + self.sigma * self.rng.standard_normal(3)) * 1e3
+            q = self.sigma * math.sqrt(3.0) * 1e3  # the nominal RMS (mm), as NDI reports it
+        else:  # each marker seen with the noise, the tool's pose fitted to them
+            from vfkit.study.registration import paired_point_fit
+
+            g = self.markers
+            seen = g @ T[:3, :3].T + T[:3, 3] * 1e3
+            seen = seen + self.sigma * 1e3 * self.rng.standard_normal(seen.shape)
+            T = paired_point_fit(g, seen)
+            fit = g @ T[:3, :3].T + T[:3, 3]
+            q = float(np.sqrt(np.mean(np.sum((fit - seen) ** 2, axis=1))))
         self.frame += 1
-        q = self.sigma * math.sqrt(3.0) * 1e3  # the nominal RMS (mm), as NDI reports it
         return [self.port_handle], [float(self.clock())], [self.frame], [T], [q]
 
 
