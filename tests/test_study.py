@@ -606,6 +606,7 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
             "kinematic_error_mm",
             "marker_lever",
             "tilt_deg",
+            "within_overshoot",
             "k_stiffness",
         }
     )
@@ -620,7 +621,7 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
         assert b["seed_with_mm"] > 0
     files = sorted((tmp_path / "trials").glob("*.parquet"))
     # each parameter's study value is one trial per task, run once for every parameter
-    assert len(files) == 3 + 4 * 3 * 6 + 4 * 1
+    assert len(files) == 3 + 4 * 3 * 6 + 4 * 1 + 4 * 1
     assert any("force_stiffness=0.0" in f.name for f in files)
     assert sum(f.name.startswith("sens-") for f in files) == 3
     assert all("-ch" in f.name for f in files)  # every trial through a sensing chain
@@ -727,3 +728,36 @@ def test_a_live_study_refuses_the_simulated_registration(capsys, tmp_path):
         main(["study", "--marker-mm", "40,0", "--out", str(out)])
     assert "need X,Y,Z: three numbers in mm" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_tracing_operator_keeps_moving_at_its_speed_and_follows_the_power_law():
+    from vfkit.study.operator import power_law, submovements
+
+    plane, curve = SCENE.planes["table"], SCENE.curves["circle"]
+    for task in ("plane", "curve", "within"):
+        op = OperatorModel(task, plane, curve, OperatorParams(), 30.0, seed=2)
+        v = np.linalg.norm(np.diff(op.ref, axis=0), axis=1) / 1e-3
+        assert v.mean() == pytest.approx(0.02, rel=0.05)  # the mean speed as set
+        if task != "within":  # continuous: the hand never stops (the within reach turns)
+            assert v.min() > 0.1 * 0.02
+    seg = OperatorModel("curve", plane, curve, OperatorParams(motion="segments"), 30.0, seed=2)
+    assert (np.linalg.norm(np.diff(seg.ref, axis=0), axis=1) < 1e-9).any()  # it stops
+    # the two-thirds power law on an ellipse: V ∝ κ^(-1/3)
+    h = 2e-4
+    a, b = 0.08, 0.03
+    th = np.linspace(0.0, 2 * np.pi, 4000)
+    e = np.c_[a * np.cos(th), b * np.sin(th), np.zeros_like(th)]
+    sigma, law = power_law(e, h)
+    k_end, k_side = a / b**2, b / a**2  # the ends of the long axis, the flat sides
+    i_end, i_side = 2000, 1000  # θ = π and π/2, away from the ends of the samples
+    assert law[i_side] / law[i_end] == pytest.approx((k_side / k_end) ** (-1 / 3), rel=0.05)
+    assert float((1.0 / law[:-1]) @ np.diff(sigma)) == pytest.approx(sigma[-1], rel=1e-9)
+    # submovements about 2 Hz: the pace's spectrum peaks there, it never stops
+    p = 0.0
+    for seed in range(5):
+        m = submovements(np.arange(60_000) * 1e-3, 2.0, 0.2, np.random.default_rng(seed))
+        assert m.mean() == pytest.approx(1.0) and m.min() > 0.1
+        p = p + np.abs(np.fft.rfft(m - m.mean())) ** 2
+    f = np.fft.rfftfreq(60_000, 1e-3)
+    band = (f > 0.2) & (f < 10.0)
+    assert 1.5 < f[band][np.argmax(p[band])] < 2.5

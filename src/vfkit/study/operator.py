@@ -4,8 +4,13 @@ The model (sources and figures in ``docs/study.md``):
 
 - **Intent.** The operator traces the task's path (:meth:`ScriptedOperator.reference`'s
   shapes: round the curve, along and just past the rim of the contour, in and out over the
-  plane) at ``speed``, in minimum-jerk segments of ``segment`` metres each (Flash & Hogan
-  1985): the arc length runs s(τ) = s₀ + L (10τ³ − 15τ⁴ + 6τ⁵) within a segment.
+  plane) at a mean ``speed``. With ``motion = "tracing"`` (the default) the tracing is
+  continuous: the speed follows the two-thirds power law along the path, V ∝ κ^(-1/3)
+  (Lacquaniti, Terzuolo & Viviani 1983), modulated by overlapping submovements, minimum-jerk
+  velocity pulses about ``submovement_hz`` apart (intermittent corrections near 2 Hz: Miall,
+  Weir & Stein 1993) of random size; the hand never stops. With ``motion = "segments"``
+  it moves in minimum-jerk segments of ``segment`` metres each, stopping between them
+  (Flash & Hogan 1985): s(τ) = s₀ + L (10τ³ − 15τ⁴ + 6τ⁵) within a segment.
 - **Perception.** What the operator takes for the path is off by a slow error: a depth
   (plane-normal) error with a constant bias and an Ornstein–Uhlenbeck drift (``depth_sd``,
   ``depth_tau``), and an in-plane error across the path (``lateral_sd``, ``lateral_tau``).
@@ -18,7 +23,8 @@ The model (sources and figures in ``docs/study.md``):
   towards the intended point with ``gain`` (1/s), on top of the intent's feed-forward
   velocity (eq. II.32's commanded twist is what the master sends).
 - **Tremor.** Physiological tremor, 8–12 Hz band-limited, ``tremor_rms`` metres RMS per axis,
-  added to the hand's motion.
+  added to the hand's motion; drawn per user between Riviere, Rader & Khosla's (1997) 49 µm
+  (holding) and 133 µm (actuating), 3-D RMS.
 - **Hand rotation.** The master's orientation is passed through to the tool (the seed's
   ``twist(4:6)``, Appendix B): the hand's orientation wanders about its start by an
   Ornstein–Uhlenbeck rotation vector per axis (``tilt_sd`` rad, ``tilt_tau`` s), commanded as
@@ -36,10 +42,12 @@ Everything random is drawn up front from one seed, so a trial is deterministic; 
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
 from scipy import signal
+from scipy.ndimage import gaussian_filter1d
 
 from vfkit._config import ConfigModel
 from vfkit._jit import jit
@@ -53,10 +61,14 @@ class OperatorParams(ConfigModel):
     """One operator's parameters (SI units). Defaults: a mid-population operator."""
 
     speed: float = Field(0.02, gt=0.0, le=0.2)  # m/s, mean tracing speed along the path
+    # "tracing": continuous, the two-thirds power law with submovements; "segments": stops
+    motion: Literal["tracing", "segments"] = "tracing"
+    submovement_hz: float = Field(2.0, gt=0.2, le=10.0)  # Hz, submovements' mean rate
+    submovement_cv: float = Field(0.2, ge=0.0, le=1.0)  # their sizes' coefficient of variation
     segment: float = Field(0.03, gt=0.0, le=1.0)  # m, length of one minimum-jerk segment
     delay: float = Field(0.15, ge=0.0, le=0.5)  # s, visual feedback delay
     gain: float = Field(3.0, gt=0.0, le=20.0)  # 1/s, visual correction gain
-    tremor_rms: float = Field(150e-6, ge=0.0, le=2e-3)  # m RMS per axis, 8-12 Hz
+    tremor_rms: float = Field(52e-6, ge=0.0, le=2e-3)  # m RMS per axis, 8-12 Hz
     tremor_low: float = Field(8.0, gt=0.0, le=50.0)  # Hz, tremor band
     tremor_high: float = Field(12.0, gt=0.0, le=50.0)
     depth_bias: float = Field(0.0, ge=-0.05, le=0.05)  # m, constant depth misjudgement
@@ -76,13 +88,13 @@ class OperatorParams(ConfigModel):
 def draw_skill(rng: np.random.Generator) -> dict[str, float]:
     """One person's skill parameters, drawn from the population (frozen, never fitted): the
     tracing speed (log-normal about 2 cm/s, 25 %), the visual delay (uniform 100–200 ms), the
-    correction gain (log-normal about 3 /s, 20 %), the tremor (log-uniform 50–300 µm RMS) and
-    a depth bias (normal, 0.5 mm)."""
+    correction gain (log-normal about 3 /s, 20 %), the tremor (log-uniform 49–133 µm 3-D RMS,
+    Riviere et al. 1997; per axis / √3) and a depth bias (normal, 0.5 mm)."""
     return {
         "speed": float(0.02 * np.exp(rng.normal(0.0, 0.25))),
         "delay": float(rng.uniform(0.10, 0.20)),
         "gain": float(3.0 * np.exp(rng.normal(0.0, 0.2))),
-        "tremor_rms": float(np.exp(rng.uniform(np.log(50e-6), np.log(300e-6)))),
+        "tremor_rms": float(np.exp(rng.uniform(np.log(49e-6), np.log(133e-6))) / math.sqrt(3)),
         "depth_bias": float(rng.normal(0.0, 0.5e-3)),
     }
 
@@ -106,6 +118,42 @@ def _tremor(rng: np.random.Generator, n: int, dt: float, p: OperatorParams) -> n
     sos = signal.butter(2, [lo / nyq, min(hi / nyq, 0.99)], btype="band", output="sos")
     x = signal.sosfilt(sos, rng.standard_normal((n + 2000, 3)), axis=0)[2000:]
     return x * (p.tremor_rms / np.maximum(x.std(axis=0), 1e-12))
+
+
+def power_law(shape: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two-thirds power law's pace along a path sampled every ``h`` m of its parameter:
+    the arc length (n,) m and the relative speed (n,) V ∝ κ^(-1/3) (Lacquaniti et al. 1983),
+    κ from the path smoothed over about 2 mm (a polyline's corners are not a hand's
+    curvature) and floored at 2 /m (a straight stretch is not traced infinitely fast),
+    scaled so that the whole path takes as long as it would at speed 1."""
+    step = np.linalg.norm(np.diff(shape, axis=0), axis=1)
+    sigma = np.concatenate([[0.0], np.cumsum(step)])
+    smooth = gaussian_filter1d(shape, 2e-3 / h, axis=0, mode="nearest")
+    d1 = np.gradient(smooth, sigma, axis=0)
+    d2 = np.gradient(d1, sigma, axis=0)
+    kappa = np.maximum(np.linalg.norm(np.cross(d1, d2), axis=1), 2.0)  # 1/m
+    law = kappa ** (-1.0 / 3.0)
+    return sigma, law * float((1.0 / law[:-1]) @ step) / max(sigma[-1], 1e-12)
+
+
+def submovements(t: np.ndarray, rate: float, cv: float, rng: np.random.Generator) -> np.ndarray:
+    """The pace's modulation (n,) with mean 1: overlapping minimum-jerk velocity pulses,
+    each lasting one and a half mean intervals, started at intervals of 1/``rate`` s
+    (jittered ±25 %), their sizes log-normal with coefficient of variation ``cv`` (Miall et
+    al. 1993's intermittency; the pulse shape is Flash & Hogan's)."""
+    t = np.asarray(t, dtype=float)
+    T = 1.0 / rate
+    starts = [-2.0 * T]
+    while starts[-1] < t[-1] + T:
+        starts.append(starts[-1] + T * rng.uniform(0.75, 1.25))
+    sd = math.sqrt(math.log(1.0 + cv * cv))
+    sizes = rng.lognormal(-0.5 * sd * sd, sd, len(starts))
+    m = np.zeros_like(t)
+    for t0, a in zip(starts, sizes, strict=True):
+        tau = (t - t0) / (1.5 * T)
+        inside = (tau > 0.0) & (tau < 1.0)
+        m[inside] += a * 30.0 * tau[inside] ** 2 * (1.0 - tau[inside]) ** 2
+    return m / max(float(m.mean()), 1e-12)
 
 
 def min_jerk_arc(t: np.ndarray, speed: float, segment: float) -> tuple[np.ndarray, np.ndarray]:
@@ -147,8 +195,11 @@ class OperatorModel:
         self.n = n
         rng = np.random.default_rng(seed)
         t = np.arange(n) * dt
-        s, ds = min_jerk_arc(t, params.speed, params.segment)
-        ref = self._path(s, t)
+        if params.motion == "segments":
+            s, _ = min_jerk_arc(t, params.speed, params.segment)
+            ref = self._path(s, t)
+        else:  # the path's shape at the nominal pace, traced at the power law's pace
+            s, ref = self._traced(t, rng)
         normal = np.broadcast_to(plane.normal, ref.shape)
         if surface is not None:  # on curved tissue: the path over the same (u, v)
             uv = surface.uv(ref)
@@ -182,6 +233,27 @@ class OperatorModel:
         self._out = np.zeros(6)
         self._seeded = False
 
+    def _traced(self, t: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """The curve's arc length (n,) and the intended points (n, 3) of continuous tracing:
+        the path's shape as at the nominal pace (its time-varying parts at u / speed), traced
+        at V = K κ^(-1/3) (κ floored at 1/(0.5 m)) times the submovements' modulation, with
+        K such that the mean speed is ``speed``."""
+        p = self.params
+        n, dt = len(t), self.dt
+        h = 2e-4  # m, the shape's sampling along u
+        u = np.arange(int(2.0 * n * dt * p.speed / h) + 200) * h  # ample: the pace varies
+        shape = self._path(u, u / p.speed)
+        sigma, law = power_law(shape, h)
+        step = np.diff(sigma)
+        # dσ/dt = speed · law(σ) · m(t): σ at the law's own time τ(σ) = ∫ dσ / (speed · law),
+        # and τ runs at the submovements' pace, dτ/dt = m(t)
+        tau = np.concatenate([[0.0], np.cumsum(step / (p.speed * 0.5 * (law[1:] + law[:-1])))])
+        mod = submovements(t, p.submovement_hz, p.submovement_cv, rng)
+        tau_t = np.concatenate([[0.0], np.cumsum(mod[:-1]) * dt])
+        pos = np.interp(tau_t, tau, sigma)
+        uu = np.interp(pos, sigma, u)
+        return uu, self._path(uu, uu / p.speed)
+
     def _path(self, s: np.ndarray, t: np.ndarray) -> np.ndarray:
         """The intended path points (n, 3) at arc lengths s (and times t, for the plane
         task's in-and-out and the within task's reach past the rim)."""
@@ -195,7 +267,7 @@ class OperatorModel:
             idx = np.minimum(np.arange(len(s)) // max(1, len(s) // 2000), len(out) - 1)
             reach = op.radius * (
                 self.params.overshoot - 0.06 + 0.06 * np.sin(0.7 * t)
-            )  # from 12 % inside to the overshoot past the rim
+            )  # from 12 % of the radius short of the overshoot to the overshoot past the rim
             return on + reach[:, None] * out[idx]
         k = 0.75 + 0.25 * np.cos(0.3 * t)
         return op.center + k[:, None] * (on - op.center)

@@ -102,6 +102,16 @@ PARAMETERS: dict[str, dict] = {
         "why": "the seed passes the Omega 7's orientation through and never measured it; "
         "unsourced, 0 (a still wrist) to 4 degrees",
     },
+    "within_overshoot": {
+        "label": "within task: the reach past the rim (fraction of the radius)",
+        "tasks": ("within",),
+        "operator": "overshoot",
+        "values": (0.0, 0.03, 0.06, 0.1, 0.15),
+        "scale": 1.0,
+        "default": 0.03,
+        "why": "the operator's intent, unsourced: the seed says only to stay inside; with VF "
+        "only (the without-VF columns were fitted at 0.03)",
+    },
     "k_stiffness": {
         "label": "force feedback stiffness K_stiffness (N/m; 0: off)",
         "tasks": ("plane", "curve", "within"),
