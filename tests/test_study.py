@@ -761,3 +761,43 @@ def test_the_tracing_operator_keeps_moving_at_its_speed_and_follows_the_power_la
     f = np.fft.rfftfreq(60_000, 1e-3)
     band = (f > 0.2) & (f < 10.0)
     assert 1.5 < f[band][np.argmax(p[band])] < 2.5
+
+
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        text = (task / "children").read_text() if (task / "children").exists() else ""
+        kids += [int(x) for x in text.split()]
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
+
+
+def test_a_killed_study_leaves_no_worker_running(tmp_path):
+    code = (
+        "from vfkit.study.protocol import StudyConfig, run_study\n"
+        f"run_study(StudyConfig(users=2, trials=2, seconds=20.0), {str(tmp_path)!r}, workers=2)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    t0 = time.monotonic()
+    # the pool's workers are running trials (20 s of simulated time each: long enough)
+    while not list((tmp_path / "trials").glob("*")) or len(_children(proc.pid)) < 2:
+        assert proc.poll() is None and time.monotonic() - t0 < 120
+        time.sleep(0.05)
+    kids = _children(proc.pid)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    t0 = time.monotonic()
+    while any(_alive(k) for k in kids):  # each worker sees its parent gone and ends
+        assert time.monotonic() - t0 < 30, [k for k in kids if _alive(k)]
+        time.sleep(0.1)

@@ -257,7 +257,11 @@ def run_dome(
         it = map(run_dome_trial, todo)
         pool = None
     else:
-        pool = cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"))
+        from vfkit._workers import die_with_parent
+
+        pool = cf.ProcessPoolExecutor(
+            n, mp_context=mp.get_context("spawn"), initializer=die_with_parent
+        )
         it = pool.map(run_dome_trial, todo)
     try:
         for r in it:

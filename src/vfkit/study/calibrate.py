@@ -234,7 +234,10 @@ def _pool_map(fn: Callable, jobs: list, workers: int | None) -> list:
     import os
 
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+    from vfkit._workers import die_with_parent
+
+    ctx = mp.get_context("spawn")
+    with cf.ProcessPoolExecutor(n, mp_context=ctx, initializer=die_with_parent) as pool:
         return list(pool.map(fn, jobs))
 
 

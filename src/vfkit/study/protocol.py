@@ -356,9 +356,12 @@ def _work(args: tuple) -> tuple[str, dict]:
 
 
 def _warm() -> None:
-    """A worker's first job: load the compiled kernels before the first trial."""
+    """A worker's first job: end with the study's process (:func:`vfkit._workers.
+    die_with_parent`), and load the compiled kernels before the first trial."""
+    from vfkit._workers import die_with_parent
     from vfkit.study.trial import study_scene
 
+    die_with_parent()
     study_scene()
 
 
