@@ -377,7 +377,7 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
     import threading
 
     from vfkit.station.live import LiveStation
-    from vfkit.study.live import LiveStudy
+    from vfkit.study.live import TLX_SCALES, LiveStudy
     from vfkit.teleop.netproc import Channel
 
     st = LiveStation("plane", vf=False)
@@ -425,6 +425,7 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         wait(lambda: st.ctrl.modes.motors.all() and st.ctrl.modes.ready.all())
         ch.put_command({"cmd": "task_space"})
         wait(lambda: st.ctrl.modes.mode.value == "task")
+        rating = dict.fromkeys(TLX_SCALES, 50)
         for k in range(12):
             name = study.status()["name"]
             cond = study.status()["condition"]
@@ -435,9 +436,28 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
             wait(lambda k=k: len(study.results) == k + 1)
             _, meta = read_recording(tmp_path / "live" / "trials" / f"{name}.parquet")
             assert meta["live"] is True and meta["condition"] == cond
+            assert meta["metrics"]["lap_time_s"] is None or meta["metrics"]["lap_time_s"] > 0
+            if k % 2 == 0:  # the block goes on: no questionnaire yet
+                wait(lambda: study.state == "waiting")
+                continue
+            wait(lambda: study.state == "questionnaire")  # a block done: its NASA-TLX
+            y = st.status()["study"]
+            assert y["tlx"]["scales"] == list(TLX_SCALES) and "NASA-TLX" in y["prompt"]
+            n0 = st.refused_total
+            ch.put_command({"cmd": "trial_start"})  # the questionnaire comes first
+            ch.put_command({"cmd": "tlx", "scores": {**rating, "effort": 47}})  # not a step
+            wait(lambda n0=n0: st.refused_total >= n0 + 2)
+            assert "answer the NASA-TLX" in st.refused[-2][1] and "effort" in st.refused[-1][1]
+            ch.put_command({"cmd": "tlx", "scores": {**rating, "effort": 10 * (k // 2)}})
+            wait(lambda: study.state in ("waiting", "done"))
         wait(lambda: study.state == "done")
-        assert (tmp_path / "live" / "results.json").exists()
+        res = json.loads((tmp_path / "live" / "results.json").read_text())
         assert (tmp_path / "live" / "report.html").exists()
+        assert [b["effort"] for b in res["tlx"]["blocks"]] == [0, 10, 20, 30, 40, 50]
+        assert {t["task"] for t in res["tlx"]["tests"]} == set(TASKS)
+        assert all(t["participants"] == 1 for t in res["tlx"]["tests"])
+        report = (tmp_path / "live" / "report.html").read_text()
+        assert "Workload (NASA-TLX)" in report and "Task completion time" in report
         ch.put_command({"cmd": "trial_start"})
         wait(lambda: "every trial of the study is done" in st.refused[-1][1])
     finally:
@@ -447,6 +467,9 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         ch.close(unlink=True)
     again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
     assert again.state == "done" and len(again.results) == 12  # resumed from the files
+    (tmp_path / "live" / "tlx.json").unlink()  # a questionnaire lost: asked again on resume
+    again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
+    assert again.state == "questionnaire" and again.status()["tlx"]["block"] == "u01-plane-no_vf"
 
 
 def test_the_real_ndi_interface_and_the_simulated_vicra_answer_alike(tmp_path):
@@ -801,3 +824,33 @@ def test_a_killed_study_leaves_no_worker_running(tmp_path):
     while any(_alive(k) for k in kids):  # each worker sees its parent gone and ends
         assert time.monotonic() - t0 < 30, [k for k in kids if _alive(k)]
         time.sleep(0.1)
+
+
+def test_the_nasa_tlx_is_checked_and_tested_across_participants():
+    from vfkit.study.live import TLX_SCALES, tlx_scores
+    from vfkit.study.stats import tlx_tests
+
+    ok = dict.fromkeys(TLX_SCALES, 55)
+    assert tlx_scores(ok) == ok
+    for bad, why in (
+        ({**ok, "effort": 101}, "effort"),
+        ({**ok, "effort": 12}, "effort"),
+        ({**ok, "effort": True}, "effort"),
+        ({**ok, "effort": float("nan")}, "effort"),
+        ({k: v for k, v in ok.items() if k != "mental"}, "six ratings"),
+        ([1, 2, 3], "six ratings"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            tlx_scores(bad)
+    blocks = [
+        {"user": u, "task": "curve", "condition": c, "raw_tlx": raw}
+        for u, (a, b) in enumerate([(60, 40), (70, 45), (55, 50), (65, 35)], 1)
+        for c, raw in (("no_vf", a), ("vf", b))
+    ]
+    curve = next(t for t in tlx_tests(blocks) if t["task"] == "curve")
+    assert curve["participants"] == 4 and curve["mean_without"] == 62.5
+    assert curve["mean_with"] == 42.5 and 0.0 < curve["p_paired"] < 0.05
+    lo, hi = curve["reduction_ci"]
+    assert lo < 20.0 < hi
+    plane = next(t for t in tlx_tests(blocks) if t["task"] == "plane")
+    assert plane["participants"] == 0 and math.isnan(plane["p_paired"])

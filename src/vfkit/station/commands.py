@@ -100,6 +100,8 @@ class StationCommands:
         "camera_report": "the camera's status: target_hz, achieved_hz, frames, ...",
         "trial_start": "(vfkit study --live) start the next trial",
         "trial_abort": "(vfkit study --live) discard the running trial",
+        "tlx": "(vfkit study --live) scores: the finished block's NASA-TLX, "
+        "{mental, physical, temporal, performance, effort, frustration}: 0-100 in steps of 5",
         "motors_off": "",
         "controller": "client: the page's controlling client (a change disengages)",
     }
@@ -159,6 +161,11 @@ class StationCommands:
         if self.study is None:
             raise ValueError("no study is running (start one with vfkit study --live)")
         return self.study.abort()
+
+    def _cmd_tlx(self, c):
+        if self.study is None:
+            raise ValueError("no study is running (start one with vfkit study --live)")
+        return self.study.answer_tlx(c.get("scores"))
 
     def _cmd_motors_off(self, c):
         return self.ctrl.disable_motors()

@@ -142,12 +142,30 @@ class PagePanel:
 
     @staticmethod
     def _panel_study(p: _Panel) -> None:
+        from vfkit.study.live import TLX_SCALES
+
         with p.gui.add_folder("Study"):
             p.state["study"] = p.gui.add_markdown("…")
             start_trial = p.gui.add_button("Start trial", color="green")
             abort_trial = p.gui.add_button("Abort trial")
+            # the NASA-TLX after each block, shown only while it is asked
+            tlx = p.gui.add_folder("NASA-TLX", visible=False)
+            with tlx:
+                p.gui.add_markdown(
+                    "0 = very low, 100 = very high (performance: 0 = perfect, 100 = failure)"
+                )
+                sliders = {k: p.gui.add_slider(k.capitalize(), 0, 100, 5, 50) for k in TLX_SCALES}
+                submit = p.gui.add_button("Submit questionnaire", color="blue")
+        p.state.update(tlx_folder=tlx, tlx_sliders=sliders)
         start_trial.on_click(p.send("trial_start", "start trial"))
         abort_trial.on_click(p.send("trial_abort", "abort trial"))
+
+        @submit.on_click
+        def _(_e) -> None:
+            scores = {k: int(sl.value) for k, sl in sliders.items()}
+            p.st.send("tlx", label="questionnaire", scores=scores)
+            for sl in sliders.values():  # the next block starts from the middle again
+                sl.value = 50
 
     @staticmethod
     def _panel_modes(p: _Panel) -> None:
@@ -436,6 +454,8 @@ class PagePanel:
                 _set(state["record_button"], "color", "red" if now_rec else None)
             if "study" in state and s.get("study") is not None:
                 _set(state["study"], "content", _study_text(s["study"]))
+                asked = s["study"]["state"] == "questionnaire"
+                _set(state["tlx_folder"], "visible", asked)
             for i, b in enumerate(state.get("targets", ())):
                 if not state["edited"][i] and float(b.value) != float(q_deg[i]):
                     state["targets_shown"][i] = float(q_deg[i])

@@ -154,5 +154,7 @@ def _study_text(y: dict) -> str:
     if y["state"] == "running":
         return head + f"\n\n**Recording:** {line} — {y['left_s']:.1f} s left"
     if y["state"] == "writing":
-        return head + "\n\nWriting the trial…"
+        return head + "\n\nWriting…"
+    if y["state"] == "questionnaire":
+        return head + f"\n\n**Questionnaire:** {line}, then press *Submit questionnaire*."
     return head + f"\n\n**Next:** {line}. Press *Start trial* when ready."

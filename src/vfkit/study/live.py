@@ -34,7 +34,13 @@ from vfkit.study.protocol import (
     summarise,
 )
 from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
-from vfkit.study.trial import SIMULATED_TRACKER, metrics, tracker_columns, trial_metadata
+from vfkit.study.trial import (
+    SIMULATED_TRACKER,
+    lap_time,
+    metrics,
+    tracker_columns,
+    trial_metadata,
+)
 
 #: The tracker a trial file names when a real one measured it.
 NDI_TRACKER = "NDI tracker (scikit-surgerynditracker)"
@@ -92,6 +98,33 @@ class TrackerThread:
         self._thread.join(timeout=2)
 
 
+#: The NASA-TLX's six scales (Hart & Staveland 1988), each rated 0-100 in steps of 5; a
+#: block's raw TLX is their mean (Hart 2006).
+TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
+
+
+def tlx_scores(scores: object) -> dict[str, int]:
+    """A questionnaire's six ratings, checked: each of :data:`TLX_SCALES` an integer 0-100
+    in steps of 5 (ValueError names what is wrong and what is accepted)."""
+    if not isinstance(scores, dict) or set(scores) != set(TLX_SCALES):
+        got = sorted(scores) if isinstance(scores, dict) else type(scores).__name__
+        raise ValueError(f"the NASA-TLX needs the six ratings {', '.join(TLX_SCALES)}; got {got}")
+    out = {}
+    for k in TLX_SCALES:
+        v = scores[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+            raise ValueError(f"NASA-TLX {k}: a number 0-100 in steps of 5, got {v!r}")
+        if not (0 <= v <= 100 and float(v) % 5 == 0):
+            raise ValueError(f"NASA-TLX {k}: a number 0-100 in steps of 5, got {v!r}")
+        out[k] = int(v)
+    return out
+
+
+def block_key(spec) -> str:
+    """A block's name: one user's trials of one task under one condition."""
+    return f"u{spec.user:02d}-{spec.task}-{spec.condition}"
+
+
 class LiveStudy:
     """The protocol driven from the station's page (see the module docstring)."""
 
@@ -123,14 +156,82 @@ class LiveStudy:
             if m is not None:
                 self.results[s.name] = m
         self.tracker = tracker  # a TrackerThread, or None for the simulated Vicra
-        self.state = "waiting"  # waiting, running, writing, done
+        # waiting, running, writing, questionnaire (a block's NASA-TLX), done
+        self.state = "waiting"
         self.current = None
         self.last = None  # the last finished trial's table metric (mm)
         self._k = 0
         self._lock = threading.Lock()
-        if self._next() is None:
-            self.state = "done"
+        self.tlx: dict[str, dict] = self._read_tlx()
+        self.asking: str | None = None  # the block whose NASA-TLX is asked
+        self._settle()
         station.study = self
+
+    # ------------------------------------------------------------ the questionnaire
+    def _read_tlx(self) -> dict[str, dict]:
+        path = self.out / "tlx.json"
+        if not path.is_file():
+            return {}
+        try:
+            data = json.loads(path.read_text())
+            return {k: v for k, v in data.items() if isinstance(v, dict)}
+        except (OSError, ValueError):
+            return {}  # a damaged file: the questionnaires are asked again
+
+    def _unanswered(self) -> str | None:
+        """The first finished block (in the plan's order) without its NASA-TLX."""
+        for s in self.specs:
+            key = block_key(s)
+            if key in self.tlx:
+                continue
+            block = [x for x in self.specs if block_key(x) == key]
+            if all(x.name in self.results for x in block):
+                return key
+        return None
+
+    def _settle(self) -> None:
+        """The state once no trial runs: a block's questionnaire first, then the next
+        trial, else the results (written once)."""
+        self.asking = self._unanswered()
+        if self.asking is not None:
+            self.state = "questionnaire"
+        elif self._next() is not None:
+            self.state = "waiting"
+        else:
+            if self.state != "done":
+                self._write_results()
+            self.state = "done"
+
+    def answer_tlx(self, scores: object):
+        """The asked block's NASA-TLX from the page (loop thread): ``scores`` maps each of
+        :data:`TLX_SCALES` to 0-100; kept in ``tlx.json`` (written whole, by a thread of its
+        own, as are the results when it was the last)."""
+        from vfkit.control.modes import Decision
+
+        if self.state != "questionnaire" or self.asking is None:
+            return Decision(False, "no questionnaire is asked now")
+        rated = tlx_scores(scores)
+        spec = next(s for s in self.specs if block_key(s) == self.asking)
+        ids = self.config.participants
+        self.tlx[self.asking] = {
+            "user": spec.user,
+            **({} if ids is None else {"participant": ids[spec.user - 1]}),
+            "task": spec.task,
+            "condition": spec.condition,
+            **rated,
+            "raw_tlx": float(np.mean([rated[k] for k in TLX_SCALES])),
+        }
+        self.state, self.asking = "writing", None
+
+        def write() -> None:
+            try:
+                _write_json(self.out / "tlx.json", self.tlx)
+            except OSError as e:  # kept in memory; written with the next answer
+                self.st.refuse("questionnaire", f"tlx.json not written: {e}")
+            self._settle()
+
+        threading.Thread(target=write, name="tlx-write", daemon=True).start()
+        return Decision(True)
 
     def _path(self, spec) -> Path:
         return self.out / "trials" / f"{spec.name}.parquet"
@@ -143,6 +244,8 @@ class LiveStudy:
         """Start the next trial (loop thread, the page's "Start trial")."""
         from vfkit.control.modes import Decision
 
+        if self.state == "questionnaire":
+            return Decision(False, "answer the NASA-TLX for the block just finished first")
         if self.state != "waiting":
             return Decision(
                 False,
@@ -252,6 +355,7 @@ class LiveStudy:
             m = {
                 **metrics(spec.task, trk, scene),
                 **metrics(spec.task, self._tips[: self._k], scene, prefix="true_"),
+                "lap_time_s": lap_time(trk, scene, self._k * self.st.plant.config.timestep),
                 "ticks": self._k,
                 "fault": None,
                 "tracker_frames": int(seen.sum()),
@@ -278,18 +382,23 @@ class LiveStudy:
             self.results[spec.name] = m
             self.last = m["table_mm"]
         self.current = None
-        if self._next() is None:
-            res = summarise(self.specs, self.results, self.config.participants)
-            _write_json(self.out / "results.json", res)
-            try:
-                from vfkit.study.report import write_report
+        self._settle()
 
-                write_report(self.out, res, self._scene)
-            except Exception as e:  # noqa: BLE001 - the results stand without the report
-                self.st.refuse("report", f"{type(e).__name__}: {e}")
-            self.state = "done"
-        else:
-            self.state = "waiting"
+    def _write_results(self) -> None:
+        """results.json (with the questionnaires) and report.html, once every trial and
+        questionnaire is in."""
+        from vfkit.study.stats import tlx_tests
+
+        res = summarise(self.specs, self.results, self.config.participants)
+        blocks = [self.tlx[k] for k in dict.fromkeys(block_key(s) for s in self.specs)]
+        res["tlx"] = {"blocks": blocks, "tests": tlx_tests(blocks)}
+        _write_json(self.out / "results.json", res)
+        try:
+            from vfkit.study.report import write_report
+
+            write_report(self.out, res, getattr(self, "_scene", None) or self.st.scene)
+        except Exception as e:  # noqa: BLE001 - the results stand without the report
+            self.st.refuse("report", f"{type(e).__name__}: {e}")
 
     # ------------------------------------------------------------------ status
     def status(self) -> dict:
@@ -308,6 +417,17 @@ class LiveStudy:
             if self.tracker is None or self.tracker.error is None
             else str(self.tracker.error),
         }
+        if self.state == "questionnaire" and self.asking is not None:
+            spec = next(s for s in self.specs if block_key(s) == self.asking)
+            ids = self.config.participants
+            who = f"User {spec.user}" if ids is None else f"Participant {ids[spec.user - 1]}"
+            cond = "with the virtual fixture" if spec.condition == "vf" else "without assistance"
+            out["tlx"] = {"block": self.asking, "scales": list(TLX_SCALES)}
+            out["prompt"] = (
+                f"{who}: rate the trials you just finished ({TASK_PROMPTS[spec.task]}, {cond}) "
+                "on the six NASA-TLX scales"
+            )
+            return out
         if spec is not None:
             ids = self.config.participants
             who = f"User {spec.user}" if ids is None else f"Participant {ids[spec.user - 1]}"

@@ -181,6 +181,54 @@ def _power_html(res: dict) -> str:
     return f"<table>{head}{''.join(rows)}</table>"
 
 
+def _lap_html(res: dict) -> str:
+    """The task completion time per task and condition: the mean time per lap round the
+    task (s, over the trials that went an eighth of a lap or more)."""
+    head = "<tr><th>task</th><th>without VF (s per lap)</th><th>with VF (s per lap)</th></tr>"
+    rows = []
+    for task in ("plane", "curve", "within"):
+        cells = [task]
+        for cond in ("no_vf", "vf"):
+            laps = [
+                t["lap_time_s"]
+                for t in res["trials"]
+                if t["task"] == task and t["condition"] == cond and t.get("lap_time_s")
+            ]
+            cells.append(_num(float(np.mean(laps)), ".1f") if laps else "—")
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    return f"<table>{head}{''.join(rows)}</table>"
+
+
+def _tlx_html(res: dict) -> str:
+    """The NASA-TLX per task (a live study's): the participants' mean raw TLX without and
+    with the fixture and the paired test; empty for a study without questionnaires."""
+    tlx = res.get("tlx")
+    if not tlx:
+        return ""
+    head = (
+        "<tr><th>task</th><th>participants</th><th>raw TLX without VF</th>"
+        "<th>raw TLX with VF</th><th>95 % CI of the reduction</th><th>p, paired</th></tr>"
+    )
+    rows = []
+    for t in tlx["tests"]:
+        lo, hi = t["reduction_ci"]
+        cells = [
+            t["task"],
+            t["participants"],
+            _num(t["mean_without"], ".1f"),
+            _num(t["mean_with"], ".1f"),
+            f"[{_num(lo, '.1f')}, {_num(hi, '.1f')}]",
+            _num(t["p_paired"], ".2e"),
+        ]
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    return (
+        "<h2>Workload (NASA-TLX)</h2><p>Each participant rated each block (a task under one "
+        "condition) right after it on the six NASA-TLX scales, 0–100; the raw TLX is their "
+        "mean (Hart 2006). The paired t-test is right-tailed (H1: a lower workload with the "
+        f"fixture).</p><table>{head}{''.join(rows)}</table>"
+    )
+
+
 def write_report(out: str | Path, res: dict, scene=None) -> Path:
     """Write ``out/report.html`` and ``out/figures/*.png`` for the study results ``res``
     (:func:`vfkit.study.protocol.run_study`'s) of a study on ``scene`` (default: the seed's
@@ -228,6 +276,10 @@ t-test on trial k without VF against trial k with VF.</p>
 fixture; the linear mixed model of every trial's deviation on the condition, with a random
 intercept and a random fixture effect per user (statsmodels, REML; right-tailed Wald
 test).</p>
+<h2>Task completion time</h2>{_lap_html(res)}
+<p>The time one lap round the task's curve takes at each trial's pace: the trial's length
+times 2π over the angle the tracked tool turned about the curve's centre.</p>
+{_tlx_html(res)}
 <h2>Power</h2>{_power_html(res)}
 <p>For a study with real participants, from this population: the participants the paired test
 on user means needs, and the trials per condition a typical participant's own test needs,

@@ -204,6 +204,34 @@ def group_tests(trials: list[dict], confidence: float = 0.95) -> list[dict]:
     return out
 
 
+def tlx_tests(blocks: list[dict], confidence: float = 0.95) -> list[dict]:
+    """The NASA-TLX per task across participants (the seed claims a lower workload with the
+    fixture but never measured it): each participant's raw TLX without and with the fixture
+    (``blocks``: ``user``, ``task``, ``condition``, ``raw_tlx``), the mean of each, and the
+    paired t-test (right-tailed, H1: lower with the fixture) with the mean reduction's
+    two-sided ``confidence`` interval; NaN with fewer than two participants."""
+    out = []
+    for task in TASKS:
+        rated = {(b["user"], b["condition"]): b["raw_tlx"] for b in blocks if b["task"] == task}
+        users = sorted({u for u, c in rated if (u, "no_vf") in rated and (u, "vf") in rated})
+        x = [rated[(u, "no_vf")] for u in users]
+        y = [rated[(u, "vf")] for u in users]
+        entry = {
+            "task": task,
+            "participants": len(users),
+            "mean_without": float(np.mean(x)) if x else math.nan,
+            "mean_with": float(np.mean(y)) if y else math.nan,
+            "p_paired": math.nan,
+            "reduction_ci": [math.nan, math.nan],
+        }
+        if len(users) >= 2 and np.ptp(np.subtract(x, y)) > 0:
+            entry["p_paired"] = float(stats.ttest_rel(x, y, alternative="greater").pvalue)
+            ci = stats.ttest_rel(x, y).confidence_interval(confidence)
+            entry["reduction_ci"] = [float(ci.low), float(ci.high)]
+        out.append(entry)
+    return out
+
+
 def truncate(p: float, digits: int = 6) -> float:
     """``p`` truncated (not rounded) to ``digits`` decimals, as the seed prints it."""
     scale = 10**digits

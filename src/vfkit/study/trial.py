@@ -150,6 +150,26 @@ def metrics(task: str, pts: np.ndarray, scene: Scene, prefix: str = "") -> dict[
     return {prefix + k: v for k, v in out.items()}
 
 
+def lap_time(pts: np.ndarray, scene: Scene, seconds: float) -> float | None:
+    """The task's completion time as the live and the simulated trials both measure it: the
+    time (s) one lap round the task's curve takes at the trial's pace, ``seconds`` × 2π over
+    the angle the tool positions (n, 3) m (NaN rows skipped) turned about the curve's centre
+    in the plane; None when they turned less than an eighth of a lap."""
+    pts = np.asarray(pts, dtype=float)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) < 2:
+        return None
+    plane, curve = scene.planes["table"], scene.curves["circle"]
+    centre = curve.point_at(np.linspace(0.0, curve.length, 64, endpoint=False)).mean(axis=0)
+    n = np.asarray(plane.normal, dtype=float)
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    r = pts - centre
+    turned = float(np.abs(np.sum(np.diff(np.unwrap(np.arctan2(r @ b, r @ a))))))
+    return None if turned < np.pi / 4 else float(seconds * 2.0 * np.pi / turned)
+
+
 def run_trial(
     spec: TrialSpec,
     scene: Scene | None = None,
@@ -226,6 +246,7 @@ def run_trial(
         **metrics(spec.task, np.array(trk_pts), scene),
         **metrics(spec.task, tips[:k], scene, prefix="true_"),
         **_task_time(tips[:k], op.ref[:k], plane, spec.seconds),
+        "lap_time_s": lap_time(np.array(trk_pts), scene, k * dt),
         "ticks": k,
         "fault": fault,
         "tracker_frames": len(trk_pts),
