@@ -377,6 +377,20 @@ def test_a_live_study_is_prompted_and_started_from_the_page(browser, tmp_path):
         wait(lambda: len(study.results) == 1, timeout=20)
         tab.locator("p", has_text="1/12 trials written").first.wait_for(timeout=10_000)
         assert "trial 2 of 12" in tab.locator("p", has_text="Next:").first.inner_text()
+        submit = tab.get_by_role("button", name="Submit questionnaire")
+        assert not submit.is_visible()  # asked only once a block is done
+        tab.get_by_role("button", name="Start trial").click()
+        wait(lambda: study.state == "questionnaire", timeout=20)
+        tab.locator("p", has_text="Questionnaire:").first.wait_for(timeout=10_000)
+        submit.wait_for(state="visible", timeout=10_000)
+        out = ROOT / "out"
+        out.mkdir(exist_ok=True)
+        tab.screenshot(path=str(out / "study_tlx.png"))
+        submit.click()
+        wait(lambda: study.state == "waiting", timeout=20)
+        assert study.tlx["u01-plane-no_vf"]["raw_tlx"] == 50.0  # the sliders as they start
+        tab.locator("p", has_text="trial 3 of 12").first.wait_for(timeout=10_000)
+        submit.wait_for(state="hidden", timeout=10_000)
         tab.close()
     finally:
         st.stop()

@@ -142,7 +142,7 @@ class PagePanel:
 
     @staticmethod
     def _panel_study(p: _Panel) -> None:
-        from vfkit.study.live import TLX_SCALES
+        from vfkit.study.live import TLX_LABELS, TLX_SCALES
 
         with p.gui.add_folder("Study"):
             p.state["study"] = p.gui.add_markdown("…")
@@ -154,9 +154,9 @@ class PagePanel:
                 p.gui.add_markdown(
                     "0 = very low, 100 = very high (performance: 0 = perfect, 100 = failure)"
                 )
-                sliders = {k: p.gui.add_slider(k.capitalize(), 0, 100, 5, 50) for k in TLX_SCALES}
+                sliders = {k: p.gui.add_slider(TLX_LABELS[k], 0, 100, 5, 50) for k in TLX_SCALES}
                 submit = p.gui.add_button("Submit questionnaire", color="blue")
-        p.state.update(tlx_folder=tlx, tlx_sliders=sliders)
+        p.state.update(tlx_folder=tlx, tlx_sliders=sliders, start_trial=start_trial)
         start_trial.on_click(p.send("trial_start", "start trial"))
         abort_trial.on_click(p.send("trial_abort", "abort trial"))
 
@@ -456,6 +456,7 @@ class PagePanel:
                 _set(state["study"], "content", _study_text(s["study"]))
                 asked = s["study"]["state"] == "questionnaire"
                 _set(state["tlx_folder"], "visible", asked)
+                _set(state["start_trial"], "disabled", asked)  # the questionnaire first
             for i, b in enumerate(state.get("targets", ())):
                 if not state["edited"][i] and float(b.value) != float(q_deg[i]):
                     state["targets_shown"][i] = float(q_deg[i])

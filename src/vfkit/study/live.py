@@ -101,6 +101,15 @@ class TrackerThread:
 #: The NASA-TLX's six scales (Hart & Staveland 1988), each rated 0-100 in steps of 5; a
 #: block's raw TLX is their mean (Hart 2006).
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
+#: The scales as the questionnaire names them.
+TLX_LABELS = {
+    "mental": "Mental demand",
+    "physical": "Physical demand",
+    "temporal": "Temporal demand",
+    "performance": "Performance",
+    "effort": "Effort",
+    "frustration": "Frustration",
+}
 
 
 def tlx_scores(scores: object) -> dict[str, int]:
