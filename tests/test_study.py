@@ -628,6 +628,7 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
             "registration",
             "kinematic_error_mm",
             "marker_lever",
+            "tracker_systematic",
             "tilt_deg",
             "within_overshoot",
             "k_stiffness",
@@ -644,12 +645,12 @@ def test_the_sensitivity_spans_each_unprinted_parameter_and_resumes(tmp_path):
         assert b["seed_with_mm"] > 0
     files = sorted((tmp_path / "trials").glob("*.parquet"))
     # each parameter's study value is one trial per task, run once for every parameter
-    assert len(files) == 3 + 4 * 3 * 6 + 4 * 1 + 4 * 1
+    assert len(files) == 3 + 4 * 3 * 7 + 4 * 1 + 4 * 1
     assert any("force_stiffness=0.0" in f.name for f in files)
     assert sum(f.name.startswith("sens-") for f in files) == 3
     assert all("-ch" in f.name for f in files)  # every trial through a sensing chain
     chains = {f.name.split("-ch")[1] for f in files}
-    assert len(chains) == 1 + 4 + 4 + 4  # the study's, and 4 other values of three parts
+    assert len(chains) == 1 + 4 * 4  # the study's, and 4 other values of four parts
     stamps = {f: f.stat().st_mtime_ns for f in files}
     assert run_sensitivity(cfg, tmp_path, workers=1) == res  # resumed: nothing rerun
     assert {f: f.stat().st_mtime_ns for f in files} == stamps

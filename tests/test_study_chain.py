@@ -94,3 +94,29 @@ def test_through_the_chain_the_tracker_sees_the_marker_and_the_fixture_holds_the
     # is neither the tip nor the ideal: the registration left some, the turn added some
     assert tracked["true_table_mm"] > ideal["true_table_mm"] + 0.1
     assert abs(tracked["table_mm"] - tracked["true_table_mm"]) > 0.05
+
+
+def test_the_tracker_error_splits_into_a_fixed_field_and_noise():
+    from vfkit.study.chain import field_error, tracker_field
+
+    f = tracker_field(np.random.default_rng(1), 0.25e-3)
+    p = np.random.default_rng(2).uniform(-0.5, 0.5, (20_000, 3))
+    e = field_error(f, p)
+    assert np.sqrt(np.mean(np.sum(e * e, axis=1))) == pytest.approx(0.25e-3, rel=0.1)
+    near = field_error(f, CENTRE + [0.001, 0.0, 0.0]) - field_error(f, CENTRE)
+    assert np.linalg.norm(near) < 0.05 * 0.25e-3  # smooth: fixed over a millimetre
+    assert tracker_field(np.random.default_rng(1), 0.0) is None
+    none, half, full = (
+        sessions(StudyConfig(users=1, tracker_systematic=x))[0][0] for x in (0.0, 0.5, 1.0)
+    )
+    assert none.tracker_field is None and none.tracker_noise is None  # all noise, as before
+    assert half.tracker_noise == pytest.approx(0.25e-3 * np.sqrt(0.5))
+    assert full.tracker_noise == 0.0
+    F, H = np.reshape(full.tracker_field, (-1, 7)), np.reshape(half.tracker_field, (-1, 7))
+    np.testing.assert_array_equal(F[:, 3:], H[:, 3:])  # one Vicra: the same field's shape
+    np.testing.assert_allclose(F[:, :3], np.sqrt(2.0) * H[:, :3])  # twice its mean square
+    assert len({none.key(), half.key(), full.key()}) == 3
+    only = StudyConfig(
+        registration="ideal", kinematic_error_mm=0.0, marker_mm=(0, 0, 0), tracker_systematic=1.0
+    )
+    assert not only.ideal_chain and sessions(only) is not None

@@ -128,6 +128,7 @@ def _study_config(a: argparse.Namespace) -> Any:
         "--registration-model": a.registration_model,
         "--kinematic-error-mm": a.kinematic_error_mm,
         "--marker-mm": a.marker_mm,
+        "--tracker-systematic": a.tracker_systematic,
         "--ideal-chain": a.ideal_chain or None,
     }
     given = [k for k, v in chain.items() if v is not None]
@@ -147,6 +148,7 @@ def _study_config(a: argparse.Namespace) -> Any:
         ("registration", a.registration_model),
         ("kinematic_error_mm", a.kinematic_error_mm),
         ("marker_mm", a.marker_mm),
+        ("tracker_systematic", a.tracker_systematic),
     ):
         if v is not None:
             over[key] = v
@@ -495,6 +497,14 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
         metavar="X,Y,Z",
         help="in silico, the tracked marker's offset from the tool tip, tool frame (mm; "
         "default 40,0,-60; 0,0,0: the tracker sees the tip)",
+    )
+    sy.add_argument(
+        "--tracker-systematic",
+        type=float,
+        default=None,
+        metavar="F",
+        help="in silico, the share (0-1) of the Vicra's 0.25 mm mean-square error that is a "
+        "fixed field over its volume, the rest frame-to-frame noise (default 0)",
     )
     sy.add_argument(
         "--ideal-chain",

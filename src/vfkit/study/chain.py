@@ -11,6 +11,11 @@ numbers a trial is scored on, each part as a lab would have it.
   frame, m) from the constrained point; the tracker reports the marker, so a turn of the
   tool (the master's orientation is passed through, :mod:`vfkit.study.operator`) moves the
   tracked point while the fixture holds the tip.
+- **The tracker's error** is NDI's 0.25 mm RMS, split between frame-to-frame noise and a
+  fixed error over the volume (:func:`tracker_field`: a few smooth sinusoids, one draw per
+  study seed: one Vicra). NDI prints only the total; the split is a parameter
+  (``tracker_systematic``, the fixed part's share of the mean square; 0 by default: all noise)
+  and swept.
 - **The registration** (:mod:`vfkit.study.registration`) is a paired-point fit of the
   robot's fiducials, as its own model puts the tool on them, to where the tracker sees the
   marker then. It absorbs the marker's offset at the registration's orientation (tool down)
@@ -40,6 +45,9 @@ KINEMATIC_RMS = 2e-3
 #: tip (z runs from the flange to the tip) and 40 mm off its axis, where a marker clamped on a
 #: 0.10 m stylus would sit. Chosen, not printed by the seed; docs/study.md gives the band.
 MARKER_OFFSET = (0.04, 0.0, -0.06)
+#: The tracker's fixed error field: this many sinusoids of this wavelength (m) in random
+#: directions, about the size of the Vicra's measurement volume (chosen).
+FIELD_TERMS, FIELD_WAVELENGTH = 4, 0.5
 #: Angles are drawn as lengths over this arm (m): an angle error of δ rad moves the tip
 #: about δ × this, so lengths and angles share one scale.
 _ARM_REACH = 0.5
@@ -55,24 +63,59 @@ class Session:
     registration: tuple[float, ...] | None = None
     kinematics: tuple[float, ...] | None = None
     marker: tuple[float, float, float] | None = None
+    tracker_field: tuple[float, ...] | None = None  # :func:`tracker_field`; None: none
+    tracker_noise: float | None = None  # m RMS (3-D) per frame; None: the Vicra's whole
 
     @property
     def ideal(self) -> bool:
-        return self.registration is None and self.kinematics is None and self.marker is None
+        return all(getattr(self, k) is None for k in _PARTS)
 
     def key(self) -> str:
         """A short hash naming this chain (a trial file's name carries it)."""
-        text = repr((self.registration, self.kinematics, self.marker))
-        return hashlib.sha256(text.encode()).hexdigest()[:8]
+        parts = (self.registration, self.kinematics, self.marker)
+        if self.tracker_field is not None or self.tracker_noise is not None:
+            parts += (self.tracker_field, self.tracker_noise)  # older names stay the same
+        return hashlib.sha256(repr(parts).encode()).hexdigest()[:8]
 
     def as_dict(self) -> dict:
         """The chain's numbers for a trial file's metadata (only the parts that are set)."""
-        out = {}
-        for k in ("registration", "kinematics", "marker"):
+        out: dict = {}
+        for k in _PARTS:
             v = getattr(self, k)
             if v is not None:
-                out[k] = [float(x) for x in v]
+                out[k] = float(v) if k == "tracker_noise" else [float(x) for x in v]
         return out
+
+
+_PARTS = ("registration", "kinematics", "marker", "tracker_field", "tracker_noise")
+
+
+def tracker_field(rng: np.random.Generator, rms: float) -> tuple[float, ...] | None:
+    """A tracker's fixed error over its volume: :data:`FIELD_TERMS` sinusoids a_j sin(k_j · p
+    + φ_j), |k_j| = 2π / :data:`FIELD_WAVELENGTH` in random directions, random amplitude
+    vectors scaled so that the field's mean square over the volume is ``rms``² (m); as
+    (a (3), k (3), φ) per term, flat. None for ``rms`` 0."""
+    if not (np.isfinite(rms) and rms >= 0.0):
+        raise ValueError(f"a tracker field needs a finite RMS >= 0 m, got {rms!r}")
+    if rms == 0.0:
+        return None
+    a = rng.standard_normal((FIELD_TERMS, 3))
+    a *= rms / np.sqrt(0.5 * float(np.sum(a * a)))  # each term's mean square is |a|²/2
+    k = rng.standard_normal((FIELD_TERMS, 3))
+    k *= 2.0 * np.pi / FIELD_WAVELENGTH / np.linalg.norm(k, axis=1, keepdims=True)
+    phase = rng.uniform(0.0, 2.0 * np.pi, (FIELD_TERMS, 1))
+    return tuple(float(x) for x in np.hstack([a, k, phase]).ravel())
+
+
+def field_error(field: tuple[float, ...] | None, p: np.ndarray) -> np.ndarray:
+    """The fixed tracker error (m) at positions ``p`` (3,) or (n, 3) m of :func:`tracker_field`
+    ``field`` (zeros for None)."""
+    p = np.asarray(p, dtype=float)
+    if field is None:
+        return np.zeros_like(p)
+    F = np.reshape(field, (-1, 7))
+    s = np.sin(p @ F[:, 3:6].T + F[:, 6])  # (..., J)
+    return s @ F[:, :3]
 
 
 def kinematic_deltas(rng: np.random.Generator, rms: float, plant=None) -> np.ndarray:

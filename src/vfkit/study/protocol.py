@@ -62,6 +62,9 @@ class StudyConfig(ConfigModel):
     registration: Literal["ideal", "lab"] = "lab"
     kinematic_error_mm: float = Field(KINEMATIC_RMS * 1e3, ge=0.0, le=20.0)
     marker_mm: tuple[float, float, float] = tuple(1e3 * x for x in MARKER_OFFSET)
+    # the share of the Vicra's mean-square error that is a fixed field over its volume (one
+    # Vicra per study seed); the rest is frame-to-frame noise (0: all noise)
+    tracker_systematic: float = Field(0.0, ge=0.0, le=1.0)
 
     @field_validator("marker_mm")
     @classmethod
@@ -77,6 +80,7 @@ class StudyConfig(ConfigModel):
             self.registration == "ideal"
             and self.kinematic_error_mm == 0.0
             and not any(self.marker_mm)
+            and self.tracker_systematic == 0.0
         )
 
     @model_validator(mode="after")
@@ -92,7 +96,12 @@ class StudyConfig(ConfigModel):
 
 #: The settings of no sensing chain (:attr:`StudyConfig.ideal_chain`): a live study's, where
 #: the rig itself is the chain, and ``vfkit study --ideal-chain``.
-IDEAL_CHAIN = {"registration": "ideal", "kinematic_error_mm": 0.0, "marker_mm": (0.0, 0.0, 0.0)}
+IDEAL_CHAIN = {
+    "registration": "ideal",
+    "kinematic_error_mm": 0.0,
+    "marker_mm": (0.0, 0.0, 0.0),
+    "tracker_systematic": 0.0,
+}
 
 
 def trial_seed(seed: int, user: int, task: str, condition: str, trial: int) -> int:
@@ -183,19 +192,22 @@ def sessions(
     scale: float = 1.0,
     kinematic_mm: float | None = None,
     marker_mm: tuple[float, float, float] | None = None,
+    systematic: float | None = None,
 ) -> list | None:
     """Each participant's sensing chain (:class:`vfkit.study.chain.Session`) with its
     registration's report (:class:`vfkit.study.registration.Registration`), as pairs; None
     for the ideal chain (:attr:`StudyConfig.ideal_chain`). The robot's kinematic error is
     one draw per study seed (one PUMA), the registration one per participant's session,
     about the task's centre, its measurement errors × ``scale`` (0 for "ideal").
-    ``kinematic_mm`` and ``marker_mm`` replace the config's (a sensitivity sweep)."""
+    ``kinematic_mm``, ``marker_mm`` and ``systematic`` replace the config's (a sensitivity
+    sweep). The tracker's fixed error field is one draw per study seed (one Vicra)."""
     kin = config.kinematic_error_mm if kinematic_mm is None else kinematic_mm
     marker = config.marker_mm if marker_mm is None else marker_mm
-    if config.registration == "ideal" and kin == 0.0 and not any(marker):
+    f = config.tracker_systematic if systematic is None else systematic
+    if config.registration == "ideal" and kin == 0.0 and not any(marker) and f == 0.0:
         return None
-    from vfkit.study.chain import Session, kinematic_deltas
-    from vfkit.study.registration import register
+    from vfkit.study.chain import Session, kinematic_deltas, tracker_field
+    from vfkit.study.registration import TRACKER_RMS, register
     from vfkit.study.trial import study_scene
 
     if config.registration == "ideal":
@@ -204,12 +216,15 @@ def sessions(
     deltas = kinematic_deltas(np.random.default_rng([config.seed, 37]), kin * 1e-3)
     deltas = None if kin == 0.0 else deltas
     m = None if not any(marker) else tuple(float(x) * 1e-3 for x in marker)
+    field = tracker_field(np.random.default_rng([config.seed, 41]), TRACKER_RMS * f**0.5)
+    noise = None if f == 0.0 else TRACKER_RMS * (1.0 - f) ** 0.5
     out = []
     for user in range(1, config.users + 1):
         rng = np.random.default_rng([config.seed, user, 31])
-        reg = register(rng, centre, scale, deltas=deltas, marker=m)
+        rms = TRACKER_RMS if noise is None else noise
+        reg = register(rng, centre, scale, tracker_rms=rms, deltas=deltas, marker=m, field=field)
         kin_t = None if deltas is None else tuple(float(x) for x in deltas.ravel())
-        out.append((Session(tuple(reg.as_list()), kin_t, m), reg))
+        out.append((Session(tuple(reg.as_list()), kin_t, m, field, noise), reg))
     return out
 
 

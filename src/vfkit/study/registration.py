@@ -78,16 +78,19 @@ def register(
     robot_rms: float = ROBOT_RMS,
     deltas: np.ndarray | None = None,
     marker: tuple[float, float, float] | None = None,
+    field: tuple[float, ...] | None = None,
 ) -> Registration:
     """One lab registration about the task's ``centre`` (3,) m. The robot puts its tool,
     pointing down, on each fiducial as its own model computes it (``deltas``: the model's
     DH error, :mod:`vfkit.study.chain`; None: an exact model), within ``robot_rms``; the
     tracker sees the marker there (``marker``: its offset from the tip in the tool frame, m;
-    None: the tip) within ``tracker_rms`` (both errors × ``scale``: 0 measures exactly);
+    None: the tip) within ``tracker_rms`` plus the tracker's fixed error ``field``
+    (:func:`vfkit.study.chain.field_error`; both random errors × ``scale``: 0 measures
+    exactly, the field stays: it is the tracker's);
     the fit maps the model's fiducials onto the tracker's. FRE is the fit's RMS residual, TRE
     its error at the centre against where the marker truly is when the model puts the tip
     there."""
-    from vfkit.study.chain import marker_position, tool_down, where_truly
+    from vfkit.study.chain import field_error, marker_position, tool_down, where_truly
 
     F = fiducials(centre)
     R0 = tool_down()
@@ -98,6 +101,8 @@ def register(
 
     e = rng.standard_normal((2, *F.shape)) / np.sqrt(3.0)  # unit 3-D RMS per point
     M = seen(F) + scale * (robot_rms * e[0] + tracker_rms * e[1])  # the tracker's readings
+    if field is not None:  # and its fixed error where the marker was
+        M = M + field_error(field, seen(F) + scale * robot_rms * e[0])
     T = paired_point_fit(F, M)  # tracker ← robot (model)
     fit = F @ T[:3, :3].T + T[:3, 3]
     fre = float(np.sqrt(np.mean(np.sum((fit - M) ** 2, axis=1)))) * 1e3

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 
@@ -92,6 +93,16 @@ PARAMETERS: dict[str, dict] = {
         "default": 1.0,
         "why": "the seed says only that a passive marker was mounted on the tool",
     },
+    "tracker_systematic": {
+        "label": "tracker error fixed over its volume (share of the Vicra's mean square)",
+        "tasks": ("plane", "curve", "within"),
+        "chain": "systematic",
+        "values": (0.0, 0.25, 0.5, 0.75, 1.0),
+        "scale": 1.0,
+        "default": 0.0,
+        "why": "NDI prints only the total 0.25 mm RMS; 0: all frame-to-frame noise, 1: all a "
+        "fixed error over the volume",
+    },
     "tilt_deg": {
         "label": "hand's rotation passed through to the tool (deg RMS per axis)",
         "tasks": ("plane", "curve", "within"),
@@ -144,6 +155,8 @@ def _chains(cfg: SensitivityConfig, name: str, v: float) -> list:
         got = sessions(study, kinematic_mm=v)
     elif part == "marker":
         got = sessions(study, marker_mm=tuple(v * x for x in study.marker_mm))
+    elif part == "systematic":
+        got = sessions(study, systematic=v)
     else:
         got = sessions(study)
     return [None] * cfg.users if got is None else [c for c, _ in got]
@@ -249,7 +262,7 @@ def _plot(res: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
     names = list(res["parameters"])
-    fig = Figure(figsize=(10, 2.6 * len(names)), dpi=100)
+    fig = Figure(figsize=(10, 2.8 * len(names)), dpi=100)
     FigureCanvasAgg(fig)
     for i, name in enumerate(names):
         p = res["parameters"][name]
@@ -265,7 +278,7 @@ def _plot(res: dict, path: Path) -> None:
             if d is not None:
                 ax.plot([p["default"]], [d], "s", color="tab:red", label="the study's value")
             ax.axhline(res["band"][task]["seed_with_mm"], ls="--", color="k", label="seed")
-            ax.set_xlabel(p["label"], fontsize=8)
+            ax.set_xlabel(textwrap.fill(p["label"], 42), fontsize=7)  # three to a row
             ax.set_ylabel(f"{task} (mm)", fontsize=8)
             ax.set_ylim(bottom=0)
             ax.tick_params(labelsize=7)

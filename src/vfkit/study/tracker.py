@@ -33,7 +33,9 @@ class SimulatedVicra:
 
     ``source()`` returns the marker's true pose in the robot frame (4×4, metres);
     ``T_tracker_robot`` (4×4) is the robot base in the tracker's frame (identity: the
-    tracker registered to the robot). ``clock()`` gives the time (s) stamped on frames."""
+    tracker registered to the robot). ``clock()`` gives the time (s) stamped on frames.
+    ``rms`` is the frame-to-frame noise; ``systematic(p)`` (3,) m, if given, the tracker's
+    fixed error at the true position p (3,) m in its frame."""
 
     def __init__(
         self,
@@ -44,6 +46,7 @@ class SimulatedVicra:
         seed: int = 0,
         port_handle: int = 1,
         markers_mm: np.ndarray | None = None,
+        systematic=None,
     ) -> None:
         if not (math.isfinite(rms) and rms >= 0.0):
             raise ValueError(f"tracker noise must be a finite RMS >= 0 m, got {rms!r}")
@@ -53,6 +56,7 @@ class SimulatedVicra:
         self.rng = np.random.default_rng(seed)
         self.port_handle = port_handle
         self.frame = 0
+        self.systematic = systematic  # the fixed error (m) at a true position (m), or None
         self.markers = None if markers_mm is None else np.asarray(markers_mm, dtype=float)
         if self.markers is not None and (self.markers.ndim != 2 or len(self.markers) < 3):
             raise ValueError(f"a tool needs at least 3 markers (n, 3) mm, got {self.markers.shape}")
@@ -61,6 +65,8 @@ class SimulatedVicra:
         """(port_handles, timestamps s, frame_numbers, tracking 4×4 in mm, quality)."""
         T = self.T @ np.asarray(self.source(), dtype=float)
         T = T.copy()
+        if self.systematic is not None:  # the volume's fixed error where the tool is
+            T[:3, 3] = T[:3, 3] + self.systematic(T[:3, 3])
         if self.markers is None:
             T[:3, 3] = (T[:3, 3] + self.sigma * self.rng.standard_normal(3)) * 1e3
             q = self.sigma * math.sqrt(3.0) * 1e3  # the nominal RMS (mm), as NDI reports it

@@ -27,9 +27,9 @@ from vfkit.station.live import STATION_FORCE_STIFFNESS
 from vfkit.station.loop import LoopRunner
 from vfkit.station.recording import COLUMNS, fill_row
 from vfkit.station.session import deviations, start_task_space
-from vfkit.study.chain import Session, marker_position, model_arm
+from vfkit.study.chain import Session, field_error, marker_position, model_arm
 from vfkit.study.operator import OperatorModel, OperatorParams
-from vfkit.study.tracker import VICRA_RATE_HZ, SimulatedVicra, tool_position
+from vfkit.study.tracker import VICRA_RATE_HZ, VICRA_RMS_M, SimulatedVicra, tool_position
 
 CONDITIONS = ("no_vf", "vf")
 #: The tracker a trial file names when the simulated Vicra measured it.
@@ -220,7 +220,13 @@ def run_trial(
     t0 = plant.t
     k_box = [0]
     tracker = SimulatedVicra(
-        lambda: _marker_pose(plant, chain.marker), lambda: plant.t - t0, seed=int(seeds[2])
+        lambda: _marker_pose(plant, chain.marker),
+        lambda: plant.t - t0,
+        rms=VICRA_RMS_M if chain.tracker_noise is None else chain.tracker_noise,
+        seed=int(seeds[2]),
+        systematic=None
+        if chain.tracker_field is None
+        else (lambda p, f=chain.tracker_field: field_error(f, p)),
     )
 
     tip_now = plant.tip_view  # the true tip after each step
