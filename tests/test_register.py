@@ -30,6 +30,13 @@ def test_a_pivot_finds_the_tip_and_refuses_a_pivot_that_cannot():
     still = np.repeat(np.eye(3)[None], 20, axis=0)
     with pytest.raises(ValueError, match="turned through 0.0 degrees"):
         pivot_calibration(still, np.zeros((20, 3)))
+    there = np.linspace(0.0, 0.5, 20)  # there and back: the last pose is the first
+    ang = np.concatenate([there, there[::-1]])
+    R2 = Rotation.from_rotvec(np.c_[ang, 0.3 * np.sin(6 * ang), 0 * ang]).as_matrix()
+    np.testing.assert_allclose(pivot_calibration(R2, c - R2 @ tip)[0], tip, atol=1e-6)
+    spin = Rotation.from_rotvec(np.outer(np.linspace(0.0, 1.0, 30), [0, 1, 0])).as_matrix()
+    with pytest.raises(ValueError, match="about one axis only"):
+        pivot_calibration(spin, c - spin @ tip)
 
 
 def test_the_expected_tre_matches_monte_carlo():
@@ -85,6 +92,11 @@ def test_vfkit_register_writes_what_the_live_study_reads(tmp_path, capsys):
     csv.write_text("x,y,z\n500,0,300\n600,0,300\n")
     assert main(["register", "--out", str(out), "--fiducials", str(csv)]) == 2
     assert "at least 3 fiducials" in capsys.readouterr().err
+    csv.write_text("\ufeff500,0,300\n6e2,0,300\n500,100,300\n")  # a byte-order mark, 6e2
+    from vfkit.cli.lab import _fiducials
+
+    want = [[0.5, 0.0, 0.3], [0.6, 0.0, 0.3], [0.5, 0.1, 0.3]]
+    np.testing.assert_allclose(_fiducials(str(csv)), want)
     csv.write_text("500,0,300\n600,0\n")
     assert main(["register", "--out", str(out), "--fiducials", str(csv)]) == 2
     assert "line 2: need x, y, z in mm" in capsys.readouterr().err

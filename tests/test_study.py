@@ -64,8 +64,13 @@ def test_an_operator_is_deterministic_and_its_twist_finite():
         assert still.twist(tip, np.zeros(3))[3:].tolist() == [0.0, 0.0, 0.0]  # a still wrist
         turn.append(v[3:].copy())
         tip = tip + v[:3] * 1e-3
-    # the hand's turn integrates to its orientation's wander (1 degree RMS per axis)
-    assert 0.0 < np.abs(np.sum(turn, axis=0) * 1e-3).max() < np.radians(5)
+    # the hand's turn from its start, over whole trials: 1 degree RMS per axis
+    turns = [
+        np.cumsum(OperatorModel("curve", plane, curve, OperatorParams(), 30.0, seed=k).wff, 0)
+        for k in range(12)
+    ]
+    rms = np.sqrt(np.mean(np.concatenate(turns) ** 2)) * 1e-3
+    assert np.radians(0.8) < rms < np.radians(1.1)
     with pytest.raises(ValueError, match="task must be one of"):
         OperatorModel("nope", plane, curve, OperatorParams(), 1.0)
 
@@ -377,7 +382,8 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
     import threading
 
     from vfkit.station.live import LiveStation
-    from vfkit.study.live import TLX_SCALES, LiveStudy
+    from vfkit.station.questionnaire import TLX_SCALES
+    from vfkit.study.live import LiveStudy
     from vfkit.teleop.netproc import Channel
 
     st = LiveStation("plane", vf=False)
@@ -448,7 +454,14 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
             ch.put_command({"cmd": "tlx", "scores": {**rating, "effort": 47}})  # not a step
             wait(lambda n0=n0: st.refused_total >= n0 + 2)
             assert "answer the NASA-TLX" in st.refused[-2][1] and "effort" in st.refused[-1][1]
-            ch.put_command({"cmd": "tlx", "scores": {**rating, "effort": 10 * (k // 2)}})
+            n0 = st.refused_total
+            ch.put_command({"cmd": "tlx", "scores": rating, "block": "u09-curve-vf"})
+            wait(lambda n0=n0: st.refused_total >= n0 + 1)  # meant for another block
+            assert "the page now asks" in st.refused[-1][1] and study.state == "questionnaire"
+            block = y["tlx"]["block"]
+            ch.put_command(
+                {"cmd": "tlx", "scores": {**rating, "effort": 10 * (k // 2)}, "block": block}
+            )
             wait(lambda: study.state in ("waiting", "done"))
         wait(lambda: study.state == "done")
         res = json.loads((tmp_path / "live" / "results.json").read_text())
@@ -467,9 +480,18 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         ch.close(unlink=True)
     again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
     assert again.state == "done" and len(again.results) == 12  # resumed from the files
-    (tmp_path / "live" / "tlx.json").unlink()  # a questionnaire lost: asked again on resume
+    kept = json.loads((tmp_path / "live" / "tlx.json").read_text())
+    kept["u01-plane-no_vf"].pop("effort")  # a damaged answer: asked again on resume
+    (tmp_path / "live" / "tlx.json").write_text(json.dumps(kept))
     again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
     assert again.state == "questionnaire" and again.status()["tlx"]["block"] == "u01-plane-no_vf"
+    assert len(again.tlx) == 5
+    with pytest.raises(ValueError, match="interleaves the conditions"):
+        LiveStudy(
+            LiveStation("plane", vf=False),
+            cfg.model_copy(update={"order": "random"}),
+            tmp_path / "r",
+        )
 
 
 def test_the_real_ndi_interface_and_the_simulated_vicra_answer_alike(tmp_path):
@@ -788,13 +810,22 @@ def test_the_tracing_operator_keeps_moving_at_its_speed_and_follows_the_power_la
 
 
 def _children(pid: int) -> list[int]:
+    """The pool workers among ``pid``'s children (multiprocessing's resource tracker aside)."""
     from pathlib import Path
 
     kids = []
     for task in Path(f"/proc/{pid}/task").glob("*"):
         text = (task / "children").read_text() if (task / "children").exists() else ""
         kids += [int(x) for x in text.split()]
-    return kids
+    workers = []
+    for k in kids:
+        try:
+            cmd = Path(f"/proc/{k}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmd:
+            workers.append(k)
+    return workers
 
 
 def _alive(pid: int) -> bool:
@@ -828,7 +859,7 @@ def test_a_killed_study_leaves_no_worker_running(tmp_path):
 
 
 def test_the_nasa_tlx_is_checked_and_tested_across_participants():
-    from vfkit.study.live import TLX_SCALES, tlx_scores
+    from vfkit.station.questionnaire import TLX_SCALES, tlx_scores
     from vfkit.study.stats import tlx_tests
 
     ok = dict.fromkeys(TLX_SCALES, 55)
@@ -855,3 +886,22 @@ def test_the_nasa_tlx_is_checked_and_tested_across_participants():
     assert lo < 20.0 < hi
     plane = next(t for t in tlx_tests(blocks) if t["task"] == "plane")
     assert plane["participants"] == 0 and math.isnan(plane["p_paired"])
+
+
+def test_the_lap_time_is_the_time_one_lap_round_the_task_takes():
+    from vfkit.study.trial import lap_time
+
+    plane, curve = SCENE.planes["table"], SCENE.curves["circle"]
+    centre = curve.point_at(np.linspace(0.0, curve.length, 64, endpoint=False)).mean(axis=0)
+    n = np.asarray(plane.normal, dtype=float)
+    a = np.cross(n, [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    th = np.linspace(0.0, 3.0 * np.pi, 600)  # a lap and a half in 30 s
+    pts = centre + 0.04 * (np.outer(np.cos(th), a) + np.outer(np.sin(th), b))
+    assert lap_time(pts, SCENE, 30.0) == pytest.approx(20.0, rel=1e-3)
+    assert lap_time(pts[::-1], SCENE, 30.0) == pytest.approx(20.0, rel=1e-3)  # either way
+    assert lap_time(pts[:40], SCENE, 30.0) is None  # under an eighth of a lap
+    with_gaps = pts.copy()
+    with_gaps[::7] = np.nan  # frames the tracker missed
+    assert lap_time(with_gaps, SCENE, 30.0) == pytest.approx(20.0, rel=0.02)

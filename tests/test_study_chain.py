@@ -70,8 +70,10 @@ def test_a_study_has_one_robot_and_a_registration_per_session():
     assert a.key() != b.key() and isinstance(a, Session) and a.as_dict()["marker"] == list(a.marker)
     other = sessions(cfg.model_copy(update={"seed": 4}))[0][0]
     assert other.kinematics != a.kinematics  # another study seed: another robot's error
-    ideal = cfg.model_copy(update={"registration": "ideal"})
-    assert sessions(ideal)[0][1].tre_mm < ra.tre_mm + 1.0  # no measurement errors
+    ideal = sessions(cfg.model_copy(update={"registration": "ideal"}))
+    # no measurement errors: what is left is the model's error that is not rigid
+    exact = register(np.random.default_rng(0), CENTRE, 0.0, deltas=np.reshape(a.kinematics, (6, 4)))
+    assert ideal[0][1].fre_mm == pytest.approx(exact.fre_mm, rel=0.05)
     none = cfg.model_copy(
         update={"registration": "ideal", "kinematic_error_mm": 0.0, "marker_mm": (0, 0, 0)}
     )
@@ -81,6 +83,8 @@ def test_a_study_has_one_robot_and_a_registration_per_session():
 
 
 def test_through_the_chain_the_tracker_sees_the_marker_and_the_fixture_holds_the_model_tip():
+    import dataclasses
+
     from vfkit.study.calibrate import population_users
     from vfkit.study.trial import TrialSpec, run_trial
 
@@ -94,6 +98,14 @@ def test_through_the_chain_the_tracker_sees_the_marker_and_the_fixture_holds_the
     # is neither the tip nor the ideal: the registration left some, the turn added some
     assert tracked["true_table_mm"] > ideal["true_table_mm"] + 0.1
     assert abs(tracked["table_mm"] - tracked["true_table_mm"]) > 0.05
+    # a still wrist and a noiseless tracker: the registration brings the marker back to the
+    # model's tip, which the fixture holds on the curve; the true tip is off it by the model
+    still = p.model_copy(update={"tilt_sd": 0.0})
+    quiet = dataclasses.replace(chain, tracker_noise=0.0)
+    a = run_trial(TrialSpec("curve", 1, 1, "vf", 11, 3.0, still))
+    b = run_trial(TrialSpec("curve", 1, 1, "vf", 11, 3.0, still, chain=quiet))
+    assert abs(b["table_mm"] - a["table_mm"]) < 0.5  # tracked: as if no chain
+    assert b["true_table_mm"] > b["table_mm"] + 0.5  # truly: the model's error
 
 
 def test_the_tracker_error_splits_into_a_fixed_field_and_noise():

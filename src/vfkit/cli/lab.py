@@ -70,19 +70,19 @@ def _fiducials(path: str | None) -> Any:
         from vfkit.study.registration import fiducials
 
         return fiducials(np.asarray(packaged_scene().planes["table"].origin, dtype=float))
-    try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    try:  # utf-8-sig: a spreadsheet's "CSV UTF-8" starts with a byte-order mark
+        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
     except (OSError, UnicodeDecodeError) as e:
         raise ValueError(f"--fiducials {path}: {e}") from None
     rows = []
     for i, line in enumerate(lines, 1):
         cells = [c.strip() for c in line.split(",")]
-        if not line.strip() or (i == 1 and not cells[0].lstrip("+-").replace(".", "").isdigit()):
-            continue  # a blank line or the header
         try:
             row = [float(c) for c in cells]
         except ValueError:
             row = []
+        if not line.strip() or (i == 1 and not row):
+            continue  # a blank line, or a first line that is not numbers: the header
         if len(row) != 3 or not np.isfinite(row).all():
             raise ValueError(f"--fiducials {path}, line {i}: need x, y, z in mm, got {line!r}")
         rows.append(row)

@@ -257,7 +257,7 @@ def run_dome(
         it = map(run_dome_trial, todo)
         pool = None
     else:
-        from vfkit._workers import die_with_parent
+        from vfkit.study.workers import die_with_parent
 
         pool = cf.ProcessPoolExecutor(
             n, mp_context=mp.get_context("spawn"), initializer=die_with_parent

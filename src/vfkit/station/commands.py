@@ -101,7 +101,8 @@ class StationCommands:
         "trial_start": "(vfkit study --live) start the next trial",
         "trial_abort": "(vfkit study --live) discard the running trial",
         "tlx": "(vfkit study --live) scores: the finished block's NASA-TLX, "
-        "{mental, physical, temporal, performance, effort, frustration}: 0-100 in steps of 5",
+        "{mental, physical, temporal, performance, effort, frustration}: 0-100 in steps of 5; "
+        "block: the block it answers (as the status names it)",
         "motors_off": "",
         "controller": "client: the page's controlling client (a change disengages)",
     }
@@ -165,7 +166,7 @@ class StationCommands:
     def _cmd_tlx(self, c):
         if self.study is None:
             raise ValueError("no study is running (start one with vfkit study --live)")
-        return self.study.answer_tlx(c.get("scores"))
+        return self.study.answer_tlx(c.get("scores"), c.get("block"))
 
     def _cmd_motors_off(self, c):
         return self.ctrl.disable_motors()

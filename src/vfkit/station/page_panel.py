@@ -142,7 +142,7 @@ class PagePanel:
 
     @staticmethod
     def _panel_study(p: _Panel) -> None:
-        from vfkit.study.live import TLX_LABELS, TLX_SCALES
+        from vfkit.station.questionnaire import TLX_LABELS, TLX_SCALES
 
         with p.gui.add_folder("Study"):
             p.state["study"] = p.gui.add_markdown("…")
@@ -162,10 +162,9 @@ class PagePanel:
 
         @submit.on_click
         def _(_e) -> None:
-            scores = {k: int(sl.value) for k, sl in sliders.items()}
-            p.st.send("tlx", label="questionnaire", scores=scores)
-            for sl in sliders.values():  # the next block starts from the middle again
-                sl.value = 50
+            scores = {k: int(round(float(sl.value))) for k, sl in sliders.items()}
+            block = p.state.get("tlx_block")  # an answer for the block the page shows
+            p.st.send("tlx", label="questionnaire", scores=scores, block=block)
 
     @staticmethod
     def _panel_modes(p: _Panel) -> None:
@@ -455,6 +454,11 @@ class PagePanel:
             if "study" in state and s.get("study") is not None:
                 _set(state["study"], "content", _study_text(s["study"]))
                 asked = s["study"]["state"] == "questionnaire"
+                block = (s["study"].get("tlx") or {}).get("block") if asked else None
+                if block is not None and block != state.get("tlx_block"):
+                    for sl in state["tlx_sliders"].values():  # a new block: from the middle
+                        sl.value = 50
+                state["tlx_block"] = block if asked else state.get("tlx_block")
                 _set(state["tlx_folder"], "visible", asked)
                 _set(state["start_trial"], "disabled", asked)  # the questionnaire first
             for i, b in enumerate(state.get("targets", ())):

@@ -234,7 +234,7 @@ def _pool_map(fn: Callable, jobs: list, workers: int | None) -> list:
     import os
 
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    from vfkit._workers import die_with_parent
+    from vfkit.study.workers import die_with_parent
 
     ctx = mp.get_context("spawn")
     with cf.ProcessPoolExecutor(n, mp_context=ctx, initializer=die_with_parent) as pool:

@@ -118,10 +118,13 @@ def field_error(field: tuple[float, ...] | None, p: np.ndarray) -> np.ndarray:
     return s @ F[:, :3]
 
 
-def kinematic_deltas(rng: np.random.Generator, rms: float, plant=None) -> np.ndarray:
+def kinematic_deltas(
+    rng: np.random.Generator, rms: float, plant=None, centre: np.ndarray | None = None
+) -> np.ndarray:
     """The controller's DH table minus the robot's (6, 4): (δd, δa, δα, δθ) per link (m,
     rad), random in direction, scaled so that the model's tip position error over the
-    registration's fiducials (tool down) is ``rms`` m RMS."""
+    registration's fiducials about ``centre`` (default: the seed tasks') with the tool down
+    is ``rms`` m RMS, for the plant config ``plant`` (None: the default)."""
     if not (np.isfinite(rms) and rms >= 0.0):
         raise ValueError(f"kinematic error must be a finite RMS >= 0 m, got {rms!r}")
     unit = rng.standard_normal((6, 4))
@@ -129,7 +132,7 @@ def kinematic_deltas(rng: np.random.Generator, rms: float, plant=None) -> np.nda
     if rms == 0.0:
         return np.zeros((6, 4))
     probe = 1e-4 / np.sqrt(np.mean(unit * unit))
-    err = tip_errors(unit * probe, plant)
+    err = tip_errors(unit * probe, plant, centre)
     return unit * probe * rms / float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
 
 
@@ -157,44 +160,50 @@ def model_arm(deltas: np.ndarray | None, plant=None):
     )
 
 
-def where_truly(points: np.ndarray, deltas: np.ndarray | None, plant=None) -> np.ndarray:
+def where_truly(points: np.ndarray, deltas: np.ndarray | None, plant=None, rotations: bool = False):
     """Where the tool tip truly is (n, 3) m when the controller's model (``deltas``) puts it
     at ``points`` (n, 3) with the tool down: the model's inverse kinematics, the robot's
-    forward kinematics."""
+    forward kinematics; with ``rotations`` also the tool's true orientations (n, 3, 3)."""
     from vfkit.sim.rig import Q_START, station_arm
 
     P = np.atleast_2d(np.asarray(points, dtype=float))
     if deltas is None:
-        return P.copy()
+        R = np.broadcast_to(tool_down(plant), (len(P), 3, 3)).copy()
+        return (P.copy(), R) if rotations else P.copy()
     from vfkit.robot.resolved_rates import RRParams
 
     truth, model = station_arm(plant=plant), model_arm(deltas, plant)
     T = model.fk(Q_START)
     out = np.empty_like(P)
+    R = np.empty((len(P), 3, 3))
     tight = RRParams(eps_p=1e-8, eps_xi=1e-6, v_min=1e-5, w_min=1e-4)  # far below the errors
     for i, p in enumerate(P):
         T[:3, 3] = p
         ik = model.ik(T, Q_START, params=tight)
         if not ik.converged:
             raise ValueError(f"the model cannot reach {p.tolist()} with the tool down")
-        out[i] = truth.fk(ik.q)[:3, 3]
-    return out
+        true = truth.fk(ik.q)
+        out[i], R[i] = true[:3, 3], true[:3, :3]
+    return (out, R) if rotations else out
 
 
-def tip_errors(deltas: np.ndarray, plant=None) -> np.ndarray:
-    """The model's tip position error (8, 3) m at the registration's fiducials about the
-    seed tasks' centre: where the model's forward kinematics puts the tip minus where the
-    robot's does, at the robot's joint values for each fiducial (tool down)."""
+def tip_errors(deltas: np.ndarray, plant=None, centre: np.ndarray | None = None) -> np.ndarray:
+    """The model's tip position error (8, 3) m at the registration's fiducials about
+    ``centre`` (default: the seed tasks'): where the model's forward kinematics puts the tip
+    minus where the robot's does, at the robot's joint values for each fiducial (tool
+    down)."""
     from vfkit.sim.rig import Q_START, station_arm
     from vfkit.study.registration import fiducials
 
     truth, model = station_arm(plant=plant), model_arm(deltas, plant)
     T = truth.fk(Q_START)
     out = []
-    for p in fiducials(_task_centre()):
+    for p in fiducials(_task_centre() if centre is None else centre):
         T[:3, 3] = p
-        q = truth.ik(T, Q_START).q
-        out.append(model.fk(q)[:3, 3] - truth.fk(q)[:3, 3])
+        ik = truth.ik(T, Q_START)
+        if not ik.converged:
+            raise ValueError(f"the robot cannot reach the fiducial {p.tolist()} with the tool down")
+        out.append(model.fk(ik.q)[:3, 3] - truth.fk(ik.q)[:3, 3])
     return np.array(out)
 
 
@@ -211,8 +220,8 @@ def marker_position(p_tip: np.ndarray, R_tool: np.ndarray, marker) -> np.ndarray
     return p.copy() if marker is None else p + np.asarray(R_tool, float) @ np.asarray(marker)
 
 
-def tool_down() -> np.ndarray:
+def tool_down(plant=None) -> np.ndarray:
     """The tool's orientation (3, 3) at the tasks' start and at the registration (down)."""
     from vfkit.sim.rig import Q_START, station_arm
 
-    return station_arm().fk(Q_START)[:3, :3]
+    return station_arm(plant=plant).fk(Q_START)[:3, :3]

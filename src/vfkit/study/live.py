@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vfkit.station.questionnaire import TLX_SCALES, tlx_scores
 from vfkit.station.recording import COLUMNS, fill_row
 from vfkit.study.protocol import (
     IDEAL_CHAIN,
@@ -98,37 +99,6 @@ class TrackerThread:
         self._thread.join(timeout=2)
 
 
-#: The NASA-TLX's six scales (Hart & Staveland 1988), each rated 0-100 in steps of 5; a
-#: block's raw TLX is their mean (Hart 2006).
-TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
-#: The scales as the questionnaire names them.
-TLX_LABELS = {
-    "mental": "Mental demand",
-    "physical": "Physical demand",
-    "temporal": "Temporal demand",
-    "performance": "Performance",
-    "effort": "Effort",
-    "frustration": "Frustration",
-}
-
-
-def tlx_scores(scores: object) -> dict[str, int]:
-    """A questionnaire's six ratings, checked: each of :data:`TLX_SCALES` an integer 0-100
-    in steps of 5 (ValueError names what is wrong and what is accepted)."""
-    if not isinstance(scores, dict) or set(scores) != set(TLX_SCALES):
-        got = sorted(scores) if isinstance(scores, dict) else type(scores).__name__
-        raise ValueError(f"the NASA-TLX needs the six ratings {', '.join(TLX_SCALES)}; got {got}")
-    out = {}
-    for k in TLX_SCALES:
-        v = scores[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-            raise ValueError(f"NASA-TLX {k}: a number 0-100 in steps of 5, got {v!r}")
-        if not (0 <= v <= 100 and float(v) % 5 == 0):
-            raise ValueError(f"NASA-TLX {k}: a number 0-100 in steps of 5, got {v!r}")
-        out[k] = int(v)
-    return out
-
-
 def block_key(spec) -> str:
     """A block's name: one user's trials of one task under one condition."""
     return f"u{spec.user:02d}-{spec.task}-{spec.condition}"
@@ -139,6 +109,11 @@ class LiveStudy:
 
     def __init__(self, station, config: StudyConfig, out: str | Path, tracker=None) -> None:
         self.st = station
+        if config.order == "random":
+            raise ValueError(
+                "a live study asks the NASA-TLX after each block of one task and condition; "
+                "--order random interleaves the conditions: use seed or counterbalanced"
+            )
         config = config.model_copy(update=IDEAL_CHAIN)  # the lab's rig is the chain
         self.config = config
         self.out = Path(out)
@@ -178,14 +153,38 @@ class LiveStudy:
 
     # ------------------------------------------------------------ the questionnaire
     def _read_tlx(self) -> dict[str, dict]:
+        """The answers kept in ``tlx.json``: each checked against this study's blocks and
+        the scales; a damaged file or entry is dropped, and its block asked again."""
         path = self.out / "tlx.json"
         if not path.is_file():
             return {}
         try:
             data = json.loads(path.read_text())
-            return {k: v for k, v in data.items() if isinstance(v, dict)}
         except (OSError, ValueError):
-            return {}  # a damaged file: the questionnaires are asked again
+            return {}
+        blocks = {block_key(s): s for s in self.specs}
+        out = {}
+        for key, v in data.items() if isinstance(data, dict) else ():
+            spec = blocks.get(key)
+            try:
+                rated = tlx_scores({k: v[k] for k in TLX_SCALES})
+            except (KeyError, TypeError, ValueError):
+                continue
+            same = (v.get("user"), v.get("task"), v.get("condition"))
+            if spec is not None and same == (spec.user, spec.task, spec.condition):
+                out[key] = self._entry(spec, rated)
+        return out
+
+    def _entry(self, spec, rated: dict[str, int]) -> dict:
+        ids = self.config.participants
+        return {
+            "user": spec.user,
+            **({} if ids is None else {"participant": ids[spec.user - 1]}),
+            "task": spec.task,
+            "condition": spec.condition,
+            **rated,
+            "raw_tlx": float(np.mean([rated[k] for k in TLX_SCALES])),
+        }
 
     def _unanswered(self) -> str | None:
         """The first finished block (in the plan's order) without its NASA-TLX."""
@@ -200,36 +199,42 @@ class LiveStudy:
 
     def _settle(self) -> None:
         """The state once no trial runs: a block's questionnaire first, then the next
-        trial, else the results (written once)."""
-        self.asking = self._unanswered()
-        if self.asking is not None:
-            self.state = "questionnaire"
+        trial, else the results (written when the last answer or trial comes in, and on a
+        resume of a finished study). A failure to write them is reported, never raised: the
+        study is done, and run again on the folder it writes them."""
+        asking = self._unanswered()
+        if asking is not None:
+            self.asking, self.state = asking, "questionnaire"
         elif self._next() is not None:
-            self.state = "waiting"
+            self.asking, self.state = None, "waiting"
         else:
+            self.asking = None
             if self.state != "done":
-                self._write_results()
+                try:
+                    self._write_results()
+                except Exception as e:  # noqa: BLE001 - reported; the trial files stand
+                    self.st.refuse(
+                        "study",
+                        f"results.json not written ({type(e).__name__}: {e}); run the study "
+                        "again on the same folder to write it",
+                    )
             self.state = "done"
 
-    def answer_tlx(self, scores: object):
+    def answer_tlx(self, scores: object, block: object = None):
         """The asked block's NASA-TLX from the page (loop thread): ``scores`` maps each of
-        :data:`TLX_SCALES` to 0-100; kept in ``tlx.json`` (written whole, by a thread of its
-        own, as are the results when it was the last)."""
+        :data:`TLX_SCALES` to 0-100, ``block`` names the block the page showed (an answer
+        meant for another block is refused); kept in ``tlx.json`` (written whole, by a
+        thread of its own, as are the results when it was the last)."""
         from vfkit.control.modes import Decision
 
-        if self.state != "questionnaire" or self.asking is None:
+        asking = self.asking
+        if self.state != "questionnaire" or asking is None:
             return Decision(False, "no questionnaire is asked now")
+        if block is not None and block != asking:
+            return Decision(False, f"that answer was for {block!r}; the page now asks {asking!r}")
         rated = tlx_scores(scores)
-        spec = next(s for s in self.specs if block_key(s) == self.asking)
-        ids = self.config.participants
-        self.tlx[self.asking] = {
-            "user": spec.user,
-            **({} if ids is None else {"participant": ids[spec.user - 1]}),
-            "task": spec.task,
-            "condition": spec.condition,
-            **rated,
-            "raw_tlx": float(np.mean([rated[k] for k in TLX_SCALES])),
-        }
+        spec = next(s for s in self.specs if block_key(s) == asking)
+        self.tlx[asking] = self._entry(spec, rated)
         self.state, self.asking = "writing", None
 
         def write() -> None:
@@ -412,12 +417,13 @@ class LiveStudy:
     # ------------------------------------------------------------------ status
     def status(self) -> dict:
         """What the page shows: the next (or running) trial and the progress."""
+        state, asking = self.state, self.asking  # once: the loop thread moves them
         spec = self.current or self._next()
         left = None
-        if self.state == "running" and self.current is not None:
+        if state == "running" and self.current is not None:
             left = max(0.0, self.current.seconds - self._k * self.st.plant.config.timestep)
         out = {
-            "state": self.state,
+            "state": state,
             "done": len(self.results),
             "total": len(self.specs),
             "last_mm": self.last,
@@ -426,12 +432,12 @@ class LiveStudy:
             if self.tracker is None or self.tracker.error is None
             else str(self.tracker.error),
         }
-        if self.state == "questionnaire" and self.asking is not None:
-            spec = next(s for s in self.specs if block_key(s) == self.asking)
+        if state == "questionnaire" and asking is not None:
+            spec = next(s for s in self.specs if block_key(s) == asking)
             ids = self.config.participants
             who = f"User {spec.user}" if ids is None else f"Participant {ids[spec.user - 1]}"
             cond = "with the virtual fixture" if spec.condition == "vf" else "without assistance"
-            out["tlx"] = {"block": self.asking, "scales": list(TLX_SCALES)}
+            out["tlx"] = {"block": asking, "scales": list(TLX_SCALES)}
             out["prompt"] = (
                 f"{who}: rate the trials you just finished ({TASK_PROMPTS[spec.task]}, {cond}) "
                 "on the six NASA-TLX scales"

@@ -27,7 +27,8 @@ The model (sources and figures in ``docs/study.md``):
   (holding) and 133 µm (actuating), 3-D RMS.
 - **Hand rotation.** The master's orientation is passed through to the tool (the seed's
   ``twist(4:6)``, Appendix B): the hand's orientation wanders about its start by an
-  Ornstein–Uhlenbeck rotation vector per axis (``tilt_sd`` rad, ``tilt_tau`` s), commanded as
+  Ornstein–Uhlenbeck rotation vector per axis from zero (``tilt_sd`` rad RMS once a few
+  ``tilt_tau`` s have passed), commanded as
   its rate. The tool turns about its tip, so the tip is untouched; a tracked marker off the
   tip (:mod:`vfkit.study.chain`) moves with the turn.
 - **Force feedback.** The hand holding the master yields to the master force like a spring of
@@ -99,13 +100,18 @@ def draw_skill(rng: np.random.Generator) -> dict[str, float]:
     }
 
 
-def _ou(rng: np.random.Generator, n: int, dt: float, sd: float, tau: float) -> np.ndarray:
-    """An Ornstein–Uhlenbeck path (n,) with stationary standard deviation ``sd``."""
+def _ou(
+    rng: np.random.Generator, n: int, dt: float, sd: float, tau: float, start: float | None = None
+) -> np.ndarray:
+    """An Ornstein–Uhlenbeck path (n,) with stationary standard deviation ``sd``, starting
+    in the stationary distribution (``start`` None) or at ``start``."""
     if sd == 0.0:
         return np.zeros(n)
     a = math.exp(-dt / tau)
     w = rng.standard_normal(n) * sd * math.sqrt(1.0 - a * a)
     w[0] = rng.standard_normal() * sd  # start in the stationary distribution
+    if start is not None:
+        w[0] = start
     return signal.lfilter([1.0], [1.0, -a], w)
 
 
@@ -214,7 +220,8 @@ class OperatorModel:
         target = ref + depth[:, None] * normal + lat[:, None] * across
         vff = np.gradient(target, dt, axis=0)
         trem = _tremor(rng, n, dt, params)
-        tilt = np.stack([_ou(rng, n, dt, params.tilt_sd, params.tilt_tau) for _ in range(3)], 1)
+        # the turn from the start (where the registration had the tool): an OU from 0
+        tilt = np.stack([_ou(rng, n, dt, params.tilt_sd, params.tilt_tau, 0.0) for _ in "xyz"], 1)
         self.wff = np.ascontiguousarray(np.gradient(tilt, dt, axis=0))  # rad/s, the turn
         self.target = np.ascontiguousarray(target + trem)
         self.vff = np.ascontiguousarray(vff + np.gradient(trem, dt, axis=0))

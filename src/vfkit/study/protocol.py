@@ -212,8 +212,9 @@ def sessions(
 
     if config.registration == "ideal":
         scale = 0.0
-    centre = study_scene(*_scene_source(config)).planes["table"].origin
-    deltas = kinematic_deltas(np.random.default_rng([config.seed, 37]), kin * 1e-3)
+    scene = study_scene(*_scene_source(config))
+    centre, pc = np.asarray(scene.planes["table"].origin, dtype=float), scene.plant
+    deltas = kinematic_deltas(np.random.default_rng([config.seed, 37]), kin * 1e-3, pc, centre)
     deltas = None if kin == 0.0 else deltas
     m = None if not any(marker) else tuple(float(x) * 1e-3 for x in marker)
     field = tracker_field(np.random.default_rng([config.seed, 41]), TRACKER_RMS * f**0.5)
@@ -222,7 +223,9 @@ def sessions(
     for user in range(1, config.users + 1):
         rng = np.random.default_rng([config.seed, user, 31])
         rms = TRACKER_RMS if noise is None else noise
-        reg = register(rng, centre, scale, tracker_rms=rms, deltas=deltas, marker=m, field=field)
+        reg = register(
+            rng, centre, scale, tracker_rms=rms, deltas=deltas, marker=m, field=field, plant=pc
+        )
         kin_t = None if deltas is None else tuple(float(x) for x in deltas.ravel())
         out.append((Session(tuple(reg.as_list()), kin_t, m, field, noise), reg))
     return out
@@ -371,10 +374,11 @@ def _work(args: tuple) -> tuple[str, dict]:
 
 
 def _warm() -> None:
-    """A worker's first job: end with the study's process (:func:`vfkit._workers.
-    die_with_parent`), and load the compiled kernels before the first trial."""
-    from vfkit._workers import die_with_parent
+    """A worker's first job: end with the study's process
+    (:func:`~vfkit.study.workers.die_with_parent`), and load the compiled kernels before the
+    first trial."""
     from vfkit.study.trial import study_scene
+    from vfkit.study.workers import die_with_parent
 
     die_with_parent()
     study_scene()

@@ -79,6 +79,7 @@ def register(
     deltas: np.ndarray | None = None,
     marker: tuple[float, float, float] | None = None,
     field: tuple[float, ...] | None = None,
+    plant=None,
 ) -> Registration:
     """One lab registration about the task's ``centre`` (3,) m. The robot puts its tool,
     pointing down, on each fiducial as its own model computes it (``deltas``: the model's
@@ -87,17 +88,17 @@ def register(
     None: the tip) within ``tracker_rms`` plus the tracker's fixed error ``field``
     (:func:`vfkit.study.chain.field_error`; both random errors × ``scale``: 0 measures
     exactly, the field stays: it is the tracker's);
-    the fit maps the model's fiducials onto the tracker's. FRE is the fit's RMS residual, TRE
+    ``plant``: the plant config (None: the default); the fit maps the model's fiducials onto
+    the tracker's. FRE is the fit's RMS residual, TRE
     its error at the centre against where the marker truly is when the model puts the tip
     there."""
-    from vfkit.study.chain import field_error, marker_position, tool_down, where_truly
+    from vfkit.study.chain import field_error, marker_position, where_truly
 
     F = fiducials(centre)
-    R0 = tool_down()
 
-    def seen(points: np.ndarray) -> np.ndarray:  # where the marker truly is
-        P = where_truly(points, deltas)
-        return np.array([marker_position(p, R0, marker) for p in P])
+    def seen(points: np.ndarray) -> np.ndarray:  # where the marker truly is: the true tool
+        P, R = where_truly(points, deltas, plant, rotations=True)
+        return np.array([marker_position(p, Ri, marker) for p, Ri in zip(P, R, strict=True)])
 
     e = rng.standard_normal((2, *F.shape)) / np.sqrt(3.0)  # unit 3-D RMS per point
     M = seen(F) + scale * (robot_rms * e[0] + tracker_rms * e[1])  # the tracker's readings
@@ -123,16 +124,21 @@ def pivot_calibration(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndar
         raise ValueError(f"need rotations (n, 3, 3) and positions (n, 3), got {R.shape}, {p.shape}")
     if len(R) < 10:
         raise ValueError(f"a pivot calibration needs at least 10 poses, got {len(R)}")
-    turn = max(
-        np.degrees(np.arccos(np.clip((np.trace(Ri.T @ Rj) - 1.0) / 2.0, -1.0, 1.0)))
-        for Ri, Rj in zip(R, R[::-1], strict=True)
-    )
+    # how far the tool turned: the largest angle from the first pose (any pose order)
+    cos = (np.einsum("ij,nij->n", R[0], R) - 1.0) / 2.0
+    turn = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max())
     if turn < 10.0:
         raise ValueError(
             f"the tool turned through {turn:.1f} degrees only: pivot it about its tip through "
             "at least 10 degrees (20-30 in every direction is better)"
         )
     A = np.concatenate([R, -np.broadcast_to(np.eye(3), R.shape)], axis=2).reshape(-1, 6)
+    sv = np.linalg.svd(A, compute_uv=False)
+    if sv[-1] < 1e-3 * sv[0]:  # turns about one axis only leave the tip free along it
+        raise ValueError(
+            "the tool turned about one axis only (a spin about the stylus, or a swing in "
+            "one plane): pivot it about its tip in every direction"
+        )
     x, *_ = np.linalg.lstsq(A, -p.reshape(-1), rcond=None)
     res = A @ x + p.reshape(-1)
     var = float(res @ res) / max(1, len(res) - 6)  # per coordinate
