@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ._common import (
     TASKS,
+    _bounded,
     _count,
     _file_in_folder,
     _int_at_least,
@@ -115,6 +116,8 @@ def _triple_mm(text: str) -> tuple[float, float, float]:
         v = ()
     if len(v) != 3 or not all(math.isfinite(x) for x in v):
         raise argparse.ArgumentTypeError(f"need X,Y,Z: three numbers in mm, got {text!r}")
+    if any(abs(x) > 300.0 for x in v):
+        raise argparse.ArgumentTypeError(f"each offset within 300 mm of the tip, got {text!r}")
     return v  # type: ignore[return-value]
 
 
@@ -484,7 +487,7 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
     )
     sy.add_argument(
         "--kinematic-error-mm",
-        type=float,
+        type=_bounded(0.0, 20.0, "mm"),
         default=None,
         metavar="MM",
         help="in silico, the controller's kinematic model error: tip position RMS over the "
@@ -500,7 +503,7 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
     )
     sy.add_argument(
         "--tracker-systematic",
-        type=float,
+        type=_bounded(0.0, 1.0, "(a share of the mean square)"),
         default=None,
         metavar="F",
         help="in silico, the share (0-1) of the Vicra's 0.25 mm mean-square error that is a "

@@ -224,7 +224,9 @@ def tlx_tests(blocks: list[dict], confidence: float = 0.95) -> list[dict]:
             "p_paired": math.nan,
             "reduction_ci": [math.nan, math.nan],
         }
-        if len(users) >= 2 and np.ptp(np.subtract(x, y)) > 0:
+        if len(users) >= 2 and np.ptp(np.subtract(x, y)) == 0:  # a t-test needs a spread
+            entry["note"] = "every participant's reduction is the same: no t-test"
+        elif len(users) >= 2:
             entry["p_paired"] = float(stats.ttest_rel(x, y, alternative="greater").pvalue)
             ci = stats.ttest_rel(x, y).confidence_interval(confidence)
             entry["reduction_ci"] = [float(ci.low), float(ci.high)]
