@@ -451,14 +451,14 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
             assert y["tlx"]["scales"] == list(TLX_SCALES) and "NASA-TLX" in y["prompt"]
             n0 = st.refused_total
             ch.put_command({"cmd": "trial_start"})  # the questionnaire comes first
-            ch.put_command({"cmd": "tlx", "scores": {**rating, "effort": 47}})  # not a step
+            block = y["tlx"]["block"]
+            ch.put_command({"cmd": "tlx", "scores": {**rating, "effort": 47}, "block": block})
             wait(lambda n0=n0: st.refused_total >= n0 + 2)
             assert "answer the NASA-TLX" in st.refused[-2][1] and "effort" in st.refused[-1][1]
             n0 = st.refused_total
             ch.put_command({"cmd": "tlx", "scores": rating, "block": "u09-curve-vf"})
             wait(lambda n0=n0: st.refused_total >= n0 + 1)  # meant for another block
             assert "the page now asks" in st.refused[-1][1] and study.state == "questionnaire"
-            block = y["tlx"]["block"]
             ch.put_command(
                 {"cmd": "tlx", "scores": {**rating, "effort": 10 * (k // 2)}, "block": block}
             )
@@ -486,6 +486,12 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
     again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
     assert again.state == "questionnaire" and again.status()["tlx"]["block"] == "u01-plane-no_vf"
     assert len(again.tlx) == 5
+    first = next(tmp_path.glob("live/trials/u01-plane-no_vf-t01*.parquet"))
+    first.unlink()  # a block's trial to run again: its old answer is not trusted
+    again = LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live")
+    assert again.state == "waiting" and "u01-plane-no_vf" not in again.tlx
+    (tmp_path / "live" / "tlx.json").write_text("[" * 100_000 + "]" * 100_000)  # too deep
+    assert LiveStudy(LiveStation("plane", vf=False), cfg, tmp_path / "live").tlx == {}
     with pytest.raises(ValueError, match="interleaves the conditions"):
         LiveStudy(
             LiveStation("plane", vf=False),

@@ -162,6 +162,10 @@ class PagePanel:
 
         @submit.on_click
         def _(_e) -> None:
+            now = time.monotonic()
+            if now - p.state.get("tlx_sent_at", -1e9) < 1.0:  # a double click: sent once
+                return
+            p.state["tlx_sent_at"] = now
             scores = {k: int(round(float(sl.value))) for k, sl in sliders.items()}
             block = p.state.get("tlx_block")  # an answer for the block the page shows
             p.st.send("tlx", label="questionnaire", scores=scores, block=block)

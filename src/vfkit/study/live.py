@@ -124,9 +124,14 @@ class LiveStudy:
             t["operator"] = None  # real participants: no simulated operator
         mpath = self.out / "study.json"
         if mpath.exists():
-            old = json.loads(mpath.read_text())
+            try:
+                old = json.loads(mpath.read_text())
+            except (OSError, ValueError, RecursionError) as e:
+                raise ValueError(
+                    f"{mpath} is damaged ({type(e).__name__}); use another folder"
+                ) from None
             keys = ("config", "trials", "scene_sha256", "vfkit_version")
-            if any(old.get(k) != manifest.get(k) for k in keys):
+            if not isinstance(old, dict) or any(old.get(k) != manifest.get(k) for k in keys):
                 raise ValueError(
                     f"{self.out} holds a study with other settings or another vfkit version"
                 )
@@ -154,15 +159,21 @@ class LiveStudy:
     # ------------------------------------------------------------ the questionnaire
     def _read_tlx(self) -> dict[str, dict]:
         """The answers kept in ``tlx.json``: each checked against this study's blocks and
-        the scales; a damaged file or entry is dropped, and its block asked again."""
+        the scales, and kept only where every trial of its block is on file; a damaged file or
+        entry is dropped, and its block asked again."""
         path = self.out / "tlx.json"
         if not path.is_file():
             return {}
         try:
             data = json.loads(path.read_text())
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError):
             return {}
         blocks = {block_key(s): s for s in self.specs}
+        done = {
+            key
+            for key in blocks
+            if all(x.name in self.results for x in self.specs if block_key(x) == key)
+        }
         out = {}
         for key, v in data.items() if isinstance(data, dict) else ():
             spec = blocks.get(key)
@@ -171,8 +182,8 @@ class LiveStudy:
             except (KeyError, TypeError, ValueError):
                 continue
             same = (v.get("user"), v.get("task"), v.get("condition"))
-            if spec is not None and same == (spec.user, spec.task, spec.condition):
-                out[key] = self._entry(spec, rated)
+            if key in done and same == (spec.user, spec.task, spec.condition):
+                out[key] = self._entry(spec, rated)  # an answer for trials on file only
         return out
 
     def _entry(self, spec, rated: dict[str, int]) -> dict:
@@ -230,8 +241,11 @@ class LiveStudy:
         asking = self.asking
         if self.state != "questionnaire" or asking is None:
             return Decision(False, "no questionnaire is asked now")
-        if block is not None and block != asking:
-            return Decision(False, f"that answer was for {block!r}; the page now asks {asking!r}")
+        if not isinstance(block, str) or block != asking:
+            return Decision(
+                False,
+                f"that answer was for {block!r}; the page now asks {asking!r} (send its block)",
+            )
         rated = tlx_scores(scores)
         spec = next(s for s in self.specs if block_key(s) == asking)
         self.tlx[asking] = self._entry(spec, rated)
