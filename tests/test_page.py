@@ -343,6 +343,24 @@ def test_record_scene_admittance_and_plots_from_the_page(page_station, tmp_path)
     assert im.std() > 10  # drawn curves and axes, not the blank placeholder
 
 
+def test_the_panel_confirms_a_fixture_and_offers_only_what_applies(page_station):
+    st, _, tab = page_station
+    folder = tab.get_by_text("Contour (draw the region)")
+    folder.click()  # open (it starts closed), and closed again below for the later tests
+    accept = tab.get_by_role("button", name="Accept new contour")
+    accept.wait_for(timeout=15_000)
+    if st.status()["contour"].get("pending") is None:  # nothing drawn: nothing to accept
+        assert accept.is_disabled()
+        assert tab.get_by_role("button", name="Reject new contour").is_disabled()
+    folder.click()
+    apply_fx = tab.get_by_role("button", name="Apply fixture")
+    apply_fx.scroll_into_view_if_needed()
+    apply_fx.click()
+    done = tab.locator("p", has_text="Done — fixture").first
+    done.wait_for(timeout=15_000)  # beside the button that asked for it
+    assert f"fixture {st.status()['fixture'] or 'off'}" in done.inner_text()  # as it is now
+
+
 def test_a_screenshot_shows_the_page(page_station):
     _, _, tab = page_station
     out = ROOT / "out"

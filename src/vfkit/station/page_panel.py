@@ -34,6 +34,9 @@ from vfkit.station.page_view import (
     _set,
 )
 
+#: How long a success stays beside the control that asked for it (s).
+DONE_SHOWN = 5.0
+
 
 @dataclass
 class _Panel:
@@ -97,7 +100,7 @@ class PagePanel:
         help_md = gui.add_markdown(_help_text(s))
         engage = gui.add_button("Engage", color="green")
         estop = gui.add_button("Emergency stop", color="red")
-        ack = gui.add_button("Acknowledge")
+        ack = gui.add_button("Acknowledge", color="gray")  # yellow while a fault waits
         clutch = gui.add_checkbox(
             "Clutch", False, hint="held: the tool stays while you move the handle back"
         )
@@ -115,6 +118,7 @@ class PagePanel:
             banner=banner,
             help=help_md,
             engage_button=engage,
+            ack_button=ack,
             readouts=readouts,
             refused=refused,
             refused_seen=s["refused_total"],
@@ -188,6 +192,7 @@ class PagePanel:
             names = ["off", *s["gains"]]
             fx = p.gui.add_dropdown("Fixture", names, initial_value=s["fixture"] or "off")
             apply_fx = p.gui.add_button("Apply fixture")
+            p.near["fixture"] = p.gui.add_markdown("")
         p.state.update(fixture_dropdown=fx, fixture_shown=s["fixture"] or "off")
 
         @apply_fx.on_click
@@ -315,8 +320,9 @@ class PagePanel:
             finish = gui.add_button("Finish drawing")
             contour_path = gui.add_text("Contour file (.json)", initial_value="")
             load_contour = gui.add_button("Load contour")
-            accept = gui.add_button("Accept new contour", color="green")
-            reject = gui.add_button("Reject new contour")
+            accept = gui.add_button("Accept new contour", color="green", disabled=True)
+            reject = gui.add_button("Reject new contour", disabled=True)  # until one is drawn
+        p.state.update(contour_accept=accept, contour_reject=reject)
         draw.on_click(self._only_controller(cid, lambda _e: self._start_drawing()))
         finish.on_click(self._only_controller(cid, lambda _e: self._finish_drawing()))
         load_contour.on_click(
@@ -446,6 +452,11 @@ class PagePanel:
                 _set(state["banner"], "color", colour)
                 _set(state["engage_button"], "label", "Disengage" if engaged else "Engage")
                 _set(state["engage_button"], "color", "gray" if engaged else "green")
+                _set(state["ack_button"], "color", "yellow" if s.get("fault") else "gray")
+                pending = bool((s.get("contour") or {}).get("pending"))
+                for key in ("contour_accept", "contour_reject"):
+                    if key in state:
+                        _set(state[key], "disabled", not pending)
                 _set(state["help"], "content", _help_text(s))
                 self._follow_controls(state, s)
             self._show_outcome(state, s, now)
@@ -508,12 +519,17 @@ class PagePanel:
         out = s.get("outcome") or {}
         if out.get("seq") != state.get("outcome_seen"):
             state["outcome_seen"] = out.get("seq")
-            state["refusal"] = None if out.get("ok", True) else (out["name"], out["reason"], now)
+            ok = out.get("ok", True)
+            state["refusal"] = None if ok else (out["name"], out["reason"], now)
+            state["done"] = (out.get("name"), now) if ok and out.get("name") else None
         r = state.get("refusal")
         if r is None:
             _set(state["refused"], "content", "")
-            for line in state.get("near", {}).values():
-                _set(line, "content", "")
+            done = state.get("done")
+            recent = done is not None and now - done[1] < DONE_SHOWN
+            here = _refusal_folder(done[0]) if recent else None
+            for key, line in state.get("near", {}).items():  # a success, beside its control
+                _set(line, "content", f"Done — {done[0]}." if key == here else "")
             return
         age = int(now - r[2])
         when = "just now" if age < 2 else f"{age} s ago"

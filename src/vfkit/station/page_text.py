@@ -46,7 +46,8 @@ def _banner(s: dict, engage: bool, dragging: bool = False) -> tuple[str, str, st
 
 def _refusal_folder(name: str) -> str | None:
     """The panel folder whose own refusal line also shows a refusal of request ``name``
-    (the page's label for it): ``contour``, ``record``, ``scene`` or ``gain FIXTURE``; None
+    (the page's label for it): ``contour``, ``record``, ``scene``, ``fixture`` or
+    ``gain FIXTURE``; None
     for the drive panel's controls (their refusal shows at the top only)."""
     if name.startswith("gain "):
         return name.split(".", 1)[0]  # "gain plane.k_tau" → "gain plane"
@@ -56,6 +57,8 @@ def _refusal_folder(name: str) -> str | None:
         return "record"
     if name == "load scene":
         return "scene"
+    if name.startswith("fixture"):
+        return "fixture"
     return None
 
 
