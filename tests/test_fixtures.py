@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 from hypothesis import assume, given
@@ -354,3 +356,49 @@ def test_gains_refuse_booleans_and_non_finite_values():
         fx.set_gain("kp_plane", float("nan"))
     fx.set_gain("kp_plane", 0.02)
     assert fx.gains()["kp_plane"] == 0.02 and fx.kp_plane == 0.02
+
+
+def test_a_user_fixtures_terms_are_checked_and_a_bad_one_never_counts_as_applied():
+    from vfkit.fixtures.base import ProjectionFixture, Terms
+
+    good = Terms(np.eye(3), np.zeros((3, 3)), 0.0, [(0.01, np.array([0.0, 0.0, 0.001]), 0.0)])
+
+    def bad(**change):
+        t = Terms(good.allowed.copy(), good.soft.copy(), good.k_soft, list(good.corrections))
+        for k, v in change.items():
+            setattr(t, k, v)
+        return t
+
+    cases = [
+        (bad(allowed=np.eye(2)), "allowed must be a (3, 3) projector"),
+        (bad(soft=np.full((3, 3), np.nan)), "soft has a non-finite entry"),
+        (bad(allowed=np.triu(np.ones((3, 3)))), "allowed must be symmetric"),
+        (bad(k_soft=-0.1), "k_soft must be a finite number >= 0"),
+        (bad(corrections=[(-0.5, np.zeros(3), 0.0)]), "corrections[0] gain"),
+        (bad(corrections=[(0.5, np.zeros(2), 0.0)]), "corrections[0] vector"),
+        (bad(corrections=[(0.5, np.zeros(3), np.nan)]), "corrections[0] deadband"),
+        (bad(distance=np.inf), "distance must be"),
+        (bad(normal=np.array([np.nan, 0.0, 1.0])), "normal must be None or a finite"),
+        ("not terms", "must return a Terms"),
+    ]
+
+    class Funnel(ProjectionFixture):
+        answer = good
+
+        def terms(self, p, v):
+            if self.answer == "raise":
+                raise ZeroDivisionError("oops")
+            return self.answer
+
+    f = Funnel()
+    p, tw = np.array([0.5, 0.0, 0.3]), np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert f.filter(p, tw).status == 2  # a good answer: the law applied
+    for answer, why in [*cases, ("raise", "raised ZeroDivisionError: oops")]:
+        f.answer = answer
+        with pytest.raises(ValueError, match=re.escape(f"Funnel.terms: {why}")):
+            f.filter(p, tw)
+        out_tw, out_f, diag = np.full(6, 7.0), np.full(3, 7.0), np.zeros(4)
+        n = f.invalid_terms
+        f.filter_into(p, tw, out_tw, out_f, diag)  # the control loop's path: never raises
+        assert diag[0] == 0.0 and not out_tw.any() and not out_f.any()
+        assert f.invalid_terms == n + 1 and why in f.last_terms_problem

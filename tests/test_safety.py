@@ -115,7 +115,7 @@ def test_a_fixture_returning_nan_is_rejected_and_the_slave_holds():
     tip0 = plant.tip()
     runner.source = lambda t, c: np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
     runner.run(0.3)
-    assert "fixture 'broken': non-finite output" in ctrl.last_rejection
+    assert "fixture 'broken': invalid terms: allowed has a non-finite entry" in ctrl.last_rejection
     assert np.linalg.norm(plant.tip() - tip0) < 1e-4
 
 

@@ -733,6 +733,9 @@ class Controller:
                 self._filter_name = name
                 self._filter = self.fixtures[name].filter_into
             self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
+            if self._diag[0] == 0.0:  # finite input, yet refused: a user law's invalid terms
+                problem = getattr(self.fixtures[name], "last_terms_problem", None)
+                self.note_rejection(f"fixture {name!r}: invalid terms: {problem}")
             # undriven, the law's correction terms (K_pπ û, K_pc v̂) would move the arm on
             # their own: it holds instead; the law still runs for its diagnostics
             tw_d = self._tw_d if self._driven else tw
