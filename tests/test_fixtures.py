@@ -402,3 +402,41 @@ def test_a_user_fixtures_terms_are_checked_and_a_bad_one_never_counts_as_applied
         f.filter_into(p, tw, out_tw, out_f, diag)  # the control loop's path: never raises
         assert diag[0] == 0.0 and not out_tw.any() and not out_f.any()
         assert f.invalid_terms == n + 1 and why in f.last_terms_problem
+
+
+def test_a_user_fixtures_vectorised_terms_are_checked_too():
+    from vfkit.fixtures.base import ProjectionFixture, Terms, TermsMany
+
+    class Slab(ProjectionFixture):
+        answer = None
+
+        def terms(self, p, v):
+            return Terms(np.eye(3), np.zeros((3, 3)), 0.0)
+
+        def terms_many(self, P, V):
+            return self.answer(len(P))
+
+    n = 5
+    P = np.tile([0.5, 0.0, 0.3], (n, 1))
+    T = np.tile([0.01, 0.0, 0.0, 0.0, 0.0, 0.0], (n, 1))
+    f = Slab()
+    f.answer = lambda m: TermsMany(np.eye(3), np.zeros((m, 3, 3)), np.zeros(m))
+    out, _, diag = f.filter_many(P, T)
+    assert (diag[:, 0] == 2).all() and np.allclose(out[:, 0], 0.01)
+    for answer, why in (
+        (lambda m: TermsMany(np.eye(2), np.zeros((3, 3)), 0.0), "allowed must be (3, 3)"),
+        (lambda m: TermsMany(np.eye(3), np.full((m, 3, 3), np.nan), 0.0), "soft has a non"),
+        (lambda m: TermsMany(np.eye(3), np.zeros((3, 3)), -np.ones(m)), "k_soft must be"),
+        (
+            lambda m: TermsMany(np.eye(3), np.zeros((3, 3)), 0.0, [(-1.0, np.zeros((m, 3)), 0)]),
+            "corrections[0] gain",
+        ),
+        (
+            lambda m: TermsMany(np.eye(3), np.zeros((3, 3)), 0.0, distance=np.zeros(m + 1)),
+            "distance",
+        ),
+        (lambda m: "no", "must return a TermsMany"),
+    ):
+        f.answer = answer
+        with pytest.raises(ValueError, match=re.escape(f"Slab.terms_many: {why}")):
+            f.filter_many(P, T)
