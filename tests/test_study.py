@@ -815,6 +815,14 @@ def test_the_tracing_operator_keeps_moving_at_its_speed_and_follows_the_power_la
     assert 1.5 < f[band][np.argmax(p[band])] < 2.5
 
 
+def _wait_until(pred, timeout: float, what: str) -> None:
+    """Poll ``pred`` until it holds; fail naming ``what`` after ``timeout`` s."""
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, f"waited {timeout:g} s for {what}"
+        time.sleep(0.05)
+
+
 def _children(pid: int) -> list[int]:
     """The pool workers among ``pid``'s children (multiprocessing's resource tracker aside)."""
     from pathlib import Path
@@ -850,18 +858,17 @@ def test_a_killed_study_leaves_no_worker_running(tmp_path):
         f"run_study(StudyConfig(users=2, trials=2, seconds=20.0), {str(tmp_path)!r}, workers=2)\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", code])
-    t0 = time.monotonic()
-    # the pool's workers are running trials (20 s of simulated time each: long enough)
-    while not list((tmp_path / "trials").glob("*")) or len(_children(proc.pid)) < 2:
-        assert proc.poll() is None and time.monotonic() - t0 < 120
-        time.sleep(0.05)
+
+    def running() -> bool:  # the pool's workers are running trials (20 s simulated each)
+        assert proc.poll() is None, "the study ended before it could be killed"
+        return bool(list((tmp_path / "trials").glob("*"))) and len(_children(proc.pid)) >= 2
+
+    _wait_until(running, 120.0, "the study's workers to start trials")
     kids = _children(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    t0 = time.monotonic()
-    while any(_alive(k) for k in kids):  # each worker sees its parent gone and ends
-        assert time.monotonic() - t0 < 30, [k for k in kids if _alive(k)]
-        time.sleep(0.1)
+    # each worker sees its parent gone and ends
+    _wait_until(lambda: not any(_alive(k) for k in kids), 30.0, "the orphaned workers to end")
 
 
 def test_the_nasa_tlx_is_checked_and_tested_across_participants():
