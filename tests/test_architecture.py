@@ -12,7 +12,7 @@ ROOT = Path(vfkit.__file__).parent
 
 #: docs/architecture.md's layers, lowest first.
 LAYERS = [
-    {"_config", "_checks", "_jit"},  # helpers: validated configuration, checks, kernels
+    {"_config", "_checks", "_jit", "_scene_errors", "plugins"},  # helpers
     {"geometry", "fixtures", "robot"},  # core
     {"control", "sim", "scene", "teleop", "specify", "vision"},  # adapters
     {"station"},

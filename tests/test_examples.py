@@ -110,13 +110,14 @@ def test_user_types_are_declared_in_toml(ex):
     assert ball.r == 0.05 and ball.k_tau == 0.05 and ball.activation_distance == 0.02
     s2 = loads_scene("[fixtures.b]\ntype = 'sphere'\ncenter = [0, 0, 0]\nradius = 0.1\nka = 0.5\n")
     assert s2.fixtures["b"].ka == 0.5  # ka passes through **options to the base class
-    with pytest.raises(SceneError, match=r"fixtures\.w\.nromal: Extra inputs"):
+    with pytest.raises(SceneError, match=r"fixtures\.w\.nromal: unknown key"):
         loads_scene("[fixtures.w]\ntype = 'wall'\npoint = [0, 0, 0]\nnromal = [0, 0, 1]\n")
-    with pytest.raises(SceneError, match=r"fixtures\.w\.normal: Field required"):
+    with pytest.raises(SceneError, match=r"fixtures\.w\.normal: missing"):
         loads_scene("[fixtures.w]\ntype = 'wall'\npoint = [0, 0, 0]\n")
     with pytest.raises(SceneError, match="radius: expected a number, got a boolean"):
         loads_scene("[fixtures.b]\ntype = 'sphere'\ncenter = [0, 0, 0]\nradius = true\n")
-    with pytest.raises(SceneError, match="does not match any of the expected tags"):
+    known = r"unknown fixture type .torus. \(known: .*register_fixture.*imports"
+    with pytest.raises(SceneError, match=known):
         loads_scene("[fixtures.b]\ntype = 'torus'\n")
 
 

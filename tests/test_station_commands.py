@@ -297,6 +297,13 @@ def test_a_scene_is_loaded_live_only_with_the_fixture_off(running, tmp_path):
     ch.put_command({"cmd": "load_scene", "path": str(bad)})
     wait(lambda: st.refused_total == 2)
     assert "unknown plane 'none'" in st.refused[-1][1] and st.scene_version == 1
+    plugin = tmp_path / "newcode.py"  # a page may not make the station run new code
+    plugin.write_text("raise SystemExit('must not run')\n")
+    (tmp_path / "code.toml").write_text(f"imports = ['{plugin.name}']\n" + text)
+    ch.put_command({"cmd": "load_scene", "path": str(tmp_path / "code.toml")})
+    wait(lambda: st.refused_total == 3)
+    assert "may not run new code" in st.refused[-1][1] and "--plugin" in st.refused[-1][1]
+    assert st.scene_version == 1
 
 
 def test_recording_is_started_and_stopped_by_command(running, tmp_path):

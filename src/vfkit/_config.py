@@ -49,11 +49,19 @@ class ConfigModel(BaseModel):
 
 def _coord(v: float) -> float:
     if not abs(v) <= COORD_LIMIT:
-        raise ValueError(f"a coordinate must be within ±{COORD_LIMIT:g} m, got {v:g}")
+        raise ValueError(coord_problem(v))
     return v
+
+
+def coord_problem(v: float) -> str:
+    """Why ``v`` is no coordinate in metres; a value that looks like millimetres says so."""
+    msg = f"a coordinate must be within ±{COORD_LIMIT:g} m, got {v:g}"
+    if abs(v) <= 1000 * COORD_LIMIT:
+        msg += f": this looks like millimetres; scenes are in metres ({v:g} mm = {v / 1e3:g} m)"
+    return msg
 
 
 #: A finite coordinate or vector component in metres, |v| ≤ COORD_LIMIT.
 Coord = Annotated[float, AfterValidator(_coord)]
 
-__all__ = ["COORD_LIMIT", "ConfigModel", "Coord"]
+__all__ = ["COORD_LIMIT", "ConfigModel", "Coord", "coord_problem"]

@@ -31,9 +31,10 @@ from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field, ValidationError, create_model, model_validator
+from pydantic import Field, PlainValidator, ValidationError, create_model, model_validator
 
-from vfkit._config import COORD_LIMIT, ConfigModel, Coord
+from vfkit._config import COORD_LIMIT, ConfigModel, Coord, coord_problem
+from vfkit._scene_errors import error_lines
 from vfkit.control.controller import ControllerConfig
 from vfkit.fixtures import (
     CurveFixture,
@@ -47,6 +48,7 @@ from vfkit.fixtures import (
     register_fixture,
 )
 from vfkit.geometry import Curve, Plane
+from vfkit.plugins import ENV_ERRORS, PluginError, import_env_plugins, import_plugins
 from vfkit.sim.plant import PlantConfig
 
 Vec3 = Annotated[list[Coord], Field(min_length=3, max_length=3)]
@@ -259,7 +261,31 @@ _OPTION_FIELDS = {
     k: (f.annotation if not f.metadata else Annotated[(f.annotation, *f.metadata)], f.default)
     for k, f in _Common.model_fields.items()
 }
-_Numbers = Coord | list[Coord] | list[list[Coord]]
+
+
+def _numbers(value: Any) -> Any:
+    """A user fixture's numeric argument: a number, a list of numbers or a list of lists, each
+    a finite coordinate in metres (one message, not one per way it could have been read)."""
+
+    def check(x: Any, depth: int) -> Any:
+        if isinstance(x, bool) or isinstance(x, str) or x is None:
+            raise ValueError(f"expected a number (m) or a list of numbers, got {x!r}")
+        if isinstance(x, int | float):
+            if not math.isfinite(x):
+                raise ValueError(f"expected a finite number, got {x!r}")
+            if abs(x) > COORD_LIMIT:
+                raise ValueError(coord_problem(float(x)))
+            return float(x)
+        if isinstance(x, list | tuple) and depth < 2:
+            return [check(y, depth + 1) for y in x]
+        raise ValueError(
+            f"expected a number (m), a list of numbers or a list of lists, got {type(x).__name__}"
+        )
+
+    return check(value, 0)
+
+
+_Numbers = Annotated[Any, PlainValidator(_numbers)]
 
 
 class _UserSpec(_Model):
@@ -340,6 +366,7 @@ def _load_entry_points() -> None:
 def scene_spec_model() -> type[SceneSpec]:
     """SceneSpec extended with every registered fixture type (cached per registry state)."""
     _load_entry_points()
+    import_env_plugins()
     reg = fixture_types()
     if not reg:
         return SceneSpec
@@ -365,6 +392,7 @@ class TrialTable(_Model):
 
 
 class SceneSpec(_Model):
+    imports: list[str] = []  # plug-ins imported before validation (vfkit.plugins)
     planes: dict[str, PlaneSpec] = {}
     curves: dict[str, CurveSpec] = {}
     fixtures: dict[str, FixtureSpec] = {}
@@ -413,28 +441,6 @@ class Scene:
         )
 
 
-def _error_path(loc: tuple, data: Any) -> tuple:
-    """A validation error's location without the union tags pydantic inserts after a tagged
-    table (``fixtures.f.plane.ka`` → ``fixtures.f.ka``, ``plant.phantom.box.center`` →
-    ``plant.phantom.center``)."""
-    out: list = []
-    cur = data
-    tagged = False
-    for part in loc:
-        if isinstance(cur, dict) and not tagged and part in (cur.get("type"), cur.get("kind")):
-            tagged = True  # the tag of the union member this table was validated as
-            continue
-        out.append(part)
-        tagged = False
-        if isinstance(cur, dict):
-            cur = cur.get(part)
-        elif isinstance(cur, list) and isinstance(part, int) and 0 <= part < len(cur):
-            cur = cur[part]
-        else:
-            cur = None
-    return tuple(out)
-
-
 def _ref(kind: str, name: str, table: dict, where: str) -> Any:
     if name not in table:
         have = ", ".join(sorted(table)) or "none defined"
@@ -442,19 +448,25 @@ def _ref(kind: str, name: str, table: dict, where: str) -> Any:
     return table[name]
 
 
-def build_scene(data: dict[str, Any], base: Path | None = None, source: str = "scene") -> Scene:
-    """Validate a scene mapping (as parsed from TOML) and build its objects."""
+def build_scene(
+    data: dict[str, Any], base: Path | None = None, source: str = "scene", run_imports: bool = True
+) -> Scene:
+    """Validate a scene mapping (as parsed from TOML) and build its objects.
+
+    The scene's ``imports`` (files relative to ``base``, or modules: :mod:`vfkit.plugins`)
+    are imported first, so the types they register are known; with ``run_imports=False``
+    (a scene loaded from the station's page) they must have been imported already."""
+    if isinstance(data, dict) and "imports" in data:
+        try:
+            import_plugins(data["imports"], base, run=run_imports)
+        except PluginError as e:
+            raise SceneError(f"{source}: imports: {e}") from None
+    model = scene_spec_model()
     try:
-        spec = scene_spec_model().model_validate(data)
+        spec = model.model_validate(data)
     except ValidationError as e:
-        lines = [f"{source}: invalid scene"]
-        for err in e.errors():
-            loc = ".".join(str(x) for x in _error_path(err["loc"], data))
-            msg = err["msg"].removeprefix("Value error, ")
-            tag = (err.get("ctx") or {}).get("tag")
-            if err["type"] == "union_tag_invalid" and tag in _ENTRY_POINT_ERRORS:
-                msg += f" (the installed plugin for {tag!r} failed: {_ENTRY_POINT_ERRORS[tag]})"
-            lines.append(f"  {loc}: {msg}" if loc else f"  {msg}")
+        lines = [f"{source}: invalid scene", *error_lines(e, data, _ENTRY_POINT_ERRORS, model)]
+        lines += [f"  (VFKIT_PLUGINS: {msg})" for msg in ENV_ERRORS.values()]
         raise SceneError("\n".join(lines)) from None
     planes, curves, fixtures = {}, {}, {}
     for name, ps in spec.planes.items():
@@ -541,9 +553,9 @@ def scene_file(path: str | Path) -> Path:
     return p
 
 
-def load_scene(path: str | Path) -> Scene:
+def load_scene(path: str | Path, run_imports: bool = True) -> Scene:
     """Read and build a scene TOML file (or a packaged scene by name, :func:`scene_file`);
-    SceneError (a ValueError) says what is wrong."""
+    SceneError (a ValueError) says what is wrong. ``run_imports``: see :func:`build_scene`."""
     p = scene_file(path)
     try:
         if p.is_dir():
@@ -564,10 +576,12 @@ def load_scene(path: str | Path) -> Scene:
             f"{p}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); "
             "TOML files must be UTF-8"
         ) from None
-    return loads_scene(text, base=p.parent, source=str(p))
+    return loads_scene(text, base=p.parent, source=str(p), run_imports=run_imports)
 
 
-def loads_scene(text: str, base: Path | None = None, source: str = "scene") -> Scene:
+def loads_scene(
+    text: str, base: Path | None = None, source: str = "scene", run_imports: bool = True
+) -> Scene:
     """Build a scene from TOML text."""
     if len(text) > MAX_SCENE_BYTES:
         raise SceneError(f"{source}: {len(text):,} characters (at most {MAX_SCENE_BYTES:,})")
@@ -575,4 +589,4 @@ def loads_scene(text: str, base: Path | None = None, source: str = "scene") -> S
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{source}: not valid TOML: {e}") from None
-    return build_scene(data, base=base, source=source)
+    return build_scene(data, base=base, source=source, run_imports=run_imports)

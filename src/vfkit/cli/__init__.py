@@ -30,7 +30,7 @@ import argparse
 import sys
 
 from . import lab, run, specify, study, tools
-from ._common import MAX_DEMO_SECONDS, MAX_RUN_SECONDS
+from ._common import MAX_DEMO_SECONDS, MAX_RUN_SECONDS, use_plugins
 
 # vfkit export looks the writer up here at call time, so that it can be replaced (tests do)
 from ._common import _write_atomic as _write_atomic
@@ -57,6 +57,7 @@ COMMANDS = (
     "tables",
     "master-sim",
     "scene",
+    "check-fixture",
 )
 
 
@@ -111,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (see the module docstring)."""
     args = build_parser().parse_args(argv)  # usage errors exit 2 here, with argparse's message
     try:
+        if getattr(args, "plugin", None):
+            use_plugins(args.plugin)
         return int(args.func(args))
     except KeyboardInterrupt:
         _report("interrupted", "stopped by the user")

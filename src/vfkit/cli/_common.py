@@ -248,6 +248,30 @@ def _page_access_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _plugin_arg(p: argparse.ArgumentParser) -> None:
+    """--plugin: modules or .py files imported before the scene is read (repeatable)."""
+    p.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        metavar="MODULE_OR_FILE",
+        help="a module or .py file that registers fixture types, imported before the scene "
+        "is read (repeatable; a scene may also name them in imports = [...])",
+    )
+
+
+def use_plugins(entries: list[str]) -> None:
+    """Import --plugin's entries, and pass them to the processes a command starts (study
+    and sweep workers) through ``VFKIT_PLUGINS``."""
+    import os
+
+    from vfkit.plugins import import_plugins, plugin_env_entry
+
+    import_plugins(entries)
+    have = [e for e in os.environ.get("VFKIT_PLUGINS", "").split(os.pathsep) if e]
+    os.environ["VFKIT_PLUGINS"] = os.pathsep.join(have + [plugin_env_entry(e) for e in entries])
+
+
 def _parallel_args(p: argparse.ArgumentParser) -> None:
     """Where a batch of simulated trials runs: --workers, --ray."""
     p.add_argument(

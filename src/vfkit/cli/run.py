@@ -15,6 +15,7 @@ from ._common import (
     _bounded_int,
     _count,
     _page_access_args,
+    _plugin_arg,
     _port,
     _print_fields,
     _record_file,
@@ -299,6 +300,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="a drawn region (vfkit specify's contour.json) as the plane 'table' and curve "
         "'circle': the within (and curve) fixture keeps the tool in it",
     )
+    _plugin_arg(r)
     r.add_argument("--paced", action="store_true", help="pace the loop to the wall clock")
     r.add_argument("--record", metavar="FILE.parquet", help="record every tick (docs/recording.md)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
@@ -409,6 +411,7 @@ def _add_station(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--task", choices=TASKS, default="curve", help="the seed's task")
     st.add_argument("--vf", choices=("on", "off"), default="on", help="the task's fixture")
     st.add_argument("--scene", metavar="FILE", help="scene TOML (as for vfkit run)")
+    _plugin_arg(st)
     st.add_argument(
         "--contour", metavar="FILE.json", help="a drawn region as the plane and curve (vfkit run)"
     )

@@ -1,6 +1,7 @@
 """The commands about the tissue and its scene: ``vfkit specify`` (a trace to a contour),
-``vision`` (the camera pipeline), ``dome`` (the tasks on a curved phantom) and ``scene`` (a
-scene file's validation), each with its parser and its handler."""
+``vision`` (the camera pipeline), ``dome`` (the tasks on a curved phantom), ``scene`` (a
+scene file's validation) and ``check-fixture`` (one of its fixtures sampled), each with its
+parser and its handler."""
 
 from __future__ import annotations
 
@@ -10,8 +11,10 @@ import sys
 import time
 
 from ._common import (
+    _bounded_int,
     _count,
     _file_in_folder,
+    _plugin_arg,
     _progress_bar,
     _results_folder,
     _seconds,
@@ -33,6 +36,22 @@ def _cmd_scene(a: argparse.Namespace) -> int:
         print(f"{name}: {type(fx).__name__}")
     print(f"ok: {scene}")
     return 0
+
+
+def _cmd_check_fixture(a: argparse.Namespace) -> int:
+    """vfkit check-fixture: sample one fixture of a scene and print what its law does."""
+    import json
+
+    from vfkit.fixtures import check_fixture
+    from vfkit.scene import load_scene
+
+    scene = load_scene(a.scene)
+    if a.name not in scene.fixtures:
+        have = ", ".join(scene.fixtures) or "none"
+        raise ValueError(f"the scene has no fixture {a.name!r} (it has: {have})")
+    report = check_fixture(scene.fixtures[a.name], n=a.n, seed=a.seed)
+    print(json.dumps(report.to_dict(), indent=1) if a.json else report)
+    return 0 if report.ok else 1
 
 
 def _print_vision(res: dict, a: argparse.Namespace) -> None:
@@ -208,7 +227,23 @@ def _add_scene(sub: argparse._SubParsersAction) -> None:
     """vfkit scene's parser."""
     s = sub.add_parser("scene", help="validate a scene TOML file")
     s.add_argument("file", help="the scene TOML file")
+    _plugin_arg(s)
     s.set_defaults(func=_cmd_scene)
+
+
+def _add_check_fixture(sub: argparse._SubParsersAction) -> None:
+    """vfkit check-fixture's parser."""
+    c = sub.add_parser(
+        "check-fixture",
+        help="sample a scene's fixture: invalid terms, terms_many vs terms, timing",
+    )
+    c.add_argument("name", help="the fixture's name in the scene")
+    c.add_argument("--scene", required=True, metavar="FILE", help="the scene TOML file")
+    c.add_argument("--n", type=_bounded_int(1, 1_000_000), default=1000, help="samples (1000)")
+    c.add_argument("--seed", type=_seed, default=0, help="sampling seed (0)")
+    c.add_argument("--json", action="store_true", help="print the report as JSON")
+    _plugin_arg(c)
+    c.set_defaults(func=_cmd_check_fixture)
 
 
 #: This group's commands: name -> the function that adds its parser to ``sub``.
@@ -217,4 +252,5 @@ PARSERS: dict[str, AddParser] = {
     "dome": _add_dome,
     "vision": _add_vision,
     "scene": _add_scene,
+    "check-fixture": _add_check_fixture,
 }

@@ -20,6 +20,7 @@ from ._common import (
     _int_at_least,
     _page_access_args,
     _parallel_args,
+    _plugin_arg,
     _port,
     _progress_bar,
     _results_folder,
@@ -451,17 +452,16 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
     sy.add_argument(
         "--seconds",
         type=_seconds(600.0),
-        default=None,
         help="simulated seconds per trial (the scene's [trial] seconds, else 30)",
     )
     sy.add_argument(
         "--scene",
         metavar="FILE.toml",
-        default=None,
         help="the tasks: plane 'table', closed curve 'circle', fixtures plane, curve and "
         "within, [trial] seconds (default: the seed's tasks with Appendix B's fixture; "
         "seed_tasks_equations: the equations alone)",
     )
+    _plugin_arg(sy)
     sy.add_argument(
         "--sensitivity",
         action="store_true",
