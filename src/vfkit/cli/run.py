@@ -41,8 +41,11 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
     scene = _scene_and_contour(a)
     record = _record_file(a.record)
+    if a.fixture is not None and a.vf == "off":
+        raise ValueError("--fixture runs a fixture on the task: leave out --vf off")
     if not a.json:
-        print(f"… {a.task} task, fixtures {a.vf}, {a.seconds:g} s simulated", file=sys.stderr)
+        which = f"fixture {a.fixture}" if a.fixture else f"fixtures {a.vf}"
+        print(f"… {a.task} task, {which}, {a.seconds:g} s simulated", file=sys.stderr)
     res = run_task(
         a.task,
         a.vf == "on",
@@ -53,6 +56,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
         deadline=a.deadline,
         deadline_misses=a.deadline_misses,
         record=record,
+        fixture=a.fixture,
     )
     if a.json:
         print(json.dumps(res))
@@ -277,6 +281,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     )
     r.add_argument(
         "--vf", choices=("on", "off"), default="on", help="the task's virtual fixture (default on)"
+    )
+    r.add_argument(
+        "--fixture",
+        metavar="NAME",
+        help="run this fixture of the scene on the task's operator instead of the one named "
+        "like the task (a user type from --plugin or the scene's imports included)",
     )
     r.add_argument(
         "--seconds",

@@ -210,6 +210,8 @@ class PumaPlant:
         #: The true tool tip (3,) m as MuJoCo holds it: a view that every step updates, for
         #: per-tick readers (an operator model, a scorer); read it, copy it to keep it.
         self.tip_view = d.site_xpos[self._tip]
+        #: The true tool rotation, row-major (9,), the same kind of view.
+        self.tip_rotation_view = d.site_xmat[self._tip]
 
     def __setstate__(self, state: dict) -> None:
         """A copy (``copy.deepcopy``, pickle) views its own data, not the original's."""

@@ -17,6 +17,7 @@ import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -45,6 +46,7 @@ class LoopStats:
     deadline_faults: int = 0  # faults the "hold" policy latched
     longest_miss_streak: int = 0  # most consecutive periods missed (a long stall counts each)
     missed_periods: int = 0  # whole periods lost to late ticks
+    recording: str | None = None  # the run's recording (LoopRunner's record=), if any
 
     @property
     def realtime_factor(self) -> float:
@@ -90,7 +92,13 @@ class Event:
 
 
 class LoopRunner:
-    """Ticks ``plant`` and ``controller`` at ``rate`` Hz; ``on_tick`` sees every tick."""
+    """Ticks ``plant`` and ``controller`` at ``rate`` Hz; ``on_tick`` sees every tick.
+
+    ``record``: a .parquet file that each :meth:`run` writes whole, one row per tick
+    (docs/recording.md: the true joints and tool tip, the twists, force and fixture
+    diagnostics; ``t`` from the run's start; ``engaged`` where the source gave a twist), with
+    ``record_metadata`` beside the plant's and controller's settings in its metadata.
+    """
 
     def __init__(
         self,
@@ -103,7 +111,14 @@ class LoopRunner:
         deadline: Literal["count", "hold"] = "count",
         deadline_misses: int = 10,
         stop_on_fault: bool = False,
+        record: str | Path | None = None,
+        record_metadata: dict | None = None,
     ) -> None:
+        if record is not None:
+            from vfkit.station.recording import check_record_path
+
+            check_record_path(record)
+        self.record, self.record_metadata = record, dict(record_metadata or {})
         if not (np.isfinite(rate) and rate > 0):
             raise ValueError(f"loop rate must be a finite positive number of Hz, got {rate!r}")
         if abs(1.0 / rate - plant.config.timestep) > 1e-12:
@@ -143,14 +158,32 @@ class LoopRunner:
         gc_was = gc.isenabled()
         if self.paced:
             gc.disable()  # no cyclic-GC pauses inside a paced run (the tick allocates little)
+        rec = self._recorder() if self.record is not None else None
         try:
-            return self._loop(n, plant, ctrl, src)
+            stats = self._loop(n, plant, ctrl, src, rec)
         finally:
+            path = rec.close() if rec is not None else None
             ctrl.deadline_streak = 0  # no loop running: nothing is missing its deadline
             if gc_was:
                 gc.enable()
+        stats.recording = None if path is None else str(path)
+        return stats
 
-    def _loop(self, n: int, plant: PumaPlant, ctrl: Controller, src) -> LoopStats:
+    def _recorder(self):
+        """A recorder for one run, its metadata the settings and the caller's."""
+        from vfkit.station.recording import Recorder
+
+        src = self.source
+        meta = dict(
+            plant=self.plant.config.model_dump(mode="json"),
+            controller=self.controller.cfg.model_dump(mode="json"),
+            paced=self.paced,
+            operator=getattr(src, "__qualname__", type(src).__name__) if src else None,
+        )
+        meta.update(self.record_metadata)
+        return Recorder(self.record, meta)
+
+    def _loop(self, n: int, plant: PumaPlant, ctrl: Controller, src, rec) -> LoopStats:
         tick_ns = np.empty(n, dtype=np.int64)
         ctrl_ns = np.empty(n, dtype=np.int64)
         starts = np.empty(n, dtype=np.int64)
@@ -171,6 +204,7 @@ class LoopRunner:
         paced, on_tick, stop_on_fault = self.paced, self.on_tick, self.stop_on_fault
         t_wall0 = clock()
         deadline = t_wall0
+        t_run0 = plant.t
         for i in range(n):
             if paced:
                 deadline += period_ns
@@ -236,6 +270,21 @@ class LoopRunner:
             ctrl_ns[i] = t2 - t1
             if on_tick is not None:
                 on_tick(t, plant, ctrl)
+            if rec is not None:
+                m, d = ctrl.modes, plant.data
+                rec.add(
+                    t - t_run0,  # s since the run started
+                    d.qpos[:6],
+                    d.qvel[:6],
+                    plant.tip_view,
+                    ctrl.commanded_twist,
+                    ctrl.desired_twist,
+                    ctrl.force_feedback,
+                    ctrl.fixture_diag,
+                    "fault" if m.fault is not None else m.mode.value,
+                    m.fixture,
+                    twist is not None,
+                )
             if stop_on_fault and ctrl.modes.fault is not None:
                 n = i + 1
                 tick_ns, ctrl_ns, starts = tick_ns[:n], ctrl_ns[:n], starts[:n]

@@ -67,11 +67,7 @@ class Recorder:
     def __init__(self, path: str | Path, metadata: dict | None = None, block: int = 2000):
         import pyarrow  # noqa: F401 (fail here, not in the writer thread)
 
-        self.path = Path(path)
-        if self.path.suffix != ".parquet":
-            raise ValueError(f"a recording is a .parquet file, got {self.path.name!r}")
-        if not self.path.parent.is_dir():
-            raise ValueError(f"folder {self.path.parent} does not exist")
+        self.path = check_record_path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.metadata = dict(metadata or {})
         self.block = int(block)
@@ -174,6 +170,16 @@ class Recorder:
             pq.write_table(self._schema().empty_table(), self.partial)
         os.replace(self.partial, self.path)
         return self.path
+
+
+def check_record_path(path: str | Path) -> Path:
+    """``path`` as a recording's file: a .parquet file in a folder that exists."""
+    p = Path(path)
+    if p.suffix != ".parquet":
+        raise ValueError(f"a recording is a .parquet file, got {p.name!r}")
+    if not p.parent.is_dir():
+        raise ValueError(f"folder {p.parent} does not exist")
+    return p
 
 
 def fill_row(r: np.ndarray, t: float, plant, ctrl) -> int:

@@ -8,7 +8,6 @@ the scripted operator work for ``seconds``. Deviations are scored on the real to
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,9 +18,6 @@ from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
 from vfkit.station.loop import LoopRunner
 from vfkit.station.operator import ScriptedOperator
-
-if TYPE_CHECKING:
-    from vfkit.station.recording import Recorder
 
 TASKS = ("plane", "curve", "within")
 #: Longest session (s of simulated time) :func:`run_task` accepts: about 11.6 days.
@@ -75,20 +71,28 @@ def run_task(
     deadline: str = "count",
     deadline_misses: int = 10,
     record: str | None = None,
+    fixture: str | None = None,
+    operator: Operator | None = None,
 ) -> dict:
     """Run one scripted session; returns deviation metrics (mm), loop timing and safety.
 
-    The scene needs a plane ``table``, a curve ``circle`` and (with ``vf``) a fixture named
-    like the task; its ``[plant]`` and ``[controller]`` tables apply unless ``plant_config`` /
-    ``controller_config`` are given. ``seed`` drives the sensor noise and the operator's tremor.
-    ``keep_track`` adds ``"track"``: the tool-tip positions (N, 3) m, one per tick.
-    ``record`` writes every tick to that .parquet file (docs/recording.md) and adds
-    ``"recording"``: its path.
-    ``deadline``/``deadline_misses``: the loop's deadline policy (see
-    :class:`~vfkit.station.loop.LoopRunner`). The result's ``"fault"`` is the reason of a
-    fault latched during the run (the run stops there), else None.
+    The task starts and is scored on the scene's plane ``table`` and curve ``circle`` (the
+    seed's, from seed_tasks.toml, where the scene has none) and, with ``vf``, runs the
+    scene's fixture ``fixture`` (default: the one named like the
+    task; any fixture of the scene may run on any task). Its ``[plant]`` and ``[controller]``
+    tables apply unless ``plant_config`` / ``controller_config`` are given. ``seed`` drives
+    the sensor noise and the scripted operator's tremor. ``operator``: a custom twist source
+    instead of the task's scripted operator, called every tick as ``operator(t, T)`` with t
+    the time since the task started (s) and T the true tool pose (4, 4) (m), returning the
+    commanded twist (6,) [v; ω] (m/s, rad/s) or None (hold); the controller screens it like
+    any master's. ``keep_track`` adds ``"track"``: the tool-tip positions (N, 3) m, one per
+    tick. ``record`` writes every tick to that .parquet file (docs/recording.md) and adds
+    ``"recording"``: its path. ``deadline``/``deadline_misses``: the loop's deadline
+    policy (see :class:`~vfkit.station.loop.LoopRunner`). The result's ``"fault"`` is the
+    reason of a fault latched during the run (the run stops there), else None.
     """
-    scene = _session_scene(task, vf, seed, scene)
+    fixture = _session_fixture(fixture, task, vf, operator)
+    scene = _session_scene(task, vf, seed, scene, fixture)
     pc, cc = _session_configs(scene, seed, seconds, plant_config, controller_config)
     plant = PumaPlant(pc, q0=Q_START)
     ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
@@ -96,47 +100,42 @@ def run_task(
     op = ScriptedOperator(task, plane, curve, seed=seed, dt=pc.timestep)
     start_task_space(plant, ctrl, op.reference(0.0))
     if vf:
-        d = ctrl.fixture_on(task)
+        d = ctrl.fixture_on(fixture)
         if not d.ok:
             raise RuntimeError(d.reason)
     scorer = TrackScore(task, scene, keep_track=keep_track)
-    rec = None
+    meta = None
     if record is not None:
-        from vfkit.station.recording import Recorder
-
         meta = dict(
             task=task,
             condition="vf" if vf else "no_vf",
+            fixture=fixture if vf else None,
             seconds=seconds,
             seed=seed,
             scene=scene.spec.model_dump(mode="json"),
-            controller=cc.model_dump(mode="json"),
-            plant=pc.model_dump(mode="json"),
-            operator="scripted",
+            operator="scripted" if operator is None else _name(operator),
         )
-        rec = Recorder(record, meta)
     op.t0 = plant.t
-    tip = plant.tip_view  # the true tip (the operator's kernel reads it)
     runner = LoopRunner(
         plant,
         ctrl,
-        source=lambda t, c: op.twist(t, tip),
+        source=_source(op, plant, operator),
         paced=paced,
-        on_tick=_observer(scorer, rec, op),
+        on_tick=lambda t, pl, c: scorer.add(pl.tip_view),
         deadline=deadline,
         deadline_misses=deadline_misses,
         stop_on_fault=True,
+        record=record,
+        record_metadata=meta,
     )
-    try:
-        stats = runner.run(seconds)
-    finally:
-        path = rec.close() if rec is not None else None
+    stats = runner.run(seconds)
     st = ctrl.status()
     out = {
         **scorer.result(),
         **stats.summary(),
         "task": task,
         "vf": vf,
+        "fixture": fixture if vf else None,
         "seconds": seconds,
         "seed": seed,
         "fault": ctrl.fault_log[0][1] if ctrl.fault_log else None,
@@ -146,25 +145,71 @@ def run_task(
     }
     if keep_track:
         out["track"] = scorer.track()
-    if path is not None:
-        out["recording"] = str(path)
+    if stats.recording is not None:
+        out["recording"] = stats.recording
     return out
 
 
-def _session_scene(task: str, vf: bool, seed: object, scene: Scene | None) -> Scene:
+#: A custom operator for :func:`run_task`: (t s, tool pose (4, 4)) -> twist (6,) or None.
+Operator = Callable[[float, np.ndarray], object]
+
+
+def _name(f: object) -> str:
+    return getattr(f, "__qualname__", type(f).__name__)
+
+
+def _session_fixture(fixture: object, task: str, vf: bool, operator: object) -> str:
+    """:func:`run_task`'s fixture name (the task's by default) and operator, checked."""
+    if operator is not None and not callable(operator):
+        raise ValueError(
+            f"operator must be a callable (t, T) -> twist (6,), got {type(operator).__name__}"
+        )
+    if fixture is None:
+        return task
+    if not isinstance(fixture, str):
+        raise ValueError(f"fixture must be the name of a scene fixture, got {fixture!r}")
+    if not vf:
+        raise ValueError(f"fixture={fixture!r} needs vf=True (the fixture on)")
+    return fixture
+
+
+def _source(op: ScriptedOperator, plant: PumaPlant, operator: Operator | None):
+    """The session's twist source: the scripted operator on the true tip, or ``operator``
+    on the true tool pose and the time since the task started."""
+    tip = plant.tip_view  # the true tip (the operator's kernel reads it)
+    if operator is None:
+        return lambda t, c: op.twist(t, tip)
+    T = np.eye(4)
+
+    def source(t: float, c: Controller) -> object:
+        T[:3, :3] = plant.tip_rotation_view.reshape(3, 3)
+        T[:3, 3] = tip
+        return operator(t - op.t0, T.copy())
+
+    return source
+
+
+def _session_scene(
+    task: str, vf: bool, seed: object, scene: Scene | None, fixture: str | None = None
+) -> Scene:
     """:func:`run_task`'s task, seed and scene checked (the packaged seed scene when None):
-    a plane ``table``, a curve ``circle`` and, with ``vf``, a fixture named like the task."""
+    a plane ``table``, a curve ``circle`` and, with ``vf``, the fixture ``fixture`` (by
+    default the one named like the task)."""
     if task not in TASKS:
         raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     scene = scene or packaged_scene()
-    if "table" not in scene.planes:
-        raise ValueError("the scene needs a plane named 'table'")
-    if "circle" not in scene.curves:
-        raise ValueError("the scene needs a curve named 'circle'")
-    if vf and task not in scene.fixtures:
-        raise ValueError(f"the scene has no fixture named {task!r}")
+    if "table" not in scene.planes or "circle" not in scene.curves:
+        # the task's geometry from the seed's tasks: a scene of one's own fixtures runs as is
+        seed_tasks = packaged_scene()
+        planes = {"table": seed_tasks.planes["table"], **scene.planes}
+        curves = {"circle": seed_tasks.curves["circle"], **scene.curves}
+        scene = Scene(planes, curves, scene.fixtures, scene.spec)
+    fixture = fixture or task
+    if vf and fixture not in scene.fixtures:
+        have = ", ".join(scene.fixtures) or "none"
+        raise ValueError(f"the scene has no fixture named {fixture!r} (it has: {have})")
     return scene
 
 
@@ -193,34 +238,6 @@ def _session_configs(
             f"{MAX_SESSION_SECONDS:g} s, got {seconds!r}"
         )
     return pc, cc
-
-
-def _observer(
-    scorer: TrackScore, rec: Recorder | None, op: ScriptedOperator
-) -> Callable[[float, PumaPlant, Controller], None]:
-    """The session's tick observer: every tool tip to ``scorer`` and, with a recorder
-    ``rec``, every tick to the recording (its time since the trial started)."""
-
-    def on_tick(t: float, pl: PumaPlant, c: Controller) -> None:
-        tip = pl.tip_view  # copied by the scorer and the recorder
-        scorer.add(tip)
-        if rec is not None:
-            d = pl.data
-            rec.add(
-                t - op.t0,  # s since the trial started
-                d.qpos[:6],
-                d.qvel[:6],
-                tip,
-                c.commanded_twist,
-                c.desired_twist,
-                c.force_feedback,
-                c.fixture_diag,
-                "fault" if c.modes.fault is not None else c.modes.mode.value,
-                c.modes.fixture,
-                True,
-            )
-
-    return on_tick
 
 
 class TrackScore:
