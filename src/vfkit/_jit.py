@@ -59,6 +59,7 @@ KERNEL_SOURCES = (
     "geometry/_kernels.py",
     "fixtures/_kernels.py",
     "fixtures/_prm.py",
+    "fixtures/_terms_kernels.py",
     "control/_kernels.py",
     "control/_layout.py",
     "robot/resolved_rates.py",

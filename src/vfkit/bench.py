@@ -12,6 +12,7 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -113,6 +114,20 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "",
         "`vfkit run --task curve --vf on --seconds 1` wall time over startup_import_s",
     ),
+    "user_law_filter_ratio": (
+        2.0,
+        "max",
+        "",
+        "the tutorial's compiled user fixture (examples/funnel.py FastFunnel).filter over "
+        "PlaneFixture.filter, same samples, same run",
+    ),
+    "user_law_tick_ratio": (
+        2.0,
+        "max",
+        "",
+        "controller tick with FastFunnel on over the tick with the plane fixture on "
+        "(interleaved rounds, same run)",
+    ),
     "study_tick_ratio": (
         1.3,
         "max",
@@ -151,6 +166,11 @@ REPORTED: dict[str, tuple[str, str]] = {
     "floor_rnea_us": ("µs", "Pinocchio's RNEA (median)"),
     "run_tick_us": ("µs", "`vfkit run`'s loop per simulated tick (a fresh process)"),
     "run_startup_s": ("s", "`vfkit run --seconds 1`, wall time"),
+    "user_law_filter_us": ("µs", "FastFunnel.filter (the compiled user fixture, median)"),
+    "user_python_filter_us": ("µs", "Funnel.filter (the same law with terms in Python)"),
+    "user_law_plane_filter_us": ("µs", "PlaneFixture.filter on the same samples"),
+    "user_law_tick_us": ("µs", "controller tick, FastFunnel on (median of rounds)"),
+    "user_law_plane_tick_us": ("µs", "controller tick, plane fixture on (median of rounds)"),
 }
 #: what the deps' import time is measured on
 DEPS_IMPORT = "import mujoco, pinocchio, numba, numpy, scipy"
@@ -215,6 +235,7 @@ def run(
     _bench_vectorised(res, fixtures, rng, quick, say)
     _bench_contour_and_camera(res, say)
     _bench_loops(res, calls, quick, say)
+    _bench_user_law(res, rng, calls, quick, say)
     _bench_teleop(res, quick, say)
     say("reference libraries (raw Pinocchio, Robotics Toolbox)")
     res.update(_references(robot, Q, calls))
@@ -329,6 +350,70 @@ def _bench_loops(res: dict, calls: int, quick: bool, say: Callable[[str], None])
     if not quick:
         say("the default in-silico study (6 users x 3 tasks x (5 + 5) trials of 30 s)")
         res.update(_study())
+
+
+def _funnel_module():
+    """examples/funnel.py (the tutorial's fixture) beside the package's sources, imported."""
+    from pathlib import Path
+
+    from vfkit.plugins import import_plugin
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "funnel.py"
+    if not path.is_file():
+        raise RuntimeError(f"{path} not found: the user-law keys need vfkit's source tree")
+    return sys.modules[import_plugin(str(path))]
+
+
+def _bench_user_law(
+    res: dict, rng: np.random.Generator, calls: int, quick: bool, say: Callable[[str], None]
+) -> None:
+    """The tutorial's funnel, compiled and in Python, against the plane law: per filter call
+    on the same samples, and in the controller tick (rounds interleaved), into ``res``."""
+    from vfkit.fixtures import PlaneFixture
+    from vfkit.geometry import Plane
+
+    say("a compiled user fixture (examples/funnel.py) against the plane law")
+    funnel = _funnel_module()
+    geo = dict(entry=[0.0, 0.0, 0.05], axis=[0.0, 0.0, -1.0], depth=0.1)
+    fast, slow = funnel.FastFunnel(**geo), funnel.Funnel(**geo)
+    plane = PlaneFixture(Plane([0.0, 0.0, 0.0], [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]))
+    P = rng.normal(scale=0.01, size=(calls, 3))
+    T = rng.normal(scale=0.02, size=(calls, 6))
+    # interleaved, so that a noisy machine slows both alike
+    a, b = [], []
+    for _ in range(3):
+        a.append(_median_per_call(lambda i: fast.filter(P[i], T[i]), calls // 3))
+        b.append(_median_per_call(lambda i: plane.filter(P[i], T[i]), calls // 3))
+    res["user_law_filter_us"], res["user_law_plane_filter_us"] = min(a), min(b)
+    res["user_law_filter_ratio"] = min(a) / min(b)
+    res["user_python_filter_us"] = _median_per_call(lambda i: slow.filter(P[i], T[i]), calls // 10)
+    res.update(_user_law_ticks(funnel, seconds=0.5 if quick else 2.0))
+    res["user_law_tick_ratio"] = res["user_law_tick_us"] / res["user_law_plane_tick_us"]
+
+
+def _user_law_ticks(funnel, seconds: float) -> dict:
+    """Medians of the controller tick with FastFunnel and with the plane fixture on, in
+    alternating rounds on one station (the funnel's axis through the tool, down)."""
+    runner = _station(paced=False)
+    ctrl = runner.controller
+    tip = runner.plant.tip()
+    fx = funnel.FastFunnel(entry=tip + [0.0, 0.0, 0.02], axis=[0.0, 0.0, -1.0], depth=0.1)
+    ctrl.fixture_off()
+    d = ctrl.set_fixtures({**ctrl.fixtures, "funnel": fx})
+    if not d.ok:
+        raise RuntimeError(d.reason)
+    rounds: dict[str, list[float]] = {"funnel": [], "plane": []}
+    for _ in range(4):
+        for name in rounds:
+            ctrl.fixture_off()
+            if not ctrl.fixture_on(name).ok:
+                raise RuntimeError(f"fixture {name} refused")
+            stats = runner.run(seconds / 4)
+            rounds[name].append(float(np.median(stats.control_us)))
+    return {
+        "user_law_tick_us": float(np.median(rounds["funnel"])),
+        "user_law_plane_tick_us": float(np.median(rounds["plane"])),
+    }
 
 
 def _bench_teleop(res: dict, quick: bool, say: Callable[[str], None]) -> None:

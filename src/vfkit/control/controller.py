@@ -322,6 +322,8 @@ class Controller:
     def _warm_up(self, fx: Fixture) -> None:
         """Run a fixture's loop entry once outside the loop: its first call loads compiled
         code (milliseconds), which would otherwise stall the first tick it is active."""
+        if getattr(fx, "dt", self.cfg.dt) != self.cfg.dt:
+            fx.dt = self.cfg.dt  # terms(p, v, dt) sees this loop's period
         if id(fx) in self._warm:
             return
         p = np.eye(4)[:3, 3]  # a column view, as the tick passes the tool position

@@ -91,6 +91,24 @@ class Event:
     done: bool = field(default=False)
 
 
+def _record(rec, t: float, plant: PumaPlant, ctrl: Controller, engaged: bool) -> None:
+    """One tick into a recording: ``t`` s since the run started, the true state."""
+    m, d = ctrl.modes, plant.data
+    rec.add(
+        t,
+        d.qpos[:6],
+        d.qvel[:6],
+        plant.tip_view,
+        ctrl.commanded_twist,
+        ctrl.desired_twist,
+        ctrl.force_feedback,
+        ctrl.fixture_diag,
+        "fault" if m.fault is not None else m.mode.value,
+        m.fixture,
+        engaged,
+    )
+
+
 class LoopRunner:
     """Ticks ``plant`` and ``controller`` at ``rate`` Hz; ``on_tick`` sees every tick.
 
@@ -271,20 +289,7 @@ class LoopRunner:
             if on_tick is not None:
                 on_tick(t, plant, ctrl)
             if rec is not None:
-                m, d = ctrl.modes, plant.data
-                rec.add(
-                    t - t_run0,  # s since the run started
-                    d.qpos[:6],
-                    d.qvel[:6],
-                    plant.tip_view,
-                    ctrl.commanded_twist,
-                    ctrl.desired_twist,
-                    ctrl.force_feedback,
-                    ctrl.fixture_diag,
-                    "fault" if m.fault is not None else m.mode.value,
-                    m.fixture,
-                    twist is not None,
-                )
+                _record(rec, t - t_run0, plant, ctrl, twist is not None)
             if stop_on_fault and ctrl.modes.fault is not None:
                 n = i + 1
                 tick_ns, ctrl_ns, starts = tick_ns[:n], ctrl_ns[:n], starts[:n]
