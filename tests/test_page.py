@@ -449,3 +449,16 @@ def test_a_contour_is_drawn_on_the_plane_shown_and_accepted(page_station):
     wait(lambda: st.scene_version == version + 1, timeout=10)
     assert np.allclose(st.scene.curves["circle"].points, contour.points)
     tab.locator("p", has_text="Tool x").first.wait_for(timeout=10_000)  # panel rebuilt
+
+
+def test_text_quoting_a_client_is_shown_as_text_never_run_in_the_tab(page_station):
+    """Found by the attack review: viser compiles markdown as MDX, so a fixture name in a
+    refusal (sent by any client, or by OpenIGTLink) ran as JavaScript in every tab."""
+    st, _, tab = page_station
+    payload = "x{document.title='PWNED'}<img src=q onerror=alert(1)>"
+    st.execute({"cmd": "fixture", "name": payload})
+    refused = tab.locator("p", has_text="Refused —").first
+    refused.wait_for(timeout=5000)
+    wait(lambda: "{document.title='PWNED'}" in refused.inner_text())  # shown as text
+    assert tab.title() != "PWNED" and tab.locator("img[src=q]").count() == 0
+    assert not tab.page_errors

@@ -194,6 +194,41 @@ def test_an_undecodable_frame_drops_that_client_and_leaves_no_ghost(guarded):
     wait(lambda: st.page_controller is None, timeout=10)  # forgotten, not a ghost
 
 
+def test_a_flooding_client_is_dropped_and_odd_requests_get_plain_answers(guarded):
+    """Found by the attack review: 18,000 messages a second from one token holder slowed
+    the page for every tab; a 256-character path answered 500; ``[::1].evil.example``
+    passed the host check."""
+    st, page = guarded
+    wait(lambda: st.page_controller is None, timeout=10)
+    c = ws(page, f"/?token={page.token}")
+    c.recv(timeout=10)
+    frame = camera_message()
+    with pytest.raises(websockets.exceptions.ConnectionClosed) as e:
+        for _ in range(20_000):  # far beyond the burst, faster than any tab
+            c.send(frame)
+        for _ in range(10_000):
+            c.recv(timeout=60)  # closed once the page has read past the burst
+    assert e.value.rcvd is not None and e.value.rcvd.code == 1008
+    wait(lambda: st.page_controller is None, timeout=10)
+    r, _ = get(page, f"/?token={page.token}")
+    session = {"Cookie": r.getheader("Set-Cookie").split(";")[0]}
+    assert get(page, "/" + "a" * 300, session)[0].status == 404
+    r, _ = get(page, f"/?token={page.token}", {"Host": f"[::1].evil.example:{page.port}"})
+    assert r.status == 403
+
+
+def test_the_message_bucket_allows_a_tab_and_stops_a_flood():
+    from vfkit.station.webguard import MESSAGE_BURST, MESSAGE_RATE, MessageBucket
+
+    tab = MessageBucket()
+    assert all(tab.take(i / 240.0) for i in range(240 * 60))  # a minute at 240/s
+    flood = MessageBucket()
+    taken = [flood.take(i / 20_000.0) for i in range(2_000)]  # 20,000/s
+    first_refused = taken.index(False)
+    assert MESSAGE_BURST < first_refused < MESSAGE_BURST * 1.1
+    assert MESSAGE_RATE > 240.0
+
+
 def still(st, act) -> float:
     """The true tool's displacement (m) over ``act()`` and half a second after it."""
     held = st.plant.tip().copy()

@@ -52,6 +52,15 @@ def engaged_hand(st, port):
         hand.close()
 
 
+def back_to_task_space(st):
+    """After an e-stop: acknowledge, motors on (their soft start), task space."""
+    for name, req in (("ack", st.ctrl.acknowledge), ("motors", st.ctrl.enable_motors)):
+        st.request(name, req)
+        time.sleep(0.8)
+    st.request("task", st.ctrl.task_mode)
+    wait_for(lambda: st.ctrl.modes.mode.value == "task")
+
+
 def drops(st, reason):
     return st.dropped().get(reason, 0)
 
@@ -179,12 +188,34 @@ def test_an_estop_from_any_connection_is_honoured(station):
     finally:
         owner.close()
         bystander.close()
-    # back to task space for the tests after this one
-    for name, req in (("ack", st.ctrl.acknowledge), ("motors", st.ctrl.enable_motors)):
-        st.request(name, req)
-        time.sleep(0.8)
-    st.request("task", st.ctrl.task_mode)
-    wait_for(lambda: st.ctrl.modes.mode.value == "task")
+    back_to_task_space(st)  # for the tests after this one
+
+
+def test_an_estop_gets_through_even_when_every_slot_is_held(station):
+    """Found by the attack review: clients holding every slot kept an e-stop out."""
+    st, port = station
+    holders = [IGTLClient(port=port) for _ in range(4)]  # each says Hello: proven, kept
+    late = None
+    try:
+        for h in holders:
+            wait_for(lambda h=h: h.status() is not None)
+        refused0 = drops(st, "refused: connection limit")
+        late = _raw(port)
+        late.sendall(string_message("StationCommand", {"motors": False}))  # only a stop
+        wait_for(lambda: drops(st, "refused: connection limit") > refused0)
+        assert _closed_by_peer(late) and st.ctrl.modes.fault is None
+        assert st.ctrl.modes.mode.value == "task"  # the motors stayed on
+        late.close()
+        late = _raw(port)
+        late.sendall(string_message("StationCommand", {"estop": True}))
+        wait_for(lambda: st.ctrl.modes.fault is not None)
+        assert _closed_by_peer(late)
+    finally:
+        for h in holders:
+            h.close()
+        if late is not None:
+            late.close()
+    back_to_task_space(st)
 
 
 def test_while_a_page_is_in_charge_openigtlink_can_only_stop(station):

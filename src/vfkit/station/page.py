@@ -91,6 +91,7 @@ from vfkit.station.page_view import (
     _panel_pose,
     _plane_axes,
     _quat_wxyz,
+    _set,
     describe_error,
     deviation_colours,
     gap_summary,
@@ -273,7 +274,7 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         for state in list(self._clients.values()):
             if "camera_img" in state:
                 state["camera_img"].image = small
-                state["camera_text"].content = text
+                _set(state["camera_text"], "content", text)
 
     def _draw_tissue(self, surf) -> None:
         """The registered tissue as a mesh over the registered patch."""

@@ -15,6 +15,7 @@ from vfkit.station.page_view import (
     DRAW_POINTS_MAX,
     DRAW_REACH,
     _panel_pixel,
+    _set,
 )
 
 
@@ -137,7 +138,7 @@ class PageDrawing:
         with self._lock:
             state = self._clients.get(self._controller) if self._controller is not None else None
         if state is not None and "contour" in state:
-            state["contour"].content = text
+            _set(state["contour"], "content", text)
 
     def _finish_drawing(self) -> None:
         """Close the clicked polygon, densify it every 0.5 mm and propose it: the station
@@ -197,4 +198,4 @@ class PageDrawing:
             self._drawn = None
         for state in list(self._clients.values()):
             if "contour" in state:
-                state["contour"].content = text
+                _set(state["contour"], "content", text)

@@ -32,6 +32,7 @@ from vfkit.station.page_view import (
     READOUT_PERIOD,
     _quat_wxyz,
     _set,
+    markdown_safe,
 )
 
 #: How long a success stays beside the control that asked for it (s).
@@ -97,7 +98,7 @@ class PagePanel:
         """The drive panel: what a first run needs, at the top."""
         gui, s, cid = p.gui, p.s, p.cid
         banner = gui.add_button("…", color="gray")
-        help_md = gui.add_markdown(_help_text(s))
+        help_md = gui.add_markdown(markdown_safe(_help_text(s)))
         engage = gui.add_button("Engage", color="green")
         estop = gui.add_button("Emergency stop", color="red")
         ack = gui.add_button("Acknowledge", color="gray")  # yellow while a fault waits

@@ -265,8 +265,24 @@ def _no_share(verbose: bool = True) -> None:
     return None
 
 
+#: Characters that viser's markdown (MDX, compiled in the browser) reads as code or markup
+#: tags: escaped in every text the station shows, so that a name or reason quoting what a
+#: client sent (a fixture name, a scene path, an OpenIGTLink command) renders as text and is
+#: never run as JavaScript in the tabs.
+_MDX_SPECIAL = str.maketrans({c: "\\" + c for c in "\\{}<>"})
+
+
+def markdown_safe(text: str) -> str:
+    """``text`` for a markdown handle: backslashes, braces and angle brackets escaped
+    (markdown emphasis and tables stay); see :data:`_MDX_SPECIAL`."""
+    return str(text).translate(_MDX_SPECIAL)
+
+
 def _set(handle, attr: str, value) -> None:
-    """Assign a GUI handle's property only when it changes (each assignment is a message)."""
+    """Assign a GUI handle's property only when it changes (each assignment is a message);
+    a markdown handle's ``content`` is made safe (:func:`markdown_safe`)."""
+    if attr == "content":
+        value = markdown_safe(value)
     if getattr(handle, attr) != value:
         setattr(handle, attr, value)
 

@@ -18,7 +18,9 @@ that server while viser starts it (:meth:`PageGuard.installed`), so that
   (:meth:`PageGuard.pong_age`): the page's watchdog is the controlling client's own
   liveness, not a browser timer that background tabs throttle;
 - a frame that does not decode as a viser message closes that connection (counted), so
-  viser runs its disconnect callbacks and no ghost client is left;
+  viser runs its disconnect callbacks and no ghost client is left; so does a connection
+  that sends more than :data:`MESSAGE_RATE` messages a second (beyond a burst of
+  :data:`MESSAGE_BURST`), which would otherwise slow the page for every tab;
 - every HTTP answer carries a content security policy (:func:`security_headers`): the page
   loads and connects to nothing but the station (viser's bundled page asks Google's tag
   manager for a script; the browser refuses it) and no other site may frame it.
@@ -44,6 +46,32 @@ from urllib.parse import parse_qs, unquote, urlsplit
 #: (The page stops the controller's handle after 1 s without a pong; the socket itself is
 #: closed only after PONG_TIMEOUT, so a page process that is briefly slow keeps its tabs.)
 PING_PERIOD, PONG_TIMEOUT = 0.1, 5.0
+#: Messages a page connection may send: a sustained rate (1/s) and a burst. A tab dragging
+#: the handle and moving the view sends about 120/s (240/s on a 120 Hz display); the page
+#: process handles some 700/s on a 2-core machine, so a connection beyond this rate is
+#: closed (counted in ``flooded``): no token holder can wedge the page for the others.
+MESSAGE_RATE, MESSAGE_BURST = 300.0, 600.0
+
+
+class MessageBucket:
+    """A token bucket: :meth:`take` is False once more than ``burst`` messages beyond the
+    sustained ``rate`` (1/s) have come."""
+
+    def __init__(self, rate: float = MESSAGE_RATE, burst: float = MESSAGE_BURST) -> None:
+        self.rate, self.burst = float(rate), float(burst)
+        self.tokens, self.last = self.burst, None
+
+    def take(self, now: float) -> bool:
+        """One message at ``now`` (s, monotonic): whether it is within the rate."""
+        if self.last is not None:
+            self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        self.tokens -= 1.0
+        return self.tokens >= 0.0
+
+
+#: Session cookies kept (the oldest are forgotten beyond this: that tab logs in anew).
+MAX_SESSIONS = 256
 COOKIE = "vfkit_session"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
@@ -57,7 +85,11 @@ def _host_name(host_header: str) -> str:
     """The host of a Host header, without its port, lower case ("[::1]:80" → "::1")."""
     h = host_header.strip().lower()
     if h.startswith("["):
-        return h[1 : h.find("]")] if "]" in h else h
+        end = h.find("]")
+        rest = h[end + 1 :] if end >= 0 else ""
+        if end < 0 or not (rest == "" or (rest[0] == ":" and rest[1:].isdigit())):
+            return h  # "[::1].evil.example": no host of ours
+        return h[1:end]
     return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
 
 
@@ -71,10 +103,11 @@ class PageGuard:
     def __init__(self, token: str | None, hosts: tuple[str, ...] | list[str] = ()) -> None:
         self.token = token
         self.hosts = {h.lower() for h in (*LOOPBACK_HOSTS, *hosts) if h}
-        self._sessions: set[str] = set()
+        self._sessions: dict[str, None] = {}  # in the order they were made
         self._lock = threading.Lock()
         self.refused: dict[str, int] = {"host": 0, "origin": 0, "token": 0, "repeated": 0}
         self.undecodable = 0  # connections closed for a frame that did not decode
+        self.flooded = 0  # connections closed for sending too many messages
         self._pongs: dict[int, float] = {}  # id(connection) → monotonic time of its last pong
         self._by_client: dict[int, object] = {}  # viser's client id → connection
         self._next_client = 0
@@ -105,7 +138,9 @@ class PageGuard:
     def _new_session(self) -> str:
         s = secrets.token_urlsafe(24)
         with self._lock:
-            self._sessions.add(s)
+            self._sessions[s] = None
+            while len(self._sessions) > MAX_SESSIONS:
+                del self._sessions[next(iter(self._sessions))]
         return s
 
     # ------------------------------------------------------------------ requests
@@ -183,9 +218,14 @@ class PageGuard:
         from websockets.exceptions import ConnectionClosedError
 
         recv = connection.recv
+        bucket = MessageBucket()
 
         async def checked(*args, **kwargs):
             raw = await recv(*args, **kwargs)
+            if not bucket.take(time.monotonic()):
+                self.flooded += 1
+                await connection.close(1008, "too many messages")
+                raise ConnectionClosedError(None, None) from None
             try:
                 if not isinstance(raw, bytes):
                     raise TypeError("a text frame")
@@ -313,9 +353,9 @@ def _served_file(path: str) -> bool:
     root = _client_root()
     try:
         target = (root / rel).resolve()
-    except (OSError, ValueError):
+        return target.is_relative_to(root) and target.is_file()
+    except (OSError, ValueError):  # a name too long for the file system, ...
         return False
-    return target.is_relative_to(root) and target.is_file()
 
 
 #: Headers the guard decides on: a request that repeats one is refused (400).

@@ -188,7 +188,9 @@ class IGTLServer:
     counted in :attr:`stream_dropped`); a client that does not take a frame within
     ``send_timeout`` s is disconnected. At most ``max_clients`` connections: a newcomer
     beyond them displaces the oldest connection that has not yet sent a complete valid
-    message, or is refused when every one has. A connection is closed when its first
+    message, or is refused when every one has: then only its first message is read, and
+    passed on if it is the emergency stop (so that no number of connections can keep an
+    e-stop out). A connection is closed when its first
     complete valid message has not come ``header_timeout`` s after it connected, when a
     message once begun is not complete within ``header_timeout`` s (byte at a time, half
     open), and when it has been silent for ``idle_timeout`` s. With ``allow`` (networks, see
@@ -241,6 +243,8 @@ class IGTLServer:
         self.connections = 0  # accepted in all
         self.refused = 0  # refused (limit or address)
         self.stream_dropped = 0  # stream frames dropped for a newer one
+        self.estop_only = 0  # e-stops taken from connections beyond the limit
+        self._estop_waiting = 0
         threading.Thread(target=self._accept, name="igtl-accept", daemon=True).start()
 
     def _allowed(self, addr: str) -> bool:
@@ -263,21 +267,25 @@ class IGTLServer:
                 self.on_drop("refused: address not allowed")
                 _close(conn)
                 continue
-            displaced = None
+            displaced, full = None, False
             with self._lock:
                 if len(self._clients) >= self.max_clients:
                     unproven = [c for c in self._clients if c.last_valid is None]
-                    if not unproven:
+                    full = not unproven
+                    if full:
                         self.refused += 1
-                        self.on_drop("refused: connection limit")
-                        _close(conn)
-                        continue
-                    displaced = min(unproven, key=lambda c: c.connected_at)
-                    self._clients.remove(displaced)
-                self._next_id += 1
-                c = _Client(self._next_id, conn, peer[0], self.queue_frames)
-                self._clients.append(c)
-                self.connections += 1
+                    else:
+                        displaced = min(unproven, key=lambda c: c.connected_at)
+                        self._clients.remove(displaced)
+                if not full:
+                    self._next_id += 1
+                    c = _Client(self._next_id, conn, peer[0], self.queue_frames)
+                    self._clients.append(c)
+                    self.connections += 1
+            if full:  # outside the lock: the e-stop reader takes it too
+                self.on_drop("refused: connection limit")
+                self._estop_only(conn)
+                continue
             if displaced is not None:
                 self.on_drop("closed: displaced (no valid message yet)")
                 self._end(displaced)
@@ -288,6 +296,36 @@ class IGTLServer:
             conn.setblocking(False)
             threading.Thread(target=self._read, args=(c,), name="igtl-read", daemon=True).start()
             threading.Thread(target=self._write, args=(c,), name="igtl-write", daemon=True).start()
+
+    def _estop_only(self, conn: socket.socket) -> None:
+        """A connection beyond the limit may still stop the arm: its first message, if it
+        comes within :data:`ESTOP_ONLY_WAIT` s and is ``StationCommand`` {"estop": true},
+        is handed on (as connection 0, which owns nothing); then it is closed. At most
+        :data:`ESTOP_ONLY_MAX` such connections at once (more are closed at once)."""
+        with self._lock:
+            if self._estop_waiting >= ESTOP_ONLY_MAX:
+                _close(conn)
+                return
+            self._estop_waiting += 1
+
+        def wait_for_estop() -> None:
+            try:
+                conn.setblocking(False)
+                deadline = time.monotonic() + ESTOP_ONLY_WAIT
+                msg, _ = read_message(conn, deadline, ESTOP_ONLY_WAIT)
+                if msg is not None and is_estop(msg):
+                    self.estop_only += 1
+                    self.on_message(msg, self.clock(), 0)
+            except (ReadTimeout, ProtocolError, ConnectionError, OSError, ValueError):
+                pass
+            except Exception as e:  # a handler bug must not kill this thread's caller
+                self.on_drop(f"handler raised {type(e).__name__}")
+            finally:
+                _close(conn)
+                with self._lock:
+                    self._estop_waiting -= 1
+
+        threading.Thread(target=wait_for_estop, name="igtl-estop-only", daemon=True).start()
 
     def _read(self, c: _Client) -> None:
         try:
@@ -398,6 +436,20 @@ def _close(sock: socket.socket) -> None:
         sock.close()
     except OSError:
         pass
+
+
+#: How long a connection beyond the limit may take to send its e-stop (s), and how many
+#: such connections wait at once.
+ESTOP_ONLY_WAIT = 2.0
+ESTOP_ONLY_MAX = 8
+
+
+def is_estop(msg: MessageBase) -> bool:
+    """Whether ``msg`` is ``StationCommand`` {"estop": true}."""
+    if msg.device_name != "StationCommand" or msg.message_type != "STRING":
+        return False
+    d = _json_object(msg.string)
+    return d is not None and d == {"estop": True}
 
 
 #: ``StationCommand`` payloads and the station commands they become (docs/teleop.md).
