@@ -377,36 +377,65 @@ def test_a_screenshot_shows_the_page(page_station):
 
 
 def test_a_live_study_is_prompted_and_started_from_the_page(browser, tmp_path):
+    from vfkit.station.questionnaire import TLX_SCALES
     from vfkit.study.live import LiveStudy
     from vfkit.study.protocol import StudyConfig
 
-    st = LiveStation("plane", vf=False)
+    st = LiveStation("plane", vf=False, master=page_master())
     study = LiveStudy(st, StudyConfig(users=1, trials=2, seconds=0.3, seed=1), tmp_path / "s")
     page = st.serve_page(port=_free_port())
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
+
+    def trial() -> None:
+        """Start trial, wait at the start point, Engage: the recording begins."""
+        tab.get_by_role("button", name="Start trial").click()
+        tab.locator("p", has_text="At the start.").first.wait_for(timeout=20_000)
+        assert study.state == "ready" and not st.engaged
+        assert tab.get_by_role("button", name="Start trial").is_disabled()
+        tab.get_by_role("button", name="Engage", exact=True).click()
+
     try:
         tab = browser.new_page(viewport={"width": 1280, "height": 800})
         tab.goto(page.url)
         prompt = tab.locator("p", has_text="Next:").first
         prompt.wait_for(timeout=60_000)
-        assert "trial 1 of 12" in prompt.inner_text()
-        tab.get_by_role("button", name="Start trial").click()
+        assert "trial 1 of 12" in prompt.inner_text() and "blue circle" in prompt.inner_text()
+        assert prompt.bounding_box()["y"] < 300  # the study at the top of the panel
+        assert tab.get_by_role("button", name="Abort trial").is_disabled()
+        trial()
         wait(lambda: len(study.results) == 1, timeout=20)
         tab.locator("p", has_text="1/12 trials written").first.wait_for(timeout=10_000)
+        assert "weighted deviation" in tab.locator("p", has_text="1/12 trials").first.inner_text()
         assert "trial 2 of 12" in tab.locator("p", has_text="Next:").first.inner_text()
         submit = tab.get_by_role("button", name="Submit questionnaire")
         assert not submit.is_visible()  # asked only once a block is done
-        tab.get_by_role("button", name="Start trial").click()
+        trial()
         wait(lambda: study.state == "questionnaire", timeout=20)
         tab.locator("p", has_text="Questionnaire:").first.wait_for(timeout=10_000)
         submit.wait_for(state="visible", timeout=10_000)
+        submit.click()  # nothing moved yet: the page says which
+        tab.locator("p", has_text="Move every slider first").first.wait_for(timeout=5000)
+        sliders = tab.get_by_role("slider")
+        for i in range(len(TLX_SCALES)):
+            sliders.nth(i).focus()
+            tab.keyboard.press("ArrowRight")  # 50 -> 55
+            tab.wait_for_timeout(150)  # beyond the page's 50 ms sender
+        check = tab.locator("p", has_text="Check:").first
+
+        def checked() -> bool:  # Submit again until the station holds every slider's move
+            submit.click()
+            tab.wait_for_timeout(300)
+            return check.is_visible()
+
+        wait(checked, timeout=15)
+        assert check.inner_text().count("55") == len(TLX_SCALES)
         out = ROOT / "out"
         out.mkdir(exist_ok=True)
         tab.screenshot(path=str(out / "study_tlx.png"))
-        submit.click()
+        tab.get_by_role("button", name="Confirm ratings").click()
         wait(lambda: study.state == "waiting", timeout=20)
-        assert study.tlx["u01-plane-no_vf"]["raw_tlx"] == 50.0  # the sliders as they start
+        assert study.tlx["u01-plane-no_vf"]["raw_tlx"] == 55.0  # what the page showed
         tab.locator("p", has_text="trial 3 of 12").first.wait_for(timeout=10_000)
         submit.wait_for(state="hidden", timeout=10_000)
         tab.close()

@@ -197,8 +197,8 @@ def test_an_engage_during_a_stop_or_outside_task_space_is_refused_with_the_recov
     st.execute({"cmd": "ack"})
     st._source(0.0, st.ctrl)
     page(False)
-    page(True)  # acknowledged, but in joint space now
-    assert not st.engaged and "press Task space" in st.refused[-1][1]
+    page(True)  # acknowledged, but the stop turned the motors off
+    assert not st.engaged and "press Motors on, then Task space" in st.refused[-1][1]
     n = st.refused_total
     page(True)  # held on: no new press, no new refusal
     assert st.refused_total == n
@@ -207,6 +207,9 @@ def test_an_engage_during_a_stop_or_outside_task_space_is_refused_with_the_recov
     loop = LoopRunner(st.plant, st.ctrl, source=st._source)
     st.execute({"cmd": "motors_on"})
     loop.run(0.6)  # the motors ramp in
+    page(False)
+    page(True)  # motors on, in joint space
+    assert not st.engaged and "joint space: press Task space" in st.refused[-1][1]
     st.execute({"cmd": "task_space"})
     loop.run(0.01)
     assert st.ctrl.mode.value == "task", st.refused[-1]

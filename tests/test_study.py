@@ -378,21 +378,59 @@ def test_a_gain_sweep_reports_deviation_against_task_time(tmp_path):
         run_sweep(cfg.model_copy(update={"values": [-1.0]}), tmp_path / "y")
 
 
+class _Hand:
+    """A page master streaming a still handle from a thread: ``engage`` as set, released
+    and pressed again by :meth:`fresh_engage`."""
+
+    def __init__(self, ch) -> None:
+        import threading
+
+        from vfkit.teleop.netproc import POSE
+
+        self.engage, self._stop = False, threading.Event()
+        self.T = np.eye(4)  # the handle's pose: moving it moves an engaged tool
+        self.speed = 0.0  # m/s along x
+
+        def stream() -> None:
+            last = time.perf_counter()
+            while not self._stop.is_set():
+                now = time.perf_counter()
+                self.T[0, 3] += self.speed * (now - last)
+                last = now
+                ch.put(POSE, now, now, self.engage, False, self.T.copy())
+                time.sleep(0.01)
+
+        self._th = threading.Thread(target=stream, daemon=True)
+        self._th.start()
+
+    def fresh_engage(self) -> None:
+        self.engage = False
+        time.sleep(0.1)
+        self.engage = True
+
+    def close(self) -> None:
+        self._stop.set()
+        self._th.join(timeout=5)
+
+
 def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
     import threading
 
     from vfkit.station.live import LiveStation
     from vfkit.station.questionnaire import TLX_SCALES
     from vfkit.study.live import LiveStudy
+    from vfkit.teleop import MasterConfig
     from vfkit.teleop.netproc import Channel
 
-    st = LiveStation("plane", vf=False)
+    # a 0.5 s watchdog: the hand streams from a thread of the loop's own process
+    st = LiveStation("plane", vf=False, master=MasterConfig(timeout=0.5), master_source="page")
     ch = Channel()
     st.attach(ch)
     cfg = StudyConfig(users=1, trials=2, seconds=0.3, seed=1)
     study = LiveStudy(st, cfg, tmp_path / "live")
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
+    hand = _Hand(ch)
 
     def wait(pred, timeout=20.0):
         t0 = time.monotonic()
@@ -404,7 +442,14 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         y = st.status()["study"]
         assert y["state"] == "waiting" and y["total"] == 12 and "trial 1 of 12" in y["prompt"]
         first = y["name"]
+        hand.fresh_engage()  # engaged before Start trial: the trial waits for a new press
         ch.put_command({"cmd": "trial_start"})
+        wait(lambda: study.state == "ready")
+        start = st.plant.tip().copy()  # the task's start point, reached by a joint move
+        assert not st.engaged and st.ctrl.modes.mode.value == "task"
+        time.sleep(0.3)
+        assert study.state == "ready"  # nothing is recorded before the fresh engage
+        hand.fresh_engage()
         wait(lambda: study.state == "running")
         ch.put_command({"cmd": "fixture", "name": "curve"})  # would change the condition
         wait(lambda: st.refused_total >= 1)
@@ -413,14 +458,33 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         wait(lambda: study.state == "waiting")
         assert study.status()["name"] == first and not list((tmp_path / "live/trials").iterdir())
         n0 = st.refused_total
-        ch.put_command({"cmd": "joint_space"})
+        ch.put_command({"cmd": "trial_start"})  # engaged for a sixth of it: not counted
+        wait(lambda: study.state == "ready")
+        hand.fresh_engage()
+        wait(lambda: study.state == "running")
+        hand.engage = False
+        wait(lambda: st.refused_total >= n0 + 1)
+        assert "engaged for" in st.refused[-1][1] and "not counted" in st.refused[-1][1]
+        assert study.state == "waiting" and study.status()["name"] == first
+        hand.fresh_engage()  # the tool driven 10 mm away from the start
+        wait(lambda: st.engaged)
+        hand.speed = 0.02  # m/s
+        wait(lambda: np.linalg.norm(st.plant.tip() - start) > 0.008)
+        hand.speed = 0.0
+        hand.engage = False
+        n0 = st.refused_total
+        ch.put_command({"cmd": "motors_off"})
         ch.put_command({"cmd": "trial_start"})
         wait(lambda: st.refused_total >= n0 + 1)
-        assert "must be in task space" in st.refused[-1][1]
-        wait(lambda: not st.ctrl.modes.moving)  # joint space settles first
+        assert "must have its motors on" in st.refused[-1][1]
+        ch.put_command({"cmd": "motors_on"})
+        wait(lambda: st.ctrl.modes.motors.all() and st.ctrl.modes.ready.all())
         ch.put_command({"cmd": "task_space"})
         wait(lambda: st.ctrl.modes.mode.value == "task")
         ch.put_command({"cmd": "trial_start"})  # an emergency stop ends a trial uncounted
+        wait(lambda: study.state == "ready")
+        assert np.linalg.norm(st.plant.tip() - start) < 0.002  # brought back to the start
+        hand.fresh_engage()
         wait(lambda: study.state == "running")
         ch.put_command({"cmd": "estop"})
         wait(lambda: study.state == "waiting")
@@ -436,12 +500,14 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
             name = study.status()["name"]
             cond = study.status()["condition"]
             ch.put_command({"cmd": "trial_start"})
-            wait(lambda: study.state == "running")
+            wait(lambda: study.state == "ready")
             want = study.current.task if cond == "vf" else None
             assert st.ctrl.modes.fixture == want  # the condition's fixture, switched for it
+            hand.fresh_engage()
             wait(lambda k=k: len(study.results) == k + 1)
-            _, meta = read_recording(tmp_path / "live" / "trials" / f"{name}.parquet")
+            table, meta = read_recording(tmp_path / "live" / "trials" / f"{name}.parquet")
             assert meta["live"] is True and meta["condition"] == cond
+            assert all(table.column("engaged").to_pylist())  # engaged throughout, as recorded
             assert meta["metrics"]["lap_time_s"] is None or meta["metrics"]["lap_time_s"] > 0
             if k % 2 == 0:  # the block goes on: no questionnaire yet
                 wait(lambda: study.state == "waiting")
@@ -471,9 +537,12 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         assert all(t["participants"] == 1 for t in res["tlx"]["tests"])
         report = (tmp_path / "live" / "report.html").read_text()
         assert "Workload (NASA-TLX)" in report and "Task completion time" in report
+        assert res["live"] is True and "with participants" in report
+        assert "in silico" not in report and "Calibration" not in report
         ch.put_command({"cmd": "trial_start"})
         wait(lambda: "every trial of the study is done" in st.refused[-1][1])
     finally:
+        hand.close()
         st.stop()
         th.join(timeout=10)
         st.close()

@@ -452,7 +452,8 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
     sy.add_argument(
         "--seconds",
         type=_seconds(600.0),
-        help="simulated seconds per trial (the scene's [trial] seconds, else 30)",
+        help="seconds per trial: simulated, or with --live the paced loop's (the scene's "
+        "[trial] seconds, else 30)",
     )
     sy.add_argument(
         "--scene",

@@ -119,7 +119,7 @@ class StationCommands:
             self.refuse(shown, f"unknown command (accepted: {accepted})")
             return
         label = c.get("label") if isinstance(c.get("label"), str) else name.replace("_", " ")
-        running = self.study is not None and self.study.state == "running"
+        running = self.study is not None and self.study.state in ("positioning", "ready", "running")
         if running and name in _LOCKED_DURING_TRIAL:
             self.refuse(label, "a trial is running: abort it first (its condition is fixed)")
             return

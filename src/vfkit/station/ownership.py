@@ -122,6 +122,8 @@ class StationOwnership:
         m = self.ctrl.modes
         if m.fault:
             return f"the station is stopped ({m.fault}): acknowledge first, then engage"
+        if not (m.motors.any() and m.ready[m.motors].all()):
+            return "the motors are off: press Motors on, then Task space, then engage"
         if m.mode is not Mode.TASK:
             return f"the station is in {m.mode.value} space: press Task space, then engage"
         return None

@@ -69,9 +69,9 @@ class PagePanel:
         st = _ControllerOnly(self, cid)
         p = _Panel(client.gui, st, cid, state, st.status(), near={})
         state["near"] = p.near
-        self._panel_drive(p)
-        if p.s.get("study") is not None:  # vfkit study --live: the next trial's prompt
+        if p.s.get("study") is not None:  # vfkit study --live: the trial first, at the top
             self._panel_study(p)
+        self._panel_drive(p)
         self._panel_modes(p)
         self._panel_fixture(p)
         self._panel_view(p, client)
@@ -152,28 +152,90 @@ class PagePanel:
         with p.gui.add_folder("Study"):
             p.state["study"] = p.gui.add_markdown("…")
             start_trial = p.gui.add_button("Start trial", color="green")
-            abort_trial = p.gui.add_button("Abort trial")
+            abort_trial = p.gui.add_button("Abort trial", disabled=True)
             # the NASA-TLX after each block, shown only while it is asked
             tlx = p.gui.add_folder("NASA-TLX", visible=False)
             with tlx:
                 p.gui.add_markdown(
-                    "0 = very low, 100 = very high (performance: 0 = perfect, 100 = failure)"
+                    "0 = very low, 100 = very high (performance: 0 = perfect, 100 = failure). "
+                    "Move every slider."
                 )
                 sliders = {k: p.gui.add_slider(TLX_LABELS[k], 0, 100, 5, 50) for k in TLX_SCALES}
                 submit = p.gui.add_button("Submit questionnaire", color="blue")
-        p.state.update(tlx_folder=tlx, tlx_sliders=sliders, start_trial=start_trial)
+                note = p.gui.add_markdown("")
+                confirm = p.gui.add_button("Confirm ratings", color="green", visible=False)
+        p.state.update(
+            tlx_folder=tlx,
+            tlx_sliders=sliders,
+            tlx_note=note,
+            tlx_confirm=confirm,
+            tlx_touched=set(),
+            start_trial=start_trial,
+            abort_trial=abort_trial,
+        )
         start_trial.on_click(p.send("trial_start", "start trial"))
         abort_trial.on_click(p.send("trial_abort", "abort trial"))
 
+        def moved(key: str):
+            def on_update(e) -> None:
+                if getattr(e, "client", None) is None:
+                    return  # the page resetting it, not the participant
+                p.state["tlx_touched"].add(key)
+                confirm.visible = False  # a change: check the ratings again
+                _set(note, "content", "")
+
+            return on_update
+
+        for key, sl in sliders.items():
+            sl.on_update(moved(key))
+
         @submit.on_click
         def _(_e) -> None:
+            # the page's sender keeps only the newest of updates 50 ms apart, so a slider
+            # moved just before another may never have reached the station: every slider
+            # must have been received, and the participant checks what the station holds
+            missing = [TLX_LABELS[k] for k in TLX_SCALES if k not in p.state["tlx_touched"]]
+            if missing:
+                _set(note, "content", f"Move every slider first (not yet: {', '.join(missing)}).")
+                return
+            got = {k: int(round(float(sl.value))) for k, sl in sliders.items()}
+            for k, sl in sliders.items():
+                sl.value = got[k]  # the page shows what the station holds
+            shown = " · ".join(f"{TLX_LABELS[k]} **{got[k]}**" for k in TLX_SCALES)
+            _set(note, "content", f"Check: {shown}. Press *Confirm ratings*, or move a slider.")
+            p.state["tlx_pending"] = got
+            confirm.visible = True
+
+        @confirm.on_click
+        def _(_e) -> None:
             now = time.monotonic()
-            if now - p.state.get("tlx_sent_at", -1e9) < 1.0:  # a double click: sent once
+            got = p.state.get("tlx_pending")
+            if got is None or now - p.state.get("tlx_sent_at", -1e9) < 1.0:  # sent once
                 return
             p.state["tlx_sent_at"] = now
-            scores = {k: int(round(float(sl.value))) for k, sl in sliders.items()}
+            confirm.visible = False
             block = p.state.get("tlx_block")  # an answer for the block the page shows
-            p.st.send("tlx", label="questionnaire", scores=scores, block=block)
+            p.st.send("tlx", label="questionnaire", scores=got, block=block)
+
+    @staticmethod
+    def _follow_study(state: dict, y: dict) -> None:
+        """The Study folder for the study's status ``y``: its prompt, the questionnaire
+        while it is asked (reset for each new block), and which buttons apply."""
+        _set(state["study"], "content", _study_text(y))
+        asked = y["state"] == "questionnaire"
+        block = (y.get("tlx") or {}).get("block") if asked else None
+        if block is not None and block != state.get("tlx_block"):
+            for sl in state["tlx_sliders"].values():  # a new block: from the middle
+                sl.value = 50
+            state["tlx_touched"].clear()
+            state["tlx_pending"] = None
+            _set(state["tlx_note"], "content", "")
+            _set(state["tlx_confirm"], "visible", False)
+        state["tlx_block"] = block if asked else state.get("tlx_block")
+        _set(state["tlx_folder"], "visible", asked)
+        _set(state["start_trial"], "disabled", y["state"] != "waiting")
+        busy = y["state"] in ("positioning", "ready", "running")
+        _set(state["abort_trial"], "disabled", not busy)
 
     @staticmethod
     def _panel_modes(p: _Panel) -> None:
@@ -468,15 +530,7 @@ class PagePanel:
                 _set(state["record_button"], "label", label)
                 _set(state["record_button"], "color", "red" if now_rec else None)
             if "study" in state and s.get("study") is not None:
-                _set(state["study"], "content", _study_text(s["study"]))
-                asked = s["study"]["state"] == "questionnaire"
-                block = (s["study"].get("tlx") or {}).get("block") if asked else None
-                if block is not None and block != state.get("tlx_block"):
-                    for sl in state["tlx_sliders"].values():  # a new block: from the middle
-                        sl.value = 50
-                state["tlx_block"] = block if asked else state.get("tlx_block")
-                _set(state["tlx_folder"], "visible", asked)
-                _set(state["start_trial"], "disabled", asked)  # the questionnaire first
+                self._follow_study(state, s["study"])
             for i, b in enumerate(state.get("targets", ())):
                 if not state["edited"][i] and float(b.value) != float(q_deg[i]):
                     state["targets_shown"][i] = float(q_deg[i])

@@ -82,6 +82,12 @@ def _help_text(s: dict) -> str:
         if fixture
         else "No fixture is on: choose one under *Virtual fixture* and *Apply fixture*."
     )
+    if s.get("study") is not None:  # the study sets each trial's condition
+        held = (
+            f"This trial's fixture, **{fixture}**, guides the tool (set by the study)."
+            if fixture
+            else "No fixture in this trial (set by the study): do not apply one."
+        )
     return (
         "1. Press **Engage**, then drag the handle's arrows at the tool: the tool follows "
         "the handle's motion.  \n"
@@ -150,10 +156,18 @@ def _study_text(y: dict) -> str:
     """The live study's prompt for the page (markdown)."""
     head = f"**Study** {y['done']}/{y['total']} trials written"
     if y.get("last_mm") is not None:
-        head += f" · last trial {y['last_mm']:.2f} mm"
+        head += f" · last trial: weighted deviation {y['last_mm']:.2f} mm"
     if y["state"] == "done":
-        return head + "\n\n**Every trial is done.** The results and report are written."
+        where = f" in {y['out']}" if y.get("out") else ""
+        return head + f"\n\n**Every trial is done.** The results and report are written{where}."
     line = y.get("prompt", "")
+    if y["state"] == "positioning":
+        return head + f"\n\n**Moving the tool to the start** of: {line}…"
+    if y["state"] == "ready":
+        return (
+            head + f"\n\n**At the start.** {line}. Press **Engage** (the banner) and begin: "
+            "the recording starts when you engage. Keep driving until it ends."
+        )
     if y["state"] == "running":
         return head + f"\n\n**Recording:** {line} — {y['left_s']:.1f} s left"
     if y["state"] == "writing":

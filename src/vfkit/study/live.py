@@ -3,15 +3,17 @@
 The station (:class:`~vfkit.station.live.LiveStation`, its page and masters) runs as usual; a
 :class:`LiveStudy` attached to it walks the same plan as the in-silico study (users, tasks and
 conditions in their randomised, recorded order). The page shows the next trial — task,
-condition, its number — and the participant's "Start trial". Starting it switches the
-task's fixture on or off through the mode machine (a refusal is shown with its reason), then
-records ``seconds`` of the loop: rows at 20 Hz in the recording schema and the tracker's
-frames (the simulated Vicra on the true tool by default; a real NDI tracker polled by a
-thread of its own when one is given). The finished trial is scored and written in a thread
-(same file, same metadata as in silico, with ``"live": true``); "Abort trial" discards it,
-so an interrupted trial is never counted. When every trial is written, ``results.json`` and
-the report follow. Run again on the same folder, the study resumes with the first trial not
-yet written.
+condition, its number — and the participant's "Start trial". Starting it brings the tool to
+the task's start point (a joint-space move, the fixture off), returns to task space and
+switches the task's fixture on or off through the mode machine (a refusal is shown with its
+reason). The recording begins at the participant's fresh engage and takes ``seconds`` of
+the loop: rows at 20 Hz in the recording schema and the tracker's frames (the simulated
+Vicra on the true tool by default; a real NDI tracker polled by a thread of its own when one
+is given). A trial engaged for less than half of its rows is not counted. The finished trial
+is scored and written in a thread (same file, same metadata as in silico, with
+``"live": true``); "Abort trial" discards it, so an interrupted trial is never counted. When
+every trial is written, ``results.json`` and the report follow. Run again on the same
+folder, the study resumes with the first trial not yet written.
 """
 
 from __future__ import annotations
@@ -47,10 +49,14 @@ from vfkit.study.trial import (
 NDI_TRACKER = "NDI tracker (scikit-surgerynditracker)"
 
 TASK_PROMPTS = {
-    "plane": "follow the plane",
-    "curve": "follow the curve on the plane",
-    "within": "stay within the curve, on the plane",
+    "plane": "trace the blue circle, keeping the tool on the plane",
+    "curve": "trace the blue circle, keeping the tool on it",
+    "within": "move the tool about inside the blue circle, on the plane, without leaving it",
 }
+#: The least share of a trial's rows with the master engaged for it to count.
+MIN_ENGAGED = 0.5
+#: How long the arm rests at the start point before task space (s).
+SETTLE_S = 0.3
 
 
 class TrackerThread:
@@ -269,40 +275,67 @@ class LiveStudy:
 
     # ------------------------------------------------------------- loop thread
     def start(self):
-        """Start the next trial (loop thread, the page's "Start trial")."""
+        """Start the next trial (loop thread, the page's "Start trial"): the tool is moved to
+        the task's start point, then the trial waits for a fresh engage."""
         from vfkit.control.modes import Decision
 
         if self.state == "questionnaire":
             return Decision(False, "answer the NASA-TLX for the block just finished first")
         if self.state != "waiting":
+            busy = {"positioning": "moving to its start", "ready": "waiting for Engage"}
             return Decision(
                 False,
-                f"a trial is {self.state}"
+                f"a trial is {busy.get(self.state, self.state)}"
                 if self.state != "done"
                 else "every trial of the study is done",
             )
         spec = self._next()
         ctrl = self.st.ctrl
-        if ctrl.modes.mode.value != "task" or ctrl.modes.fault is not None:
+        m = ctrl.modes
+        if m.fault is not None or m.mode.value not in ("task", "joint") or not m.ready.all():
             return Decision(
-                False, "the station must be in task space, without a fault, to start a trial"
+                False,
+                "the station must have its motors on, in task or joint space and without a "
+                "fault, to start a trial",
             )
-        if spec.condition == "vf":
-            if ctrl.modes.fixture != spec.task:
-                if ctrl.modes.fixture is not None:
-                    ctrl.fixture_off()
-                d = ctrl.fixture_on(spec.task)
-                if not d.ok:
-                    return d
-        elif ctrl.modes.fixture is not None:
-            d = ctrl.fixture_off()
+        q = self._start_joints(spec.task)
+        if m.fixture is not None:
+            ctrl.fixture_off()
+        if m.mode.value == "task":
+            d = ctrl.joint_mode()
             if not d.ok:
                 return d
+        d = ctrl.move_joints(q)
+        if not d.ok:
+            return d
         dt = self.st.plant.config.timestep
         n = int(round(spec.seconds / dt))
         self._every = max(1, int(round(1.0 / (VICRA_RATE_HZ * dt))))
         if n < 2 * self._every:
             return Decision(False, f"a trial of {spec.seconds:g} s is shorter than two frames")
+        self._prepare_arrays(spec, n)
+        self.current = spec
+        self.state = "positioning"
+        self._rest = 0
+        self.st.tick_hook = self._position
+        return Decision(True)
+
+    def _start_joints(self, task: str) -> np.ndarray:
+        """The joints (6,) rad of the task's start point, the tool down (as at start-up)."""
+        from vfkit.station.config import Q_START
+        from vfkit.station.operator import ScriptedOperator
+
+        scene = self.st.scene
+        op = ScriptedOperator(task, scene.planes["table"], scene.curves["circle"])
+        arm = self.st.ctrl.arm
+        T = arm.fk(Q_START)
+        T[:3, 3] = op.reference(0.0)
+        ik = arm.ik(T, Q_START)
+        if not ik.converged:
+            raise ValueError("the task's start point is out of reach with the tool down")
+        return ik.q
+
+    def _prepare_arrays(self, spec, n: int) -> None:
         self._scene = self.st.scene  # what the trial is scored against, fixed at its start
         fx = self._scene.fixtures.get(spec.task)
         self._gains = fx.gains() if fx is not None else {}
@@ -314,22 +347,54 @@ class LiveStudy:
         self._num = np.full((rows, len(COLUMNS)), np.nan)
         self._status = np.full(rows, -1, dtype=np.int8)
         self._trk = np.full((rows, 3), np.nan)
+        self._engaged = np.zeros(rows, dtype=bool)
         self._k = 0
         self._t0 = None
         if self.tracker is None:
             self._vicra = SimulatedVicra(
                 lambda: _pose(self.st.plant.tip()), lambda: self.st.plant.t, seed=spec.seed
             )
-        self.current = spec
-        self.state = "running"
-        self.st.tick_hook = self.tick
-        return Decision(True)
+
+    def _stop(self, why: str) -> None:
+        """End a trial before its recording: not counted, the same trial comes next."""
+        self.st.tick_hook = None
+        self.state, self.current = "waiting", None
+        self.st.refuse("trial", why)
+
+    def _position(self, t: float, plant, ctrl) -> None:
+        """Each tick while the tool moves to the start: then task space, the condition's
+        fixture, and a wait for the participant's engage."""
+        m = ctrl.modes
+        if m.fault is not None:
+            return self._stop(f"stopped while moving to the start: {m.fault}")
+        if m.moving:
+            return
+        self._rest += 1
+        if self._rest * plant.config.timestep < SETTLE_S:
+            return
+        spec = self.current
+        d = ctrl.task_mode()
+        if d.ok and spec.condition == "vf":
+            d = ctrl.fixture_on(spec.task)
+        if not d.ok:
+            return self._stop(f"not started: {d.reason}")
+        self.state = "ready"
+        self.st.tick_hook = self._await_engage
+
+    def _await_engage(self, t: float, plant, ctrl) -> None:
+        """Each tick at the start point: the recording begins with a fresh engage."""
+        if ctrl.modes.fault is not None:
+            return self._stop(f"stopped before the trial began: {ctrl.modes.fault}")
+        if self.st.engaged:
+            self.state = "running"
+            self.st.tick_hook = self.tick
+            self.tick(t, plant, ctrl)
 
     def abort(self):
         """Discard the running trial (it is not counted; the same trial comes next)."""
         from vfkit.control.modes import Decision
 
-        if self.state != "running":
+        if self.state not in ("positioning", "ready", "running"):
             return Decision(False, "no trial is running")
         self.st.tick_hook = None
         self.state = "waiting"
@@ -348,6 +413,7 @@ class LiveStudy:
             self._status[i] = fill_row(self._num[i], t - self._t0, plant, ctrl)
             self._mode.append(ctrl.modes.mode.value)  # what happened, not what was planned
             self._fixture.append(ctrl.modes.fixture or "")
+            self._engaged[i] = self.st.engaged
             if self.tracker is None:
                 _, _, _, tracking, _ = self._vicra.get_frame()
                 self._trk[i] = tool_position(tracking[0])
@@ -373,6 +439,12 @@ class LiveStudy:
         scene = self._scene
         try:
             rows = len(self._mode)
+            engaged = self._engaged[:rows]
+            if engaged.mean() < MIN_ENGAGED:
+                raise ValueError(
+                    f"the master was engaged for {100 * engaged.mean():.0f} % of the trial (at "
+                    f"least {100 * MIN_ENGAGED:.0f} %): keep driving until it ends"
+                )
             trk = self._trk[:rows]
             seen = np.isfinite(trk).all(axis=1)
             if seen.mean() < 0.8:
@@ -387,6 +459,7 @@ class LiveStudy:
                 "ticks": self._k,
                 "fault": None,
                 "tracker_frames": int(seen.sum()),
+                "engaged_share": float(engaged.mean()),
             }
             model = SIMULATED_TRACKER if self.tracker is None else NDI_TRACKER
             gains = self._gains  # as they were when the trial started
@@ -397,7 +470,7 @@ class LiveStudy:
                 self._status[:rows],
                 self._mode,  # recorded per row: what happened, not what was planned
                 self._fixture,
-                np.ones(rows, dtype=bool),
+                engaged,
                 meta,
                 tracker_columns(trk),
             )
@@ -417,7 +490,7 @@ class LiveStudy:
         questionnaire is in."""
         from vfkit.study.stats import tlx_tests
 
-        res = summarise(self.specs, self.results, self.config.participants)
+        res = {**summarise(self.specs, self.results, self.config.participants), "live": True}
         blocks = [self.tlx[k] for k in dict.fromkeys(block_key(s) for s in self.specs)]
         res["tlx"] = {"blocks": blocks, "tests": tlx_tests(blocks)}
         _write_json(self.out / "results.json", res)
@@ -442,6 +515,7 @@ class LiveStudy:
             "total": len(self.specs),
             "last_mm": self.last,
             "left_s": left,
+            "out": str(self.out),
             "tracker_error": None
             if self.tracker is None or self.tracker.error is None
             else str(self.tracker.error),

@@ -71,7 +71,7 @@ def _deviation_over_time(out: Path, res: dict, task: str, scene):
 _CONDITIONS = (("without", "tab:red", "fitted"), ("with", "tab:blue", "predicted"))
 
 
-def _predicted_vs_seed(res: dict):
+def _predicted_vs_seed(res: dict, live: bool = False):
     from matplotlib.figure import Figure
 
     from vfkit.study.stats import seed_table_data
@@ -91,7 +91,9 @@ def _predicted_vs_seed(res: dict):
             ax.plot(u - 0.1, s, "s", color=colour, mfc="none", label=f"seed, {cond} VF")
         for cond, colour, how in _CONDITIONS:
             m = [t[f"mean_{cond}_mm"] for t in tests]
-            ax.plot(u + 0.1, m, "o", color=colour, label=f"simulated, {cond} VF ({how})")
+            who = "participants" if live else "simulated"
+            label = f"{who}, {cond} VF" + ("" if live else f" ({how})")
+            ax.plot(u + 0.1, m, "o", color=colour, label=label)
         ax.set_yscale("log")
         ax.yaxis.set_major_formatter(ScalarFormatter())
         ax.yaxis.set_minor_formatter(ScalarFormatter())
@@ -243,7 +245,8 @@ def write_report(out: str | Path, res: dict, scene=None) -> Path:
     for task in ("plane", "curve", "within"):
         if any(t["task"] == task for t in res["trials"]):
             figs[f"deviation_{task}"] = _deviation_over_time(out, res, task, scene)
-    figs["predicted_vs_seed"] = _predicted_vs_seed(res)
+    live = bool(res.get("live"))
+    figs["predicted_vs_seed"] = _predicted_vs_seed(res, live)
     parts = []
     for name, fig in figs.items():
         png = _fig_to_png(fig)
@@ -259,16 +262,27 @@ def write_report(out: str | Path, res: dict, scene=None) -> Path:
             f'{base64.b64encode(sens.read_bytes()).decode()}"><figcaption>sensitivity: the '
             "with-VF prediction over each unprinted parameter</figcaption></figure>"
         )
-    cal = _calibration_html()
+    cal = "" if live else f"<h2>Calibration</h2>{_calibration_html()}"
+    if live:
+        title = "vfkit study: the seed's protocol with participants"
+        intro = (
+            f"{len(res['trials'])} trials by participants at the station (vfkit study "
+            "--live), measured by the tracker."
+        )
+    else:
+        title = "vfkit study: the seed's protocol in silico"
+        intro = (
+            f"{len(res['trials'])} trials. Without-VF columns: the calibration's fit; with-VF "
+            "columns: a prediction (the population was calibrated on the seed's without-VF "
+            "columns only)."
+        )
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>vfkit study</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}
 table{{border-collapse:collapse;font-size:13px}}td,th{{border:1px solid #ccc;padding:3px 6px}}
 img{{max-width:100%}}</style></head><body>
-<h1>vfkit study: the seed's protocol in silico</h1>
-<p>{len(res["trials"])} trials. Without-VF columns: the calibration's fit; with-VF columns: a
-prediction (the population was calibrated on the seed's without-VF columns only). The seed's
-test is Welch's unequal-variance two-sample t-test, right-tailed; "paired" is the paired
-t-test on trial k without VF against trial k with VF.</p>
+<h1>{title}</h1>
+<p>{intro} The seed's test is Welch's unequal-variance two-sample t-test, right-tailed;
+"paired" is the paired t-test on trial k without VF against trial k with VF.</p>
 <h2>Per task and user</h2>{_table_html(res)}
 <p>Holm's correction is over all the per-user tests of the seed's test.</p>
 <h2>Across users</h2>{_group_html(res)}
@@ -278,13 +292,14 @@ intercept and a random fixture effect per user (statsmodels, REML; right-tailed 
 test).</p>
 <h2>Task completion time</h2>{_lap_html(res)}
 <p>The time one lap round the task's curve takes at each trial's pace: the trial's length
-times 2π over the angle the tracked tool turned about the curve's centre.</p>
+times 2π over the angle the tracked tool turned about the curve's centre. A dash: no trial of
+that task and condition went an eighth of a lap or more (too short, or not moved round).</p>
 {_tlx_html(res)}
 <h2>Power</h2>{_power_html(res)}
 <p>For a study with real participants, from this population: the participants the paired test
 on user means needs, and the trials per condition a typical participant's own test needs,
 to find the fixture's effect at α = 0.05 with 80 % power (right-tailed).</p>
-<h2>Calibration</h2>{cal}
+{cal}
 <h2>Figures</h2>{"".join(parts)}
 </body></html>"""
     path = out / "report.html"
