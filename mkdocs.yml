@@ -21,6 +21,7 @@ nav:
       - The station page: guide/station.md
       - The station from Python: guide/python.md
       - Fixtures: guide/fixtures.md
+      - Your own fixture: guide/your-fixture.md
       - Scene files: guide/scenes.md
       - Command line: guide/cli.md
   - Theory: theory.md

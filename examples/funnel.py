@@ -96,6 +96,7 @@ class FastFunnel(CompiledFixture):
     def __init__(self, entry, axis, depth: float, k_soft=0.1, kp=0.01, eta=5.0, **options):
         super().__init__(**options)
         a = np.asarray(axis, dtype=float)
+        self.entry = np.asarray(entry, dtype=float)  # for reading (check_fixture samples here)
         self.kernel_params[0:3] = entry
         self.kernel_params[3:6] = a / np.linalg.norm(a)
         self.kernel_params[6] = depth

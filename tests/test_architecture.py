@@ -12,9 +12,9 @@ ROOT = Path(vfkit.__file__).parent
 
 #: docs/architecture.md's layers, lowest first.
 LAYERS = [
-    {"_config", "_checks", "_jit", "_scene_errors", "plugins"},  # helpers
+    {"_config", "_checks", "_jit", "_scene_errors"},  # helpers
     {"geometry", "fixtures", "robot"},  # core
-    {"control", "sim", "scene", "teleop", "specify", "vision"},  # adapters
+    {"control", "sim", "scene", "plugins", "teleop", "specify", "vision"},  # adapters
     {"station"},
     {"study", "experiments"},
     {"cli", "bench", "demo", "__main__", "__init__"},
@@ -22,7 +22,7 @@ LAYERS = [
 #: The imports within a layer that the document allows (package -> what it may import).
 SIDEWAYS = {
     "fixtures": {"geometry"},
-    "scene": {"control", "sim"},
+    "scene": {"control", "sim", "plugins"},
     "teleop": {"sim"},
     "specify": {"scene"},
     "vision": {"sim"},

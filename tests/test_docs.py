@@ -47,3 +47,62 @@ def test_every_test_the_docs_name_exists():
             if not found:
                 missing.append(f"{md.name}: {file}::{name}")
     assert not missing, missing
+
+
+def _blocks(md: Path) -> list[tuple[str, str]]:
+    """The fenced blocks of ``md``: (info, text), snippets (``--8<-- "file[:section]"``)
+    expanded from the repository's files as mkdocs expands them."""
+    import re
+
+    out = []
+    for info, body in re.findall(r"^```(\w*)\n(.*?)^```", md.read_text(), re.S | re.M):
+        lines = []
+        for line in body.splitlines():
+            m = re.fullmatch(r'--8<-- "([^":]+)(?::(\w+))?"', line.strip())
+            if m is None:
+                lines.append(line)
+                continue
+            text = (ROOT / m.group(1)).read_text()
+            if m.group(2):
+                start, end = f"# --8<-- [start:{m.group(2)}]", f"# --8<-- [end:{m.group(2)}]"
+                text = text.split(start, 1)[1].split(end, 1)[0]
+            lines.extend(text.splitlines())
+        out.append((info, "\n".join(lines) + "\n"))
+    return out
+
+
+def test_the_your_fixture_tutorial_runs_as_written(tmp_path, monkeypatch, capsys):
+    """docs/guide/your-fixture.md, every block in order in a fresh folder: files written,
+    Python run, each ``$ vfkit ...`` line through the command line (status 0)."""
+    import shlex
+
+    from vfkit.cli import main
+    from vfkit.fixtures import unregister_fixture
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv("VFKIT_PLUGINS", raising=False)
+    for name in ("funnel", "fast_funnel"):
+        unregister_fixture(name)
+    namespace: dict = {"__name__": "tutorial"}
+    ran = {"python": 0, "console": 0, "file": 0}
+    try:
+        for info, text in _blocks(ROOT / "docs" / "guide" / "your-fixture.md"):
+            first = text.splitlines()[0] if text.strip() else ""
+            if first.startswith("# file: "):
+                (tmp_path / first.removeprefix("# file: ").strip()).write_text(text)
+                ran["file"] += 1
+            elif info == "python":
+                exec(compile(text, "your-fixture.md", "exec"), namespace)
+                ran["python"] += 1
+            elif info == "console":
+                for line in text.splitlines():
+                    if line.startswith("$ vfkit "):
+                        assert main(shlex.split(line)[2:]) == 0, (line, capsys.readouterr())
+                        ran["console"] += 1
+    finally:
+        for name in ("funnel", "fast_funnel"):
+            unregister_fixture(name)
+        sys.modules.pop("myfunnel", None)
+    assert ran == {"python": 5, "console": 4, "file": 2}, ran
+    assert (tmp_path / "funnel.parquet").is_file()

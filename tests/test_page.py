@@ -485,9 +485,48 @@ def test_text_quoting_a_client_is_shown_as_text_never_run_in_the_tab(page_statio
     refusal (sent by any client, or by OpenIGTLink) ran as JavaScript in every tab."""
     st, _, tab = page_station
     payload = "x{document.title='PWNED'}<img src=q onerror=alert(1)>"
-    st.execute({"cmd": "fixture", "name": payload})
+    st.request("fixture", lambda: st.execute({"cmd": "fixture", "name": payload}))
     refused = tab.locator("p", has_text="Refused —").first
-    refused.wait_for(timeout=5000)
+    refused.wait_for(timeout=20_000)
     wait(lambda: "{document.title='PWNED'}" in refused.inner_text())  # shown as text
     assert tab.title() != "PWNED" and tab.locator("img[src=q]").count() == 0
     assert not tab.page_errors
+
+
+def test_a_users_fixture_from_a_scene_with_imports_runs_at_the_page(page_station, tmp_path):
+    """docs/guide/your-fixture.md at the page: a scene whose imports the station imported at
+    start-up (as `vfkit station --plugin examples/funnel.py`) is loaded live, its fixture
+    chosen and applied in the panel."""
+    from vfkit.fixtures import unregister_fixture
+    from vfkit.plugins import import_plugin
+
+    st, _, tab = page_station
+    funnel = ROOT / "examples" / "funnel.py"
+    import_plugin(str(funnel))  # what --plugin did when the station started
+    scene = tmp_path / "funnel.toml"
+    scene.write_text(
+        f'imports = ["{funnel}"]\n[fixtures.funnel]\ntype = "fast_funnel"\n'
+        "entry = [0.52, -0.15, 0.42]\naxis = [0.0, 0.0, -1.0]\ndepth = 0.03\n"
+    )
+    try:
+        st.request("fixture off", st.ctrl.fixture_off)
+        version = st.scene_version
+        st.request("scene", lambda: st.execute({"cmd": "load_scene", "path": str(scene)}))
+        wait(lambda: st.scene_version == version + 1, timeout=20)
+
+        def offered() -> bool:  # the panel is rebuilt for the new scene's fixtures
+            dropdown(tab, "Fixture").click()
+            tab.wait_for_timeout(200)
+            names = [o.inner_text() for o in tab.get_by_role("option").all()]
+            tab.keyboard.press("Escape")
+            return "funnel" in names
+
+        wait(offered, timeout=30)
+        choose(tab, "Fixture", "funnel")
+        tab.get_by_role("button", name="Apply fixture").click()
+        wait(lambda: st.ctrl.modes.fixture == "funnel", timeout=20)
+        wait(lambda: "Fixture funnel" in status_text(tab), timeout=20)
+        assert not tab.page_errors
+    finally:
+        for name in ("funnel", "fast_funnel"):
+            unregister_fixture(name)

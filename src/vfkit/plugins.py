@@ -32,6 +32,7 @@ __all__ = [
     "import_plugin",
     "import_plugins",
     "imported_plugins",
+    "load_entry_points",
     "plugin_env_entry",
 ]
 
@@ -156,6 +157,31 @@ def import_env_plugins() -> None:
 _ENV_DONE = False
 #: VFKIT_PLUGINS entries that failed to import, and why
 ENV_ERRORS: dict[str, str] = {}
+
+
+#: entry points of the group ``vfkit.fixtures`` that failed to load, and why
+ENTRY_POINT_ERRORS: dict[str, str] = {}
+_ENTRY_POINTS_LOADED = False
+
+
+def load_entry_points() -> None:
+    """Register the fixture types installed packages declare (entry-point group
+    ``vfkit.fixtures``), once per process; a failing one is kept in ENTRY_POINT_ERRORS."""
+    global _ENTRY_POINTS_LOADED
+    if _ENTRY_POINTS_LOADED:
+        return
+    _ENTRY_POINTS_LOADED = True
+    from importlib.metadata import entry_points
+
+    from vfkit.fixtures import fixture_types, register_fixture
+
+    for ep in entry_points(group="vfkit.fixtures"):
+        if ep.name in fixture_types():
+            continue
+        try:
+            register_fixture(ep.name, ep.load())
+        except Exception as e:  # a broken plugin must not break every scene
+            ENTRY_POINT_ERRORS[ep.name] = f"{type(e).__name__}: {e}"
 
 
 def imported_plugins() -> dict[str, str]:

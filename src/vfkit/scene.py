@@ -45,10 +45,16 @@ from vfkit.fixtures import (
     UnilateralWithinCurveFixture,
     WithinCurveFixture,
     fixture_types,
-    register_fixture,
 )
 from vfkit.geometry import Curve, Plane
-from vfkit.plugins import ENV_ERRORS, PluginError, import_env_plugins, import_plugins
+from vfkit.plugins import (
+    ENTRY_POINT_ERRORS,
+    ENV_ERRORS,
+    PluginError,
+    import_env_plugins,
+    import_plugins,
+    load_entry_points,
+)
 from vfkit.sim.plant import PlantConfig
 
 Vec3 = Annotated[list[Coord], Field(min_length=3, max_length=3)]
@@ -342,30 +348,9 @@ def user_spec(name: str, cls: type) -> type[_UserSpec]:
 
 
 _SPEC_CACHE: dict[tuple, type] = {}
-_ENTRY_POINT_ERRORS: dict[str, str] = {}
-_ENTRY_POINTS_LOADED = False
-
-
-def _load_entry_points() -> None:
-    """Register the fixture types installed packages declare (group ``vfkit.fixtures``)."""
-    global _ENTRY_POINTS_LOADED
-    if _ENTRY_POINTS_LOADED:
-        return
-    _ENTRY_POINTS_LOADED = True
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group="vfkit.fixtures"):
-        if ep.name in fixture_types():
-            continue
-        try:
-            register_fixture(ep.name, ep.load())
-        except Exception as e:  # a broken plugin must not break every scene
-            _ENTRY_POINT_ERRORS[ep.name] = f"{type(e).__name__}: {e}"
-
-
 def scene_spec_model() -> type[SceneSpec]:
     """SceneSpec extended with every registered fixture type (cached per registry state)."""
-    _load_entry_points()
+    load_entry_points()
     import_env_plugins()
     reg = fixture_types()
     if not reg:
@@ -465,7 +450,7 @@ def build_scene(
     try:
         spec = model.model_validate(data)
     except ValidationError as e:
-        lines = [f"{source}: invalid scene", *error_lines(e, data, _ENTRY_POINT_ERRORS, model)]
+        lines = [f"{source}: invalid scene", *error_lines(e, data, ENTRY_POINT_ERRORS, model)]
         lines += [f"  (VFKIT_PLUGINS: {msg})" for msg in ENV_ERRORS.values()]
         raise SceneError("\n".join(lines)) from None
     planes, curves, fixtures = {}, {}, {}
@@ -515,6 +500,18 @@ def _build_fixture(fs, planes, curves, where) -> Fixture:
         return CurveFixture(plane, curve, **kw)
     cls = UnilateralWithinCurveFixture if fs.type == "within_unilateral" else WithinCurveFixture
     return cls(plane, curve, **kw)
+
+
+def with_task_geometry(scene: Scene) -> Scene:
+    """``scene`` with the seed's plane ``table`` and curve ``circle`` (seed_tasks.toml) where
+    it has none: the tasks start and are scored on them, so a scene of one's own fixtures
+    runs as it is."""
+    if "table" in scene.planes and "circle" in scene.curves:
+        return scene
+    seed_tasks = packaged_scene()
+    planes = {"table": seed_tasks.planes["table"], **scene.planes}
+    curves = {"circle": seed_tasks.curves["circle"], **scene.curves}
+    return Scene(planes, curves, scene.fixtures, scene.spec)
 
 
 def packaged_scene(name: str = "seed_tasks") -> Scene:

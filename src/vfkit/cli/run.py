@@ -213,6 +213,8 @@ def _build_station(a: argparse.Namespace, say: Callable[[str], None]) -> Any:
         tissue=a.tissue,
         camera_rate=a.camera_rate,
     )
+    for note in st.start_notes:
+        say(f"… {note}")
     _jit.compiled(task)
     if a.tissue == "dome" and a.headless:
         say("note: --tissue dome's camera runs with the page; headless, the tissue is the plane")

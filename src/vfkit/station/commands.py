@@ -260,10 +260,10 @@ class StationCommands:
     def _load_scene(self, path: str) -> None:
         """Read, build and warm up a scene off the loop thread; the loop swaps it in. Its
         ``imports`` must have been imported at start-up: a page runs no new code."""
-        from vfkit.scene import load_scene
+        from vfkit.scene import load_scene, with_task_geometry
 
         try:
-            scene = load_scene(path, run_imports=False)
+            scene = with_task_geometry(load_scene(path, run_imports=False))
             if scene.plant is not None:
                 running = self.plant.config.model_dump(exclude={"seed"})
                 if scene.plant.model_dump(exclude={"seed"}) != running:

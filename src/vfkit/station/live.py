@@ -41,7 +41,7 @@ from collections.abc import Callable
 import numpy as np
 
 from vfkit.control import Controller, ControllerConfig
-from vfkit.scene import Scene
+from vfkit.scene import Scene, with_task_geometry
 from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.commands import REFUSAL_MAX, StationCommands
 from vfkit.station.config import Q_START, station_arm
@@ -120,7 +120,7 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         self.camera_status: dict | None = None  # the page's camera: rates, registration
         self._surface_scene = False  # whether the tasks' fixtures were put on the surface
         self._surface_pending = False  # ... being built now
-        self.scene = scene = scene or station_scene()
+        self.scene = scene = with_task_geometry(scene or station_scene())
         pc = (scene.plant or PlantConfig()).model_copy(update={"seed": seed})
         cc = scene.controller or ControllerConfig()
         if "tool_mass" not in cc.model_fields_set:
@@ -135,7 +135,14 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         start = scene.planes["table"].origin if tissue == "dome" else op.reference(0.0)
         start_task_space(self.plant, self.ctrl, np.asarray(start, dtype=float))
         self.task = task
-        if vf:
+        #: what the station chose at start-up that its caller should say
+        self.start_notes: list[str] = []
+        if vf and task not in scene.fixtures:
+            self.start_notes.append(
+                f"the scene has no fixture {task!r}: the station starts with none on (apply "
+                f"one of {', '.join(scene.fixtures) or 'none'} in the page or by command)"
+            )
+        elif vf:
             d = self.ctrl.fixture_on(task)
             if not d.ok:
                 raise RuntimeError(f"fixture {task!r} refused: {d.reason}")

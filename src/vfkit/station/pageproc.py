@@ -345,9 +345,9 @@ class RemoteStation:
 
     def load_scene(self, path: str) -> None:
         """Reload the drawn geometry from a scene file the loop has just swapped in."""
-        from vfkit.scene import load_scene
+        from vfkit.scene import load_scene, with_task_geometry
 
-        scene = load_scene(path)
+        scene = with_task_geometry(load_scene(path))
         self.fixture_geometry = _display_spec(scene)["fixtures"]
         self.scene = scene
         self.contour_points = None

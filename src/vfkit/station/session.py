@@ -13,7 +13,7 @@ import numpy as np
 
 from vfkit._checks import as_matrix
 from vfkit.control import Controller, ControllerConfig, Mode
-from vfkit.scene import Scene, packaged_scene
+from vfkit.scene import Scene, packaged_scene, with_task_geometry
 from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
 from vfkit.station.loop import LoopRunner
@@ -199,13 +199,7 @@ def _session_scene(
         raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    scene = scene or packaged_scene()
-    if "table" not in scene.planes or "circle" not in scene.curves:
-        # the task's geometry from the seed's tasks: a scene of one's own fixtures runs as is
-        seed_tasks = packaged_scene()
-        planes = {"table": seed_tasks.planes["table"], **scene.planes}
-        curves = {"circle": seed_tasks.curves["circle"], **scene.curves}
-        scene = Scene(planes, curves, scene.fixtures, scene.spec)
+    scene = with_task_geometry(scene or packaged_scene())
     fixture = fixture or task
     if vf and fixture not in scene.fixtures:
         have = ", ".join(scene.fixtures) or "none"
