@@ -348,6 +348,8 @@ def user_spec(name: str, cls: type) -> type[_UserSpec]:
 
 
 _SPEC_CACHE: dict[tuple, type] = {}
+
+
 def scene_spec_model() -> type[SceneSpec]:
     """SceneSpec extended with every registered fixture type (cached per registry state)."""
     load_entry_points()

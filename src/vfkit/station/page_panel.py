@@ -25,6 +25,7 @@ from vfkit.station.page_text import (
     _recordings_text,
     _refusal_folder,
     _study_text,
+    gain_hint,
 )
 from vfkit.station.page_view import (
     DRAG_QUIET,
@@ -164,15 +165,8 @@ class PagePanel:
                 submit = p.gui.add_button("Submit questionnaire", color="blue")
                 note = p.gui.add_markdown("")
                 confirm = p.gui.add_button("Confirm ratings", color="green", visible=False)
-        p.state.update(
-            tlx_folder=tlx,
-            tlx_sliders=sliders,
-            tlx_note=note,
-            tlx_confirm=confirm,
-            tlx_touched=set(),
-            start_trial=start_trial,
-            abort_trial=abort_trial,
-        )
+        p.state.update(tlx_folder=tlx, tlx_sliders=sliders, tlx_note=note, tlx_confirm=confirm)
+        p.state.update(tlx_touched=set(), start_trial=start_trial, abort_trial=abort_trial)
         start_trial.on_click(p.send("trial_start", "start trial"))
         abort_trial.on_click(p.send("trial_abort", "abort trial"))
 
@@ -357,7 +351,9 @@ class PagePanel:
                 for g, value in gains.items():
                     if value is None:
                         continue  # an unbounded activation distance: edited in the scene
-                    box = p.gui.add_number(g, initial_value=float(value), step=1e-4)
+                    box = p.gui.add_number(
+                        g, initial_value=float(value), step=1e-4, hint=gain_hint(g)
+                    )
                     gain_inputs.append((fx_name, g, box))
                     on_update = self._gain_callback(fx_name, g, box)
                     box.on_update(self._only_controller(p.cid, on_update))
@@ -454,9 +450,12 @@ class PagePanel:
 
         @handle.on_update
         def _(_e) -> None:
+            pos = np.asarray(handle.position, dtype=float).ravel()
+            if pos.shape != (3,):
+                return  # not a position this page sends (the link screens the rest)
             P = np.eye(4)
             P[:3, :3] = R0  # a rotation in a handle message was not made on this page
-            P[:3, 3] = handle.position
+            P[:3, 3] = pos
             with self._lock:
                 if cid == self._controller:
                     self._handle_pose = P
@@ -464,9 +463,10 @@ class PagePanel:
 
         @hand.on_update
         def _(_e) -> None:
-            if self.is_controller(cid) and st.status()["admittance"]:
+            pos = np.asarray(hand.position, dtype=float).ravel()
+            if pos.shape == (3,) and self.is_controller(cid) and st.status()["admittance"]:
                 with self._lock:
-                    self._hand = np.array(hand.position, dtype=float)
+                    self._hand = pos
 
     def _release_hand(self) -> None:
         with self._lock:
@@ -514,7 +514,8 @@ class PagePanel:
                 _set(state["banner"], "label", label)
                 _set(state["banner"], "color", colour)
                 _set(state["engage_button"], "label", "Disengage" if engaged else "Engage")
-                _set(state["engage_button"], "color", "gray" if engaged else "green")
+                can = s.get("mode") == "task" and not s.get("fault")  # else refused
+                _set(state["engage_button"], "color", "gray" if engaged or not can else "green")
                 _set(state["ack_button"], "color", "yellow" if s.get("fault") else "gray")
                 pending = bool((s.get("contour") or {}).get("pending"))
                 for key in ("contour_accept", "contour_reject"):

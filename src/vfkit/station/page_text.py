@@ -9,6 +9,29 @@ import numpy as np
 
 from vfkit.station.page_view import OFFSET_SHOWN
 
+#: What each built-in gain means and its unit, shown as the gain box's tooltip (values are SI,
+#: as the scene and the fixtures take them).
+GAIN_HINTS = {
+    "ka": "K_a, admittance gain (dimensionless)",
+    "k_tau": "K_τ, soft gain: 0 hard … 1 free (dimensionless)",
+    "plane_k_tau": "soft gain along the plane normal (dimensionless)",
+    "kp_plane": "K_pπ, speed of the pull back onto the plane (m/s)",
+    "kp_curve": "K_pc, speed of the pull back onto the curve (m/s)",
+    "kp": "speed of the pull back onto the geometry (m/s)",
+    "eps_plane": "deadband of the pull onto the plane (m)",
+    "eps_curve": "deadband of the pull onto the curve (m)",
+    "eps": "deadband of the pull (m)",
+    "activation_distance": "the law acts within this distance of its surface (m)",
+    "force_stiffness": "force fed back per metre below the surface (N/m); 0: none",
+    "tanh_p": "p of eq. II.34, the soft gain's steepness (1/m)",
+    "tanh_a": "a of eq. II.34, the soft gain's offset from the contour (m)",
+}
+
+
+def gain_hint(name: str) -> str:
+    """The tooltip of gain ``name``: its meaning and SI unit (a user gain: its name)."""
+    return GAIN_HINTS.get(name, f"{name} (SI units, as in the scene file)")
+
 
 def _banner(s: dict, engage: bool, dragging: bool = False) -> tuple[str, str, str]:
     """The controller's banner for status ``s``: (label, colour, kind); ``kind`` names the
@@ -92,7 +115,7 @@ def _help_text(s: dict) -> str:
         "1. Press **Engage**, then drag the handle's arrows at the tool: the tool follows "
         "the handle's motion.  \n"
         f"2. {held}  \n"
-        "3. Hold *Clutch* to move the handle back while the tool stays. *Emergency stop* "
+        "3. Tick *Clutch* to move the handle back while the tool stays. *Emergency stop* "
         "halts the arm; the banner then names the recovery."
     )
 
