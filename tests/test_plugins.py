@@ -196,3 +196,26 @@ def test_scene_errors_are_one_line_each_with_the_value_and_what_is_accepted(plug
     assert "did you mean 'kp_plane'?" in by_key["fixtures.g.kp_plan"]
     assert "accepted: " in by_key["fixtures.g.kp_plan"]
     assert "expected a number (got 'x')" in by_key["fixtures.g.ka"]
+
+
+def test_plugin_reaches_a_commands_worker_processes(plugin_dir, monkeypatch):
+    """--plugin is carried by VFKIT_PLUGINS to the processes a command starts (study and
+    sweep workers): a fresh interpreter with it knows the type."""
+    import os
+    import subprocess
+
+    from vfkit.cli._common import use_plugins
+
+    (plugin_dir / "noimports.toml").write_text(
+        '[fixtures.f]\ntype = "tfunnel"\ntarget = [0, 0, 0]\n'
+    )
+    monkeypatch.chdir(plugin_dir)
+    use_plugins(["myfix.py"])  # relative, as typed
+    entry = os.environ["VFKIT_PLUGINS"]
+    assert entry == str(plugin_dir / "myfix.py")  # made absolute for the workers
+    code = "from vfkit.scene import load_scene; print(load_scene('noimports.toml').fixtures)"
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=os.environ
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Funnel" in r.stdout
