@@ -482,14 +482,22 @@ def test_a_contour_is_drawn_on_the_plane_shown_and_accepted(page_station):
 
 def test_text_quoting_a_client_is_shown_as_text_never_run_in_the_tab(page_station):
     """Found by the attack review: viser compiles markdown as MDX, so a fixture name in a
-    refusal (sent by any client, or by OpenIGTLink) ran as JavaScript in every tab."""
+    refusal (sent by any client, or by OpenIGTLink) ran as JavaScript in every tab; the
+    re-check found a markdown link to javascript: that ran on a click."""
     st, _, tab = page_station
-    payload = "x{document.title='PWNED'}<img src=q onerror=alert(1)>"
-    st.request("fixture", lambda: st.execute({"cmd": "fixture", "name": payload}))
-    refused = tab.locator("p", has_text="Refused —").first
-    refused.wait_for(timeout=20_000)
-    wait(lambda: "{document.title='PWNED'}" in refused.inner_text())  # shown as text
+    payload = "x{document.title='PWNED'}<img src=q onerror=alert(1)>[ln](javascript:void(1))"
+    refused = tab.locator("p", has_text="Refused —")
+
+    def shown() -> bool:  # sent again until its refusal is on the page (a success clears it)
+        if refused.count() and "{document.title='PWNED'}" in refused.first.inner_text():
+            return True
+        st.request("fixture", lambda: st.execute({"cmd": "fixture", "name": payload}))
+        tab.wait_for_timeout(1000)
+        return False
+
+    wait(shown, timeout=40)  # shown as text
     assert tab.title() != "PWNED" and tab.locator("img[src=q]").count() == 0
+    assert tab.locator("a[href^='javascript']").count() == 0  # no link to click either
     assert not tab.page_errors
 
 
@@ -517,9 +525,9 @@ def test_a_users_fixture_from_a_scene_with_imports_runs_at_the_page(page_station
         def offered() -> bool:  # the panel is rebuilt for the new scene's fixtures
             dropdown(tab, "Fixture").click()
             tab.wait_for_timeout(200)
-            names = [o.inner_text() for o in tab.get_by_role("option").all()]
+            found = tab.get_by_role("option", name="funnel", exact=True).count() > 0
             tab.keyboard.press("Escape")
-            return "funnel" in names
+            return found
 
         wait(offered, timeout=30)
         choose(tab, "Fixture", "funnel")

@@ -192,10 +192,13 @@ def test_an_estop_from_any_connection_is_honoured(station):
 
 
 def test_an_estop_gets_through_even_when_every_slot_is_held(station):
-    """Found by the attack review: clients holding every slot kept an e-stop out."""
+    """Found by the attack review: clients holding every slot kept an e-stop out; the
+    re-check found silent sockets beyond the limit could hold that way shut too."""
     st, port = station
+    from vfkit.teleop.igtl import ESTOP_ONLY_MAX
+
     holders = [IGTLClient(port=port) for _ in range(4)]  # each says Hello: proven, kept
-    late = None
+    late, hogs = None, []
     try:
         for h in holders:
             wait_for(lambda h=h: h.status() is not None)
@@ -206,15 +209,20 @@ def test_an_estop_gets_through_even_when_every_slot_is_held(station):
         assert _closed_by_peer(late) and st.ctrl.modes.fault is None
         assert st.ctrl.modes.mode.value == "task"  # the motors stayed on
         late.close()
-        late = _raw(port)
-        late.sendall(string_message("StationCommand", {"estop": True}))
+        hogs = [_raw(port) for _ in range(ESTOP_ONLY_MAX)]  # silent, beyond the limit
+        late = _raw(port)  # the newest displaces the oldest silent one
+        late.sendall(
+            string_message("Hello", {}) + string_message("StationCommand", {"estop": True})
+        )
         wait_for(lambda: st.ctrl.modes.fault is not None)
-        assert _closed_by_peer(late)
+        assert _closed_by_peer(late) and _closed_by_peer(hogs[0])
     finally:
         for h in holders:
             h.close()
         if late is not None:
             late.close()
+        for h in hogs:
+            h.close()
     back_to_task_space(st)
 
 

@@ -466,6 +466,7 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         wait(lambda: st.refused_total >= n0 + 1)
         assert "engaged for" in st.refused[-1][1] and "not counted" in st.refused[-1][1]
         assert study.state == "waiting" and study.status()["name"] == first
+        assert "not counted" in study.status()["note"]  # the Study folder says why
         hand.fresh_engage()  # the tool driven 10 mm away from the start
         wait(lambda: st.engaged)
         hand.speed = 0.02  # m/s

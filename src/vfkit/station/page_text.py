@@ -197,4 +197,5 @@ def _study_text(y: dict) -> str:
         return head + "\n\nWriting…"
     if y["state"] == "questionnaire":
         return head + f"\n\n**Questionnaire:** {line}, then press *Submit questionnaire*."
-    return head + f"\n\n**Next:** {line}. Press *Start trial* when ready."
+    again = f"\n\n**The last trial was {y['note']}**; it comes again." if y.get("note") else ""
+    return head + again + f"\n\n**Next:** {line}. Press *Start trial* when ready."

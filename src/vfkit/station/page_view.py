@@ -265,15 +265,15 @@ def _no_share(verbose: bool = True) -> None:
     return None
 
 
-#: Characters that viser's markdown (MDX, compiled in the browser) reads as code or markup
-#: tags: escaped in every text the station shows, so that a name or reason quoting what a
-#: client sent (a fixture name, a scene path, an OpenIGTLink command) renders as text and is
-#: never run as JavaScript in the tabs.
-_MDX_SPECIAL = str.maketrans({c: "\\" + c for c in "\\{}<>"})
+#: Characters that viser's markdown (MDX, compiled in the browser) reads as code, markup tags
+#: or links (``[x](javascript:…)`` runs on a click): escaped in every text the station shows,
+#: so that a name or reason quoting what a client sent (a fixture name, a scene path, an
+#: OpenIGTLink command) renders as text and is never run as JavaScript in the tabs.
+_MDX_SPECIAL = str.maketrans({c: "\\" + c for c in "\\{}<>[]"})
 
 
 def markdown_safe(text: str) -> str:
-    """``text`` for a markdown handle: backslashes, braces and angle brackets escaped
+    """``text`` for a markdown handle: backslashes, braces, angle and square brackets escaped
     (markdown emphasis and tables stay); see :data:`_MDX_SPECIAL`."""
     return str(text).translate(_MDX_SPECIAL)
 

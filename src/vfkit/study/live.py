@@ -155,6 +155,7 @@ class LiveStudy:
         self.state = "waiting"
         self.current = None
         self.last = None  # the last finished trial's table metric (mm)
+        self.note: str | None = None  # why the last trial was not counted
         self._k = 0
         self._lock = threading.Lock()
         self.tlx: dict[str, dict] = self._read_tlx()
@@ -316,6 +317,7 @@ class LiveStudy:
         self._prepare_arrays(spec, n)
         self.current = spec
         self.state = "positioning"
+        self.note = None
         self._rest = 0
         self.st.tick_hook = self._position
         return Decision(True)
@@ -359,6 +361,7 @@ class LiveStudy:
         """End a trial before its recording: not counted, the same trial comes next."""
         self.st.tick_hook = None
         self.state, self.current = "waiting", None
+        self.note = why
         self.st.refuse("trial", why)
 
     def _position(self, t: float, plant, ctrl) -> None:
@@ -425,7 +428,8 @@ class LiveStudy:
             faulted = ctrl.modes.fault is not None
             if faulted:  # a fault ends the trial: not counted, the same trial comes next
                 self.state = "waiting"
-                self.st.refuse("trial", f"aborted by a fault: {ctrl.modes.fault}")
+                self.note = f"aborted by a fault: {ctrl.modes.fault}"
+                self.st.refuse("trial", self.note)
                 self.current = None
                 return
             self.state = "writing"
@@ -476,7 +480,8 @@ class LiveStudy:
             )
         except Exception as e:  # noqa: BLE001 - the trial is not counted; reported
             why = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"
-            self.st.refuse("trial", f"not counted: {why}")
+            self.note = f"not counted: {why}"
+            self.st.refuse("trial", self.note)
             self.state, self.current = "waiting", None
             return
         with self._lock:
@@ -516,6 +521,7 @@ class LiveStudy:
             "last_mm": self.last,
             "left_s": left,
             "out": str(self.out),
+            "note": self.note,
             "tracker_error": None
             if self.tracker is None or self.tracker.error is None
             else str(self.tracker.error),

@@ -188,8 +188,8 @@ class IGTLServer:
     counted in :attr:`stream_dropped`); a client that does not take a frame within
     ``send_timeout`` s is disconnected. At most ``max_clients`` connections: a newcomer
     beyond them displaces the oldest connection that has not yet sent a complete valid
-    message, or is refused when every one has: then only its first message is read, and
-    passed on if it is the emergency stop (so that no number of connections can keep an
+    message, or is refused when every one has: then only its first messages are read, and
+    passed on if one is the emergency stop (so that no number of connections can keep an
     e-stop out). A connection is closed when its first
     complete valid message has not come ``header_timeout`` s after it connected, when a
     message once begun is not complete within ``header_timeout`` s (byte at a time, half
@@ -244,7 +244,7 @@ class IGTLServer:
         self.refused = 0  # refused (limit or address)
         self.stream_dropped = 0  # stream frames dropped for a newer one
         self.estop_only = 0  # e-stops taken from connections beyond the limit
-        self._estop_waiting = 0
+        self._estop_waiting: collections.deque = collections.deque()  # over-limit sockets
         threading.Thread(target=self._accept, name="igtl-accept", daemon=True).start()
 
     def _allowed(self, addr: str) -> bool:
@@ -298,24 +298,28 @@ class IGTLServer:
             threading.Thread(target=self._write, args=(c,), name="igtl-write", daemon=True).start()
 
     def _estop_only(self, conn: socket.socket) -> None:
-        """A connection beyond the limit may still stop the arm: its first message, if it
-        comes within :data:`ESTOP_ONLY_WAIT` s and is ``StationCommand`` {"estop": true},
-        is handed on (as connection 0, which owns nothing); then it is closed. At most
-        :data:`ESTOP_ONLY_MAX` such connections at once (more are closed at once)."""
+        """A connection beyond the limit may still stop the arm: its messages in its first
+        :data:`ESTOP_ONLY_WAIT` s are read (Hellos skipped, at most 4) and a ``StationCommand``
+        {"estop": true} among them is handed on (as connection 0, which owns nothing); then
+        it is closed. At most :data:`ESTOP_ONLY_MAX` such connections wait at once; a newer
+        one displaces the oldest, so silent sockets cannot hold the way shut."""
         with self._lock:
-            if self._estop_waiting >= ESTOP_ONLY_MAX:
-                _close(conn)
-                return
-            self._estop_waiting += 1
+            if len(self._estop_waiting) >= ESTOP_ONLY_MAX:
+                _close(self._estop_waiting.popleft())  # its reader ends at once
+            self._estop_waiting.append(conn)
 
         def wait_for_estop() -> None:
             try:
                 conn.setblocking(False)
                 deadline = time.monotonic() + ESTOP_ONLY_WAIT
-                msg, _ = read_message(conn, deadline, ESTOP_ONLY_WAIT)
-                if msg is not None and is_estop(msg):
-                    self.estop_only += 1
-                    self.on_message(msg, self.clock(), 0)
+                for _ in range(4):
+                    msg, _ = read_message(conn, deadline, ESTOP_ONLY_WAIT)
+                    if msg is None or msg.device_name == "Hello":
+                        continue
+                    if is_estop(msg):
+                        self.estop_only += 1
+                        self.on_message(msg, self.clock(), 0)
+                    break
             except (ReadTimeout, ProtocolError, ConnectionError, OSError, ValueError):
                 pass
             except Exception as e:  # a handler bug must not kill this thread's caller
@@ -323,7 +327,8 @@ class IGTLServer:
             finally:
                 _close(conn)
                 with self._lock:
-                    self._estop_waiting -= 1
+                    if conn in self._estop_waiting:
+                        self._estop_waiting.remove(conn)
 
         threading.Thread(target=wait_for_estop, name="igtl-estop-only", daemon=True).start()
 
