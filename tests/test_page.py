@@ -505,12 +505,16 @@ def test_a_users_fixture_from_a_scene_with_imports_runs_at_the_page(page_station
     """docs/guide/your-fixture.md at the page: a scene whose imports the station imported at
     start-up (as `vfkit station --plugin examples/funnel.py`) is loaded live, its fixture
     chosen and applied in the panel."""
-    from vfkit.fixtures import unregister_fixture
+    import sys
+
+    from vfkit.fixtures import fixture_types, register_fixture, unregister_fixture
     from vfkit.plugins import import_plugin
 
     st, _, tab = page_station
     funnel = ROOT / "examples" / "funnel.py"
-    import_plugin(str(funnel))  # what --plugin did when the station started
+    mod = sys.modules[import_plugin(str(funnel))]  # what --plugin did at start-up
+    if "fast_funnel" not in fixture_types():  # imported (and unregistered) by an earlier test
+        register_fixture("fast_funnel", mod.FastFunnel)
     scene = tmp_path / "funnel.toml"
     scene.write_text(
         f'imports = ["{funnel}"]\n[fixtures.funnel]\ntype = "fast_funnel"\n'
@@ -520,7 +524,7 @@ def test_a_users_fixture_from_a_scene_with_imports_runs_at_the_page(page_station
         st.request("fixture off", st.ctrl.fixture_off)
         version = st.scene_version
         st.request("scene", lambda: st.execute({"cmd": "load_scene", "path": str(scene)}))
-        wait(lambda: st.scene_version == version + 1, timeout=20)
+        wait(lambda: st.scene_version == version + 1, timeout=20, show=lambda: st.refused)
 
         def offered() -> bool:  # the panel is rebuilt for the new scene's fixtures
             dropdown(tab, "Fixture").click()
