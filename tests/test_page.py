@@ -180,7 +180,8 @@ def test_a_watchdog_trip_shows_on_the_banner_and_one_press_engages_again(page_st
     st.request("trip", lambda: st.link.trip("watchdog timeout"))  # as the watchdog trips
     wait(lambda: not st.engaged)
     wait(lambda: banner(tab).startswith("WATCHDOG TRIPPED"))
-    assert tab.get_by_role("button", name="Engage", exact=True).is_visible()  # not ticked
+    # the button's label follows in the same update as the banner (a message apart)
+    tab.get_by_role("button", name="Engage", exact=True).wait_for(timeout=5000)  # not ticked
     tab.get_by_role("button").filter(has_text=BANNER).first.click()  # one press
     wait(lambda: st.engaged)
     wait(lambda: banner(tab).startswith("ENGAGED"))
