@@ -506,16 +506,12 @@ def test_a_users_fixture_from_a_scene_with_imports_runs_at_the_page(page_station
     """docs/guide/your-fixture.md at the page: a scene whose imports the station imported at
     start-up (as `vfkit station --plugin examples/funnel.py`) is loaded live, its fixture
     chosen and applied in the panel."""
-    import sys
-
-    from vfkit.fixtures import fixture_types, register_fixture, unregister_fixture
+    from vfkit.fixtures import unregister_fixture
     from vfkit.plugins import import_plugin
 
     st, _, tab = page_station
     funnel = ROOT / "examples" / "funnel.py"
-    mod = sys.modules[import_plugin(str(funnel))]  # what --plugin did at start-up
-    if "fast_funnel" not in fixture_types():  # imported (and unregistered) by an earlier test
-        register_fixture("fast_funnel", mod.FastFunnel)
+    import_plugin(str(funnel))  # what --plugin did at start-up (its types registered again)
     scene = tmp_path / "funnel.toml"
     scene.write_text(
         f'imports = ["{funnel}"]\n[fixtures.funnel]\ntype = "fast_funnel"\n'

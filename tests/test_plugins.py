@@ -60,6 +60,8 @@ def test_a_scene_imports_its_own_fixture_file_once_per_content(plugin_dir):
     (plugin_dir / "myfix.py").write_text(FUNNEL.format(name="tfunnel", version=2))
     c = load_scene(plugin_dir / "s.toml")  # edited: imported anew, its type replaced
     assert type(c.fixtures["f"]).VERSION == 2 and fixture_types()["tfunnel"].VERSION == 2
+    unregister_fixture("tfunnel")  # forgotten: the scene naming the file registers it again
+    assert type(load_scene(plugin_dir / "s.toml").fixtures["f"]).VERSION == 2
 
 
 def test_a_page_load_runs_only_imports_already_imported(plugin_dir):

@@ -39,6 +39,8 @@ __all__ = [
 _MODULE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 #: file path (resolved) -> (content digest, module name)
 _FILES: dict[Path, tuple[str, str]] = {}
+#: module name of a plug-in file -> the fixture types it registered
+_TYPES: dict[str, dict[str, type]] = {}
 
 
 class PluginError(ValueError):
@@ -94,6 +96,7 @@ def _import_file(entry: str, base: Path | None, run: bool) -> str:
         raise PluginError(f"plug-in file {path} must be a .py file")
     have = _FILES.get(path)
     if have is not None and have[0] == digest:
+        _register_again(have[1])
         return have[1]
     if not run:
         raise PluginError(_not_loaded(str(path)))
@@ -110,7 +113,20 @@ def _import_file(entry: str, base: Path | None, run: bool) -> str:
         sys.modules.pop(name, None)
         raise PluginError(f"plug-in {path} failed: {type(e).__name__}: {e}") from None
     _FILES[path] = (digest, name)
+    from vfkit.fixtures import fixture_types
+
+    _TYPES[name] = {n: c for n, c in fixture_types().items() if c.__module__ == name}
     return name
+
+
+def _register_again(module: str) -> None:
+    """The types a plug-in file registered, registered again where they were forgotten
+    (``unregister_fixture``) since: a scene naming the file knows them once more."""
+    from vfkit.fixtures import fixture_types, register_fixture
+
+    for n, c in _TYPES.get(module, {}).items():
+        if n not in fixture_types():
+            register_fixture(n, c)
 
 
 def _not_loaded(entry: str) -> str:
