@@ -54,9 +54,11 @@ def engaged_hand(st, port):
 
 def back_to_task_space(st):
     """After an e-stop: acknowledge, motors on (their soft start), task space."""
-    for name, req in (("ack", st.ctrl.acknowledge), ("motors", st.ctrl.enable_motors)):
-        st.request(name, req)
-        time.sleep(0.8)
+    m = st.ctrl.modes
+    st.request("ack", st.ctrl.acknowledge)
+    wait_for(lambda: m.fault is None)
+    st.request("motors", st.ctrl.enable_motors)
+    wait_for(lambda: m.motors.all() and m.ready.all() and not m.moving)  # the soft start
     st.request("task", st.ctrl.task_mode)
     wait_for(lambda: st.ctrl.modes.mode.value == "task")
 

@@ -382,12 +382,12 @@ class _Hand:
     """A page master streaming a still handle from a thread: ``engage`` as set, released
     and pressed again by :meth:`fresh_engage`."""
 
-    def __init__(self, ch) -> None:
+    def __init__(self, ch, st) -> None:
         import threading
 
         from vfkit.teleop.netproc import POSE
 
-        self.engage, self._stop = False, threading.Event()
+        self.engage, self._stop, self.st, self.sent = False, threading.Event(), st, 0
         self.T = np.eye(4)  # the handle's pose: moving it moves an engaged tool
         self.speed = 0.0  # m/s along x
 
@@ -398,14 +398,20 @@ class _Hand:
                 self.T[0, 3] += self.speed * (now - last)
                 last = now
                 ch.put(POSE, now, now, self.engage, False, self.T.copy())
-                time.sleep(0.01)
+                self.sent += 1
+                time.sleep(0.01)  # the stream's rate, 100 Hz
 
         self._th = threading.Thread(target=stream, daemon=True)
         self._th.start()
 
     def fresh_engage(self) -> None:
+        """Release (until the station has had released samples and is not engaged), then
+        press."""
         self.engage = False
-        time.sleep(0.1)
+        n0, t0 = self.sent, time.monotonic()
+        while self.sent < n0 + 5 or self.st.engaged:
+            assert time.monotonic() - t0 < 10.0, "the release never reached the station"
+            time.sleep(0.01)
         self.engage = True
 
     def close(self) -> None:
@@ -430,7 +436,7 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
     study = LiveStudy(st, cfg, tmp_path / "live")
     th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
     th.start()
-    hand = _Hand(ch)
+    hand = _Hand(ch, st)
 
     def wait(pred, timeout=20.0):
         t0 = time.monotonic()
@@ -447,7 +453,8 @@ def test_a_live_study_prompts_records_aborts_and_resumes(tmp_path):
         wait(lambda: study.state == "ready")
         start = st.plant.tip().copy()  # the task's start point, reached by a joint move
         assert not st.engaged and st.ctrl.modes.mode.value == "task"
-        time.sleep(0.3)
+        t_ready = st.plant.t
+        wait(lambda: st.plant.t > t_ready + 0.3)  # 0.3 s of loop at the start point
         assert study.state == "ready"  # nothing is recorded before the fresh engage
         hand.fresh_engage()
         wait(lambda: study.state == "running")
