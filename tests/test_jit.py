@@ -274,6 +274,7 @@ def test_a_station_compiles_each_kernel_once_and_no_resolved_rates_for_its_start
     assert got.returncode == 0, got.stderr[-2000:]
     sigs = json.loads(got.stdout.splitlines()[-1])
     assert sigs["vfkit.fixtures._kernels.within_law"] == 1  # called from Python: loaded
-    assert sigs["vfkit.control._kernels.task_finish"] == 1
+    assert sigs["vfkit.control._tick.task_step"] == 1  # the tick's stages: loaded
+    assert sigs["vfkit.control._tick.tick_begin"] == 1
     assert sigs["vfkit.robot.resolved_rates._pose_step"] == 0
     assert max(sigs.values()) == 1, {k: n for k, n in sigs.items() if n > 1}

@@ -354,6 +354,50 @@ def test_a_copied_plant_and_controller_act_on_their_own_data():
     assert not np.allclose(other._oMf.homogeneous, ctrl._oMf.homogeneous)
 
 
+def test_the_controllers_workspace_is_tiled_by_its_blocks_in_the_documented_order():
+    from vfkit.control import _layout as L
+    from vfkit.control._tick import ws_views
+
+    for n in (6, 3):
+        W = np.arange(L.ws_size(n), dtype=float)
+        views = ws_views(W, n)
+        assert len(views) == len(L.W_BLOCKS)
+        o = 0
+        for (name, rows, cols), v in zip(L.W_BLOCKS, views, strict=True):
+            size = rows * (n if cols == "n" else cols)
+            assert v.size == size and v.ravel()[0] == o and np.shares_memory(v, W), name
+            o += size
+        assert o == W.size
+
+
+def test_a_copied_or_pickled_station_ticks_on_its_own_workspace_as_the_original_does():
+    """The controller's and the plant's named arrays view their packed buffers in a copy
+    too (a deep copy or a pickle copies each array apart), and the copy's tick is the
+    original's, to the bit, without touching the original."""
+    import copy
+    import pickle
+
+    plant, ctrl, runner = station(seed_scene().fixtures)
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok and ctrl.fixture_on("plane").ok
+    runner.source = lambda t, c: np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
+    runner.run(0.05)
+    for make in (copy.deepcopy, lambda x: pickle.loads(pickle.dumps(x))):
+        p2, c2 = make(plant), make(ctrl)
+        assert np.shares_memory(c2.q, c2._W) and np.shares_memory(c2.force_feedback, c2._W)
+        assert np.shares_memory(c2._R_ref, c2._W) and not np.shares_memory(c2._W, ctrl._W)
+        assert np.shares_memory(p2.counts_per_rad, p2._S) and np.shares_memory(p2._lock, p2._B)
+        before = ctrl._W.copy(), plant.data.qpos.copy()
+        r2 = LoopRunner(p2, c2, source=runner.source)
+        r2.run(0.05)
+        assert np.array_equal(ctrl._W, before[0], equal_nan=True)  # a plane law: NaN to a curve
+        assert np.array_equal(plant.data.qpos, before[1])
+        runner.run(0.05)
+        assert np.array_equal(c2._W, ctrl._W, equal_nan=True)
+        assert np.array_equal(p2.data.qpos, plant.data.qpos)
+        assert np.array_equal(c2.tau, ctrl.tau) and np.abs(c2.q_d - c2.q).max() < 1e-3
+
+
 def test_the_scripted_operator_starts_afresh_when_its_start_moves_and_jumps_cheaply():
     from vfkit.scene import packaged_scene
 

@@ -62,6 +62,7 @@ KERNEL_SOURCES = (
     "fixtures/_terms_kernels.py",
     "fixtures/compiled.py",
     "control/_kernels.py",
+    "control/_tick.py",
     "control/_layout.py",
     "robot/resolved_rates.py",
     "sim/plant.py",
@@ -528,3 +529,19 @@ def jit(*args, **kwargs):
         return _cached(d) if cache else _declared(d)
 
     return declare
+
+
+def entry(kernel: CPUDispatcher, *args: object):
+    """``kernel``'s compiled code for exactly the types of ``args`` (a specialisation that a
+    call with them has loaded or compiled), to be called without the dispatcher's type
+    resolution: about 20 ns less per argument and call, for the control tick.
+
+    Only for arguments whose types never change (the caller's own buffers, and what the same
+    library call returns each tick): the compiled code reads each argument as the type it
+    was bound for, so a call with another type would read memory wrongly. Raises
+    ``LookupError`` if no call with these types has run yet."""
+    sig = tuple(kernel.typeof_pyval(a) for a in args)
+    found = kernel.overloads.get(sig)
+    if found is None:
+        raise LookupError(f"{kernel.__name__} has no compiled code for {sig}: call it first")
+    return found.entry_point

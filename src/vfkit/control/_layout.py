@@ -68,7 +68,44 @@ P_TORQUE_FAULT = 17  # |τ| beyond this multiple of τ_max (before saturation) i
 P_AFILTER = 18  # low-pass time constant of the task-space acceleration feed-forward (s)
 P_FRIC_ERR = 19  # λ (1/s): the friction sign follows q̇_d + λ (q_d − q) (holds break stiction)
 P_EFILTER = 20  # time constant of that error low-pass (s)
-P_SIZE = 21
+P_VSAT = 21  # master twists saturate at |v| ≤ this (m/s)
+P_WSAT = 22  # and |ω| ≤ this (rad/s)
+P_VREJ = 23  # master twists with |v| above this are rejected (m/s)
+P_WREJ = 24  # or with |ω| above this (rad/s)
+P_SIZE = 25
+
+# W: the controller's workspace, one float64 buffer holding every array of the compiled tick,
+# so that a call into compiled code passes one array instead of a dozen (each array argument
+# costs the call about 50 ns). Blocks in this order (n = joints); the controller's named
+# arrays are views into it, cut by vfkit.control._tick.ws_views.
+W_BLOCKS = (
+    ("X", X_ROWS, "n"),  # joint state and reference
+    ("K", K_ROWS, "n"),  # gains and limits
+    ("Ms", M_ROWS, "n"),  # motor state
+    ("prm", P_SIZE, 1),  # scalars
+    ("a", 1, "n"),  # commanded joint acceleration q̈ (rad/s²), the RNEA's input
+    ("tau", 1, "n"),  # joint torques (N m)
+    ("offset", 1, "n"),  # encoder offset from the potentiometers (rad)
+    ("tw_raw", 1, 6),  # the master's twist as it arrived, copied
+    ("tw", 1, 6),  # screened master (+ admittance) twist [v; ω]
+    ("tw_d", 1, 6),  # the fixture's output twist
+    ("tw_prev", 1, 6),  # slew-limited task twist of the last tick
+    ("R_ref", 3, 3),  # reference orientation
+    ("task_diag", 1, 4),  # σ_min, limit bound, orientation error, bad twist
+    ("v_min", 1, 6),  # the SR inverse's singular-direction estimate
+    ("force", 1, 3),  # the fixture's force feedback (N)
+    ("diag", 1, 4),  # the fixture's status, k_soft, plane and curve distance
+)
+
+
+def ws_size(n: int) -> int:
+    """Length of the workspace W for ``n`` joints."""
+    return sum(r * (n if c == "n" else c) for _, r, c in W_BLOCKS)
+
+
+# task_step return bits
+TASK_BAD_TWIST = 1  # the fixture's output was not finite: a stop was commanded
+TASK_LAW_REFUSED = 2  # the active fixture returned status 0 on finite input
 
 # finish_torque return codes
 TAU_OK = 0

@@ -23,14 +23,10 @@ import pinocchio as pin
 from pydantic import Field
 
 from vfkit._config import ConfigModel
+from vfkit._jit import entry
 from vfkit.control import _layout as L
-from vfkit.control._kernels import (
-    finish_torque,
-    motors_ramps_pd,
-    screen_twist,
-    task_finish,
-    update_state,
-)
+from vfkit.control._kernels import screen_twist
+from vfkit.control._tick import joint_step, task_step, tick_begin, tick_finish, ws_views
 from vfkit.control.admittance import HybridAdmittance
 from vfkit.control.computed_torque import perturbed_arm
 from vfkit.control.modes import Decision, Mode, ModeMachine
@@ -118,11 +114,12 @@ class Controller:
         n = self.n = arm.n
         self.fixtures = dict(fixtures or {})
         self.modes = ModeMachine(n)
-        # packed arrays for the compiled tick (attributes below are views into them);
-        # layouts in vfkit.control._layout
+        # one workspace for the compiled tick: the arrays below are views into it (layout in
+        # vfkit.control._layout)
+        self._W = np.zeros(L.ws_size(n))
+        self._bind_views()
         coul = self.arm.coulomb
         k_lim = self.arm.tau_max / c.limit_softness
-        self._K = np.zeros((L.K_ROWS, n))
         K = self._K
         K[L.K_KP], K[L.K_KD], K[L.K_KI] = c.kp[:n], c.kd[:n], c.ki[:n]
         K[L.K_QMIN], K[L.K_QMAX], K[L.K_QDMAX] = self.arm.q_min, self.arm.q_max, self.arm.qd_max
@@ -132,9 +129,7 @@ class Controller:
         K[L.K_LIM_D] = self.arm.tau_max / c.limit_brake_speed
         K[L.K_TAU_MAX] = self.arm.tau_max
         K[L.K_LIM_HARD] = self.arm.tau_max / c.limit_hard_softness
-        self.kp, self.kd = K[L.K_KP], K[L.K_KD]
         self.tau_max = self.arm.tau_max.copy()
-        self.qdd_max = K[L.K_QDDMAX]
         self.admittance = HybridAdmittance(
             c.admittance_gain,
             deadband=c.admittance_deadband,
@@ -144,48 +139,28 @@ class Controller:
         )
         # state (all preallocated: the tick allocates as little as possible)
         self.t = 0.0
-        self._X = np.zeros((L.X_ROWS, n))
-        X = self._X
-        self.q, self.qd, self.q_d = X[L.X_Q], X[L.X_QD], X[L.X_QREF]
-        self.qd_d, self.qdd_d, self.e_int = X[L.X_QDREF], X[L.X_QDDREF], X[L.X_EINT]
-        self._e_filt = X[L.X_EFILT]
-        self.tau = np.zeros(n)
-        self.offset = np.zeros(n)
         self.brakes = self.modes.brakes  # view: the brake command of each joint
         self.brakes_changed = 0  # incremented whenever ``brakes`` changes
         self._gain_target = 1.0
         self._gain_rate = 0.0
         self._fade_after_stop = False
-        self._Ms = np.zeros((L.M_ROWS, n))
-        self.motor_scale, self._motor_target = self._Ms[L.M_SCALE], self._Ms[L.M_TARGET]
-        self._syncing, self.torque_gate = self._Ms[L.M_SYNC], self._Ms[L.M_GATE]
         self._pending = False
         self._gains_moving = False
         self._filter_name: str | None = None
         self._filter = None
-        self._a = np.zeros(n)
         self._have_prev = False
         self._init_sum = np.zeros(n)
         self._init_count = 0
         self._traj: QuinticTrajectory | None = None
         self._traj_t0 = 0.0
         self._traj_mask = np.zeros(n, dtype=bool)
-        self._R_ref = np.eye(3)
+        self._R_ref[:] = np.eye(3)
         self.T = np.eye(4)  # tool pose (4, 4) from the measured joints, last task-space tick
-        self._tw = np.zeros(6)
         self._tw_in = np.zeros(6)
-        self._tw_raw = np.zeros(6)
         self._tw_adm = np.zeros(6)
-        self._tw_d = np.zeros(6)
-        self._diag = np.zeros(4)
-        self._task_diag = np.zeros(4)  # σ_min, limit bound, orientation error, bad twist
-        self._v_min = np.full(6, 1.0 / np.sqrt(6.0))  # smallest singular direction estimate
-        self.force_feedback = np.zeros(3)
+        self._v_min[:] = 1.0 / np.sqrt(6.0)  # smallest singular direction estimate
         self.saturated = False
         # input screening and faults
-        self.v_sat, self.w_sat = c.max_linear_speed, c.max_angular_speed
-        self.v_reject = c.reject_factor * c.max_linear_speed
-        self.w_reject = c.reject_factor * c.max_angular_speed
         self.rejected = 0  # twists refused (non-finite, above the rejection limit, malformed)
         self.rejections: dict[str, int] = {}
         self.last_rejection: str | None = None
@@ -193,8 +168,10 @@ class Controller:
         self._fault_cause: str | None = None
         self._encoders_bad = False
         self.deadline_streak = 0  # consecutive missed deadlines, kept by the loop runner
-        self._prm = np.zeros(L.P_SIZE)
         p = self._prm
+        p[L.P_VSAT], p[L.P_WSAT] = c.max_linear_speed, c.max_angular_speed
+        p[L.P_VREJ] = c.reject_factor * c.max_linear_speed
+        p[L.P_WREJ] = c.reject_factor * c.max_angular_speed
         p[L.P_DT], p[L.P_SOFT_STEP], p[L.P_GAIN] = c.dt, c.dt / c.soft_start, 1.0
         p[L.P_ORIENT_GAIN], p[L.P_RHO], p[L.P_VFILTER] = (
             c.orientation_gain,
@@ -211,7 +188,6 @@ class Controller:
         p[L.P_AFILTER] = c.accel_filter
         p[L.P_FRIC_ERR] = c.friction_error_gain
         p[L.P_EFILTER] = c.friction_error_filter
-        self._tw_prev = np.zeros(6)  # slew-limited task-space twist of the last tick
         self._driven = False  # whether the last task-space tick had an operator's input
         self._model, self._data = self.arm.model, self.arm.data
         # the tick's kinematics straight from Pinocchio: the tool frame's id, and its pose in
@@ -224,10 +200,62 @@ class Controller:
             self._warm_up(fx)
 
     # ---------------------------------------------------------------- requests
+    def _bind_views(self) -> None:
+        """The named arrays as views into the workspace ``_W`` (bound again in a copy, whose
+        arrays would otherwise be copies apart from its workspace)."""
+        (
+            self._X,
+            self._K,
+            self._Ms,
+            self._prm,
+            self._a,
+            self.tau,
+            self.offset,
+            self._tw_raw,
+            self._tw,
+            self._tw_d,
+            self._tw_prev,
+            self._R_ref,
+            self._task_diag,
+            self._v_min,
+            self.force_feedback,
+            self._diag,
+        ) = ws_views(self._W, self.n)
+        X, K, Ms = self._X, self._K, self._Ms
+        self.q, self.qd, self.q_d = X[L.X_Q], X[L.X_QD], X[L.X_QREF]
+        self.qd_d, self.qdd_d, self.e_int = X[L.X_QDREF], X[L.X_QDDREF], X[L.X_EINT]
+        self._e_filt = X[L.X_EFILT]
+        self.kp, self.kd, self.qdd_max = K[L.K_KP], K[L.K_KD], K[L.K_QDDMAX]
+        self.motor_scale, self._motor_target = Ms[L.M_SCALE], Ms[L.M_TARGET]
+        self._syncing, self.torque_gate = Ms[L.M_SYNC], Ms[L.M_GATE]
+
     def __setstate__(self, state: dict) -> None:
-        """A copy (``copy.deepcopy``, pickle) reads its tool pose from its own data."""
+        """A copy (``copy.deepcopy``, pickle) views its own workspace and reads its tool pose
+        from its own data."""
         self.__dict__.update(state)
+        self._bind_views()
         self._oMf = self._data.oMf[self._fid]
+        self._bind_entries()
+
+    @property
+    def v_sat(self) -> float:
+        """Accepted master twists saturate at |v| ≤ this (m/s)."""
+        return float(self._prm[L.P_VSAT])
+
+    @property
+    def w_sat(self) -> float:
+        """And at |ω| ≤ this (rad/s)."""
+        return float(self._prm[L.P_WSAT])
+
+    @property
+    def v_reject(self) -> float:
+        """Master twists with |v| above this are rejected (m/s)."""
+        return float(self._prm[L.P_VREJ])
+
+    @property
+    def w_reject(self) -> float:
+        """Or with |ω| above this (rad/s)."""
+        return float(self._prm[L.P_WREJ])
 
     def _do(self, d: Decision, **kw) -> Decision:
         for e in d.effects:
@@ -294,30 +322,49 @@ class Controller:
         self._warm_up(fixture)
 
     def _warm_kernels(self) -> None:
-        """Call each compiled kernel once on scratch copies of the state: their first call
-        loads compiled code (tens of ms), which must not happen inside a paced tick."""
-        X, K, Ms = self._X.copy(), self._K.copy(), self._Ms.copy()
-        flags, prm, a = self.modes.flags.copy(), self._prm.copy(), np.zeros(self.n)
+        """Call each compiled kernel once on a scratch copy of the workspace: their first
+        call loads compiled code (tens of ms), which must not happen inside a paced tick."""
+        W, flags = self._W.copy(), self.modes.flags.copy()
         T, J = self.arm.fk_jacobian(np.zeros(self.n))
-        update_state(np.zeros(self.n), self.offset.copy(), X, prm, False)
+        tick_begin(np.zeros(self.n), W, False, 1)
+        task_step(J, T.copy(), W, flags, True, True)
+        joint_step(W, flags)
+        tick_finish(W, flags, np.zeros(self.n))
         screen_twist(np.zeros(6), 1.0, 1.0, 2.0, 2.0, np.zeros(6))
-        task_finish(
-            J,
-            T.copy(),
-            np.zeros(6),
-            np.zeros(6),
-            np.eye(3),
-            X,
-            K,
-            Ms,
-            flags,
-            prm,
-            a,
-            np.zeros(4),
-            self._v_min.copy(),
-        )
-        motors_ramps_pd(X, K, Ms, flags, prm, a)
-        finish_torque(X, K, Ms, flags, prm, np.zeros(self.n))
+        self._bind_entries()
+
+    def _bind_entries(self) -> None:
+        """The tick's stages on the controller's own buffers, called straight into their
+        compiled code (:func:`vfkit._jit.entry`), bound for the types that Pinocchio's
+        Jacobian, pose and RNEA return here."""
+        W, flags, q = self._W, self.modes.flags, np.zeros(self.n)
+        d = self.arm.model.createData()  # the checks' calls leave the controller's data alone
+        J = pin.computeFrameJacobian(self._model, d, q, self._fid, _LWA)
+        T = d.oMf[self._fid].homogeneous
+        tau = pin.rnea(self._model, d, q, q, q)
+        task_step(J, T, W.copy(), flags.copy(), True, True)  # the very types of the tick
+        tick_finish(W.copy(), flags.copy(), tau)
+        self._task_step = entry(task_step, J, T, W, flags, True, True)
+        self._tick_finish = entry(tick_finish, W, flags, tau)
+        self._joint_step = entry(joint_step, W, flags)
+
+        self._enc: np.ndarray | None = None  # the encoders' array tick_begin is bound for
+        self._tick_begin = None
+
+    def _bind_encoders(self, enc: object) -> None:
+        """Call :func:`tick_begin` straight into its code for the encoders' array ``enc``
+        from now on, if it is a float64 (n,) buffer (a plant's, read each tick)."""
+        ok = type(enc) is np.ndarray and enc.dtype == np.float64 and enc.shape == (self.n,)
+        if ok and enc.flags.c_contiguous and enc.flags.aligned:
+            self._tick_begin = entry(tick_begin, enc, self._W, False, 1)
+            self._enc = enc
+
+    def __getstate__(self) -> dict:
+        """A copy's state without the bound compiled entries (bound again on arrival)."""
+        state = dict(self.__dict__)
+        for k in ("_task_step", "_tick_finish", "_joint_step", "_tick_begin", "_enc"):
+            state.pop(k, None)
+        return state
 
     def _warm_up(self, fx: Fixture) -> None:
         """Run a fixture's loop entry once outside the loop: its first call loads compiled
@@ -503,7 +550,7 @@ class Controller:
         self.qd_d[:] = 0.0
         self.qdd_d[:] = 0.0
         self._tw_prev[:] = 0.0
-        self._R_ref = self.arm.fk(self.q)[:3, :3].copy()  # hold the measured orientation
+        self._R_ref[:] = self.arm.fk(self.q)[:3, :3]  # hold the measured orientation
 
     def _fx_fade_gains(self, **_):
         if self._traj is not None:  # fade once the stop has brought the arm to rest
@@ -569,18 +616,39 @@ class Controller:
         Never raises on bad input: a bad twist is rejected and counted, a non-finite
         encoder reading or torque latches a fault (see :meth:`raise_fault`). The returned
         array is the controller's buffer: copy it to keep it.
+
+        Three calls into compiled code around Pinocchio's Jacobian and RNEA: the state and
+        the master's screen (:func:`tick_begin`), the task or joint step, the torque's
+        finishing (:func:`tick_finish`).
         """
         modes = self.modes
         self.t = s.t
-        prm = self._prm
         if modes.initialising:
             if not (np.isfinite(s.potentiometers).all() and np.isfinite(s.encoders).all()):
                 return self._sensor_fault()
             self._initialisation(s)
-        if not update_state(s.encoders, self.offset, self._X, prm, self._have_prev):
+        mode = modes.mode
+        master = -1  # not in task space: the twists are left alone
+        malformed = False
+        if mode is Mode.TASK:
+            master = 0
+            if master_twist is not None:
+                if type(master_twist) is np.ndarray and master_twist.shape == (6,):
+                    self._tw_raw[:] = master_twist  # the compiled screen sees one type
+                    master = 1
+                elif self._take_master(master_twist):
+                    master = 1
+                else:
+                    malformed = True
+        W, flags, enc = self._W, modes.flags, s.encoders
+        if enc is self._enc:  # the plant's own buffer, whose type is bound
+            code = self._tick_begin(enc, W, self._have_prev, master)
+        else:
+            code = tick_begin(enc, W, self._have_prev, master)
+            self._bind_encoders(enc)
+        if code < 0:
             return self._sensor_fault()
         self._encoders_bad = False
-        mode = modes.mode
         self._have_prev = mode is not Mode.INIT
         if self._gains_moving:
             self._step_gains()
@@ -589,13 +657,13 @@ class Controller:
             return self.tau
         if self._pending:
             self._release_brakes()
-        if mode is Mode.TASK:
-            self._task_space(s, master_twist)  # ends with the motor ramps and PID law
+        if master >= 0:
+            self._task_space(s, code, malformed, master == 1)
         else:
             self._joint_space(mode)
-            motors_ramps_pd(self._X, self._K, self._Ms, modes.flags, prm, self._a)
-        self.tau[:] = pin.rnea(self._model, self._data, self.q, self.qd, self._a)
-        code = finish_torque(self._X, self._K, self._Ms, modes.flags, prm, self.tau)
+            self._joint_step(W, flags)
+        tau = pin.rnea(self._model, self._data, self.q, self.qd, self._a)
+        code = self._tick_finish(W, flags, tau)
         if code >= L.TAU_NONFINITE:
             bad = self.tau.copy()
             what = "not finite" if code == L.TAU_NONFINITE else "out of range"
@@ -605,6 +673,20 @@ class Controller:
             self.tau[:] = 0.0
         self.saturated = code == L.TAU_SATURATED
         return self.tau
+
+    def _take_master(self, master_twist: object) -> bool:
+        """Copy the master's twist into the workspace's tw_raw: whatever array arrives
+        (read-only, unaligned, another dtype, a list), the compiled screen always sees the
+        same type (no compile in the loop). False if it is not a (6,) twist."""
+        try:
+            if type(master_twist) is not np.ndarray:
+                master_twist = np.asarray(master_twist, dtype=np.float64)
+            if master_twist.shape != (6,):
+                return False
+            self._tw_raw[:] = master_twist
+        except Exception:  # noqa: BLE001 - whatever a device sends, the loop goes on
+            return False
+        return True
 
     def _sensor_fault(self) -> np.ndarray:
         self._encoders_bad = True
@@ -688,41 +770,27 @@ class Controller:
             why = f"{source}: non-finite output"
         self.note_rejection(why)
 
-    def _task_space(self, s: Sensors, master_twist: np.ndarray | None) -> None:
-        """Task Space subsystem: screened twist → fixture → resolved rates (Figure III.6)."""
-        # as SerialArm.fk_jacobian without its argument check (update_state has checked q)
+    def _task_space(self, s: Sensors, code: int, malformed: bool, given: bool) -> None:
+        """Task Space subsystem: screened twist → fixture → resolved rates (Figure III.6).
+
+        ``code`` is the master twist's screen (:func:`tick_begin`), ``given`` whether one
+        was screened, ``malformed`` whether one came that is not a (6,) twist."""
+        # as SerialArm.fk_jacobian without its argument check (tick_begin has checked q)
         J = pin.computeFrameJacobian(self._model, self._data, self.q, self._fid, _LWA)
         self.T = T = self._oMf.homogeneous
         tw = self._tw
-        vs, ws, vr, wr = self.v_sat, self.w_sat, self.v_reject, self.w_reject
         driven = self.admittance.enabled  # the hand guides the arm, or (below) a master twist
-        if master_twist is not None:
-            # copied into one buffer: whatever array arrives (read-only, unaligned, another
-            # dtype), the compiled screen always sees the same type (no compile in the loop)
-            m = self._tw_raw
-            try:
-                if type(master_twist) is not np.ndarray:
-                    master_twist = np.asarray(master_twist, dtype=np.float64)
-                if master_twist.shape == (6,):
-                    m[:] = master_twist
-                else:
-                    m = None
-            except Exception:  # noqa: BLE001 - whatever a device sends, the loop goes on
-                m = None
-            if m is None:
-                tw[:] = 0.0
-                self._reject("master", 3)
+        if malformed:
+            self._reject("master", 3)
+        elif given:
+            if code:
+                self._reject("master", code)  # a rejected twist leaves tw zero
             else:
-                code = screen_twist(m, vs, ws, vr, wr, tw)  # a rejected twist leaves tw zero
-                if code:
-                    self._reject("master", code)
-                else:
-                    driven = True
-        else:
-            tw[:] = 0.0
+                driven = True
         if self.admittance.enabled:
+            vs, ws = self.v_sat, self.w_sat
             self.admittance.twist(s.ft, T[:3, :3], self._tw_adm)
-            code = screen_twist(self._tw_adm, vs, ws, vr, wr, self._tw_in)
+            code = screen_twist(self._tw_adm, vs, ws, self.v_reject, self.w_reject, self._tw_in)
             if code:
                 self._reject("admittance", code)
             else:
@@ -734,33 +802,15 @@ class Controller:
             if name is not self._filter_name:  # bind the active fixture's loop entry once
                 self._filter_name = name
                 self._filter = self.fixtures[name].filter_into
+            # the law runs undriven too, for its diagnostics; task_step then holds the arm
             self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
-            if self._diag[0] == 0.0:  # finite input, yet refused: a user law's invalid terms
+        rc = self._task_step(J, T, self._W, self.modes.flags, driven, name is not None)
+        if rc:  # eqs. II.2-II.3, II.7-II.8, motor ramps, PID law ran; something to report
+            if rc & L.TASK_LAW_REFUSED:  # finite input, yet refused: a user law's terms
                 problem = getattr(self.fixtures[name], "last_terms_problem", None)
                 self.note_rejection(f"fixture {name!r}: invalid terms: {problem}")
-            # undriven, the law's correction terms (K_pπ û, K_pc v̂) would move the arm on
-            # their own: it holds instead; the law still runs for its diagnostics
-            tw_d = self._tw_d if self._driven else tw
-        else:
-            tw_d = tw
-        task_finish(
-            J,
-            T,
-            tw_d,
-            self._tw_prev,
-            self._R_ref,
-            self._X,
-            self._K,
-            self._Ms,
-            self.modes.flags,
-            self._prm,
-            self._a,
-            self._task_diag,
-            self._v_min,
-        )  # eqs. II.2-II.3, II.7-II.8, motor ramps, PID law
-        if self._task_diag[3]:  # the fixture's output was not finite: commanded a stop
-            self._reject(f"fixture {name!r}", 4)
-            self.force_feedback[:] = 0.0
+            if rc & L.TASK_BAD_TWIST:  # the fixture's output was not finite: a stop
+                self._reject(f"fixture {name!r}", 4)
 
     @property
     def commanded_twist(self) -> np.ndarray:

@@ -25,7 +25,7 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from vfkit._config import ConfigModel, Coord
-from vfkit._jit import jit
+from vfkit._jit import entry, jit
 from vfkit.robot import Sensors, SerialArm, puma560
 from vfkit.robot.export import LINK_CONTYPE, to_mjcf
 from vfkit.robot.puma import LITERATURE
@@ -166,40 +166,51 @@ class PumaPlant:
             for g in range(self.model.ngeom)
             if self.model.geom_contype[g] == LINK_CONTYPE
         }
-        self._ft_f = self.model.sensor("ft_force").adr[0]
-        self._ft_m = self.model.sensor("ft_torque").adr[0]
-        self._brake = np.asarray(cfg.brake_torque, dtype=float)
-        if self._brake.shape != (self.n,):
-            raise ValueError(f"brake_torque needs {self.n} values, got {self._brake.size}")
-        G = np.array([abs(p["G"]) for p in LITERATURE])[: self.n]
-        self.counts_per_rad = cfg.encoder_counts * G / (2 * np.pi)  # motor-side encoders
-        self.brakes = np.ones(self.n, dtype=bool)
-        coul = self.arm.coulomb[: self.n]
+        brake = np.asarray(cfg.brake_torque, dtype=float)
+        if brake.shape != (self.n,):
+            raise ValueError(f"brake_torque needs {self.n} values, got {brake.size}")
+        n = self.n
+        # the step's and the sensors' arrays packed into one buffer each (one argument to
+        # the compiled code instead of a dozen), named views bound by _bind_views
+        self._B = np.zeros(6 * n + 2)
+        self._S = np.zeros(4 * n + 8)
+        self._bind_views()
+        self._brake[:] = brake
+        self._S[-2:] = self.model.sensor("ft_force").adr[0], self.model.sensor("ft_torque").adr[0]
+        G = np.array([abs(p["G"]) for p in LITERATURE])[:n]
+        self.counts_per_rad[:] = cfg.encoder_counts * G / (2 * np.pi)  # motor-side encoders
+        self.brakes = np.ones(n, dtype=bool)
+        coul = self.arm.coulomb[:n]
         # asymmetric Coulomb friction τ_f(q̇) = m sgn q̇ + b |sgn q̇|: frictionloss is m (the
         # mean of |τ+| and |τ−|, in the MJCF), the bias b = (τ+ + τ−)/2 is applied here
-        self._fric_bias = (
-            0.5 * (coul[:, 0] + coul[:, 1]) if cfg.friction == "asymmetric" else np.zeros(self.n)
-        )
+        if cfg.friction == "asymmetric":
+            self._fric_bias[:] = 0.5 * (coul[:, 0] + coul[:, 1])
         # brake lock: ~50 Hz on the reflected motor inertia, well damped, slips at the limit
-        inertia = self.model.dof_armature[: self.n] + 1e-3
+        inertia = self.model.dof_armature[:n] + 1e-3
         w = 2 * np.pi * 50.0
-        self._brake_k = w * w * inertia
-        self._brake_d = 2 * 0.8 * w * inertia
-        q_start = np.zeros(self.n) if q0 is None else np.asarray(q0, dtype=float)
+        self._brake_k[:] = w * w * inertia
+        self._brake_d[:] = 2 * 0.8 * w * inertia
+        q_start = np.zeros(n) if q0 is None else np.asarray(q0, dtype=float)
         self.data.qpos[:] = q_start
-        self._lock = q_start.copy()
-        self._engage = np.ones(self.n)  # brakes start fully engaged (arm power off)
+        self._lock[:] = q_start
+        self._engage[:] = 1.0  # brakes start fully engaged (arm power off)
         mujoco.mj_forward(self.model, self.data)
-        self._q_power_on = q_start.copy()
+        self._q_power_on[:] = q_start
         self._noise_block = 1024
         self._noise_i = self._noise_block
-        self._enc = np.empty(self.n)
-        self._pot = np.empty(self.n)
-        self._ft = np.empty(6)
+        self._noise = np.zeros((self._noise_block, n + 6))  # potentiometers, then F/T
         self._push: tuple[np.ndarray, np.ndarray] | None = None
-        self._engage_step = cfg.timestep / cfg.brake_engage_time
-        self._fric_speed = cfg.friction_speed
-        self._bind_views()
+        self._B[6 * n :] = cfg.timestep / cfg.brake_engage_time, cfg.friction_speed
+        self._bind_entries()
+
+    def _bind_entries(self) -> None:
+        """The step's and the sensors' compiled code, called straight (:func:`vfkit._jit.entry`)
+        on the plant's own views, whose types never change."""
+        q, qd, B, S = self._qpos, self._qvel, self._B, self._S
+        _applied_torque(q, qd, self.brakes, B.copy(), np.zeros_like(self._qfrc))
+        self._applied = entry(_applied_torque, q, qd, self.brakes, B, self._qfrc)
+        _read_sensors(q, self._sensordata, S.copy(), self._noise, 0)
+        self._read = entry(_read_sensors, q, self._sensordata, S, self._noise, 0)
 
     def _bind_views(self) -> None:
         """The tick's views of MuJoCo's buffers (allocated once with the data: each property
@@ -212,11 +223,33 @@ class PumaPlant:
         self.tip_view = d.site_xpos[self._tip]
         #: The true tool rotation, row-major (9,), the same kind of view.
         self.tip_rotation_view = d.site_xmat[self._tip]
+        n, B, S = self.n, self._B, self._S
+        # B: the brakes' lock, stiffness, damping, torque and engagement, the friction bias
+        # (n each), the engagement step and the friction speed (see _applied_torque)
+        self._lock, self._brake_k, self._brake_d = B[:n], B[n : 2 * n], B[2 * n : 3 * n]
+        self._brake, self._engage, self._fric_bias = (
+            B[3 * n : 4 * n],
+            B[4 * n : 5 * n],
+            B[5 * n : 6 * n],
+        )
+        # S: the power-on pose, counts per rad, encoders, potentiometers (n each), the F/T
+        # reading (6) and the F/T sensors' addresses in sensordata (see _read_sensors)
+        self._q_power_on, self.counts_per_rad = S[:n], S[n : 2 * n]
+        self._enc, self._pot, self._ft = S[2 * n : 3 * n], S[3 * n : 4 * n], S[4 * n : 4 * n + 6]
+        self._sensors = Sensors(float(d.time), self._enc, self._pot, self._ft)
+
+    def __getstate__(self) -> dict:
+        """A copy's state without the bound compiled entries (bound again on arrival)."""
+        state = dict(self.__dict__)
+        state.pop("_applied", None)
+        state.pop("_read", None)
+        return state
 
     def __setstate__(self, state: dict) -> None:
         """A copy (``copy.deepcopy``, pickle) views its own data, not the original's."""
         self.__dict__.update(state)
         self._bind_views()
+        self._bind_entries()
 
     # ----------------------------------------------------------------- model
     def _xml(self) -> str:
@@ -289,20 +322,7 @@ class PumaPlant:
         self._ctrl[:] = tau
         if self._push is not None:
             self._apply_push()
-        _applied_torque(
-            self._qpos,
-            self._qvel,
-            self.brakes,
-            self._lock,
-            self._brake_k,
-            self._brake_d,
-            self._brake,
-            self._engage,
-            self._engage_step,
-            self._fric_bias,
-            self._fric_speed,
-            self._qfrc,
-        )
+        self._applied(self._qpos, self._qvel, self.brakes, self._B, self._qfrc)
         mujoco.mj_step(self.model, self.data)
 
     def set_brakes(self, engaged: np.ndarray) -> None:
@@ -342,33 +362,22 @@ class PumaPlant:
     def read(self) -> Sensors:
         """Sensor readings of this tick (the only input a controller gets).
 
-        The arrays are the plant's buffers, overwritten by the next call: copy to keep.
+        The readings and their arrays are the plant's, overwritten by the next call: copy to
+        keep.
         """
-        d = self.data
-        if self._noise_i >= self._noise_block:  # noise drawn in blocks: cheap per tick
-            cfg = self.config
-            m = self._noise_block
-            self._pot_noise = self._rng.normal(scale=cfg.pot_noise, size=(m, self.n))
-            sig = np.array([cfg.ft_noise] * 3 + [cfg.ft_noise / 10] * 3)
-            self._ft_noise = self._rng.normal(size=(m, 6)) * sig
-            self._noise_i = 0
         i = self._noise_i
-        self._noise_i += 1
-        _read_sensors(
-            self._qpos,
-            self._q_power_on,
-            self.counts_per_rad,
-            self._pot_noise,
-            i,
-            self._sensordata,
-            self._ft_f,
-            self._ft_m,
-            self._ft_noise,
-            self._enc,
-            self._pot,
-            self._ft,
-        )
-        return Sensors(float(d.time), self._enc, self._pot, self._ft)
+        if i >= self._noise_block:  # noise drawn in blocks: cheap per tick
+            cfg, n = self.config, self.n
+            m = self._noise_block
+            self._noise[:, :n] = self._rng.normal(scale=cfg.pot_noise, size=(m, n))
+            sig = np.array([cfg.ft_noise] * 3 + [cfg.ft_noise / 10] * 3)
+            self._noise[:, n:] = self._rng.normal(size=(m, 6)) * sig
+            i = 0
+        self._noise_i = i + 1
+        self._read(self._qpos, self._sensordata, self._S, self._noise, i)
+        s = self._sensors
+        s.t = float(self.data.time)
+        return s
 
     def tip(self) -> np.ndarray:
         """True tool-tip position (3,) m (what a person or a tracker sees)."""
@@ -435,12 +444,16 @@ class PumaPlant:
 
 
 @jit
-def _applied_torque(q, qd, on, lock, k, d, limit, engage, step, bias, vs, out):
+def _applied_torque(q, qd, on, B, out):
     """Joint torques the plant applies besides the motors: on a braked joint a stiff damped
     lock, saturating (slipping) at the brake torque, which builds up over the engagement
     time (``engage`` 0 → 1 by ``step``); on a free joint the asymmetric part of Coulomb
-    friction, −b min(1, |q̇|/v_s)."""
-    for i in range(on.shape[0]):
+    friction, −b min(1, |q̇|/v_s). ``B`` holds lock, k, d, limit, engage and bias (n each),
+    then step and v_s."""
+    n = on.shape[0]
+    lock, k, d, limit = B[:n], B[n : 2 * n], B[2 * n : 3 * n], B[3 * n : 4 * n]
+    engage, bias, step, vs = B[4 * n : 5 * n], B[5 * n : 6 * n], B[6 * n], B[6 * n + 1]
+    for i in range(n):
         if not on[i]:
             out[i] = -bias[i] * min(1.0, abs(qd[i]) / vs)
         else:
@@ -458,15 +471,20 @@ def _applied_torque(q, qd, on, lock, k, d, limit, engage, step, bias, vs, out):
 
 
 @jit
-def _read_sensors(q, q0, cpr, pot_noise, k, sensordata, adr_f, adr_m, ft_noise, enc, pot, ft):
-    """One tick's readings; ``pot_noise`` (m, n) and ``ft_noise`` (m, 6) are the noise
-    blocks, ``k`` this tick's row."""
-    for i in range(q.shape[0]):
+def _read_sensors(q, sensordata, S, noise, k):
+    """One tick's readings into ``S`` (the power-on pose q0, counts per rad, then encoders,
+    potentiometers, F/T, then the F/T sensors' addresses); ``noise`` (m, n + 6) is the
+    noise block (potentiometers, then F/T), ``k`` this tick's row."""
+    n = q.shape[0]
+    q0, cpr, enc, pot = S[:n], S[n : 2 * n], S[2 * n : 3 * n], S[3 * n : 4 * n]
+    ft = S[4 * n : 4 * n + 6]
+    adr_f, adr_m = int(S[4 * n + 6]), int(S[4 * n + 7])
+    for i in range(n):
         enc[i] = np.round((q[i] - q0[i]) * cpr[i]) / cpr[i]  # quantised incremental encoder
-        pot[i] = q[i] + pot_noise[k, i]  # noisy absolute potentiometer
+        pot[i] = q[i] + noise[k, i]  # noisy absolute potentiometer
     for j in range(3):
-        ft[j] = sensordata[adr_f + j] + ft_noise[k, j]
-        ft[3 + j] = sensordata[adr_m + j] + ft_noise[k, 3 + j]
+        ft[j] = sensordata[adr_f + j] + noise[k, n + j]
+        ft[3 + j] = sensordata[adr_m + j] + noise[k, n + 3 + j]
 
 
 def _f(v) -> str:
