@@ -1,5 +1,6 @@
 """Station core: plant, controller, modes, admittance, loop runner (seed Chapter III)."""
 
+import copy
 import time
 
 import mujoco
@@ -180,6 +181,65 @@ def test_admittance_motion_follows_the_applied_force():
     d = plant.tip() - p0
     cos = d @ f / np.linalg.norm(d) / np.linalg.norm(f)
     assert np.linalg.norm(d) > 0.01 and cos > 0.95
+
+
+def _seed_run(fixtures, name, seconds=1.5):
+    """The true joints of a station driven along x and y under fixture ``name``."""
+    plant, ctrl, runner = station(fixtures=fixtures)
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok and ctrl.fixture_on(name).ok
+    runner.source = lambda t, c: np.array([0.02 * np.cos(3 * t), 0.02, -0.004, 0.0, 0.0, 0.0])
+    qs = []
+    runner.on_tick = lambda t, p, c: qs.append(p.data.qpos[:6].copy())
+    runner.run(seconds)
+    return ctrl, np.array(qs)
+
+
+@pytest.mark.parametrize("name", ["plane", "curve", "within"])
+def test_a_built_in_law_inside_the_task_step_moves_the_arm_as_its_filter_into_does(name):
+    """The tick runs a built-in law inside its compiled task step (Fixture.loop_law); a
+    subclass that replaces the law's entry is called through filter_into instead. The same
+    law both ways gives the same true joints, to the bit."""
+    fixtures = seed_scene().fixtures
+    fx = fixtures[name]
+
+    class Same(type(fx)):
+        def _eval(self, p, tw, out_tw, out_f, diag):  # the same law, through filter_into
+            super()._eval(p, tw, out_tw, out_f, diag)
+
+    twin = copy.deepcopy(fx)
+    twin.__class__ = Same
+    fused, qa = _seed_run({name: fx}, name)
+    plain, qb = _seed_run({name: twin}, name)
+    assert fx.loop_law()[0] == name and twin.loop_law() is None
+    assert fused._fused is not None and plain._fused is None
+    assert np.array_equal(qa, qb) and np.ptp(qa, axis=0).max() > 0.01
+
+
+def test_a_subclass_law_and_a_replaced_fixture_of_the_same_name_are_the_ones_that_run():
+    fixtures = seed_scene().fixtures
+
+    class Frozen(type(fixtures["plane"])):
+        def _eval(self, p, tw, out_tw, out_f, diag):  # holds the tool wherever it is
+            super()._eval(p, tw, out_tw, out_f, diag)
+            out_tw[:] = 0.0
+
+    frozen = copy.deepcopy(fixtures["plane"])
+    frozen.__class__ = Frozen
+    ctrl, q = _seed_run({"plane": frozen}, "plane", seconds=0.5)
+    assert np.ptp(q, axis=0).max() < 1e-4  # the subclass's law ran, not the built-in one
+    plant, ctrl, runner = station(fixtures={"plane": fixtures["plane"]})
+    start(ctrl, runner)
+    assert ctrl.task_mode().ok and ctrl.fixture_on("plane").ok
+    runner.source = lambda t, c: np.array([0.02, 0.02, 0.0, 0.0, 0.0, 0.0])
+    runner.run(0.2)
+    assert ctrl.fixture_off().ok and ctrl.set_fixtures({"plane": frozen}).ok
+    assert ctrl.fixture_on("plane").ok  # the same name, another fixture
+    before = plant.tip()
+    runner.run(0.5)
+    assert np.linalg.norm(plant.tip() - before) < 2e-3  # stops within its slew, then holds
+    runner.run(0.3)
+    assert np.linalg.norm(plant.data.qvel[:6]) < 1e-3
 
 
 def test_fixtures_filter_the_admittance_velocity():

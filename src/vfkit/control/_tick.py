@@ -26,6 +26,7 @@ from vfkit.control._layout import (
     TASK_LAW_REFUSED,
     X_ROWS,
 )
+from vfkit.fixtures._kernels import curve_law, plane_law, within_law
 
 
 @jit(inline="always")
@@ -114,3 +115,36 @@ def tick_finish(W, flags, tau_id):
     X, K, Ms, prm, _, tau, _, _, _, _, _, _, _, _, _, _ = ws_views(W, tau_id.shape[0])
     tau[:] = tau_id
     return finish_torque(X, K, Ms, flags, prm, tau)
+
+
+# The built-in laws inside the task step (Fixture.loop_law): the law on the tool position
+# T[:3, 3] and the screened twist into tw_d, force and diag, then task_step, in one call.
+
+
+@jit
+def task_plane(J, T, W, flags, driven, G):
+    """:func:`task_step` after the plane law (eq. II.30) of a PlaneFixture's ``G``."""
+    _, _, _, _, _, _, _, _, tw, tw_d, _, _, _, _, force, diag = ws_views(W, J.shape[1])
+    plane_law(T[:3, 3], tw, G, tw_d, force, diag)
+    return task_step(J, T, W, flags, driven, True)
+
+
+@jit
+def task_curve(J, T, W, flags, driven, G, F, Iv, hint, S, Wl):
+    """:func:`task_step` after the curve law (eq. II.32) of a CurveFixture's arrays."""
+    _, _, _, _, _, _, _, _, tw, tw_d, _, _, _, _, force, diag = ws_views(W, J.shape[1])
+    hint[0] = curve_law(T[:3, 3], tw, G, F, Iv, hint[0], S, Wl, tw_d, force, diag)
+    return task_step(J, T, W, flags, driven, True)
+
+
+@jit
+def task_within(J, T, W, flags, driven, G, F, Iv, C, hint, S, Wl):
+    """:func:`task_step` after the stay-within law (eqs. II.33-II.34) of a
+    WithinCurveFixture's arrays."""
+    _, _, _, _, _, _, _, _, tw, tw_d, _, _, _, _, force, diag = ws_views(W, J.shape[1])
+    hint[0] = within_law(T[:3, 3], tw, G, F, Iv, C, hint[0], S, Wl, tw_d, force, diag)
+    return task_step(J, T, W, flags, driven, True)
+
+
+#: Fixture.loop_law's names → the task step that runs that law inside it.
+LOOP_LAWS = {"plane": task_plane, "curve": task_curve, "within": task_within}

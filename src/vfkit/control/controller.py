@@ -26,7 +26,14 @@ from vfkit._config import ConfigModel
 from vfkit._jit import entry
 from vfkit.control import _layout as L
 from vfkit.control._kernels import screen_twist
-from vfkit.control._tick import joint_step, task_step, tick_begin, tick_finish, ws_views
+from vfkit.control._tick import (
+    LOOP_LAWS,
+    joint_step,
+    task_step,
+    tick_begin,
+    tick_finish,
+    ws_views,
+)
 from vfkit.control.admittance import HybridAdmittance
 from vfkit.control.computed_torque import perturbed_arm
 from vfkit.control.modes import Decision, Mode, ModeMachine
@@ -146,7 +153,6 @@ class Controller:
         self._fade_after_stop = False
         self._pending = False
         self._gains_moving = False
-        self._filter_name: str | None = None
         self._filter = None
         self._have_prev = False
         self._init_sum = np.zeros(n)
@@ -347,9 +353,27 @@ class Controller:
         self._task_step = entry(task_step, J, T, W, flags, True, True)
         self._tick_finish = entry(tick_finish, W, flags, tau)
         self._joint_step = entry(joint_step, W, flags)
-
+        self._J0, self._T0 = J, T  # the types the loop laws' task steps are bound for
+        # id(fixture) -> (fixture, its loop law's task step, its arrays), bound at warm-up
+        self._loop_laws: dict[int, tuple] = {}
+        self._filter_fx = None  # the fixture the tick's law entries are bound to
+        self._fused = None
+        self._fused_args: tuple = ()
         self._enc: np.ndarray | None = None  # the encoders' array tick_begin is bound for
         self._tick_begin = None
+        for fx in self.fixtures.values():
+            self._bind_loop_law(fx)
+
+    def _bind_loop_law(self, fx: Fixture) -> None:
+        """Bind ``fx``'s built-in law inside the task step (:meth:`Fixture.loop_law`), its
+        compiled code loaded now (outside the loop) on scratch copies of the state."""
+        law = fx.loop_law()
+        if law is None or law[0] not in LOOP_LAWS or id(fx) in self._loop_laws:
+            return
+        k, args = LOOP_LAWS[law[0]], law[1]
+        W, flags, J, T = self._W, self.modes.flags, self._J0, self._T0
+        k(J, T, W.copy(), flags.copy(), True, *(a.copy() for a in args))
+        self._loop_laws[id(fx)] = (fx, entry(k, J, T, W, flags, True, *args), args)
 
     def _bind_encoders(self, enc: object) -> None:
         """Call :func:`tick_begin` straight into its code for the encoders' array ``enc``
@@ -362,7 +386,8 @@ class Controller:
     def __getstate__(self) -> dict:
         """A copy's state without the bound compiled entries (bound again on arrival)."""
         state = dict(self.__dict__)
-        for k in ("_task_step", "_tick_finish", "_joint_step", "_tick_begin", "_enc"):
+        drop = ("_task_step", "_tick_finish", "_joint_step", "_tick_begin", "_enc")
+        for k in (*drop, "_loop_laws", "_filter_fx", "_fused", "_fused_args", "_filter"):
             state.pop(k, None)
         return state
 
@@ -377,6 +402,8 @@ class Controller:
         fx.filter_into(p, np.zeros(6), np.zeros(6), np.zeros(3), np.zeros(4))
         fx.filter_into(np.zeros(3), np.zeros(6), np.zeros(6), np.zeros(3), np.zeros(4))
         self._warm.add(id(fx))
+        if hasattr(self, "_loop_laws"):  # (at start-up, _bind_entries binds them after)
+            self._bind_loop_law(fx)
 
     def fixture_off(self) -> Decision:
         self.force_feedback[:] = 0.0
@@ -798,19 +825,35 @@ class Controller:
             screen_twist(tw, vs, ws, np.inf, np.inf, tw)  # the sum saturates too
         self._driven = driven
         name = self.modes.fixture
-        if name is not None:
-            if name is not self._filter_name:  # bind the active fixture's loop entry once
-                self._filter_name = name
-                self._filter = self.fixtures[name].filter_into
-            # the law runs undriven too, for its diagnostics; task_step then holds the arm
-            self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
-        rc = self._task_step(J, T, self._W, self.modes.flags, driven, name is not None)
+        W, flags = self._W, self.modes.flags
+        if name is None:
+            rc = self._task_step(J, T, W, flags, driven, False)
+        else:
+            fx = self.fixtures[name]
+            if fx is not self._filter_fx:  # bind the active fixture's loop entries once
+                self._bind_filter(fx)
+            # the law runs undriven too, for its diagnostics; the task step then holds still
+            if self._fused is not None:  # a built-in law inside the task step: one call
+                rc = self._fused(J, T, W, flags, driven, *self._fused_args)
+            else:
+                self._filter(T[:3, 3], tw, self._tw_d, self.force_feedback, self._diag)
+                rc = self._task_step(J, T, W, flags, driven, True)
         if rc:  # eqs. II.2-II.3, II.7-II.8, motor ramps, PID law ran; something to report
             if rc & L.TASK_LAW_REFUSED:  # finite input, yet refused: a user law's terms
                 problem = getattr(self.fixtures[name], "last_terms_problem", None)
                 self.note_rejection(f"fixture {name!r}: invalid terms: {problem}")
             if rc & L.TASK_BAD_TWIST:  # the fixture's output was not finite: a stop
                 self._reject(f"fixture {name!r}", 4)
+
+    def _bind_filter(self, fx: Fixture) -> None:
+        """The tick's entries for the active fixture ``fx``: its law inside the task step
+        where one was bound at its warm-up, else its :meth:`~Fixture.filter_into`."""
+        self._filter_fx, self._filter = fx, fx.filter_into
+        bound = self._loop_laws.get(id(fx))
+        if bound is not None and bound[0] is fx:
+            self._fused, self._fused_args = bound[1], bound[2]
+        else:
+            self._fused, self._fused_args = None, ()
 
     @property
     def commanded_twist(self) -> np.ndarray:
