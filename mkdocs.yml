@@ -26,6 +26,7 @@ nav:
       - Command line: guide/cli.md
   - Theory: theory.md
   - Architecture: architecture.md
+  - Constraints: constraints.md
   - Telemanipulation: teleop.md
   - The seed's study: study.md
   - User-specified fixtures: specify.md

@@ -121,6 +121,13 @@ TARGETS: dict[str, tuple[float, str, str, str]] = {
         "the tutorial's compiled user fixture (examples/funnel.py FastFunnel).filter over "
         "PlaneFixture.filter, same samples, same run",
     ),
+    "constraint_qp_us_p99": (
+        100.0,
+        "max",
+        "µs",
+        "the constraint layer's step (rows, check, QP) with a forbidden mesh of 20,480 "
+        "triangles and 4 other constraints, the tool against the mesh: p99",
+    ),
     "user_law_tick_ratio": (
         2.0,
         "max",
@@ -161,6 +168,10 @@ REPORTED: dict[str, tuple[str, str]] = {
     "startup_page_s": ("s", "warm start of `vfkit station` until its page answers (median)"),
     "startup_ready_s": ("s", "warm start of `vfkit station` until it says ready (median)"),
     "closed_loop_floor_us": ("µs", "the floor: MuJoCo step + frame Jacobian + RNEA (medians)"),
+    "constraint_qp_us_p50": ("µs", "the constraint layer's step with that mesh: median"),
+    "constraint_mesh_faces": ("", "the triangles of that forbidden mesh"),
+    "constraint_mesh_distance_us": ("µs", "one signed distance to that mesh (coal; median)"),
+    "constraint_solves_fraction": ("", "of those steps, the fraction that ran the QP"),
     "floor_mujoco_step_us": ("µs", "one MuJoCo step of the plant (median)"),
     "floor_jacobian_us": ("µs", "Pinocchio's computeFrameJacobian at the tool (median)"),
     "floor_rnea_us": ("µs", "Pinocchio's RNEA (median)"),
@@ -236,6 +247,7 @@ def run(
     _bench_contour_and_camera(res, say)
     _bench_loops(res, calls, quick, say)
     _bench_user_law(res, rng, calls, quick, say)
+    _bench_constraints(res, quick, say)
     _bench_teleop(res, quick, say)
     say("reference libraries (raw Pinocchio, Robotics Toolbox)")
     res.update(_references(robot, Q, calls))
@@ -362,6 +374,54 @@ def _funnel_module():
     if not path.is_file():
         raise RuntimeError(f"{path} not found: the user-law keys need vfkit's source tree")
     return sys.modules[import_plugin(str(path))]
+
+
+def _bench_constraints(res: dict, quick: bool, say: Callable[[str], None]) -> None:
+    """The constraint layer's step (rows of every constraint, the check of q̇₀ and, where
+    it breaks a row, the QP) with a 20,480-triangle forbidden mesh, two spheres, a
+    half-space and the joint limits, the tool pressed against the mesh; into ``res``."""
+    import trimesh
+
+    from vfkit.control.collision import forbidden_mesh
+    from vfkit.control.constraints import ConstraintLayer
+    from vfkit.fixtures.constraints import (
+        ForbiddenHalfspace,
+        ForbiddenSphere,
+        JointLimits,
+        ToolState,
+    )
+    from vfkit.station import Q_START, station_arm
+
+    say("constraint layer (mesh of 20,480 triangles + 4 constraints)")
+    arm = station_arm()
+    T, J = arm.fk_jacobian(Q_START)
+    tip, R = T[:3, 3], T[:3, :3]
+    st = ToolState(Q_START.copy(), tip.copy(), R.copy(), J, tip - 0.1 * R[:, 2])
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=0.02)
+    mesh = forbidden_mesh(ball.vertices + tip + [0.0, 0.0, -0.0215], ball.faces)
+    cons = {
+        "mesh": mesh,
+        "a": ForbiddenSphere(tip + [0.05, 0.0, 0.0], 0.01),
+        "b": ForbiddenSphere(tip + [0.0, 0.05, 0.0], 0.01),
+        "floor": ForbiddenHalfspace(tip - [0.0, 0.0, 0.05], [0.0, 0.0, 1.0]),
+        "limits": JointLimits(arm.q_min, arm.q_max, arm.qd_max),
+    }
+    layer = ConstraintLayer(cons)
+    layer.active = list(cons)
+    qd_down = np.linalg.lstsq(J, np.array([0.0, 0.01, -0.02, 0.0, 0.0, 0.0]), rcond=None)[0]
+    n = 500 if quick else 3000
+    ts = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter()
+        layer.solve(st, qd_down)
+        ts[i] = time.perf_counter() - t0
+    res["constraint_qp_us_p50"] = 1e6 * float(np.median(ts))
+    res["constraint_qp_us_p99"] = 1e6 * float(np.percentile(ts, 99))
+    res["constraint_solves_fraction"] = layer.solves / max(layer.ticks, 1)
+    res["constraint_mesh_faces"] = len(mesh.faces)
+    res["constraint_mesh_distance_us"] = _median_per_call(
+        lambda i: mesh.distance(tip + [0.0, 0.001 * (i % 7), 0.0]), 200 if quick else 2000
+    )
 
 
 def _bench_user_law(

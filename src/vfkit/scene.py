@@ -35,6 +35,7 @@ from pydantic import Field, PlainValidator, ValidationError, create_model, model
 
 from vfkit._config import COORD_LIMIT, ConfigModel, Coord, coord_problem
 from vfkit._scene_errors import error_lines
+from vfkit.control.constraint_specs import ConstraintSpec
 from vfkit.control.controller import ControllerConfig
 from vfkit.fixtures import (
     CurveFixture,
@@ -383,6 +384,7 @@ class SceneSpec(_Model):
     planes: dict[str, PlaneSpec] = {}
     curves: dict[str, CurveSpec] = {}
     fixtures: dict[str, FixtureSpec] = {}
+    constraints: dict[str, ConstraintSpec] = {}  # hard constraints (docs/constraints.md)
     controller: ControllerConfig | None = None  # station controller gains and limits
     plant: PlantConfig | None = None  # simulated plant settings
     trial: TrialTable | None = None  # the study's trial length (vfkit study --scene)
@@ -408,10 +410,12 @@ class Scene:
         curves: dict[str, Curve],
         fixtures: dict[str, Fixture],
         spec: SceneSpec,
+        constraints: dict | None = None,
     ) -> None:
         self.planes = planes
         self.curves = curves
         self.fixtures = fixtures
+        self.constraints = dict(constraints or {})  # name -> fixtures.constraints.Constraint
         self.spec = spec
         self.controller = spec.controller
         self.plant = spec.plant
@@ -422,10 +426,8 @@ class Scene:
         return self.planes.get("table") or next(iter(self.planes.values()))
 
     def __repr__(self) -> str:
-        return (
-            f"Scene(planes={list(self.planes)}, curves={list(self.curves)}, "
-            f"fixtures={list(self.fixtures)})"
-        )
+        names = {k: list(getattr(self, k)) for k in ("planes", "curves", "fixtures", "constraints")}
+        return "Scene(" + ", ".join(f"{k}={v}" for k, v in names.items()) + ")"
 
 
 def _ref(kind: str, name: str, table: dict, where: str) -> Any:
@@ -474,7 +476,13 @@ def build_scene(
             raise
         except ValueError as e:
             raise SceneError(f"{where}: {e}") from None
-    return Scene(planes, curves, fixtures, spec)
+    constraints = {}
+    for name, ks in spec.constraints.items():
+        try:
+            constraints[name] = ks.build(base)
+        except ValueError as e:
+            raise SceneError(f"{source}: constraints.{name}: {e}") from None
+    return Scene(planes, curves, fixtures, spec, constraints)
 
 
 def _build_fixture(fs, planes, curves, where) -> Fixture:
@@ -513,7 +521,7 @@ def with_task_geometry(scene: Scene) -> Scene:
     seed_tasks = packaged_scene()
     planes = {"table": seed_tasks.planes["table"], **scene.planes}
     curves = {"circle": seed_tasks.curves["circle"], **scene.curves}
-    return Scene(planes, curves, scene.fixtures, scene.spec)
+    return Scene(planes, curves, scene.fixtures, scene.spec, scene.constraints)
 
 
 def packaged_scene(name: str = "seed_tasks") -> Scene:

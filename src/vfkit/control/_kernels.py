@@ -462,8 +462,8 @@ def shape_rates(qd_new, X, K, dt, tau_a):
     return hit
 
 
-@jit
-def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag, v_min):
+@jit(inline="always")
+def task_rates(J, T, tw_d, tw_prev, R_ref, X, prm, diag, v_min, qd):
     """Task space after the fixture: the filtered twist ``tw_d`` (6,), slew-limited from the
     previous tick's ``tw_prev`` (task-space acceleration limits: no velocity steps when a
     mode or fixture changes; a non-finite twist commands a stop); the reference orientation
@@ -471,7 +471,8 @@ def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag, v_min
     of the measured one (it never runs away when the arm cannot follow); the twist plus the
     orientation feedback k_o log(R_ref R_cᵀ) (eqs. II.2-II.3) through the singularity-robust
     inverse (eq. II.7) and the joint rate, acceleration and limit shaping (eq. II.8); then
-    the motor ramps and PID acceleration of :func:`motors_ramps_pd`.
+    the motor ramps and PID acceleration of :func:`motors_ramps_pd`. This part writes the
+    joint rates ``qd`` (n,) before their shaping (:func:`task_apply` does the rest).
 
     diag (4,) receives σ_min, 1.0 if a joint limit bound the rates (else 0), the
     orientation error fed back (rad), and 1.0 if ``tw_d`` was not finite (else 0); v_min
@@ -505,10 +506,24 @@ def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag, v_min
         e = emax
     for i in range(3):
         x[3 + i] += prm[P_ORIENT_GAIN] * w_fb[i]
-    qd = np.empty(X.shape[1])
     eps, lam = prm[P_SIGMA_EPS], prm[P_DAMP_MAX]
     diag[0] = sr_inverse_damped(J, x, prm[P_RHO], eps, lam, v_min, qd)  # eq. II.7
-    diag[1] = 1.0 if shape_rates(qd, X, K, dt, prm[P_AFILTER]) else 0.0
     diag[2] = e
     diag[3] = 1.0 if bad else 0.0
+
+
+@jit(inline="always")
+def task_apply(qd, X, K, Ms, flags, prm, a, diag):
+    """The rest of :func:`task_finish` after :func:`task_rates`: the joint rates ``qd``
+    shaped and integrated (eq. II.8, diag[1]), then the motor ramps and PID acceleration."""
+    diag[1] = 1.0 if shape_rates(qd, X, K, prm[P_DT], prm[P_AFILTER]) else 0.0
     motors_ramps_pd(X, K, Ms, flags, prm, a)
+
+
+@jit
+def task_finish(J, T, tw_d, tw_prev, R_ref, X, K, Ms, flags, prm, a, diag, v_min):
+    """:func:`task_rates` then :func:`task_apply` (see them): the task space after the
+    fixture's twist ``tw_d`` (6,), in one call."""
+    qd = np.empty(X.shape[1])
+    task_rates(J, T, tw_d, tw_prev, R_ref, X, prm, diag, v_min, qd)
+    task_apply(qd, X, K, Ms, flags, prm, a, diag)

@@ -95,6 +95,7 @@ W_BLOCKS = (
     ("v_min", 1, 6),  # the SR inverse's singular-direction estimate
     ("force", 1, 3),  # the fixture's force feedback (N)
     ("diag", 1, 4),  # the fixture's status, k_soft, plane and curve distance
+    ("qd_cmd", 1, "n"),  # the task step's joint rates before their shaping (rad/s)
 )
 
 

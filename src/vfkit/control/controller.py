@@ -29,6 +29,8 @@ from vfkit.control._kernels import screen_twist
 from vfkit.control._tick import (
     LOOP_LAWS,
     joint_step,
+    task_apply_step,
+    task_rates_step,
     task_step,
     tick_begin,
     tick_finish,
@@ -36,8 +38,10 @@ from vfkit.control._tick import (
 )
 from vfkit.control.admittance import HybridAdmittance
 from vfkit.control.computed_torque import perturbed_arm
+from vfkit.control.constraints import ConstraintLayer
 from vfkit.control.modes import Decision, Mode, ModeMachine
 from vfkit.fixtures import Fixture
+from vfkit.fixtures.constraints import Constraint, JointLimits
 from vfkit.robot import Sensors, SerialArm
 from vfkit.robot.planner import (
     QuinticTrajectory,
@@ -48,6 +52,10 @@ from vfkit.robot.planner import (
 
 #: The tick's Jacobian frame: world axes at the tool point, rows [v; w] (SerialArm.jacobian)
 _LWA = pin.LOCAL_WORLD_ALIGNED
+#: A constraint's push at the master: this many N per m/s of the tool velocity it removed
+CONSTRAINT_FORCE_GAIN = 200.0
+#: and the force feedback's norm with it saturated at (N)
+CONSTRAINT_FORCE_MAX = 5.0
 
 Gain = Annotated[float, Field(gt=0.0, le=1e6)]
 Gain0 = Annotated[float, Field(ge=0.0, le=1e7)]
@@ -115,11 +123,17 @@ class Controller:
         arm: SerialArm,
         config: ControllerConfig | None = None,
         fixtures: dict[str, Fixture] | None = None,
+        constraints: dict[str, Constraint] | None = None,
     ) -> None:
         self.cfg = c = config or ControllerConfig()
         self.arm = perturbed_arm(arm, c.model_error, c.model_seed) if c.model_error else arm
         n = self.n = arm.n
         self.fixtures = dict(fixtures or {})
+        #: The declared hard constraints, composed in the task step's QP while switched on
+        self.constraints = ConstraintLayer(constraints or {}, shaft=float(arm.tool[2, 3]))
+        for k in self.constraints.constraints.values():
+            if isinstance(k, JointLimits) and k.q_min is None:
+                k.bind(self.arm.q_min, self.arm.q_max, self.arm.qd_max)
         self.modes = ModeMachine(n)
         # one workspace for the compiled tick: the arrays below are views into it (layout in
         # vfkit.control._layout)
@@ -226,6 +240,7 @@ class Controller:
             self._v_min,
             self.force_feedback,
             self._diag,
+            self._qd_cmd,
         ) = ws_views(self._W, self.n)
         X, K, Ms = self._X, self._K, self._Ms
         self.q, self.qd, self.q_d = X[L.X_Q], X[L.X_QD], X[L.X_QREF]
@@ -349,6 +364,8 @@ class Controller:
         T = d.oMf[self._fid].homogeneous
         tau = pin.rnea(self._model, d, q, q, q)
         task_step(J, T, W.copy(), flags.copy(), True, True)  # the very types of the tick
+        task_rates_step(J, T, W.copy(), flags.copy(), True, True)  # with constraints on
+        task_apply_step(W.copy(), flags.copy())
         tick_finish(W.copy(), flags.copy(), tau)
         self._task_step = entry(task_step, J, T, W, flags, True, True)
         self._tick_finish = entry(tick_finish, W, flags, tau)
@@ -506,7 +523,19 @@ class Controller:
             "rejections": dict(self.rejections),
             "saturated": self.saturated,
             "sigma_min": float(self._task_diag[0]),
+            "constraints": self.constraints.status(),
         }
+
+    def constraint_on(self, name: str) -> Decision:
+        """Switch a declared constraint on (refused with the reason where the tool is inside
+        its forbidden region now); it acts in task space under any fixture or none."""
+        T, J = self.arm.fk_jacobian(self.q)
+        why = self.constraints.switch_on(name, self.constraints.state(self.q, T, J))
+        return Decision(why is None, why or "")
+
+    def constraint_off(self, name: str) -> Decision:
+        why = self.constraints.switch_off(name)
+        return Decision(why is None, why or "")
 
     @property
     def mode(self) -> Mode:
@@ -826,7 +855,9 @@ class Controller:
         self._driven = driven
         name = self.modes.fixture
         W, flags = self._W, self.modes.flags
-        if name is None:
+        if self.constraints.active:  # the rates, the constraints' QP, then the rest
+            rc = self._constrained_step(J, T, name, driven)
+        elif name is None:
             rc = self._task_step(J, T, W, flags, driven, False)
         else:
             fx = self.fixtures[name]
@@ -844,6 +875,29 @@ class Controller:
                 self.note_rejection(f"fixture {name!r}: invalid terms: {problem}")
             if rc & L.TASK_BAD_TWIST:  # the fixture's output was not finite: a stop
                 self._reject(f"fixture {name!r}", 4)
+
+    def _constrained_step(self, J: np.ndarray, T: np.ndarray, name: str | None, driven: bool):
+        """The task step with constraints on: the law through its filter_into, the joint
+        rates, the QP of the active constraints on them (skipped where they meet every row:
+        then exactly the step without constraints), their shaping; the constraints' push
+        is added to the force feedback, saturated."""
+        W, flags = self._W, self.modes.flags
+        if name is not None:
+            fx = self.fixtures[name]
+            if fx is not self._filter_fx:
+                self._bind_filter(fx)
+            self._filter(T[:3, 3], self._tw, self._tw_d, self.force_feedback, self._diag)
+        rc = task_rates_step(J, T, W, flags, driven, name is not None)
+        master = self._tw if driven and name is not None else None
+        dv = self.constraints.apply(self.q, T, J, self._qd_cmd, master)
+        task_apply_step(W, flags)
+        if dv is not None:  # what the constraints took away, felt as a viscous push
+            f = self.force_feedback + CONSTRAINT_FORCE_GAIN * dv
+            nf = float(np.linalg.norm(f))
+            self.force_feedback[:] = (
+                f if nf <= CONSTRAINT_FORCE_MAX else f * (CONSTRAINT_FORCE_MAX / nf)
+            )
+        return rc
 
     def _bind_filter(self, fx: Fixture) -> None:
         """The tick's entries for the active fixture ``fx``: its law inside the task step

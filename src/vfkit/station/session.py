@@ -13,6 +13,7 @@ import numpy as np
 
 from vfkit._checks import as_matrix
 from vfkit.control import Controller, ControllerConfig, Mode
+from vfkit.fixtures.constraints import ForbiddenRegion
 from vfkit.scene import Scene, packaged_scene, with_task_geometry
 from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
@@ -73,6 +74,7 @@ def run_task(
     record: str | None = None,
     fixture: str | None = None,
     operator: Operator | None = None,
+    constraints: bool = True,
 ) -> dict:
     """Run one scripted session; returns deviation metrics (mm), loop timing and safety.
 
@@ -90,20 +92,33 @@ def run_task(
     ``"recording"``: its path. ``deadline``/``deadline_misses``: the loop's deadline
     policy (see :class:`~vfkit.station.loop.LoopRunner`). The result's ``"fault"`` is the
     reason of a fault latched during the run (the run stops there), else None.
+
+    The scene's ``[constraints]`` are switched on at the task's start (``constraints``
+    False: declared, off); the result then gains ``min_clearance_mm`` (the smallest signed
+    distance of the true tool tip to any forbidden region over the run, negative inside)
+    and ``constraints`` (the constraint layer's counts: QP solves, failures, the fraction of
+    ticks each constraint bound).
     """
     fixture = _session_fixture(fixture, task, vf, operator)
     scene = _session_scene(task, vf, seed, scene, fixture)
     pc, cc = _session_configs(scene, seed, seconds, plant_config, controller_config)
     plant = PumaPlant(pc, q0=Q_START)
-    ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
+    ctrl = Controller(
+        station_arm(plant=pc), cc, fixtures=scene.fixtures, constraints=scene.constraints
+    )
     plane, curve = scene.planes["table"], scene.curves["circle"]
     op = ScriptedOperator(task, plane, curve, seed=seed, dt=pc.timestep)
     start_task_space(plant, ctrl, op.reference(0.0))
+    for name in scene.constraints if constraints else ():
+        d = ctrl.constraint_on(name)
+        if not d.ok:
+            raise RuntimeError(f"constraint {name!r}: {d.reason}")
     if vf:
         d = ctrl.fixture_on(fixture)
         if not d.ok:
             raise RuntimeError(d.reason)
     scorer = TrackScore(task, scene, keep_track=keep_track)
+    clear = Clearance(scene.constraints, plant.tip_view)
     meta = None
     if record is not None:
         meta = dict(
@@ -121,7 +136,9 @@ def run_task(
         ctrl,
         source=_source(op, plant, operator),
         paced=paced,
-        on_tick=lambda t, pl, c: scorer.add(pl.tip_view),
+        on_tick=(lambda t, pl, c: scorer.add(pl.tip_view))
+        if not clear.regions
+        else (lambda t, pl, c: (scorer.add(pl.tip_view), clear.add())),
         deadline=deadline,
         deadline_misses=deadline_misses,
         stop_on_fault=True,
@@ -143,11 +160,33 @@ def run_task(
         "rejected": st["rejected"],
         "mujoco_warnings": plant.warnings(),
     }
+    if scene.constraints:
+        out["min_clearance_mm"] = clear.min_mm()
+        out["constraints"] = st["constraints"]
     if keep_track:
         out["track"] = scorer.track()
     if stats.recording is not None:
         out["recording"] = stats.recording
     return out
+
+
+class Clearance:
+    """The smallest signed distance of the true tool tip ``tip`` (a view the plant updates)
+    to the forbidden regions among ``constraints``, over the ticks :meth:`add` is called."""
+
+    def __init__(self, constraints: dict, tip: np.ndarray) -> None:
+        self.regions = [c for c in constraints.values() if isinstance(c, ForbiddenRegion)]
+        self.tip, self.least = tip, np.inf
+
+    def add(self) -> None:
+        for c in self.regions:
+            d = c.distance(self.tip)[0]
+            if d < self.least:
+                self.least = d
+
+    def min_mm(self) -> float | None:
+        """The smallest clearance (mm), None without forbidden regions or ticks."""
+        return 1e3 * float(self.least) if np.isfinite(self.least) else None
 
 
 #: A custom operator for :func:`run_task`: (t s, tool pose (4, 4)) -> twist (6,) or None.

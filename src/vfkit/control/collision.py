@@ -1,0 +1,184 @@
+"""Distances to triangle meshes through ``coal`` (Pinocchio's collision library), for
+:class:`vfkit.fixtures.constraints.ForbiddenMesh`.
+
+coal gives the distance from a point (a tiny sphere) or a segment (a thin capsule) to the
+mesh's surface and the witness points, but not on which side the point lies: a point deep
+inside a closed mesh is as far from its surface as one outside. The sign comes from the mesh
+faces at the witness point: their angle-weighted normals (Bærentzen & Aanæs, "Signed distance
+computation using the angle weighted pseudonormal", IEEE TVCG 11(3), 2005) point outwards,
+so (p − witness) · normal < 0 inside. Meshes load from STL, PLY or OBJ files with ``trimesh``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vfkit.fixtures.constraints import ETA, MARGIN, ForbiddenMesh
+
+#: Radius (m) of the sphere and capsule that stand for a point and a segment in coal's queries.
+PROBE = 1e-6
+#: Triangles of a mesh at most (coal's BVH handles more; the tick's budget does not).
+MAX_FACES = 200_000
+
+
+def load_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) and faces (F, 3) of the closed mesh in ``path`` (STL, PLY or OBJ, in
+    metres). Raises ValueError naming the file and what is wrong."""
+    import trimesh
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"mesh file {str(p)!r} does not exist")
+    try:
+        m = trimesh.load(p, force="mesh", process=True)
+    except Exception as e:  # noqa: BLE001 - any reader's error becomes a message
+        raise ValueError(f"mesh file {str(p)!r} could not be read: {e}") from e
+    if len(m.faces) == 0:
+        raise ValueError(f"mesh file {str(p)!r} has no triangles")
+    if len(m.faces) > MAX_FACES:
+        raise ValueError(
+            f"mesh file {str(p)!r} has {len(m.faces)} triangles, more than {MAX_FACES}"
+        )
+    if not m.is_watertight:
+        raise ValueError(
+            f"mesh file {str(p)!r} is not closed (watertight): a forbidden mesh needs an inside"
+        )
+    return np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)
+
+
+class MeshDistance:
+    """Signed distances of points and segments to a closed mesh (see the module docstring)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        import coal
+
+        V = np.ascontiguousarray(vertices, dtype=float)
+        F = np.ascontiguousarray(faces, dtype=np.int64)
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or len(F) < 4:
+            raise ValueError("a mesh needs vertices (V, 3) and at least 4 faces (F, 3)")
+        if F.min() < 0 or F.max() >= len(V):
+            raise ValueError("mesh faces index vertices beyond those given")
+        self._coal = coal
+        self.bvh = coal.BVHModelOBBRSS()
+        self.bvh.beginModel(len(F), len(V))
+        self.bvh.addVertices(V)
+        self.bvh.addTriangles(F)
+        self.bvh.endModel()
+        self.V, self.F = V, F
+        tri = V[F]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self.face_normal = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        # angle-weighted vertex pseudonormals (edges: the mean of their two faces' normals)
+        vn = np.zeros_like(V)
+        for k in range(3):
+            a, b, c = tri[:, k], tri[:, (k + 1) % 3], tri[:, (k + 2) % 3]
+            u, w = b - a, c - a
+            cosang = np.einsum("ij,ij->i", u, w) / np.maximum(
+                np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1), 1e-300
+            )
+            np.add.at(
+                vn, F[:, k], np.arccos(np.clip(cosang, -1.0, 1.0))[:, None] * self.face_normal
+            )
+        self.vertex_normal = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        # edge pseudonormals: the mean of the two faces' normals; face_edge[f, k] is the edge
+        # from vertex k to vertex k + 1 of face f
+        pairs = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+        _, inv = np.unique(pairs, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        en = np.zeros((inv.max() + 1, 3))
+        np.add.at(en, inv, np.repeat(self.face_normal, 3, axis=0))
+        self.edge_normal = en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300)
+        self.face_edge = inv.reshape(-1, 3)
+        self._memo: tuple | None = None
+        self._probe = coal.Sphere(PROBE)
+        self._req = coal.DistanceRequest()
+        self._res = coal.DistanceResult()
+        self._I = coal.Transform3s()
+
+    def _normal_at(self, w: np.ndarray, f: int) -> np.ndarray:
+        """The outward pseudonormal at ``w`` (3,) on face ``f``: the face's normal inside
+        it, the edge's or the vertex's where ``w`` lies on one."""
+        a, b, c = self.V[self.F[f]]
+        v0, v1, v2 = b - a, c - a, w - a
+        d00, d01, d11 = v0 @ v0, v0 @ v1, v1 @ v1
+        d20, d21 = v2 @ v0, v2 @ v1
+        den = d00 * d11 - d01 * d01
+        if not den > 0.0:
+            return self.face_normal[f]
+        wb = (d11 * d20 - d01 * d21) / den
+        wc = (d00 * d21 - d01 * d20) / den
+        bary = (1.0 - wb - wc, wb, wc)  # weights of vertices 0, 1, 2
+        tol = 1e-7
+        for k in range(3):
+            if bary[k] > 1.0 - tol:
+                return self.vertex_normal[self.F[f][k]]
+        for k in range(3):  # the edge from vertex k to k + 1 lies opposite vertex k + 2
+            if bary[(k + 2) % 3] < tol:
+                return self.edge_normal[self.face_edge[f, k]]
+        return self.face_normal[f]
+
+    def point(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """Signed distance (m, negative inside) of ``x`` (3,) to the mesh and its gradient."""
+        coal = self._coal
+        xa = np.asarray(x, dtype=float)
+        memo = self._memo
+        if memo is not None and memo[0] == xa.tobytes():  # the shaft's point, just queried
+            return memo[1]
+        self._res.clear()
+        tf = coal.Transform3s(np.eye(3), xa)
+        d = float(coal.distance(self.bvh, self._I, self._probe, tf, self._req, self._res))
+        d += PROBE
+        w = np.array(self._res.getNearestPoint1(), dtype=float)
+        return self._signed(xa, w, d, int(self._res.b1))
+
+    def segment(self, a: np.ndarray, b: np.ndarray) -> float:
+        """The parameter s in [0, 1] of the segment a → b's point nearest the mesh."""
+        coal = self._coal
+        ab = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+        L = float(np.linalg.norm(ab))
+        if L < 1e-9:
+            return 1.0
+        z = ab / L
+        x = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = x - (x @ z) * z
+        x /= np.linalg.norm(x)
+        R = np.column_stack([x, np.cross(z, x), z])
+        cap = coal.Capsule(PROBE, L)  # along its z axis, centred at its origin
+        tf = coal.Transform3s(R, np.asarray(a, dtype=float) + 0.5 * ab)
+        self._res.clear()
+        coal.distance(self.bvh, self._I, cap, tf, self._req, self._res)
+        p1 = np.array(self._res.getNearestPoint2(), dtype=float)
+        t = float(np.clip((p1 - a) @ ab / (L * L), 0.0, 1.0))
+        # the point's signed distance from the same query, for the point() call that follows
+        x = np.asarray(a, dtype=float) + t * ab
+        d = float(self._res.min_distance) + PROBE
+        w = np.array(self._res.getNearestPoint1(), dtype=float)
+        self._memo = (x.tobytes(), self._signed(x, w, d, int(self._res.b1)))
+        return t
+
+    def _signed(self, x: np.ndarray, w: np.ndarray, d: float, f: int):
+        """(signed distance, gradient) of ``x`` whose nearest surface point ``w`` on face
+        ``f`` lies ``d`` m away."""
+        n = self._normal_at(w, f)
+        r = x - w
+        nr = float(np.linalg.norm(r))
+        inside = float(r @ n) < 0.0
+        g = (r / nr if nr > 1e-12 else n) * (-1.0 if inside else 1.0)
+        return (-d if inside else d), g
+
+
+def forbidden_mesh(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    margin: float = MARGIN,
+    eta: float = ETA,
+    source: str | None = None,
+) -> ForbiddenMesh:
+    """A :class:`ForbiddenMesh` of a closed mesh (vertices (V, 3) m, faces (F, 3)) with its
+    coal distances."""
+    md = MeshDistance(vertices, faces)
+    c = ForbiddenMesh(md.V, md.F, md.point, md.segment, margin=margin, eta=eta, source=source)
+    c.mesh = md
+    return c

@@ -1,0 +1,220 @@
+"""Hard constraints composed with the fixtures (docs/constraints.md), measured on the
+simulator's true tool tip."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vfkit.control import Controller
+from vfkit.control.collision import MeshDistance, forbidden_mesh
+from vfkit.control.constraints import ConstraintLayer
+from vfkit.fixtures.constraints import (
+    ForbiddenHalfspace,
+    ForbiddenSphere,
+    JointLimits,
+    ToolState,
+)
+from vfkit.scene import SceneError, load_scene, loads_scene, packaged_scene
+from vfkit.sim import PlantConfig, PumaPlant
+from vfkit.station import Q_START, LoopRunner, ScriptedOperator, station_arm
+from vfkit.station.session import run_task, start_task_space
+
+SEED_TOML = (Path(__file__).parents[1] / "src/vfkit/scenes/seed_tasks.toml").read_text()
+
+
+def _obstacles(tmp_path: Path) -> tuple[Path, np.ndarray, np.ndarray]:
+    """The seed scene with a 1 cm forbidden sphere and a 2 cm forbidden box mesh (an STL)
+    on the curve task's circle, where the scripted operator's reference is at 2 s and 4.5 s."""
+    import trimesh
+
+    sc = packaged_scene()
+    op = ScriptedOperator("curve", sc.planes["table"], sc.curves["circle"], seed=0, dt=1e-3)
+    ball, box = op.reference(2.0), op.reference(4.5)
+    trimesh.creation.box(extents=(0.02, 0.02, 0.02)).apply_translation(box).export(
+        tmp_path / "box.stl"
+    )
+    text = SEED_TOML + (
+        '\n[constraints.ball]\ntype = "forbidden_sphere"\n'
+        f"center = [{float(ball[0])!r}, {float(ball[1])!r}, {float(ball[2])!r}]\nradius = 0.01\n"
+        '\n[constraints.box]\ntype = "forbidden_mesh"\nfile = "box.stl"\n'
+    )
+    (tmp_path / "scene.toml").write_text(text)
+    return tmp_path / "scene.toml", ball, box
+
+
+def test_forbidden_regions_keep_the_true_tip_out_and_the_tool_rejoins_the_curve(tmp_path):
+    """The curve task's scripted operator, curve fixture on, drives through a forbidden
+    sphere and a forbidden box mesh on the circle: with them on, the true tip never enters
+    either by more than 0.5 mm and gets past both; with them declared but off, it goes
+    through them."""
+    path, ball, box = _obstacles(tmp_path)
+    scene = load_scene(path)
+    assert sorted(scene.constraints) == ["ball", "box"]
+    off = run_task("curve", True, 7.0, scene=scene, constraints=False)
+    assert off["min_clearance_mm"] < -5.0  # through the obstacles
+    on = run_task("curve", True, 9.0, scene=scene, keep_track=True)
+    assert on["fault"] is None and on["min_clearance_mm"] > -0.5
+    c = on["constraints"]
+    assert c["failed"] == 0 and c["solves"] > 0
+    assert c["bound_fraction"]["ball"] > 0.0 and c["bound_fraction"]["box"] > 0.0
+    tip = on["track"][-1]
+    assert np.linalg.norm(tip - box) > 0.02  # past the box, not stuck at its face
+    circle = scene.curves["circle"]
+    assert circle.closest_point(tip).distance < 0.003  # back on the curve beyond it
+
+
+def test_a_constraint_met_all_along_leaves_the_run_bitwise_as_without_it():
+    sc = packaged_scene()
+    far = {"far": ForbiddenSphere([0.0, 0.8, 0.4], 0.05)}  # nowhere near the task
+    runs = []
+    for constraints in (None, far):
+        plant = PumaPlant(PlantConfig(), q0=Q_START)
+        ctrl = Controller(station_arm(), fixtures=sc.fixtures, constraints=constraints)
+        op = ScriptedOperator("curve", sc.planes["table"], sc.curves["circle"], dt=1e-3)
+        start_task_space(plant, ctrl, op.reference(0.0))
+        if constraints:
+            assert ctrl.constraint_on("far").ok
+        assert ctrl.fixture_on("curve").ok
+        op.t0 = plant.t
+        qs = []
+        tip = plant.tip_view
+        LoopRunner(
+            plant,
+            ctrl,
+            source=lambda t, c, op=op, tip=tip: op.twist(t, tip),
+            on_tick=lambda t, p, c, qs=qs: qs.append(p.data.qpos[:6].copy()),
+        ).run(1.0)
+        runs.append((np.array(qs), ctrl))
+    assert np.array_equal(runs[0][0], runs[1][0])
+    assert runs[1][1].constraints.ticks == 1000 and runs[1][1].constraints.solves == 0
+
+
+def test_switching_a_constraint_on_with_the_tool_inside_it_is_refused():
+    plant = PumaPlant(PlantConfig(), q0=Q_START)
+    tip = station_arm().fk(Q_START)[:3, 3]
+    shaft_end = tip - 0.1 * station_arm().fk(Q_START)[:3, 2]
+    ctrl = Controller(
+        station_arm(),
+        constraints={
+            "around": ForbiddenSphere(tip, 0.02),
+            "near": ForbiddenSphere(shaft_end + [0.0, 0.0, 0.0], 2e-3),
+        },
+    )
+    start_task_space(plant, ctrl, tip)  # the controller knows where its tool is
+    d = ctrl.constraint_on("around")
+    assert not d.ok and "inside the forbidden sphere" in d.reason and "move it out" in d.reason
+    assert not ctrl.constraints.active
+    d = ctrl.constraint_on("nope")
+    assert not d.ok and "no constraint named 'nope'" in d.reason and "around" in d.reason
+    d = ctrl.constraint_on("near")  # the tip is clear; the shaft's base is inside it
+    assert not d.ok and "inside" in d.reason
+    assert ctrl.constraint_off("around").ok
+
+
+def test_a_mesh_signed_distance_is_exact_for_a_box_and_close_for_a_sphere():
+    import trimesh
+
+    rng = np.random.default_rng(4)
+    m = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+    md = MeshDistance(m.vertices, m.faces)
+    for p in rng.uniform(-0.02, 0.02, size=(300, 3)):
+        q = np.abs(p) - 0.01
+        exact = np.linalg.norm(np.maximum(q, 0.0)) + min(q.max(), 0.0)
+        d, g = md.point(p)
+        assert d == pytest.approx(exact, abs=1e-6)
+        assert np.linalg.norm(g) == pytest.approx(1.0)
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.02)
+    md = MeshDistance(s.vertices, s.faces)
+    for p in rng.uniform(-0.04, 0.04, size=(100, 3)):
+        assert md.point(p)[0] == pytest.approx(np.linalg.norm(p) - 0.02, abs=5e-5)
+
+
+def _state(rng: np.random.Generator) -> ToolState:
+    arm = station_arm()
+    q = Q_START + rng.normal(scale=0.2, size=6)
+    T, J = arm.fk_jacobian(q)
+    return ToolState(q, T[:3, 3].copy(), T[:3, :3].copy(), J, T[:3, 3] - 0.1 * T[:3, 2])
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), k=st.integers(1, 6))
+def test_random_constraint_sets_give_finite_rates_that_meet_their_rows(seed, k):
+    """Any mix of spheres and half-spaces about the tool (met or not), with joint limits:
+    the layer never raises, its rates are finite and meet every row, or it holds."""
+    rng = np.random.default_rng(seed)
+    s = _state(rng)
+    arm = station_arm()
+    cons = {"limits": JointLimits(arm.q_min, arm.q_max, arm.qd_max)}
+    for i in range(k):
+        c = s.tip + rng.normal(scale=0.05, size=3)
+        if rng.random() < 0.5:
+            cons[f"s{i}"] = ForbiddenSphere(c, rng.uniform(0.005, 0.03))
+        else:
+            cons[f"h{i}"] = ForbiddenHalfspace(c, rng.normal(size=3))
+    layer = ConstraintLayer(cons)
+    layer.active = list(cons)
+    qd0 = rng.normal(scale=0.5, size=6)
+    out = layer.solve(s, qd0)
+    qd = qd0 if out is None else out
+    assert np.all(np.isfinite(qd))
+    for c in cons.values():
+        A, b = c.rows(s)
+        assert np.all(A @ qd >= b - 1e-6) or np.all(qd == 0.0)
+
+
+def test_joint_limit_rows_never_let_the_rates_cross_a_limit():
+    arm = station_arm()
+    lim = JointLimits(arm.q_min, arm.q_max, arm.qd_max, margin=0.01)
+    layer = ConstraintLayer({"limits": lim})
+    layer.active = ["limits"]
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        q = rng.uniform(arm.q_min + 0.005, arm.q_max - 0.005)
+        T, J = arm.fk_jacobian(q)
+        s = ToolState(q, T[:3, 3].copy(), T[:3, :3].copy(), J, T[:3, 3] - 0.1 * T[:3, 2])
+        qd0 = rng.normal(scale=3.0, size=6)
+        out = layer.solve(s, qd0)
+        qd = qd0 if out is None else out
+        q1 = q + 1e-3 * qd
+        inside = (q >= arm.q_min + 0.01) & (q <= arm.q_max - 0.01)
+        assert np.all(q1[inside] <= arm.q_max[inside] - 0.01 + 1e-9)
+        assert np.all(q1[inside] >= arm.q_min[inside] + 0.01 - 1e-9)
+        assert np.all(np.abs(qd) <= arm.qd_max + 1e-9)
+
+
+def test_scene_constraint_tables_are_validated_with_clear_errors(tmp_path):
+    bad = SEED_TOML + '\n[constraints.x]\ntype = "forbidden_cube"\ncenter = [0, 0, 0]\n'
+    with pytest.raises(SceneError) as e:
+        loads_scene(bad)
+    assert "constraints.x" in str(e.value) and "forbidden_sphere" in str(e.value)
+    missing = SEED_TOML + '\n[constraints.m]\ntype = "forbidden_mesh"\nfile = "nope.stl"\n'
+    with pytest.raises(SceneError, match=r"constraints\.m: mesh file .*nope\.stl.* not exist"):
+        loads_scene(missing, base=tmp_path)
+    neg = SEED_TOML + '\n[constraints.s]\ntype = "forbidden_sphere"\ncenter = [0, 0, 0]\n'
+    neg += "radius = -0.01\n"
+    with pytest.raises(SceneError, match="radius"):
+        loads_scene(neg)
+    import trimesh
+
+    open_mesh = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+    open_mesh.update_faces(np.arange(len(open_mesh.faces)) > 1)  # two triangles gone
+    open_mesh.export(tmp_path / "open.stl")
+    holed = SEED_TOML + '\n[constraints.m]\ntype = "forbidden_mesh"\nfile = "open.stl"\n'
+    with pytest.raises(SceneError, match="not closed"):
+        loads_scene(holed, base=tmp_path)
+
+
+def test_a_forbidden_mesh_of_ten_thousand_triangles_is_built_and_queried():
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.02)  # 20,480 triangles
+    c = forbidden_mesh(s.vertices, s.faces)
+    st_ = _state(np.random.default_rng(0))
+    A, b = c.rows(st_)
+    assert A.shape[1] == 6 and np.all(np.isfinite(A)) and np.all(np.isfinite(b))
+    assert len(c.faces) >= 10_000
