@@ -60,6 +60,7 @@ KERNEL_SOURCES = (
     "fixtures/_kernels.py",
     "fixtures/_prm.py",
     "fixtures/_terms_kernels.py",
+    "fixtures/_constraint_kernels.py",
     "fixtures/compiled.py",
     "control/_kernels.py",
     "control/_tick.py",

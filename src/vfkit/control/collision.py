@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vfkit.fixtures._constraint_kernels import mesh_signed, pseudonormal, segment_frame
 from vfkit.fixtures.constraints import ETA, MARGIN, ForbiddenMesh
 
 #: Radius (m) of the sphere and capsule that stand for a point and a segment in coal's queries.
@@ -92,6 +93,9 @@ class MeshDistance:
         self.edge_normal = en / np.maximum(np.linalg.norm(en, axis=1, keepdims=True), 1e-300)
         self.face_edge = inv.reshape(-1, 3)
         self._memo: tuple | None = None
+        self._tf = coal.Transform3s()  # the probe's pose, set before each query
+        self._tfc = coal.Transform3s()  # the shaft capsule's
+        self._Rc, self._cc = np.eye(3), np.zeros(3)
         self._probe = coal.Sphere(PROBE)
         self._req = coal.DistanceRequest()
         self._res = coal.DistanceResult()
@@ -100,24 +104,12 @@ class MeshDistance:
     def _normal_at(self, w: np.ndarray, f: int) -> np.ndarray:
         """The outward pseudonormal at ``w`` (3,) on face ``f``: the face's normal inside
         it, the edge's or the vertex's where ``w`` lies on one."""
-        a, b, c = self.V[self.F[f]]
-        v0, v1, v2 = b - a, c - a, w - a
-        d00, d01, d11 = v0 @ v0, v0 @ v1, v1 @ v1
-        d20, d21 = v2 @ v0, v2 @ v1
-        den = d00 * d11 - d01 * d01
-        if not den > 0.0:
-            return self.face_normal[f]
-        wb = (d11 * d20 - d01 * d21) / den
-        wc = (d00 * d21 - d01 * d20) / den
-        bary = (1.0 - wb - wc, wb, wc)  # weights of vertices 0, 1, 2
-        tol = 1e-7
-        for k in range(3):
-            if bary[k] > 1.0 - tol:
-                return self.vertex_normal[self.F[f][k]]
-        for k in range(3):  # the edge from vertex k to k + 1 lies opposite vertex k + 2
-            if bary[(k + 2) % 3] < tol:
-                return self.edge_normal[self.face_edge[f, k]]
-        return self.face_normal[f]
+        out = np.empty(3)
+        pseudonormal(
+            w, f, self.V, self.F, self.face_normal, self.vertex_normal, self.edge_normal,
+            self.face_edge, out,
+        )  # fmt: skip
+        return out
 
     def point(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Signed distance (m, negative inside) of ``x`` (3,) to the mesh and its gradient."""
@@ -127,8 +119,8 @@ class MeshDistance:
         if memo is not None and memo[0] == xa.tobytes():  # the shaft's point, just queried
             return memo[1]
         self._res.clear()
-        tf = coal.Transform3s(np.eye(3), xa)
-        d = float(coal.distance(self.bvh, self._I, self._probe, tf, self._req, self._res))
+        self._tf.setTranslation(xa)
+        d = float(coal.distance(self.bvh, self._I, self._probe, self._tf, self._req, self._res))
         d += PROBE
         w = np.array(self._res.getNearestPoint1(), dtype=float)
         return self._signed(xa, w, d, int(self._res.b1))
@@ -136,23 +128,20 @@ class MeshDistance:
     def segment(self, a: np.ndarray, b: np.ndarray) -> float:
         """The parameter s in [0, 1] of the segment a → b's point nearest the mesh."""
         coal = self._coal
-        ab = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
-        L = float(np.linalg.norm(ab))
+        a = np.asarray(a, dtype=float)
+        ab = np.asarray(b, dtype=float) - a
+        L = segment_frame(a, np.asarray(b, dtype=float), self._Rc, self._cc)
         if L < 1e-9:
             return 1.0
-        z = ab / L
-        x = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        x = x - (x @ z) * z
-        x /= np.linalg.norm(x)
-        R = np.column_stack([x, np.cross(z, x), z])
+        self._tfc.setRotation(self._Rc)
+        self._tfc.setTranslation(self._cc)
         cap = coal.Capsule(PROBE, L)  # along its z axis, centred at its origin
-        tf = coal.Transform3s(R, np.asarray(a, dtype=float) + 0.5 * ab)
         self._res.clear()
-        coal.distance(self.bvh, self._I, cap, tf, self._req, self._res)
+        coal.distance(self.bvh, self._I, cap, self._tfc, self._req, self._res)
         p1 = np.array(self._res.getNearestPoint2(), dtype=float)
-        t = float(np.clip((p1 - a) @ ab / (L * L), 0.0, 1.0))
+        t = min(1.0, max(0.0, float((p1 - a) @ ab) / (L * L)))
         # the point's signed distance from the same query, for the point() call that follows
-        x = np.asarray(a, dtype=float) + t * ab
+        x = a + t * ab
         d = float(self._res.min_distance) + PROBE
         w = np.array(self._res.getNearestPoint1(), dtype=float)
         self._memo = (x.tobytes(), self._signed(x, w, d, int(self._res.b1)))
@@ -160,13 +149,13 @@ class MeshDistance:
 
     def _signed(self, x: np.ndarray, w: np.ndarray, d: float, f: int):
         """(signed distance, gradient) of ``x`` whose nearest surface point ``w`` on face
-        ``f`` lies ``d`` m away."""
-        n = self._normal_at(w, f)
-        r = x - w
-        nr = float(np.linalg.norm(r))
-        inside = float(r @ n) < 0.0
-        g = (r / nr if nr > 1e-12 else n) * (-1.0 if inside else 1.0)
-        return (-d if inside else d), g
+        ``f`` lies ``d`` m away (compiled: :func:`mesh_signed`)."""
+        g = np.empty(3)
+        sd = mesh_signed(
+            x, w, d, f, self.V, self.F, self.face_normal, self.vertex_normal,
+            self.edge_normal, self.face_edge, g,
+        )  # fmt: skip
+        return sd, g
 
 
 def forbidden_mesh(
