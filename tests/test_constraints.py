@@ -218,3 +218,87 @@ def test_a_forbidden_mesh_of_ten_thousand_triangles_is_built_and_queried():
     A, b = c.rows(st_)
     assert A.shape[1] == 6 and np.all(np.isfinite(A)) and np.all(np.isfinite(b))
     assert len(c.faces) >= 10_000
+
+
+def test_a_remote_centre_of_motion_holds_the_true_shaft_through_the_port():
+    """A port 6 cm up the stylus: with the RCM on (0.2 mm tolerance) the true shaft's line
+    stays within 1 mm of it while the tip, on a hard plane fixture, follows a circle; without
+    it the shaft sweeps 15 mm past the port."""
+    from vfkit.fixtures import PlaneFixture
+    from vfkit.fixtures.constraints import RemoteCentreOfMotion
+    from vfkit.geometry import Plane
+
+    T0 = station_arm().fk(Q_START)
+    tip0, z0 = T0[:3, 3], T0[:3, 2]
+    port = tip0 - 0.06 * z0
+    plane = Plane.from_point_normal(tip0, [0, 0, 1])
+    got = {}
+    for on in (False, True):
+        plant = PumaPlant(PlantConfig(), q0=Q_START)
+        ctrl = Controller(
+            station_arm(),
+            fixtures={"p": PlaneFixture(plane, k_tau=0.0)},
+            constraints={"port": RemoteCentreOfMotion(port, 2e-4)},
+        )
+        start_task_space(plant, ctrl, tip0)
+        if on:
+            assert ctrl.constraint_on("port").ok
+        assert ctrl.fixture_on("p").ok
+        line = []
+
+        def off_port(t, p, c, line=line):
+            z = p.tip_rotation_view.reshape(3, 3)[:, 2]
+            tip = p.tip_view
+            line.append(np.linalg.norm(port - (tip + ((port - tip) @ z) * z)))
+
+        LoopRunner(
+            plant,
+            ctrl,
+            source=lambda t, c: np.array(
+                [0.01 * np.cos(2 * t), 0.01 * np.sin(2 * t) + 0.005, 0, 0, 0, 0]
+            ),
+            on_tick=off_port,
+        ).run(3.0)
+        moved = np.linalg.norm(plant.tip() - tip0)
+        got[on] = (max(line), moved, abs(plane.signed_distance(plant.tip())), ctrl.fault)
+    assert got[False][0] > 0.01 and got[False][1] > 0.01
+    line_max, moved, plane_dev, fault = got[True]
+    assert fault is None and line_max < 1e-3 and moved > 0.004 and plane_dev < 1.5e-3
+
+
+def test_a_tool_cone_bounds_the_axis_and_refuses_to_start_outside_it():
+    from vfkit.fixtures.constraints import ToolCone
+
+    arm = station_arm()
+    T0 = arm.fk(Q_START)
+    z0 = T0[:3, 2]
+    rng = np.random.default_rng(5)
+    cone = ToolCone(z0, np.radians(10.0))
+    layer = ConstraintLayer({"cone": cone})
+    layer.active = ["cone"]
+    for _ in range(30):
+        q = Q_START + rng.normal(scale=0.05, size=6)
+        T, J = arm.fk_jacobian(q)
+        s = ToolState(q, T[:3, 3].copy(), T[:3, :3].copy(), J, T[:3, 3] - 0.1 * T[:3, 2])
+        qd0 = rng.normal(scale=1.0, size=6)
+        out = layer.solve(s, qd0)
+        qd = qd0 if out is None else out
+        A, b = cone.rows(s)
+        assert np.all(A @ qd >= b - 1e-6)
+    tilted = ToolCone(-z0, np.radians(10.0))
+    s0 = ToolState(Q_START, T0[:3, 3], T0[:3, :3], arm.fk_jacobian(Q_START)[1], T0[:3, 3])
+    assert "turn the tool into the cone" in tilted.refusal(s0) and cone.refusal(s0) is None
+
+
+def test_scene_rcm_and_tool_cone_tables_build_their_constraints():
+    from vfkit.fixtures.constraints import RemoteCentreOfMotion, ToolCone
+
+    text = SEED_TOML + (
+        '\n[constraints.port]\ntype = "rcm"\nport = [0.5, -0.2, 0.5]\ntol = 0.001\n'
+        '\n[constraints.cone]\ntype = "tool_cone"\naxis = [0, 0, -1]\nhalf_angle = 0.3\n'
+    )
+    sc = loads_scene(text)
+    assert isinstance(sc.constraints["port"], RemoteCentreOfMotion)
+    assert isinstance(sc.constraints["cone"], ToolCone) and sc.constraints["cone"].half_angle == 0.3
+    with pytest.raises(SceneError, match="half_angle"):
+        loads_scene(text.replace("half_angle = 0.3", "half_angle = 4.0"))

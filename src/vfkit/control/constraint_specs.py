@@ -10,8 +10,8 @@ constraints of :mod:`vfkit.fixtures.constraints` (docs/constraints.md).
 
 ``type`` is one of ``forbidden_sphere``, ``forbidden_halfspace`` (``point``, ``normal``),
 ``forbidden_mesh`` (``file``: a closed STL, PLY or OBJ mesh in metres, relative to the scene
-file; ``offset``: moves it, m) and ``joint_limits`` (``margin`` in rad; the arm's own limits
-and speeds).
+file; ``offset``: moves it, m), ``joint_limits`` (``margin`` in rad; the arm's own limits
+and speeds), ``rcm`` (``port``, ``tol`` m) and ``tool_cone`` (``axis``, ``half_angle`` rad).
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ from vfkit.fixtures.constraints import (
     ForbiddenHalfspace,
     ForbiddenSphere,
     JointLimits,
+    RemoteCentreOfMotion,
+    ToolCone,
 )
 
 Vec3 = Annotated[list[Coord], Field(min_length=3, max_length=3)]
@@ -91,7 +93,36 @@ class JointLimitsSpec(ConfigModel):
         return JointLimits(margin=self.margin, eta=self.eta)  # the controller's arm's limits
 
 
+class RcmSpec(ConfigModel):
+    """A remote centre of motion: the shaft's line within ``tol`` of ``port``."""
+
+    type: Literal["rcm"]
+    port: Vec3
+    tol: Annotated[float, Field(gt=0.0, le=0.05)] = 1e-3  # m
+    eta: Eta = ETA
+
+    def build(self, base: Path | None) -> Constraint:
+        return RemoteCentreOfMotion(self.port, self.tol, eta=self.eta)
+
+
+class ToolConeSpec(ConfigModel):
+    """The tool's axis within ``half_angle`` (rad) of ``axis``."""
+
+    type: Literal["tool_cone"]
+    axis: Vec3
+    half_angle: Annotated[float, Field(gt=0.0, lt=3.14159)]  # rad
+    eta: Eta = ETA
+
+    def build(self, base: Path | None) -> Constraint:
+        return ToolCone(self.axis, self.half_angle, eta=self.eta)
+
+
 ConstraintSpec = Annotated[
-    ForbiddenSphereSpec | ForbiddenHalfspaceSpec | ForbiddenMeshSpec | JointLimitsSpec,
+    ForbiddenSphereSpec
+    | ForbiddenHalfspaceSpec
+    | ForbiddenMeshSpec
+    | JointLimitsSpec
+    | RcmSpec
+    | ToolConeSpec,
     Field(discriminator="type"),
 ]

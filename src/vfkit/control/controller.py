@@ -889,7 +889,10 @@ class Controller:
             self._filter(T[:3, 3], self._tw, self._tw_d, self.force_feedback, self._diag)
         rc = task_rates_step(J, T, W, flags, driven, name is not None)
         master = self._tw if driven and name is not None else None
-        dv = self.constraints.apply(self.q, T, J, self._qd_cmd, master)
+        # the rows at the reference pose q_d, which the rates integrate: the measured pose
+        # lags it, and rows there would let the reference drift through a constraint
+        Td, Jd = self.arm.fk_jacobian(self.q_d)
+        dv = self.constraints.apply(self.q_d, Td, Jd, self._qd_cmd, master)
         task_apply_step(W, flags)
         if dv is not None:  # what the constraints took away, felt as a viscous push
             f = self.force_feedback + CONSTRAINT_FORCE_GAIN * dv
