@@ -302,3 +302,33 @@ def test_scene_rcm_and_tool_cone_tables_build_their_constraints():
     assert isinstance(sc.constraints["cone"], ToolCone) and sc.constraints["cone"].half_angle == 0.3
     with pytest.raises(SceneError, match="half_angle"):
         loads_scene(text.replace("half_angle = 0.3", "half_angle = 4.0"))
+
+
+def test_the_live_station_switches_its_scene_constraints_by_command_and_reports_them():
+    from vfkit.station.live import LiveStation
+
+    sc = packaged_scene()
+    far = ForbiddenSphere([0.0, 0.8, 0.4], 0.05)
+    scene = load_scene_with(sc, {"far": far})
+    st = LiveStation("curve", True, scene)
+    try:
+        status = st.status()["constraints"]
+        assert status["active"] == ["far"] and status["failed"] == 0
+        st.execute({"cmd": "constraint", "name": "far", "on": False})
+        assert st.status()["constraints"]["active"] == []
+        st.execute({"cmd": "constraint", "name": "nope", "on": True})
+        name, why = st.refused[-1]
+        assert "no constraint named 'nope'" in why
+        st.execute({"cmd": "constraint", "name": 3, "on": True})
+        assert "must be a constraint's name" in st.refused[-1][1]
+        st.execute({"cmd": "constraint", "name": "far", "on": True})
+        assert st.status()["constraints"]["active"] == ["far"]
+    finally:
+        st.close()
+
+
+def load_scene_with(scene, constraints):
+    """``scene`` with ``constraints`` declared (built objects, as a scene file gives)."""
+    from vfkit.scene import Scene
+
+    return Scene(scene.planes, scene.curves, scene.fixtures, scene.spec, constraints)

@@ -130,10 +130,8 @@ class Controller:
         n = self.n = arm.n
         self.fixtures = dict(fixtures or {})
         #: The declared hard constraints, composed in the task step's QP while switched on
-        self.constraints = ConstraintLayer(constraints or {}, shaft=float(arm.tool[2, 3]))
-        for k in self.constraints.constraints.values():
-            if isinstance(k, JointLimits) and k.q_min is None:
-                k.bind(self.arm.q_min, self.arm.q_max, self.arm.qd_max)
+        self.constraints = ConstraintLayer({}, shaft=float(arm.tool[2, 3]))
+        self.set_constraints(constraints or {}, on=False)
         self.modes = ModeMachine(n)
         # one workspace for the compiled tick: the arrays below are views into it (layout in
         # vfkit.control._layout)
@@ -532,6 +530,21 @@ class Controller:
         T, J = self.arm.fk_jacobian(self.q)
         why = self.constraints.switch_on(name, self.constraints.state(self.q, T, J))
         return Decision(why is None, why or "")
+
+    def set_constraints(self, constraints: dict[str, Constraint], on: bool = True) -> list[str]:
+        """Replace the declared constraints (a new scene) and, with ``on``, switch each on;
+        returns the reasons of those refused (they stay declared, off). Joint limits left
+        without limits get this arm's."""
+        self.constraints = ConstraintLayer(constraints, shaft=self.constraints.shaft)
+        for k in constraints.values():
+            if isinstance(k, JointLimits) and k.q_min is None:
+                k.bind(self.arm.q_min, self.arm.q_max, self.arm.qd_max)
+        refused = []
+        for name in constraints if on else ():
+            d = self.constraint_on(name)
+            if not d.ok:
+                refused.append(f"constraint {name!r} stays off: {d.reason}")
+        return refused
 
     def constraint_off(self, name: str) -> Decision:
         why = self.constraints.switch_off(name)

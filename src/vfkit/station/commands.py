@@ -85,6 +85,7 @@ class StationCommands:
         "gravity": "on: bool",
         "admittance": "on: bool",
         "fixture": "name: a scene fixture or null (off)",
+        "constraint": "name: a scene constraint; on: bool (docs/constraints.md)",
         "gain": "fixture, gain, value",
         "record_start": "path: a .parquet file",
         "record_stop": "",
@@ -215,6 +216,12 @@ class StationCommands:
             raise ValueError(f"'name' must be a fixture name or null, got {name!r}")
         return self.ctrl.fixture_on(name)
 
+    def _cmd_constraint(self, c):
+        name = c.get("name")
+        if not isinstance(name, str):
+            raise ValueError(f"'name' must be a constraint's name, got {name!r}")
+        return self.ctrl.constraint_on(name) if _flag(c, "on") else self.ctrl.constraint_off(name)
+
     def _cmd_gain(self, c):
         fx, g, v = c.get("fixture"), c.get("gain"), c.get("value")
         if fx not in self.scene.fixtures:
@@ -282,6 +289,8 @@ class StationCommands:
         def swap():
             d = self.ctrl.set_fixtures(scene.fixtures)
             if d.ok:
+                for why in self.ctrl.set_constraints(scene.constraints):  # switched on
+                    self.refuse("load scene", why)
                 self.scene, self.scene_path = scene, path
                 self._active_contour_view = None
                 self.scene_version += 1

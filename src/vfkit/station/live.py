@@ -129,7 +129,9 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         self._force_stiffness = force_stiffness
         self._prepare(scene)
         self.plant = PumaPlant(pc, q0=Q_START)
-        self.ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
+        self.ctrl = Controller(
+            station_arm(plant=pc), cc, fixtures=scene.fixtures, constraints=scene.constraints
+        )
         op = ScriptedOperator(task, scene.planes["table"], scene.curves["circle"])
         # on the dome the tool starts on the tissue, at its top (the plane's origin)
         start = scene.planes["table"].origin if tissue == "dome" else op.reference(0.0)
@@ -146,6 +148,10 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
             d = self.ctrl.fixture_on(task)
             if not d.ok:
                 raise RuntimeError(f"fixture {task!r} refused: {d.reason}")
+        for name in scene.constraints:  # every declared constraint acts from the start
+            d = self.ctrl.constraint_on(name)
+            if not d.ok:
+                self.start_notes.append(f"constraint {name!r} starts off: {d.reason}")
         self.deadline, self.deadline_misses = deadline, deadline_misses
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()

@@ -89,6 +89,7 @@ class StationStatusReport:
             "outcome": dict(zip(("seq", "ok", "name", "reason"), self.outcome, strict=True)),
             "motors_ready": bool(self.ctrl.modes.ready.all()),
             "fixture_state": _fixture_state(self.ctrl.fixture_diag),
+            "constraints": st["constraints"] if self.ctrl.constraints.constraints else None,
             "realtime": self.realtime,
             "master": self.master_source,
             "study": None if self.study is None else self.study.status(),
