@@ -332,3 +332,47 @@ def load_scene_with(scene, constraints):
     from vfkit.scene import Scene
 
     return Scene(scene.planes, scene.curves, scene.fixtures, scene.spec, constraints)
+
+
+def test_the_page_draws_each_constraint_and_reads_out_its_clearance():
+    import trimesh
+
+    from vfkit.fixtures.constraints import RemoteCentreOfMotion
+    from vfkit.station.page_text import _constraint_line
+    from vfkit.station.page_view import constraint_geometry, draw_constraints
+
+    box = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+    cons = {
+        "ball": ForbiddenSphere([0.5, 0.0, 0.4], 0.01),
+        "box": forbidden_mesh(box.vertices, box.faces),
+        "floor": ForbiddenHalfspace([0, 0, 0.3], [0, 0, 1]),
+        "port": RemoteCentreOfMotion([0.5, 0.0, 0.5], 1e-3),
+        "limits": JointLimits(),
+    }
+    geo = constraint_geometry(cons)
+    assert sorted(geo) == ["ball", "box", "floor", "port"]  # joint limits are not drawn
+    assert len(geo["box"]["faces"]) == 12 and geo["ball"]["radius"] == 0.01
+    drawn = []
+
+    class Scene:
+        def add_mesh_simple(self, name, V, F, **kw):
+            drawn.append((name, np.asarray(V).shape, kw["opacity"]))
+            return name
+
+        def add_icosphere(self, name, radius, color, position):
+            drawn.append((name, radius, position))
+            return name
+
+    handles = draw_constraints(Scene(), geo)
+    assert handles == [
+        "/constraints/ball",
+        "/constraints/box",
+        "/constraints/floor",
+        "/constraints/port",
+    ]
+    assert drawn[1][1] == (8, 3) and drawn[3][1] == 2e-3  # the port ball at least 2 mm
+    line = _constraint_line(
+        {"active": ["ball"], "clearance_mm": {"ball": -0.31, "box": None}, "failed": 2}
+    )[0]
+    assert "ball -0.3 mm" in line and "off: box" in line and "2 QP failures" in line
+    assert _constraint_line(None) == []

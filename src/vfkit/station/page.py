@@ -94,6 +94,7 @@ from vfkit.station.page_view import (
     _set,
     describe_error,
     deviation_colours,
+    draw_constraints,
     gap_summary,
     library_race,
 )
@@ -342,6 +343,7 @@ class StationPage(PageClients, PagePanel, PageDrawing):
                 color=(30, 90, 200),
             )
             self._geometry_nodes.append(h)
+        self._geometry_nodes += draw_constraints(sc, getattr(self.st, "constraint_geometry", {}))
 
     def _redraw_scene(self, path: str | None, contour: dict | None = None) -> None:
         """A new scene went live (a file, or an accepted contour): draw its geometry, rebuild

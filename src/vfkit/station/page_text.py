@@ -163,6 +163,7 @@ def _readouts(
         ),
         law,
         "**Deviation** " + (" · ".join(dev) if dev else "-"),
+        *_constraint_line(s.get("constraints")),
         f"**Force** fed back to the master {f_m:.2f} N · simulated hand {f_h:.2f} N",
         f"**Loop** tick period p99 {1e-3 * loop.get('period_p99_us', 0.0):.2f} ms, longest "
         f"{1e-3 * loop['period_max_us_1s']:.2f} ms in the last second (nominal "
@@ -173,6 +174,24 @@ def _readouts(
         + (f" · {s['dropped']} master samples dropped" if s["dropped"] else ""),
     ]
     return "  \n".join(lines)
+
+
+def _constraint_line(c: dict | None) -> list[str]:
+    """The constraints' readout (markdown, one line or none): each active one's clearance
+    (mm; negative: inside), and the QP's failures if any."""
+    if not c:
+        return []
+    parts = []
+    for name, mm in (c.get("clearance_mm") or {}).items():
+        if name in c.get("active", []):
+            parts.append(f"{name} {mm:.1f} mm" if mm is not None else f"{name} -")
+    off = [n for n in (c.get("clearance_mm") or {}) if n not in c.get("active", [])]
+    text = "**Constraints** clearance " + (" · ".join(parts) if parts else "none active")
+    if off:
+        text += " · off: " + ", ".join(off)
+    if c.get("failed"):
+        text += f" · {c['failed']} QP failures (the arm held)"
+    return [text]
 
 
 def _study_text(y: dict) -> str:

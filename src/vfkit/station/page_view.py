@@ -326,3 +326,81 @@ def _panel_pixel(o, d, R, pos, width: int, height: int) -> tuple[float, float] |
     if abs(x) > w / 2 or abs(y) > h / 2:
         return None
     return (x / w + 0.5) * width - 0.5, (0.5 - y / h) * height - 0.5
+
+
+#: Colour of a forbidden region in the 3D view, and its opacity.
+FORBIDDEN_RGB, FORBIDDEN_OPACITY = (200, 60, 60), 0.35
+
+
+def constraint_geometry(constraints: dict) -> dict:
+    """What the page draws of a scene's constraints, as plain lists (it crosses to the page
+    process): name → {"kind": "sphere" | "mesh" | "halfspace" | "rcm", and its geometry}."""
+    from vfkit.fixtures.constraints import (
+        ForbiddenHalfspace,
+        ForbiddenMesh,
+        ForbiddenSphere,
+        RemoteCentreOfMotion,
+    )
+
+    out = {}
+    for name, c in constraints.items():
+        if isinstance(c, ForbiddenSphere):
+            out[name] = {"kind": "sphere", "center": c.center.tolist(), "radius": c.radius}
+        elif isinstance(c, ForbiddenMesh):
+            out[name] = {"kind": "mesh", "vertices": c.vertices.tolist(), "faces": c.faces.tolist()}
+        elif isinstance(c, ForbiddenHalfspace):
+            out[name] = {
+                "kind": "halfspace",
+                "point": c.point.tolist(),
+                "normal": c.normal.tolist(),
+            }
+        elif isinstance(c, RemoteCentreOfMotion):
+            out[name] = {"kind": "rcm", "port": c.port.tolist(), "tol": c.tol}
+    return out
+
+
+def draw_constraints(scene_api, geometry: dict) -> list:
+    """The constraints of :func:`constraint_geometry` in the 3D view, translucent red: a
+    forbidden sphere as a ball, a mesh as itself, a half-space as a 30 cm square on its
+    plane; a remote centre of motion as a small amber ball (the tolerance's radius, at least
+    2 mm) at the port. Returns the handles (removed when the scene changes)."""
+    out = []
+    for name, g in geometry.items():
+        path, kind = f"/constraints/{name}", g.get("kind")
+        if kind == "sphere":
+            V, F = _icosphere(float(g["radius"]), np.asarray(g["center"], dtype=float))
+        elif kind == "mesh":
+            V, F = np.asarray(g["vertices"], dtype=float), np.asarray(g["faces"], dtype=np.int64)
+        elif kind == "halfspace":
+            V, F = _square(np.asarray(g["point"], dtype=float), np.asarray(g["normal"], float))
+        elif kind == "rcm":
+            r = max(float(g["tol"]), 2e-3)
+            pos = tuple(float(x) for x in g["port"])
+            out.append(scene_api.add_icosphere(path, radius=r, color=(240, 180, 0), position=pos))
+            continue
+        else:
+            continue
+        out.append(
+            scene_api.add_mesh_simple(
+                path, V, F, color=FORBIDDEN_RGB, opacity=FORBIDDEN_OPACITY, side="double"
+            )
+        )
+    return out
+
+
+def _square(p: np.ndarray, n: np.ndarray, half: float = 0.15):
+    """A square of half-width ``half`` (m) about ``p`` on the plane of normal ``n``."""
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    corners = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+    V = np.array([p + half * (a * u + b * v) for a, b in corners])
+    return V, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _icosphere(radius: float, center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) and faces of a ball (an icosphere of two subdivisions)."""
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=2, radius=radius)
+    return np.asarray(m.vertices) + center, np.asarray(m.faces)

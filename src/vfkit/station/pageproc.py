@@ -118,7 +118,10 @@ def _discard_prestarted() -> None:
 
 def _display_spec(scene) -> dict:
     """The scene's planes and curves as a self-contained spec (curves as their built
-    points), plus each fixture's type and plane and curve names: what the page draws."""
+    points), plus each fixture's type and plane and curve names and the constraints'
+    geometry: what the page draws."""
+    from vfkit.station.page_view import constraint_geometry
+
     spec = scene.spec.model_dump(mode="json", exclude_none=True)
     curves = {
         name: {"points": c.points.tolist(), "closed": bool(c.closed)}
@@ -130,7 +133,12 @@ def _display_spec(scene) -> dict:
         }
         for name, f in spec.get("fixtures", {}).items()
     }
-    return {"planes": spec.get("planes", {}), "curves": curves, "fixtures": fixtures}
+    return {
+        "planes": spec.get("planes", {}),
+        "curves": curves,
+        "fixtures": fixtures,
+        "constraints": constraint_geometry(scene.constraints),
+    }
 
 
 class PageProcess:
@@ -279,6 +287,7 @@ class RemoteStation:
         self.q_min, self.q_max = np.array(config["q_min"]), np.array(config["q_max"])
         spec = config["scene"]
         self.fixture_geometry = spec["fixtures"]  # name → {type, plane, curve}
+        self.constraint_geometry = spec.get("constraints", {})  # name → what is drawn
         self.scene = build_scene(
             {"planes": spec["planes"], "curves": spec["curves"]}, source="page scene"
         )
@@ -348,7 +357,8 @@ class RemoteStation:
         from vfkit.scene import load_scene, with_task_geometry
 
         scene = with_task_geometry(load_scene(path))
-        self.fixture_geometry = _display_spec(scene)["fixtures"]
+        shown = _display_spec(scene)
+        self.fixture_geometry, self.constraint_geometry = shown["fixtures"], shown["constraints"]
         self.scene = scene
         self.contour_points = None
 
