@@ -376,3 +376,37 @@ def test_the_page_draws_each_constraint_and_reads_out_its_clearance():
     )[0]
     assert "ball -0.3 mm" in line and "off: box" in line and "2 QP failures" in line
     assert _constraint_line(None) == []
+
+
+def test_a_forbidden_surface_stops_the_true_tip_above_the_tissue_without_pushing_it():
+    """The registered dome as a ForbiddenSurface (2 mm): a master pressing down 2 cm/s
+    stops the true tip at the margin, not on the tissue; the tissue rising into the margin
+    (the surface moved up 3 mm) leaves the tool where it is (no push without a command);
+    without the constraint the tool goes below the surface."""
+    from vfkit.fixtures.constraints import ForbiddenSurface
+    from vfkit.specify.surface import QuadricSurface, dome_points
+
+    tip0 = station_arm().fk(Q_START)[:3, 3]
+    top = tip0 - [0.0, 0.0, 0.01]  # the tissue's top 1 cm below the tool
+    surf = QuadricSurface.fit(dome_points(top, 0.10, 0.4, 400, 0, 0.0))
+    down = np.array([0.0, 0.0, -0.02, 0.0, 0.0, 0.0])
+    got = {}
+    for on in (False, True):
+        plant = PumaPlant(PlantConfig(), q0=Q_START)
+        tissue = ForbiddenSurface(surf, 2e-3)
+        ctrl = Controller(station_arm(), constraints={"tissue": tissue})
+        start_task_space(plant, ctrl, tip0)
+        if on:
+            assert ctrl.constraint_on("tissue").ok
+        r = LoopRunner(plant, ctrl, source=lambda t, c: down)
+        r.run(1.5)
+        got[on] = surf.closest_point(plant.tip())[2]
+        if on:
+            risen = QuadricSurface(surf.origin + [0.0, 0.0, 0.003], surf.E, surf.c)
+            tissue.set_surface(risen)
+            before = plant.tip()
+            r.source = None  # nobody drives: the arm holds
+            r.run(0.5)
+            assert np.linalg.norm(plant.tip() - before) < 2e-4  # not pushed
+    assert got[False] < -0.005  # through where the tissue is
+    assert 1.0e-3 < got[True] < 3.0e-3  # stopped at the 2 mm margin

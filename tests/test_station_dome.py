@@ -137,3 +137,21 @@ def test_a_dome_phantom_is_a_sphere_in_the_plant():
     assert np.allclose(plant.data.geom_xpos[g.id], TOP - [0, 0, 0.1])
     with pytest.raises(ValueError, match="radius"):
         DomePhantom(top=tuple(TOP), radius=-1.0)
+
+
+def test_the_registered_tissue_is_declared_a_forbidden_surface_that_follows_the_camera(dome):
+    """The first registration declares the constraint ``tissue`` (off: the tasks trace on
+    the tissue itself), and each registration after, in the same frame, moves it."""
+    from vfkit.fixtures.constraints import ForbiddenSurface
+
+    st, ch = dome
+    surf = QuadricSurface.fit(dome_points(TOP, 0.10, 0.4, 400, 0, 1e-4))
+    ch.put_command({"cmd": "surface", "surface": surf.to_json()})
+    wait(lambda: st.status()["constraints"] is not None)
+    c = st.status()["constraints"]
+    assert "tissue" in c["clearance_mm"] and c["active"] == []
+    tissue = st.ctrl.constraints.constraints["tissue"]
+    assert isinstance(tissue, ForbiddenSurface) and tissue.margin == 2e-3
+    moved = QuadricSurface.fit(dome_points(TOP, 0.10, 0.4, 400, 1, 1e-4), (surf.origin, surf.E))
+    ch.put_command({"cmd": "surface", "surface": moved.to_json()})
+    wait(lambda: np.allclose(tissue.surface.c, moved.c))

@@ -152,17 +152,20 @@ class ConstraintLayer:
             return None
         return np.asarray(x, dtype=float)
 
+    def add(self, name: str, constraint: Constraint) -> None:
+        """Declare one more constraint (off)."""
+        self.bound[name], self.clearance[name] = 0, np.inf
+        self.constraints[name] = constraint
+
     def status(self) -> dict:
-        """Counts and the last clearances (mm) for the station's status and run reports."""
+        """Counts and the last clearances (mm) for the station's status and run reports (its
+        dicts copied whole first: another thread may be declaring a constraint)."""
+        ticks, bound, clear = self.ticks, dict(self.bound), dict(self.clearance)
         return {
             "active": list(self.active),
-            "ticks": self.ticks,
+            "ticks": ticks,
             "solves": self.solves,
             "failed": self.failed,
-            "bound_fraction": {
-                k: (v / self.ticks if self.ticks else 0.0) for k, v in self.bound.items()
-            },
-            "clearance_mm": {
-                k: (1e3 * v if np.isfinite(v) else None) for k, v in self.clearance.items()
-            },
+            "bound_fraction": {k: (v / ticks if ticks else 0.0) for k, v in bound.items()},
+            "clearance_mm": {k: (1e3 * v if np.isfinite(v) else None) for k, v in clear.items()},
         }

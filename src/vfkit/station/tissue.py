@@ -181,6 +181,23 @@ class StationTissue:
             ):
                 fx.set_surface(s)
 
+    #: The registered tissue's forbidden margin (m): the tool stays this far above it.
+    TISSUE_MARGIN = 2e-3
+
+    def _tissue_constraint(self, surf) -> None:
+        """The registered tissue as the constraint ``tissue`` (a ForbiddenSurface: the tool
+        no closer than 2 mm to it), declared at the first registration and following every
+        one after. It starts off (the tasks trace on the tissue itself): the ``constraint``
+        command switches it on, refused while the tool is below the surface."""
+        from vfkit.fixtures.constraints import ForbiddenSurface
+
+        layer = self.ctrl.constraints
+        c = layer.constraints.get("tissue")
+        if isinstance(c, ForbiddenSurface):
+            c.set_surface(surf)
+        elif c is None:  # (a scene's own constraint named "tissue" is left alone)
+            layer.add("tissue", ForbiddenSurface(surf, self.TISSUE_MARGIN))
+
     def _cmd_surface(self, c):
         from vfkit.control.modes import Decision
         from vfkit.specify.surface import QuadricSurface
@@ -196,6 +213,7 @@ class StationTissue:
             raise ValueError("a re-registration must keep the first registration's frame")
         self.surface = surf
         self._follow_surface()  # the surface laws follow the tissue
+        self._tissue_constraint(surf)
         if not self._surface_scene and not self._surface_pending:  # the tasks onto it
             self._surface_pending = True
             self._apply_surface_scene(surf)
