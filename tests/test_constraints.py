@@ -410,3 +410,22 @@ def test_a_forbidden_surface_stops_the_true_tip_above_the_tissue_without_pushing
             assert np.linalg.norm(plant.tip() - before) < 2e-4  # not pushed
     assert got[False] < -0.005  # through where the tissue is
     assert 1.0e-3 < got[True] < 3.0e-3  # stopped at the 2 mm margin
+
+
+def test_a_joint_move_whose_path_enters_a_forbidden_region_is_refused():
+    arm = station_arm()
+    q_end = Q_START + [0.3, 0.0, 0.0, 0.0, 0.0, 0.0]  # joint 1 swings the tool sideways
+    mid = arm.fk(Q_START + [0.15, 0.0, 0.0, 0.0, 0.0, 0.0])[:3, 3]
+    plant = PumaPlant(PlantConfig(), q0=Q_START)
+    ctrl = Controller(arm, constraints={"wall": ForbiddenSphere(mid, 0.01)})
+    start_task_space(plant, ctrl, arm.fk(Q_START)[:3, 3])
+    assert ctrl.joint_mode().ok
+    assert ctrl.move_joints(q_end).ok  # the constraint is off: the move runs
+    assert ctrl.joint_mode().ok
+    plant2 = PumaPlant(PlantConfig(), q0=Q_START)
+    ctrl2 = Controller(arm, constraints={"wall": ForbiddenSphere(mid, 0.01)})
+    start_task_space(plant2, ctrl2, arm.fk(Q_START)[:3, 3])
+    assert ctrl2.constraint_on("wall").ok and ctrl2.joint_mode().ok
+    d = ctrl2.move_joints(q_end)
+    assert not d.ok and "enters the forbidden sphere 'wall'" in d.reason
+    assert ctrl2._traj is None  # nothing started

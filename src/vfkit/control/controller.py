@@ -41,7 +41,7 @@ from vfkit.control.computed_torque import perturbed_arm
 from vfkit.control.constraints import ConstraintLayer
 from vfkit.control.modes import Decision, Mode, ModeMachine
 from vfkit.fixtures import Fixture
-from vfkit.fixtures.constraints import Constraint, JointLimits
+from vfkit.fixtures.constraints import Constraint, ForbiddenRegion, JointLimits
 from vfkit.robot import Sensors, SerialArm
 from vfkit.robot.planner import (
     QuinticTrajectory,
@@ -452,7 +452,30 @@ class Controller:
         ok = self.arm.within_limits(q1)
         traj = self._plan_move(q1, duration) if ok else None
         path_ok = traj is None or self._path_within_limits(traj)
+        why = self._path_enters_region(traj) if traj is not None and path_ok else None
+        if why is not None:
+            return Decision(False, why)
         return self._do(self.modes.move_joints(ok, path_ok), traj=traj)
+
+    def _path_enters_region(self, traj: QuinticTrajectory, samples: int = 60) -> str | None:
+        """Why the move ``traj`` may not run: its tool (tip or shaft) enters an active
+        forbidden region somewhere along it (sampled at ``samples`` points); None if not."""
+        layer = self.constraints
+        regions = [(n, layer.constraints[n]) for n in layer.active]
+        regions = [(n, c) for n, c in regions if isinstance(c, ForbiddenRegion)]
+        for k in range(1, samples + 1) if regions else ():
+            s = k / samples
+            q = traj(s * traj.duration)[0]
+            T = self.arm.fk(q)
+            st = layer.state(q, T, np.zeros((6, self.n)))
+            for name, c in regions:
+                d = c.clearance(st)
+                if d < 0.0:
+                    return (
+                        f"the move's path enters the forbidden {c.kind} {name!r} ({-1e3 * d:.1f}"
+                        f" mm inside, {100 * s:.0f} % of the way): move around it in task space"
+                    )
+        return None
 
     def estop(self) -> Decision:
         """Emergency stop: latches a fault (brakes on, torque out); clear it with
