@@ -429,3 +429,23 @@ def test_a_joint_move_whose_path_enters_a_forbidden_region_is_refused():
     d = ctrl2.move_joints(q_end)
     assert not d.ok and "enters the forbidden sphere 'wall'" in d.reason
     assert ctrl2._traj is None  # nothing started
+
+
+def test_a_recording_of_a_run_with_constraints_has_the_true_tips_clearance(tmp_path):
+    from vfkit.station.recording import read_recording
+
+    path, ball, _ = _obstacles(tmp_path)
+    scene = load_scene(path)
+    out = run_task("curve", True, 3.0, scene=scene, record=str(tmp_path / "run.parquet"))
+    table, meta = read_recording(out["recording"])
+    clear = table.column("clearance").to_numpy()
+    tips = np.column_stack([table.column(k).to_numpy() for k in ("tip_x", "tip_y", "tip_z")])
+    assert meta["units"]["clearance"] == "m" and len(clear) == 3000
+    expect = np.minimum(
+        np.linalg.norm(tips - ball, axis=1) - 0.01,
+        [scene.constraints["box"].distance(p)[0] for p in tips],
+    )
+    assert np.allclose(clear, expect, atol=1e-9)
+    assert clear.min() == pytest.approx(1e-3 * out["min_clearance_mm"], abs=1e-9)
+    plain = run_task("curve", True, 0.5, record=str(tmp_path / "plain.parquet"))
+    assert "clearance" not in read_recording(plain["recording"])[0].column_names

@@ -23,6 +23,7 @@ from typing import Literal
 import numpy as np
 
 from vfkit.control.controller import Controller
+from vfkit.fixtures.constraints import ForbiddenRegion
 from vfkit.sim.plant import PumaPlant
 
 #: A commanded-twist source: (time s, controller) -> twist (6,) [v; w] or None.
@@ -92,8 +93,19 @@ class Event:
 
 
 def _record(rec, t: float, plant: PumaPlant, ctrl: Controller, engaged: bool) -> None:
-    """One tick into a recording: ``t`` s since the run started, the true state."""
+    """One tick into a recording: ``t`` s since the run started, the true state (and, with
+    forbidden regions declared, the true tip's clearance: the smallest signed distance to an
+    active one, m; NaN while none is active)."""
     m, d = ctrl.modes, plant.data
+    extra = ()
+    if rec.extra:
+        layer = ctrl.constraints
+        ds = [
+            layer.constraints[n].distance(plant.tip_view)[0]
+            for n in layer.active
+            if isinstance(layer.constraints[n], ForbiddenRegion)
+        ]
+        extra = (min(ds) if ds else np.nan,)
     rec.add(
         t,
         d.qpos[:6],
@@ -106,6 +118,7 @@ def _record(rec, t: float, plant: PumaPlant, ctrl: Controller, engaged: bool) ->
         "fault" if m.fault is not None else m.mode.value,
         m.fixture,
         engaged,
+        extra,
     )
 
 
@@ -199,7 +212,10 @@ class LoopRunner:
             operator=getattr(src, "__qualname__", type(src).__name__) if src else None,
         )
         meta.update(self.record_metadata)
-        return Recorder(self.record, meta)
+        regions = any(
+            isinstance(c, ForbiddenRegion) for c in self.controller.constraints.constraints.values()
+        )
+        return Recorder(self.record, meta, extra=(("clearance", "m"),) if regions else ())
 
     def _loop(self, n: int, plant: PumaPlant, ctrl: Controller, src, rec) -> LoopStats:
         tick_ns = np.empty(n, dtype=np.int64)

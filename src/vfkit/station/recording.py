@@ -64,7 +64,15 @@ _N = len(COLUMNS)
 class Recorder:
     """Append-only recording of one trial to ``path`` (.parquet)."""
 
-    def __init__(self, path: str | Path, metadata: dict | None = None, block: int = 2000):
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: dict | None = None,
+        block: int = 2000,
+        extra: tuple[tuple[str, str], ...] = (),
+    ):
+        """``extra``: further float64 columns (name, unit) at the end, each row's values
+        given to :meth:`add` (a run with constraints: ``clearance`` in m)."""
         import pyarrow  # noqa: F401 (fail here, not in the writer thread)
 
         self.path = check_record_path(path)
@@ -76,6 +84,8 @@ class Recorder:
         self._mode: list[str] = []
         self._fixture: list[str] = []
         self._engaged = np.empty(self.block, dtype=bool)
+        self.extra = tuple(extra)
+        self._x = np.full((self.block, len(self.extra)), np.nan)
         self._k = 0
         self.rows = 0
         self._q: queue.Queue = queue.Queue(maxsize=64)
@@ -96,10 +106,14 @@ class Recorder:
         mode: str,
         fixture: str | None,
         engaged: bool,
+        extra: tuple[float, ...] = (),
     ) -> None:
         """One tick: time (s), joints (6,) rad and rad/s, true tool tip (3,) m, commanded and
-        fixture-filtered twists (6,), force feedback (3,) N, the fixture's diag (4,)."""
+        fixture-filtered twists (6,), force feedback (3,) N, the fixture's diag (4,), and the
+        ``extra`` columns' values."""
         k = self._k
+        if self.extra:
+            self._x[k] = extra
         r = self._num[k]
         r[0] = t
         r[1:7] = q
@@ -128,6 +142,7 @@ class Recorder:
             self._mode,
             self._fixture,
             self._engaged[:k].copy(),
+            self._x[:k].copy(),
         )
         self._mode, self._fixture = [], []
         self._k = 0
@@ -135,7 +150,7 @@ class Recorder:
         self._q.put(item)
 
     def _schema(self):
-        return _schema(self.metadata)
+        return _schema(self.metadata, self.extra)
 
     def _write(self) -> None:
         import pyarrow as pa
@@ -149,7 +164,8 @@ class Recorder:
                 item = self._q.get()
                 if item is None:
                     break
-                cols = _columns(schema, *item)
+                cols = _columns(schema, *item[:-1])
+                cols += [pa.array(item[-1][:, j]) for j in range(len(self.extra))]
                 writer.write_table(pa.Table.from_arrays(cols, schema=schema))
         except BaseException as e:  # reported by close(); the loop never sees it
             self._error = e
