@@ -449,3 +449,25 @@ def test_a_recording_of_a_run_with_constraints_has_the_true_tips_clearance(tmp_p
     assert clear.min() == pytest.approx(1e-3 * out["min_clearance_mm"], abs=1e-9)
     plain = run_task("curve", True, 0.5, record=str(tmp_path / "plain.parquet"))
     assert "clearance" not in read_recording(plain["recording"])[0].column_names
+
+
+def test_the_obstacle_task_runs_from_the_command_line_with_its_figure(tmp_path):
+    """vfkit study --task obstacle: per user, the true tip's clearance to the forbidden
+    sphere with its constraint on (never inside) and off (through it), and the figure."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "obs"
+    cmd = [sys.executable, "-m", "vfkit.cli", "study", "--task", "obstacle", "--out", str(out)]
+    cmd += ["--users", "2", "--trials", "2", "--seconds", "8", "--workers", "1", "--json"]
+    got = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert got.returncode == 0, got.stderr[-2000:]
+    res = json.loads(got.stdout)
+    assert sorted(res["users"]) == ["1", "2"]
+    for row in res["users"].values():
+        assert row["constraint"]["min_clearance_mm"] > -0.5
+        assert row["free"]["min_clearance_mm"] < -5.0
+    assert (out / "obstacle.png").stat().st_size > 10_000
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)  # resumes
+    assert again.returncode == 0 and json.loads(again.stdout) == res

@@ -32,6 +32,7 @@ from ._common import (
 )
 from ._page import _early_page_process, _page_access, _say_page
 from .lab import _live_tracker
+from .obstacle import add_task_arg, obstacle_cmd
 
 TYPE_CHECKING = False  # typing is not imported at run time: vfkit --help stays fast
 if TYPE_CHECKING:
@@ -184,8 +185,8 @@ def _cmd_study(a: argparse.Namespace) -> int:
     out = _results_folder(a.out)
     if a.live:
         return _study_live(a, cfg, out)
-    if a.sensitivity:
-        return _sensitivity(a, cfg, out)
+    if a.sensitivity or a.task:
+        return _sensitivity(a, cfg, out) if a.sensitivity else obstacle_cmd(a, cfg, out)
 
     def progress(done: int, total: int, eta: float) -> None:
         if not a.json:
@@ -463,6 +464,7 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
         "seed_tasks_equations: the equations alone)",
     )
     _plugin_arg(sy)
+    add_task_arg(sy)
     sy.add_argument(
         "--sensitivity",
         action="store_true",

@@ -12,6 +12,7 @@ constraints of :mod:`vfkit.fixtures.constraints` (docs/constraints.md).
 ``forbidden_mesh`` (``file``: a closed STL, PLY or OBJ mesh in metres, relative to the scene
 file; ``offset``: moves it, m), ``joint_limits`` (``margin`` in rad; the arm's own limits
 and speeds), ``rcm`` (``port``, ``tol`` m) and ``tool_cone`` (``axis``, ``half_angle`` rad).
+Every table may say ``on = false``: declared (drawn, measured) but off until switched on.
 """
 
 from __future__ import annotations
@@ -39,7 +40,16 @@ Margin = Annotated[float, Field(ge=0.0, le=0.1)]  # m
 Eta = Annotated[float, Field(gt=0.0, le=1000.0)]  # 1/s
 
 
-class _Region(ConfigModel):
+class _On(ConfigModel):
+    on: bool = True  # switched on when a run or station starts (False: declared, off)
+
+    def built(self, c: Constraint) -> Constraint:
+        """``c`` with this table's ``on`` as its :attr:`Constraint.start_on`."""
+        c.start_on = self.on
+        return c
+
+
+class _Region(_On):
     margin: Margin = MARGIN
     eta: Eta = ETA
 
@@ -52,7 +62,7 @@ class ForbiddenSphereSpec(_Region):
     radius: Annotated[float, Field(gt=0.0, le=10.0)]  # m
 
     def build(self, base: Path | None) -> Constraint:
-        return ForbiddenSphere(self.center, self.radius, self.margin, self.eta)
+        return self.built(ForbiddenSphere(self.center, self.radius, self.margin, self.eta))
 
 
 class ForbiddenHalfspaceSpec(_Region):
@@ -63,7 +73,7 @@ class ForbiddenHalfspaceSpec(_Region):
     normal: Vec3
 
     def build(self, base: Path | None) -> Constraint:
-        return ForbiddenHalfspace(self.point, self.normal, self.margin, self.eta)
+        return self.built(ForbiddenHalfspace(self.point, self.normal, self.margin, self.eta))
 
 
 class ForbiddenMeshSpec(_Region):
@@ -79,10 +89,10 @@ class ForbiddenMeshSpec(_Region):
         path = Path(self.file) if base is None else Path(base) / self.file
         V, F = load_mesh(path)
         V = V + np.asarray(self.offset, dtype=float)
-        return forbidden_mesh(V, F, self.margin, self.eta, source=str(path))
+        return self.built(forbidden_mesh(V, F, self.margin, self.eta, source=str(path)))
 
 
-class JointLimitsSpec(ConfigModel):
+class JointLimitsSpec(_On):
     """The arm's joint range less ``margin`` (rad) and its joint speeds, as QP rows."""
 
     type: Literal["joint_limits"]
@@ -90,10 +100,10 @@ class JointLimitsSpec(ConfigModel):
     eta: Eta = ETA
 
     def build(self, base: Path | None) -> Constraint:
-        return JointLimits(margin=self.margin, eta=self.eta)  # the controller's arm's limits
+        return self.built(JointLimits(margin=self.margin, eta=self.eta))  # the arm's limits
 
 
-class RcmSpec(ConfigModel):
+class RcmSpec(_On):
     """A remote centre of motion: the shaft's line within ``tol`` of ``port``."""
 
     type: Literal["rcm"]
@@ -102,10 +112,10 @@ class RcmSpec(ConfigModel):
     eta: Eta = ETA
 
     def build(self, base: Path | None) -> Constraint:
-        return RemoteCentreOfMotion(self.port, self.tol, eta=self.eta)
+        return self.built(RemoteCentreOfMotion(self.port, self.tol, eta=self.eta))
 
 
-class ToolConeSpec(ConfigModel):
+class ToolConeSpec(_On):
     """The tool's axis within ``half_angle`` (rad) of ``axis``."""
 
     type: Literal["tool_cone"]
@@ -114,7 +124,7 @@ class ToolConeSpec(ConfigModel):
     eta: Eta = ETA
 
     def build(self, base: Path | None) -> Constraint:
-        return ToolCone(self.axis, self.half_angle, eta=self.eta)
+        return self.built(ToolCone(self.axis, self.half_angle, eta=self.eta))
 
 
 ConstraintSpec = Annotated[

@@ -563,7 +563,7 @@ class Controller:
             if isinstance(k, JointLimits) and k.q_min is None:
                 k.bind(self.arm.q_min, self.arm.q_max, self.arm.qd_max)
         refused = []
-        for name in constraints if on else ():
+        for name in [n for n, k in constraints.items() if k.start_on] if on else ():
             d = self.constraint_on(name)
             if not d.ok:
                 refused.append(f"constraint {name!r} stays off: {d.reason}")

@@ -148,7 +148,7 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
             d = self.ctrl.fixture_on(task)
             if not d.ok:
                 raise RuntimeError(f"fixture {task!r} refused: {d.reason}")
-        for name in scene.constraints:  # every declared constraint acts from the start
+        for name in [n for n, c in scene.constraints.items() if c.start_on]:  # on from the start
             d = self.ctrl.constraint_on(name)
             if not d.ok:
                 self.start_notes.append(f"constraint {name!r} starts off: {d.reason}")

@@ -109,7 +109,7 @@ def run_task(
     plane, curve = scene.planes["table"], scene.curves["circle"]
     op = ScriptedOperator(task, plane, curve, seed=seed, dt=pc.timestep)
     start_task_space(plant, ctrl, op.reference(0.0))
-    for name in scene.constraints if constraints else ():
+    for name in [n for n, c in scene.constraints.items() if c.start_on and constraints]:
         d = ctrl.constraint_on(name)
         if not d.ok:
             raise RuntimeError(f"constraint {name!r}: {d.reason}")

@@ -195,8 +195,12 @@ def run_trial(
     plant = PumaPlant(pc, q0=Q_START)
     chain = spec.chain or Session()
     arm = model_arm(None if chain.kinematics is None else np.array(chain.kinematics), pc)
-    ctrl = Controller(arm, cc, fixtures=scene.fixtures)
+    ctrl = Controller(arm, cc, fixtures=scene.fixtures, constraints=scene.constraints)
     start_task_space(plant, ctrl, op.start)
+    for name in [n for n, c in scene.constraints.items() if c.start_on]:  # on from the start
+        d = ctrl.constraint_on(name)
+        if not d.ok:
+            raise RuntimeError(f"constraint {name!r} refused: {d.reason}")
     if spec.condition == "vf":
         d = ctrl.fixture_on(spec.task)
         if not d.ok:
@@ -257,6 +261,8 @@ def run_trial(
         "fault": fault,
         "tracker_frames": len(trk_pts),
     }
+    if scene.constraints:  # the true tip's smallest clearance to a forbidden region (mm)
+        out["true_min_clearance_mm"] = _min_clearance(scene.constraints, tips[:k])
     if path is not None and fault is None:  # a faulted trial is never kept
         from vfkit.station.recording import write_recording
 
@@ -282,6 +288,20 @@ def run_trial(
             tracker_columns(trk[:used]),
         )
     return out
+
+
+def _min_clearance(constraints: dict, tips: np.ndarray) -> float | None:
+    """The smallest signed distance (mm) of the tips (N, 3) to the forbidden regions among
+    ``constraints`` (None without one)."""
+    from vfkit.fixtures.constraints import ForbiddenRegion, ForbiddenSphere
+
+    least = np.inf
+    for c in constraints.values():
+        if isinstance(c, ForbiddenSphere):  # vectorised: one pass over the trial's tips
+            least = min(least, float((np.linalg.norm(tips - c.center, axis=1) - c.radius).min()))
+        elif isinstance(c, ForbiddenRegion):
+            least = min(least, min(c.distance(p)[0] for p in tips))
+    return 1e3 * least if np.isfinite(least) else None
 
 
 def run_operator(
