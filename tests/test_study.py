@@ -263,6 +263,13 @@ def test_the_study_command_line_and_its_report(tmp_path):
         "deviation_within.png",
         "predicted_vs_seed.png",
     }
+    # the obstacle task in the same folder: its figure joins the report
+    args = ["--users", "1", "--trials", "2", "--seconds", "2", "--workers", "1"]
+    obs = [sys.executable, "-m", "vfkit", "study", "--task", "obstacle", "--out", str(out)]
+    r = subprocess.run([*obs, *args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 5 and "the obstacle task" in html
 
 
 def test_the_study_runs_on_a_local_ray_instance(tmp_path):

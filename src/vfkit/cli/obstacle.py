@@ -38,6 +38,10 @@ def obstacle_cmd(a: argparse.Namespace, cfg, out: Path) -> int:
     res = run_obstacle(
         out, cfg.users, cfg.trials, cfg.seconds, cfg.seed, workers=a.workers, progress=progress
     )
+    if (out / "results.json").exists() and a.report:  # a study in the same folder: its report
+        from vfkit.study.report import write_report
+
+        write_report(out, json.loads((out / "results.json").read_text()))
     if a.json:
         print(json.dumps(res))
         return 0

@@ -121,6 +121,6 @@ def _figure(res: dict, path: Path) -> None:
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_xticks(x, [f"user {u}" for u in users])
         ax.set_ylabel(label)
-        ax.legend(frameon=False)
+        ax.legend(frameon=False, loc="center right" if j == 0 else "upper right")
     fig.suptitle("Follow the curve past a 1 cm forbidden sphere: with the constraint and without")
     fig.savefig(path, dpi=110)

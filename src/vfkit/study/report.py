@@ -255,13 +255,18 @@ def write_report(out: str | Path, res: dict, scene=None) -> Path:
             f'<figure><img alt="{name}" src="data:image/png;base64,'
             f'{base64.b64encode(png).decode()}"><figcaption>{name}</figcaption></figure>'
         )
-    sens = out / "sensitivity.png"  # vfkit study --sensitivity in the same folder
-    if sens.is_file():
-        parts.append(
-            '<figure><img alt="sensitivity" src="data:image/png;base64,'
-            f'{base64.b64encode(sens.read_bytes()).decode()}"><figcaption>sensitivity: the '
-            "with-VF prediction over each unprinted parameter</figcaption></figure>"
-        )
+    for name, caption in (  # vfkit study --sensitivity / --task obstacle in the same folder
+        ("sensitivity", "sensitivity: the with-VF prediction over each unprinted parameter"),
+        ("obstacle", "the obstacle task: the curve past a forbidden sphere, its constraint on "
+         "and off (vfkit study --task obstacle)"),
+    ):  # fmt: skip
+        png = out / f"{name}.png"
+        if png.is_file():
+            parts.append(
+                f'<figure><img alt="{name}" src="data:image/png;base64,'
+                f'{base64.b64encode(png.read_bytes()).decode()}"><figcaption>{caption}'
+                "</figcaption></figure>"
+            )
     cal = "" if live else f"<h2>Calibration</h2>{_calibration_html()}"
     if live:
         title = "vfkit study: the seed's protocol with participants"
