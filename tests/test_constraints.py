@@ -471,3 +471,32 @@ def test_the_obstacle_task_runs_from_the_command_line_with_its_figure(tmp_path):
     assert (out / "obstacle.png").stat().st_size > 10_000
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)  # resumes
     assert again.returncode == 0 and json.loads(again.stdout) == res
+
+
+def test_the_packaged_port_task_holds_the_long_shaft_through_its_port(tmp_path):
+    """The port task (a 0.30 m shaft, a remote centre of motion 15 cm up it): the curve task
+    runs with the true shaft's line within 1 mm of the port and the tip on the plane; with
+    the RCM off the shaft sweeps centimetres past the port."""
+    from vfkit.station.recording import read_recording
+
+    sc = packaged_scene("port_task")
+    port = sc.constraints["port"].port
+    arm = station_arm(plant=sc.plant)
+
+    def off_port(out):
+        table, _ = read_recording(out["recording"])
+        q = np.column_stack([table.column(f"q{i}").to_numpy() for i in range(1, 7)])
+        d = []
+        for qi in q[::5]:
+            T = arm.fk(qi)
+            z, tip = T[:3, 2], T[:3, 3]
+            d.append(np.linalg.norm(port - (tip + ((port - tip) @ z) * z)))
+        return max(d)
+
+    on = run_task("curve", True, 10.0, scene=sc, record=str(tmp_path / "on.parquet"))
+    assert on["fault"] is None and on["constraints"]["failed"] == 0
+    assert off_port(on) < 1e-3 and on["mean_dev_plane_mm"] < 1.0
+    free = run_task(
+        "curve", True, 3.0, scene=sc, constraints=False, record=str(tmp_path / "f.parquet")
+    )
+    assert off_port(free) > 0.02
