@@ -375,6 +375,12 @@ def test_the_page_draws_each_constraint_and_reads_out_its_clearance():
         {"active": ["ball"], "clearance_mm": {"ball": -0.31, "box": None}, "failed": 2}
     )[0]
     assert "ball -0.3 mm" in line and "off: box" in line and "2 QP failures" in line
+    risen = {"active": ["tissue"], "clearance_mm": {"tissue": 1.2}, "margin_mm": {"tissue": 2.0}}
+    assert (
+        "inside its margin: the tool goes no deeper and is not pushed" in _constraint_line(risen)[0]
+    )
+    clear = {"active": ["tissue"], "clearance_mm": {"tissue": 2.6}, "margin_mm": {"tissue": 2.0}}
+    assert "margin" not in _constraint_line(clear)[0]
     assert _constraint_line(None) == []
 
 
@@ -500,3 +506,21 @@ def test_the_packaged_port_task_holds_the_long_shaft_through_its_port(tmp_path):
         "curve", True, 3.0, scene=sc, constraints=False, record=str(tmp_path / "f.parquet")
     )
     assert off_port(free) > 0.02
+
+
+def test_a_failing_solver_holds_the_arm_and_is_counted_never_raised():
+    """The QP's solver failing (here: a name qpsolvers does not know) makes the tick hold:
+    zero rates, which meet every row of a region, counted in ``failed``; the loop runs on."""
+    tip0 = station_arm().fk(Q_START)[:3, 3]
+    plant = PumaPlant(PlantConfig(), q0=Q_START)
+    ctrl = Controller(
+        station_arm(), constraints={"wall": ForbiddenHalfspace(tip0 + [0.003, 0, 0], [-1, 0, 0])}
+    )
+    start_task_space(plant, ctrl, tip0)
+    ctrl.constraints.solver = "no_such_solver"
+    assert ctrl.constraint_on("wall").ok
+    r = LoopRunner(plant, ctrl, source=lambda t, c: np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    r.run(1.0)
+    st = ctrl.status()["constraints"]
+    assert st["failed"] > 0 and st["failed"] == st["solves"] and ctrl.fault is None
+    assert ctrl.constraints.constraints["wall"].distance(plant.tip())[0] > 0.0  # never past it

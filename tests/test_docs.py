@@ -106,3 +106,16 @@ def test_the_your_fixture_tutorial_runs_as_written(tmp_path, monkeypatch, capsys
         sys.modules.pop("myfunnel", None)
     assert ran == {"python": 5, "console": 4, "file": 2}, ran
     assert (tmp_path / "funnel.parquet").is_file()
+
+
+def test_the_constraint_types_worked_example_runs_as_written(capsys):
+    """docs/constraints.md's worked example: a new forbidden region in a few lines, and a
+    master pushing the tool towards it stopping at its margin on the true tip."""
+    namespace: dict = {"__name__": "constraints_example"}
+    blocks = [t for info, t in _blocks(ROOT / "docs" / "constraints.md") if info == "python"]
+    assert len(blocks) == 2
+    for text in blocks:
+        exec(compile(text, "constraints.md", "exec"), namespace)
+    d = namespace["vessel"].distance(namespace["plant"].tip())[0]
+    assert 0.3e-3 < d < 1.5e-3
+    assert "the tool stopped" in capsys.readouterr().out

@@ -168,4 +168,5 @@ class ConstraintLayer:
             "failed": self.failed,
             "bound_fraction": {k: (v / ticks if ticks else 0.0) for k, v in bound.items()},
             "clearance_mm": {k: (1e3 * v if np.isfinite(v) else None) for k, v in clear.items()},
+            "margin_mm": {k: 1e3 * c.margin for k, c in dict(self.constraints).items()},
         }
