@@ -539,3 +539,46 @@ def test_a_users_fixture_from_a_scene_with_imports_runs_at_the_page(page_station
     finally:
         for name in ("funnel", "fast_funnel"):
             unregister_fixture(name)
+
+
+def test_the_constraints_folder_switches_each_constraint_and_shows_a_refusal(browser, tmp_path):
+    """A scene with a forbidden sphere on the circle and one declared off around the tool:
+    the page's Constraints folder has a box for each; unticking and ticking the sphere
+    switches it at the station; ticking the one around the tool is refused (the tool is
+    inside it), its box unticks again and the refusal says why."""
+    from vfkit.scene import loads_scene
+
+    seed = (Path(__file__).parents[1] / "src/vfkit/scenes/seed_tasks.toml").read_text()
+    text = seed + (
+        '\n[constraints.ball]\ntype = "forbidden_sphere"\ncenter = [0.556, -0.185, 0.404]\n'
+        "radius = 0.01\n"
+        '\n[constraints.around]\ntype = "forbidden_sphere"\ncenter = [0.52, -0.2, 0.404]\n'
+        "radius = 0.02\non = false\n"
+    )
+    st = LiveStation("curve", True, loads_scene(text), master=page_master())
+    page = st.serve_page(port=_free_port())
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    tab = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        tab.goto(page.url)
+        tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
+        assert st.status()["constraints"]["active"] == ["ball"]
+        tab.locator("div").filter(has_text=re.compile(r"^Constraints$")).first.click()  # open it
+        ball = tab.get_by_label("ball", exact=True)
+        ball.uncheck()
+        wait(lambda: st.status()["constraints"]["active"] == [], timeout=10)
+        ball.check()
+        wait(lambda: st.status()["constraints"]["active"] == ["ball"], timeout=10)
+        around = tab.get_by_label("around", exact=True)
+        around.check()
+        wait(lambda: not around.is_checked(), timeout=10)
+        assert st.status()["constraints"]["active"] == ["ball"]
+        refusal = tab.locator("p", has_text="Refused — constraint around on").first
+        refusal.wait_for(timeout=10_000)
+        assert "inside the forbidden sphere" in refusal.inner_text()
+    finally:
+        tab.close()
+        st.stop()
+        th.join(timeout=10)
+        st.close()

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vfkit.station.page_clients import _ControllerOnly
+from vfkit.station.page_constraints import follow_constraints, panel_constraints
 from vfkit.station.page_text import (
     _banner,
     _help_text,
@@ -75,6 +76,7 @@ class PagePanel:
         self._panel_drive(p)
         self._panel_modes(p)
         self._panel_fixture(p)
+        panel_constraints(p)
         self._panel_view(p, client)
         with p.gui.add_folder("Plots"):
             state["plot"] = p.gui.add_image(np.full((272, 320, 3), 255, np.uint8), format="png")
@@ -568,6 +570,7 @@ class PagePanel:
             state[f"{key}_shown"] = value
             if box.value != value:
                 box.value = value
+        follow_constraints(state, s)
 
     @staticmethod
     def _show_outcome(state: dict, s: dict, now: float) -> None:

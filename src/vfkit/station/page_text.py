@@ -82,6 +82,8 @@ def _refusal_folder(name: str) -> str | None:
         return "scene"
     if name.startswith("fixture"):
         return "fixture"
+    if name.startswith("constraint "):
+        return "constraint"
     return None
 
 
