@@ -363,13 +363,14 @@ def test_the_page_draws_each_constraint_and_reads_out_its_clearance():
             drawn.append((name, radius, position))
             return name
 
-    handles = draw_constraints(Scene(), geo)
-    assert handles == [
-        "/constraints/ball",
-        "/constraints/box",
-        "/constraints/floor",
-        "/constraints/port",
-    ]
+        def add_label(self, name, text, position):
+            labels.append(text)
+            return name
+
+    labels = []
+    handles = [h for h in draw_constraints(Scene(), geo) if not h.endswith("/name")]
+    assert handles == [f"/constraints/{n}" for n in ("ball", "box", "floor", "port")]
+    assert labels == ["ball", "box", "floor", "port"]  # each named in the view
     assert drawn[1][1] == (8, 3) and drawn[3][1] == 2e-3  # the port ball at least 2 mm
     line = _constraint_line(
         {"active": ["ball"], "clearance_mm": {"ball": -0.31, "box": None}, "failed": 2}
@@ -524,3 +525,52 @@ def test_a_failing_solver_holds_the_arm_and_is_counted_never_raised():
     st = ctrl.status()["constraints"]
     assert st["failed"] > 0 and st["failed"] == st["solves"] and ctrl.fault is None
     assert ctrl.constraints.constraints["wall"].distance(plant.tip())[0] > 0.0  # never past it
+
+
+def test_what_the_attack_found_is_refused_with_its_reason(tmp_path):
+    """An approach gain the arm cannot honour, a name that is not one line, a string for
+    ``on``, a cone too narrow to state, an inverted or a millimetre mesh: each refused when
+    the scene loads, naming what is wrong."""
+    import trimesh
+
+    def table(body: str) -> str:
+        return SEED_TOML + "\n" + body
+
+    sphere = '[constraints.s]\ntype = "forbidden_sphere"\ncenter = [0, 0, 0]\nradius = 0.01\n'
+    with pytest.raises(SceneError, match="eta"):
+        loads_scene(table(sphere + "eta = 50.0\n"))
+    with pytest.raises(ValueError, match="eta must be at most 20"):
+        ForbiddenSphere([0, 0, 0], 0.01, eta=50.0)
+    with pytest.raises(SceneError, match="on"):
+        loads_scene(table(sphere + 'on = "yes"\n'))
+    with pytest.raises(SceneError, match="constraints"):
+        loads_scene(table(sphere.replace("constraints.s", 'constraints."a\\n# b"')))
+    cone = '[constraints.c]\ntype = "tool_cone"\naxis = [0, 0, -1]\nhalf_angle = 1e-9\n'
+    with pytest.raises(SceneError, match="half_angle"):
+        loads_scene(table(cone))
+    box = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+    trimesh.Trimesh(box.vertices, box.faces[:, ::-1], process=False).export(tmp_path / "in.stl")
+    trimesh.creation.box(extents=(300.0, 300.0, 300.0)).export(tmp_path / "mm.stl")  # mm
+    for name, why in (("in.stl", "wound inwards"), ("mm.stl", "in metres")):
+        mesh = f'[constraints.m]\ntype = "forbidden_mesh"\nfile = "{name}"\n'
+        with pytest.raises(SceneError, match=why):
+            loads_scene(table(mesh), base=tmp_path)
+
+
+def test_an_angle_constraint_reads_out_in_degrees_and_a_distance_in_mm():
+    from vfkit.fixtures.constraints import ToolCone
+    from vfkit.station.page_text import _constraint_line
+
+    arm = station_arm()
+    T, J = arm.fk_jacobian(Q_START)
+    s = ToolState(Q_START, T[:3, 3], T[:3, :3], J, T[:3, 3] - 0.1 * T[:3, 2])
+    cone = ToolCone(T[:3, 2], np.radians(20.0))
+    ball = ForbiddenSphere(T[:3, 3] + [0.05, 0.0, 0.0], 0.01)
+    layer = ConstraintLayer({"cone": cone, "ball": ball})
+    layer.active = ["cone", "ball"]
+    layer.solve(s, np.zeros(6))
+    st = layer.status()
+    assert st["clearance_deg"]["cone"] == pytest.approx(20.0, abs=0.01)
+    assert st["clearance_mm"]["cone"] is None and st["clearance_deg"]["ball"] is None
+    line = _constraint_line(st)[0]
+    assert "cone 20.0°" in line and "ball 40.0 mm" in line

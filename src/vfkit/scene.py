@@ -35,7 +35,7 @@ from pydantic import Field, PlainValidator, ValidationError, create_model, model
 
 from vfkit._config import COORD_LIMIT, ConfigModel, Coord, coord_problem
 from vfkit._scene_errors import error_lines
-from vfkit.control.constraint_specs import ConstraintSpec
+from vfkit.control.constraint_specs import ConstraintName, ConstraintSpec
 from vfkit.control.controller import ControllerConfig
 from vfkit.fixtures import (
     CurveFixture,
@@ -384,7 +384,7 @@ class SceneSpec(_Model):
     planes: dict[str, PlaneSpec] = {}
     curves: dict[str, CurveSpec] = {}
     fixtures: dict[str, FixtureSpec] = {}
-    constraints: dict[str, ConstraintSpec] = {}  # hard constraints (docs/constraints.md)
+    constraints: dict[ConstraintName, ConstraintSpec] = {}  # docs/constraints.md
     controller: ControllerConfig | None = None  # station controller gains and limits
     plant: PlantConfig | None = None  # simulated plant settings
     trial: TrialTable | None = None  # the study's trial length (vfkit study --scene)

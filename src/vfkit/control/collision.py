@@ -22,6 +22,8 @@ from vfkit.fixtures.constraints import ETA, MARGIN, ForbiddenMesh
 PROBE = 1e-6
 #: Triangles of a mesh at most (coal's BVH handles more; the tick's budget does not).
 MAX_FACES = 200_000
+#: Largest vertex coordinate (m) of a mesh file, as of any scene coordinate.
+COORD_MAX = 100.0
 
 
 def load_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -42,11 +44,22 @@ def load_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(
             f"mesh file {str(p)!r} has {len(m.faces)} triangles, more than {MAX_FACES}"
         )
+    V = np.asarray(m.vertices, dtype=float)
+    if not np.all(np.isfinite(V)) or np.abs(V).max() > COORD_MAX:
+        raise ValueError(
+            f"mesh file {str(p)!r} has vertices beyond {COORD_MAX:g} m or not finite (vfkit "
+            "reads a mesh in metres: one in millimetres is 1000 times too large)"
+        )
     if not m.is_watertight:
         raise ValueError(
             f"mesh file {str(p)!r} is not closed (watertight): a forbidden mesh needs an inside"
         )
-    return np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)
+    if not m.is_winding_consistent or m.volume <= 0.0:
+        raise ValueError(
+            f"mesh file {str(p)!r} has its faces wound inwards (its normals point into it, or "
+            "disagree): flip them so that they point out of the forbidden region"
+        )
+    return V, np.asarray(m.faces, dtype=np.int64)
 
 
 class MeshDistance:

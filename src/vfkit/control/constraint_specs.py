@@ -21,11 +21,12 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, StrictBool, StringConstraints
 
 from vfkit._config import ConfigModel, Coord
 from vfkit.fixtures.constraints import (
     ETA,
+    ETA_MAX,
     MARGIN,
     Constraint,
     ForbiddenHalfspace,
@@ -37,11 +38,11 @@ from vfkit.fixtures.constraints import (
 
 Vec3 = Annotated[list[Coord], Field(min_length=3, max_length=3)]
 Margin = Annotated[float, Field(ge=0.0, le=0.1)]  # m
-Eta = Annotated[float, Field(gt=0.0, le=1000.0)]  # 1/s
+Eta = Annotated[float, Field(gt=0.0, le=ETA_MAX)]  # 1/s
 
 
 class _On(ConfigModel):
-    on: bool = True  # switched on when a run or station starts (False: declared, off)
+    on: StrictBool = True  # switched on when a run or station starts (false: declared, off)
 
     def built(self, c: Constraint) -> Constraint:
         """``c`` with this table's ``on`` as its :attr:`Constraint.start_on`."""
@@ -120,12 +121,15 @@ class ToolConeSpec(_On):
 
     type: Literal["tool_cone"]
     axis: Vec3
-    half_angle: Annotated[float, Field(gt=0.0, lt=3.14159)]  # rad
+    half_angle: Annotated[float, Field(ge=0.001, lt=3.14159)]  # rad
     eta: Eta = ETA
 
     def build(self, base: Path | None) -> Constraint:
         return self.built(ToolCone(self.axis, self.half_angle, eta=self.eta))
 
+
+#: A constraint's name: one line of letters, digits and ``_ . -`` (shown in the page).
+ConstraintName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 
 ConstraintSpec = Annotated[
     ForbiddenSphereSpec

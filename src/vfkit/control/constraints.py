@@ -161,12 +161,24 @@ class ConstraintLayer:
         """Counts and the last clearances (mm) for the station's status and run reports (its
         dicts copied whole first: another thread may be declaring a constraint)."""
         ticks, bound, clear = self.ticks, dict(self.bound), dict(self.clearance)
+        cons = dict(self.constraints)
         return {
             "active": list(self.active),
             "ticks": ticks,
             "solves": self.solves,
             "failed": self.failed,
             "bound_fraction": {k: (v / ticks if ticks else 0.0) for k, v in bound.items()},
-            "clearance_mm": {k: (1e3 * v if np.isfinite(v) else None) for k, v in clear.items()},
-            "margin_mm": {k: 1e3 * c.margin for k, c in dict(self.constraints).items()},
+            # the clearance and margin of a distance constraint in mm, of an angle's in degrees
+            "clearance_mm": {k: _shown(v, cons[k], "m") for k, v in clear.items()},
+            "clearance_deg": {k: _shown(v, cons[k], "rad") for k, v in clear.items()},
+            "margin_mm": {k: _shown(c.margin, c, "m") for k, c in cons.items()},
+            "margin_deg": {k: _shown(c.margin, c, "rad") for k, c in cons.items()},
         }
+
+
+def _shown(v: float, c: Constraint, unit: str) -> float | None:
+    """``v`` (m or rad, as ``c`` measures) in mm or degrees where ``c``'s unit is ``unit``;
+    None otherwise, or where it is not finite."""
+    if getattr(c, "unit", "m") != unit or not np.isfinite(v):
+        return None
+    return 1e3 * float(v) if unit == "m" else float(np.degrees(v))

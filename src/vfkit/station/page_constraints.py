@@ -27,9 +27,10 @@ def panel_constraints(p) -> None:
 def _switch(p, name: str, box):
     def send(_e) -> None:
         on = bool(box.value)
-        p.st.send(
-            "constraint", label=f"constraint {name} {'on' if on else 'off'}", name=name, on=on
-        )
+        if (name in p.state.get("constraint_shown", frozenset())) == on:
+            return  # the box shows the station's state again (follow_constraints): no request
+        label = f"constraint {name} {'on' if on else 'off'}"
+        p.st.send("constraint", label=label, name=name, on=on)
 
     return send
 

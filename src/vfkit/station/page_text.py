@@ -184,13 +184,19 @@ def _constraint_line(c: dict | None) -> list[str]:
     if not c:
         return []
     parts = []
-    margins = c.get("margin_mm") or {}
-    for name, mm in (c.get("clearance_mm") or {}).items():
-        if name in c.get("active", []):
-            parts.append(f"{name} {mm:.1f} mm" if mm is not None else f"{name} -")
-            if mm is not None and mm < margins.get(name, 0.0):  # moved or switched on there
-                parts[-1] += " (inside its margin: the tool goes no deeper and is not pushed)"
-    off = [n for n in (c.get("clearance_mm") or {}) if n not in c.get("active", [])]
+    mm, deg = c.get("clearance_mm") or {}, c.get("clearance_deg") or {}
+    margins = {**(c.get("margin_mm") or {}), **(c.get("margin_deg") or {})}
+    for name in mm:
+        if name not in c.get("active", []):
+            continue
+        v, unit = (mm[name], "mm") if deg.get(name) is None else (deg[name], "°")
+        parts.append(
+            f"{name} {v:.1f}{' mm' if unit == 'mm' else unit}" if v is not None else f"{name} -"
+        )
+        m = margins.get(name)
+        if v is not None and m is not None and v < m:  # moved, or switched on, there
+            parts[-1] += " (inside its margin: the tool goes no deeper and is not pushed)"
+    off = [n for n in mm if n not in c.get("active", [])]
     text = "**Constraints** clearance " + (" · ".join(parts) if parts else "none active")
     if off:
         text += " · off: " + ", ".join(off)

@@ -367,24 +367,29 @@ def draw_constraints(scene_api, geometry: dict) -> list:
     out = []
     for name, g in geometry.items():
         path, kind = f"/constraints/{name}", g.get("kind")
+        opacity = FORBIDDEN_OPACITY
         if kind == "sphere":
             V, F = _icosphere(float(g["radius"]), np.asarray(g["center"], dtype=float))
         elif kind == "mesh":
             V, F = np.asarray(g["vertices"], dtype=float), np.asarray(g["faces"], dtype=np.int64)
         elif kind == "halfspace":
             V, F = _square(np.asarray(g["point"], dtype=float), np.asarray(g["normal"], float))
+            opacity = 0.15  # a plane across the view: faint
         elif kind == "rcm":
             r = max(float(g["tol"]), 2e-3)
             pos = tuple(float(x) for x in g["port"])
             out.append(scene_api.add_icosphere(path, radius=r, color=(240, 180, 0), position=pos))
+            out.append(scene_api.add_label(f"{path}/name", name, position=pos))
             continue
         else:
             continue
         out.append(
             scene_api.add_mesh_simple(
-                path, V, F, color=FORBIDDEN_RGB, opacity=FORBIDDEN_OPACITY, side="double"
+                path, V, F, color=FORBIDDEN_RGB, opacity=opacity, side="double"
             )
         )
+        top = V[np.argmax(V[:, 2])]  # its name above it, as the readout names it
+        out.append(scene_api.add_label(f"{path}/name", name, position=tuple(top + [0, 0, 0.004])))
     return out
 
 
