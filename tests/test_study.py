@@ -701,7 +701,7 @@ def test_the_seed_tasks_apply_appendix_b_and_the_equations_are_a_variant():
     assert curve.k_tau_schedule is None and curve.pull_away_ratio is None
     assert curve.gains()["k_tau"] == curve.gains()["plane_k_tau"] == 0.1
     assert eq.fixtures["curve"].gains()["plane_k_tau"] == 0.0
-    with pytest.raises(ValueError, match="a packaged scene is one of: seed_tasks, "):
+    with pytest.raises(ValueError, match=r"a packaged scene is one of: (\w+, )*seed_tasks, "):
         load_scene("seed_task")
 
 
