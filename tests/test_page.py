@@ -571,7 +571,7 @@ def test_the_constraints_folder_switches_each_constraint_and_shows_a_refusal(bro
         ball.check()
         wait(lambda: st.status()["constraints"]["active"] == ["ball"], timeout=10)
         around = tab.get_by_label("around", exact=True)
-        around.check()
+        around.click()  # refused at once: its box unticks again (check() would see it revert)
         wait(lambda: not around.is_checked(), timeout=10)
         assert st.status()["constraints"]["active"] == ["ball"]
         refusal = tab.locator("p", has_text="Refused — constraint around on").first
