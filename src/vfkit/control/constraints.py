@@ -2,15 +2,20 @@
 
 Each tick the task step computes the joint rates q̇₀ of the fixture's twist (resolved rates,
 eq. II.7). If q̇₀ satisfies the rows ``A q̇ ≥ b`` of every active constraint
-(:mod:`vfkit.fixtures.constraints`), it is used as it is: the solve is skipped and the tick
-is exactly the one without constraints. Otherwise the joint rates are
+(:mod:`vfkit.fixtures.constraints`, taken at the reference pose q_d that the rates
+integrate), it is used as it is: the solve is skipped and the tick is exactly the one without
+constraints. Otherwise the joint rates are
 
-    q̇ = argmin ½ (q̇ − q̇₀)ᵀ (Jᵀ W J + μ I) (q̇ − q̇₀)   subject to   A q̇ ≥ b,
+    q̇ = argmin ½ (q̇ − q̇₀)ᵀ H (q̇ − q̇₀) + ½ w_m ‖J q̇ − ẋ_m‖²_W   subject to   A q̇ ≥ b,
+    H = Jᵀ W J + μ I,
 
 the rates nearest q̇₀ in the tool's twist (W weights the rotation against the translation;
-μ keeps the problem strictly convex at a singularity), solved by a dense QP solver through
-``qpsolvers``. Should the solver fail, the tick holds (q̇ = 0, which satisfies every row of a
-forbidden region and of the joint limits) and counts it; nothing raises in the loop.
+μ keeps the problem strictly convex at a singularity), pulled with weight w_m = W_MASTER
+towards the operator's own twist ẋ_m (where an obstacle's face blocks the fixture's motion,
+the operator's command steers the tool along it). DAQP solves it, called directly (another
+solver of ``qpsolvers`` by its name). Should the solver fail, the tick holds (q̇ = 0, which
+satisfies every row of a forbidden region and of the joint limits) and counts it; nothing
+raises in the loop. docs/constraints.md has the measurements.
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ import numpy as np
 
 from vfkit.fixtures.constraints import Constraint, ToolState
 
-#: The QP solver (qpsolvers' name): DAQP, a dual active-set solver for small dense problems.
+#: The QP solver: DAQP (a dual active-set solver for small dense problems, called directly),
+#: or another solver's name in qpsolvers.
 SOLVER = "daqp"
 #: Weight of the tool's rotation against its translation in the QP's objective (m/rad).
 W_ROT = 0.05
