@@ -417,8 +417,7 @@ class Controller:
         fx.filter_into(p, np.zeros(6), np.zeros(6), np.zeros(3), np.zeros(4))
         fx.filter_into(np.zeros(3), np.zeros(6), np.zeros(6), np.zeros(3), np.zeros(4))
         self._warm.add(id(fx))
-        if hasattr(self, "_loop_laws"):  # (at start-up, _bind_entries binds them after)
-            self._bind_loop_law(fx)
+        self._bind_loop_law(fx)
 
     def fixture_off(self) -> Decision:
         self.force_feedback[:] = 0.0

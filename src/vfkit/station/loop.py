@@ -23,7 +23,7 @@ from typing import Literal
 import numpy as np
 
 from vfkit.control.controller import Controller
-from vfkit.fixtures.constraints import ForbiddenRegion
+from vfkit.fixtures.constraints import ForbiddenRegion, least_clearance
 from vfkit.sim.plant import PumaPlant
 
 #: A commanded-twist source: (time s, controller) -> twist (6,) [v; w] or None.
@@ -100,12 +100,8 @@ def _record(rec, t: float, plant: PumaPlant, ctrl: Controller, engaged: bool) ->
     extra = ()
     if rec.extra:
         layer = ctrl.constraints
-        ds = [
-            layer.constraints[n].distance(plant.tip_view)[0]
-            for n in layer.active
-            if isinstance(layer.constraints[n], ForbiddenRegion)
-        ]
-        extra = (min(ds) if ds else np.nan,)
+        c = least_clearance([layer.constraints[n] for n in layer.active], plant.tip_view)
+        extra = (c if np.isfinite(c) else np.nan,)
     rec.add(
         t,
         d.qpos[:6],

@@ -13,7 +13,7 @@ import numpy as np
 
 from vfkit._checks import as_matrix
 from vfkit.control import Controller, ControllerConfig, Mode
-from vfkit.fixtures.constraints import ForbiddenRegion
+from vfkit.fixtures.constraints import ForbiddenRegion, least_clearance
 from vfkit.scene import Scene, packaged_scene, with_task_geometry
 from vfkit.sim import PlantConfig, PumaPlant
 from vfkit.station.config import Q_START, station_arm
@@ -179,10 +179,7 @@ class Clearance:
         self.tip, self.least = tip, np.inf
 
     def add(self) -> None:
-        for c in self.regions:
-            d = c.distance(self.tip)[0]
-            if d < self.least:
-                self.least = d
+        self.least = min(self.least, least_clearance(self.regions, self.tip))
 
     def min_mm(self) -> float | None:
         """The smallest clearance (mm), None without forbidden regions or ticks."""

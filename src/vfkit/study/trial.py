@@ -293,14 +293,9 @@ def run_trial(
 def _min_clearance(constraints: dict, tips: np.ndarray) -> float | None:
     """The smallest signed distance (mm) of the tips (N, 3) to the forbidden regions among
     ``constraints`` (None without one)."""
-    from vfkit.fixtures.constraints import ForbiddenRegion, ForbiddenSphere
+    from vfkit.fixtures.constraints import least_clearance
 
-    least = np.inf
-    for c in constraints.values():
-        if isinstance(c, ForbiddenSphere):  # vectorised: one pass over the trial's tips
-            least = min(least, float((np.linalg.norm(tips - c.center, axis=1) - c.radius).min()))
-        elif isinstance(c, ForbiddenRegion):
-            least = min(least, min(c.distance(p)[0] for p in tips))
+    least = least_clearance(constraints.values(), tips)
     return 1e3 * least if np.isfinite(least) else None
 
 
