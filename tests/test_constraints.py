@@ -167,6 +167,32 @@ def test_random_constraint_sets_give_finite_rates_that_meet_their_rows(seed, k):
         assert np.all(A @ qd >= b - 1e-6) or np.all(qd == 0.0)
 
 
+def test_each_constraints_share_of_the_push_sums_to_what_the_qp_took_away():
+    """Two walls at a corner, both binding: each one's share of the velocity taken away
+    (from its multipliers) points out of its own wall, and the shares sum to the whole
+    (no operator's twist in the objective); the next tick starts from the last active set."""
+    s = _state(np.random.default_rng(3))
+    walls = {"x": ForbiddenHalfspace(s.tip + [0.002, 0, 0], [-1.0, 0, 0])}
+    walls["y"] = ForbiddenHalfspace(s.tip + [0, 0.002, 0], [0, -1.0, 0])
+    layer = ConstraintLayer(walls)
+    layer.active = list(walls)
+    v = np.array([0.05, 0.05, 0.01, 0.0, 0.0, 0.0])  # into the corner
+    qd0 = np.linalg.lstsq(s.J, v, rcond=None)[0]
+    qd = layer.solve(s, qd0)
+    assert qd is not None
+    removed = s.J[:3] @ (qd - qd0)
+    px, py = layer.shares()["x"], layer.shares()["y"]
+    assert np.allclose(px + py, removed, atol=1e-9 + 1e-6 * np.linalg.norm(removed))
+    # wall x pushes back along -x, wall y along -y
+    assert px[0] < -1e-3 and -px[0] > 0.999 * np.linalg.norm(px)
+    assert py[1] < -1e-3 and -py[1] > 0.999 * np.linalg.norm(py)
+    assert layer.warm_starts == 0
+    again = layer.solve(s, qd0)
+    assert layer.warm_starts == 1 and np.allclose(again, qd, atol=1e-9)
+    layer.solve(s, np.zeros(6))  # rows met: no QP, no share
+    assert not any(np.any(v) for v in layer.shares().values())
+
+
 def test_joint_limit_rows_never_let_the_rates_cross_a_limit():
     arm = station_arm()
     lim = JointLimits(arm.q_min, arm.q_max, arm.qd_max, margin=0.01)
@@ -525,6 +551,33 @@ def test_a_failing_solver_holds_the_arm_and_is_counted_never_raised():
     st = ctrl.status()["constraints"]
     assert st["failed"] > 0 and st["failed"] == st["solves"] and ctrl.fault is None
     assert ctrl.constraints.constraints["wall"].distance(plant.tip())[0] > 0.0  # never past it
+
+
+def test_a_constraints_share_of_the_force_fed_back_is_in_the_status_and_on_the_page():
+    """The operator pushing the tool into a wall with no fixture on: the wall's share of the
+    force fed back is the whole of it (one constraint, nothing else pushes), along the
+    wall's normal, and the page's readout says so; pulled back, the share and the force are
+    zero (the push is this tick's, never summed over ticks)."""
+    from vfkit.station.page_text import _constraint_line
+
+    tip0 = station_arm().fk(Q_START)[:3, 3]
+    plant = PumaPlant(PlantConfig(), q0=Q_START)
+    wall = ForbiddenHalfspace(tip0 + [0.003, 0, 0], [-1, 0, 0])
+    ctrl = Controller(station_arm(), constraints={"wall": wall})
+    start_task_space(plant, ctrl, tip0)
+    assert ctrl.constraint_on("wall").ok
+    push = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+    LoopRunner(plant, ctrl, source=lambda t, c: push).run(1.0)
+    st = ctrl.status()["constraints"]
+    f = np.asarray(ctrl.force_feedback)
+    assert st["force_n"]["wall"] > 1.0  # 20 mm/s taken away at 200 N s/m: 4 N
+    assert st["force_n"]["wall"] == pytest.approx(np.linalg.norm(f), rel=1e-6)
+    assert f[0] < 0 and -f[0] > 0.99 * np.linalg.norm(f)  # back out of the wall
+    assert f"pushing back {st['force_n']['wall']:.1f} N" in _constraint_line(st)[0]
+    LoopRunner(plant, ctrl, source=lambda t, c: -push).run(0.2)
+    assert ctrl.status()["constraints"]["force_n"]["wall"] == 0.0
+    assert not np.any(ctrl.force_feedback)  # nothing left felt once the wall lets go
+    assert "pushing" not in _constraint_line(ctrl.status()["constraints"])[0]
 
 
 def test_what_the_attack_found_is_refused_with_its_reason(tmp_path):

@@ -54,6 +54,14 @@ class ConstraintLayer:
         self.failed = 0  # QP failures: the tick held
         self.bound = {name: 0 for name in self.constraints}  # ticks a constraint's row bound
         self.clearance = {name: np.inf for name in self.constraints}  # last, m
+        #: N per m/s: a constraint's share of the velocity taken away to its share of the
+        #: force fed back in the last tick (the controller sets it; 0 where none was fed)
+        self.force_scale = 0.0
+        self._share_in = None  # the last QP's (P, J_v, {name: A_kᵀ λ_k}), for shares()
+        self.warm_starts = 0  # QPs started from the last QP's active set
+        self.iterations = 0  # the solver's active-set iterations, summed over the QPs
+        self._lam: np.ndarray | None = None  # the last QP's multipliers, for a warm start
+        self._spans: list = []  # ... and the layout of their rows
         self._W = np.diag([1.0, 1.0, 1.0, W_ROT**2, W_ROT**2, W_ROT**2])
         self._A, self._b = np.empty((0, 0)), np.empty(0)  # the rows' buffers, reused
 
@@ -118,6 +126,7 @@ class ConstraintLayer:
             self.clearance[name] = c.last_clearance
         A, b = A[:k], b[:k]
         if np.all(A @ qd0 >= b - TOL):
+            self._lam = self._share_in = None
             return None
         self.solves += 1
         J = st.J
@@ -127,36 +136,80 @@ class ConstraintLayer:
         if master is not None and W_MASTER > 0.0:
             P = P + W_MASTER * (JW @ J)
             q = q - W_MASTER * (JW @ master)
-        qd = self._qp(P, q, -A, -b)
-        if qd is None:
+        # warm start: the last tick's multipliers where the rows are laid out as they were
+        warm = self._lam if spans == self._spans else None
+        self.warm_starts += warm is not None
+        out = self._qp(P, q, A, b, warm)
+        if out is None:
             self.failed += 1
+            self._lam = self._share_in = None
             return np.zeros_like(qd0)
+        qd, lam = out
+        self._lam, self._spans = lam, spans
+        self._keep_shares(J, P, A, lam, spans)
         slack = A @ qd - b
         for name, i, j in spans:
             if j > i and slack[i:j].min() <= 1e-9:
                 self.bound[name] += 1
         return qd
 
-    def _qp(self, P, q, G, h) -> np.ndarray | None:
-        """min ½ xᵀ P x + qᵀ x subject to G x ≤ h: DAQP called directly (4–5 µs here against
-        12–13 µs through qpsolvers, the same solution), another solver through qpsolvers;
-        None where it fails."""
+    def _keep_shares(self, J, P, A, lam, spans) -> None:
+        """Keep what :meth:`shares` needs of this QP: a few µs here, the solve for the
+        shares only when they are read."""
+        if lam is None or not lam.any():
+            self._share_in = None
+            return
+        g = {}
+        for name, i, j in spans:
+            lk = lam[i:j]
+            if lk.any():  # only a constraint whose rows bind has a share
+                g[name] = A[i:j].T @ lk
+        self._share_in = (P.copy(), J[:3].copy(), g)  # one assignment: read whole or not
+
+    def shares(self) -> dict[str, np.ndarray]:
+        """Each constraint's share (3,) m/s of the tool velocity the last tick's QP took
+        away from q̇₀ (zero for the others, and for all where no QP ran). The QP's optimality
+        condition P q̇ + q + Aᵀλ = 0 makes q̇ the unconstrained minimiser −P⁻¹q plus
+        −P⁻¹ A_kᵀ λ_k from each constraint k's rows, so the tool's linear velocity splits as
+        Σ_k J_v (−P⁻¹ A_kᵀ λ_k); with no operator's twist in the objective −P⁻¹q = q̇₀ and
+        the shares sum to all that was taken away."""
+        out = {name: np.zeros(3) for name in list(self.constraints)}
+        kept = self._share_in
+        if kept is not None:
+            P, Jv, g = kept
+            M = np.linalg.solve(P, Jv.T)  # (n, 3): P⁻¹ J_vᵀ (P is symmetric)
+            for name, gk in g.items():
+                out[name] = -(gk @ M)
+        return out
+
+    def _qp(self, P, q, A, b, warm=None):
+        """min ½ xᵀ P x + qᵀ x subject to A x ≥ b: (x, λ) with λ the rows' multipliers
+        (P x + q + Aᵀλ = 0, λ ≤ 0 where a row binds), or None where it fails. DAQP called
+        directly (4–5 µs here against 12–13 µs through qpsolvers, the same solution), warm
+        started from ``warm`` (the last multipliers); another solver through qpsolvers."""
         try:
             if self.solver == "daqp":
                 import daqp
 
-                x, _, flag, _ = daqp.solve(P, q, -G, np.full(len(h), 1e30), -h)
+                up = np.full(len(b), 1e30)
+                x, _, flag, info = daqp.solve(P, q, A, up, b, dual_start=warm)
                 if flag < 1:
                     return None
+                lam = np.asarray(info["lam"], dtype=float)
+                self.iterations += int(info["iterations"])
             else:
-                from qpsolvers import solve_qp
+                from qpsolvers import Problem, solve_problem
 
-                x = solve_qp(P, q, G, h, solver=self.solver)
+                sol = solve_problem(Problem(P, q, -A, -b), solver=self.solver)
+                x = sol.x if sol.found else None
+                lam = None if sol.z is None else -np.asarray(sol.z, dtype=float)
         except Exception:  # noqa: BLE001 - a solver's failure must not stop the loop: hold
             return None
         if x is None or not np.all(np.isfinite(x)):
             return None
-        return np.asarray(x, dtype=float)
+        if lam is not None and not np.all(np.isfinite(lam)):
+            lam = None
+        return np.asarray(x, dtype=float), lam
 
     def add(self, name: str, constraint: Constraint) -> None:
         """Declare one more constraint (off)."""
@@ -167,12 +220,17 @@ class ConstraintLayer:
         """Counts and the last clearances (mm) for the station's status and run reports (its
         dicts copied whole first: another thread may be declaring a constraint)."""
         ticks, bound, clear = self.ticks, dict(self.bound), dict(self.clearance)
-        cons = dict(self.constraints)
+        cons, scale = dict(self.constraints), self.force_scale
+        force = {k: scale * float(np.linalg.norm(v)) for k, v in self.shares().items()}
         return {
             "active": list(self.active),
             "ticks": ticks,
             "solves": self.solves,
             "failed": self.failed,
+            "warm_starts": self.warm_starts,
+            "iterations_per_solve": self.iterations / self.solves if self.solves else 0.0,
+            # each constraint's share of the force fed back in the last tick (N)
+            "force_n": force,
             "bound_fraction": {k: (v / ticks if ticks else 0.0) for k, v in bound.items()},
             # the clearance and margin of a distance constraint in mm, of an angle's in degrees
             "clearance_mm": {k: _shown(v, cons[k], "m") for k, v in clear.items()},

@@ -922,6 +922,8 @@ class Controller:
             if fx is not self._filter_fx:
                 self._bind_filter(fx)
             self._filter(T[:3, 3], self._tw, self._tw_d, self.force_feedback, self._diag)
+        else:  # no fixture's force: this tick's is the constraints' alone (never the last's)
+            self.force_feedback[:] = 0.0
         rc = task_rates_step(J, T, W, flags, driven, name is not None)
         master = self._tw if driven and name is not None else None
         # the rows at the reference pose q_d, which the rates integrate: the measured pose
@@ -929,12 +931,16 @@ class Controller:
         Td, Jd = self.arm.fk_jacobian(self.q_d)
         dv = self.constraints.apply(self.q_d, Td, Jd, self._qd_cmd, master)
         task_apply_step(W, flags)
-        if dv is not None:  # what the constraints took away, felt as a viscous push
-            f = self.force_feedback + CONSTRAINT_FORCE_GAIN * dv
-            nf = float(np.linalg.norm(f))
-            self.force_feedback[:] = (
-                f if nf <= CONSTRAINT_FORCE_MAX else f * (CONSTRAINT_FORCE_MAX / nf)
-            )
+        if dv is None:
+            self.constraints.force_scale = 0.0
+            return rc
+        # what the constraints took away, felt as a viscous push, saturated; each
+        # constraint's share of it (ConstraintLayer.shares) is scaled as the sum is
+        f = self.force_feedback + CONSTRAINT_FORCE_GAIN * dv
+        nf = float(np.linalg.norm(f))
+        s = 1.0 if nf <= CONSTRAINT_FORCE_MAX else CONSTRAINT_FORCE_MAX / nf
+        self.force_feedback[:] = f * s
+        self.constraints.force_scale = s * CONSTRAINT_FORCE_GAIN
         return rc
 
     def _bind_filter(self, fx: Fixture) -> None:

@@ -180,7 +180,8 @@ def _readouts(
 
 def _constraint_line(c: dict | None) -> list[str]:
     """The constraints' readout (markdown, one line or none): each active one's clearance
-    (mm; negative: inside), and the QP's failures if any."""
+    (mm; negative: inside) and its share of the force fed back where it pushes, and the
+    QP's failures if any."""
     if not c:
         return []
     parts = []
@@ -193,6 +194,9 @@ def _constraint_line(c: dict | None) -> list[str]:
         parts.append(
             f"{name} {v:.1f}{' mm' if unit == 'mm' else unit}" if v is not None else f"{name} -"
         )
+        f = (c.get("force_n") or {}).get(name) or 0.0
+        if f >= 0.05:  # its share of the force fed back to the master
+            parts[-1] += f", pushing back {f:.1f} N"
         m = margins.get(name)
         if v is not None and m is not None and v < m:  # moved, or switched on, there
             parts[-1] += " (inside its margin: the tool goes no deeper and is not pushed)"
