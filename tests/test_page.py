@@ -543,9 +543,10 @@ def test_a_users_fixture_from_a_scene_with_imports_runs_at_the_page(page_station
 
 def test_the_constraints_folder_switches_each_constraint_and_shows_a_refusal(browser, tmp_path):
     """A scene with a forbidden sphere on the circle and one declared off around the tool:
-    the page's Constraints folder has a box for each; unticking and ticking the sphere
-    switches it at the station; ticking the one around the tool is refused (the tool is
-    inside it), its box unticks again and the refusal says why."""
+    the page's Constraints folder, open, says what a box does and has a box for each, the
+    one that is on labelled with the tool's clearance to it; unticking and ticking the
+    sphere switches it at the station; ticking the one around the tool is refused (the tool
+    is inside it), its box unticks again and the refusal says why."""
     from vfkit.scene import loads_scene
 
     seed = (Path(__file__).parents[1] / "src/vfkit/scenes/seed_tasks.toml").read_text()
@@ -564,10 +565,17 @@ def test_the_constraints_folder_switches_each_constraint_and_shows_a_refusal(bro
         tab.goto(page.url)
         tab.get_by_role("button", name="Emergency stop").wait_for(timeout=60_000)
         assert st.status()["constraints"]["active"] == ["ball"]
-        tab.locator("div").filter(has_text=re.compile(r"^Constraints$")).first.click()  # open it
-        ball = tab.get_by_label("ball", exact=True)
+        # open from the start, its first line saying what a box does; beside the box that
+        # is on, the tool's clearance to it
+        tab.get_by_text("Ticked: a hard limit, the tool never enters it").wait_for(timeout=10_000)
+        ball = tab.get_by_label(re.compile(r"^ball( · |$)"))
+        mm = st.status()["constraints"]["clearance_mm"]["ball"]
+        tab.get_by_text(re.compile(r"^ball · \d+\.\d mm$")).wait_for(timeout=10_000)
+        shown = float(tab.get_by_text(re.compile(r"^ball · ")).inner_text().split()[2])
+        assert abs(shown - mm) < 1.0  # the tool rests: the clearance hardly changes
         ball.uncheck()
         wait(lambda: st.status()["constraints"]["active"] == [], timeout=10)
+        tab.get_by_text("ball", exact=True).wait_for(timeout=10_000)  # off: the name alone
         ball.check()
         wait(lambda: st.status()["constraints"]["active"] == ["ball"], timeout=10)
         around = tab.get_by_label("around", exact=True)

@@ -135,12 +135,21 @@ def test_the_tracker_bridges_a_missing_dot_and_ignores_a_glint(still):
     assert trk.by_flow == 2 and trk.by_colour == 4
 
 
-def test_on_breathing_tissue_the_fixture_follows_without_jumps(monkeypatch):
-    from vfkit.experiments import breathing as moving
-    from vfkit.experiments.breathing import breathing_config, draw_contour, run_moving
+@pytest.fixture(scope="module")
+def breathing_drawn():
+    """The contour drawn on the breathing phantom (draw_contour), shared by the tests."""
+    from vfkit.experiments.breathing import breathing_config, draw_contour
 
     scene = VisionScene(breathing_config())
-    drawn = (scene, *draw_contour(scene))
+    yield (scene, *draw_contour(scene))
+    scene.close()
+
+
+def test_on_breathing_tissue_the_fixture_follows_without_jumps(monkeypatch, breathing_drawn):
+    from vfkit.experiments import breathing as moving
+    from vfkit.experiments.breathing import run_moving
+
+    drawn = breathing_drawn
     mean, haus = drawn[-1]
     assert mean < 0.6 and haus < 1.0  # drawn while the tissue breathed 3 mm
     # one breathing cycle (4 s at 0.25 Hz) each
@@ -171,7 +180,27 @@ def test_on_breathing_tissue_the_fixture_follows_without_jumps(monkeypatch):
     r = run_moving("smooth", 4.0, drawn=drawn)
     assert r["fault"] is None and r["registrations_failed"] == 20
     assert r["surface_mm"] < 0.5 and r["update_jump_p99_mm_s"] < 1.0
-    scene.close()
+
+
+def test_breathing_tissue_as_a_forbidden_region_follows_the_registrations(
+    breathing_drawn, tmp_path
+):
+    """The registered tissue as the constraint "never closer than 2 mm" on breathing tissue,
+    the surface curve fixture pulling the tool onto it: re-registered at the camera's rate,
+    the true tip stays above the true tissue over a breath; held on the first registration,
+    the rising tissue comes up through the margin into the tool (never pushed away)."""
+    from vfkit.experiments.breathing import run_moving
+    from vfkit.experiments.camera import _moving_figure
+
+    live = run_moving("smooth", 4.0, drawn=breathing_drawn, tissue_margin=2e-3)
+    first = run_moving("none", 4.0, drawn=breathing_drawn, tissue_margin=2e-3)
+    for r in (live, first):
+        assert r["fault"] is None and r["qp_failed"] == 0 and r["tissue_bound_fraction"] > 0.3
+    assert live["clearance_min_mm"] > -0.5 and live["clearance_mean_mm"] > 1.2
+    assert first["clearance_min_mm"] < live["clearance_min_mm"] - 0.5
+    assert len(live["series_clearance_mm"]) == 200  # 4 s at 50 Hz
+    _moving_figure({"smooth": live}, tmp_path / "moving.png", live)
+    assert (tmp_path / "moving.png").stat().st_size > 20_000
 
 
 def test_vfkit_vision_writes_its_numbers_figures_and_a_usable_contour(tmp_path):

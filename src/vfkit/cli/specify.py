@@ -79,6 +79,15 @@ def _print_vision(res: dict, a: argparse.Namespace) -> None:
                 f"  update {u:<8} {'':15} {r['surface_mm']:8.2f} {r['contour_mm']:12.2f} "
                 f"{r['update_jump_median_mm_s']:10.3f} (max {r['update_jump_mm_s']:.2f})"
             )
+        t = res["moving"].get("tissue_constraint")
+        if t:
+            print(
+                f"  the tissue forbidden ({t['tissue_margin_mm']:g} mm, update smooth): the true "
+                f"tip's clearance mean {t['clearance_mean_mm']:.2f} mm, least "
+                f"{t['clearance_min_mm']:+.2f} mm; inside the margin "
+                f"{100 * t['inside_margin_fraction']:.0f} % of the time (rising tissue is not "
+                "pushed away)"
+            )
 
 
 def _cmd_vision(a: argparse.Namespace) -> int:

@@ -98,9 +98,16 @@ def run_moving(
     config: VisionConfig | None = None,
     drawn=None,
     ramp: float = 5e-4,
+    tissue_margin: float | None = None,
 ) -> dict:
     """Steps 1–3 (see the module docstring); ``drawn`` reuses :func:`draw_contour`'s result
-    (with its scene) for several runs. Returns deviations (mm), twist jumps and rates."""
+    (with its scene) for several runs. Returns deviations (mm), twist jumps and rates.
+
+    ``tissue_margin`` (m): the registered tissue is also a forbidden region, the constraint
+    ``tissue`` (a :class:`~vfkit.fixtures.constraints.ForbiddenSurface`, "never closer than
+    ``tissue_margin`` to the tissue"), on from the start (the tool starts 1.5 mm beyond the
+    margin) and following the registrations as the fixture's surface does; the result adds
+    the true tip's clearance to the true breathing tissue."""
     from vfkit.study.trial import run_operator
 
     if update not in UPDATES:
@@ -109,12 +116,15 @@ def run_moving(
         scene = VisionScene(config or breathing_config())
         drawn = (scene, *draw_contour(scene, seed=seed))
     scene, cal, reg0, _, _, sc, drawing_error = drawn
-    st = _station(scene, reg0.surface, sc, seconds, seed, ramp)
+    st = _station(scene, reg0.surface, sc, seconds, seed, ramp, tissue_margin)
     follow = _Follower(update, scene, cal.camera, reg0.surface, st)
     w0 = time.perf_counter()
     run_operator(st.plant, st.ctrl, st.op, seconds, follow.on_tick)
     wall = time.perf_counter() - w0
-    return _result(update, seconds, drawing_error, scene, st, follow, wall)
+    res = _result(update, seconds, drawing_error, scene, st, follow, wall)
+    if tissue_margin is not None:
+        res.update(_clearance(scene, st, follow, tissue_margin))
+    return res
 
 
 class _Station(NamedTuple):
@@ -137,9 +147,11 @@ def _station(
     seconds: float,
     seed: int,
     ramp: float,
+    tissue_margin: float | None = None,
 ) -> _Station:
     """Step 3's station on the first registration ``surf0`` with the contour ``sc`` drawn on
-    it: the operator's intended path moves as the tissue under it does."""
+    it: the operator's intended path moves as the tissue under it does. With
+    ``tissue_margin`` (m) the tissue is the forbidden region ``tissue`` too (run_moving)."""
     from vfkit.control import Controller, ControllerConfig
     from vfkit.sim import PlantConfig, PumaPlant
     from vfkit.specify.surface import SurfaceCurveFixture
@@ -170,11 +182,18 @@ def _station(
     xy = op.ref[:, :2] - scene.top0[:2]
     op.add_motion(scene.tissue_point(xy, tau) - scene.tissue_point(xy, np.zeros_like(tau)))
     plant = PumaPlant(pc, q0=Q_START)
-    ctrl = Controller(station_arm(plant=pc), cc, fixtures={"curve": fx})
-    start_task_space(plant, ctrl, op.ref[0])
-    d = ctrl.fixture_on("curve")
-    if not d.ok:
-        raise RuntimeError(f"the fixture was refused: {d.reason}")
+    cons = {}
+    start = op.ref[0]
+    if tissue_margin is not None:
+        from vfkit.fixtures.constraints import ForbiddenSurface
+
+        cons["tissue"] = ForbiddenSurface(surf0, tissue_margin)
+        start = start + (tissue_margin + 1.5e-3) * surf0.closest_point(start)[1]
+    ctrl = Controller(station_arm(plant=pc), cc, fixtures={"curve": fx}, constraints=cons)
+    start_task_space(plant, ctrl, start)
+    for d in [ctrl.constraint_on(k) for k in cons] + [ctrl.fixture_on("curve")]:
+        if not d.ok:
+            raise RuntimeError(f"refused: {d.reason}")
     return _Station(fx, plant, ctrl, op, dt, tau)
 
 
@@ -279,6 +298,9 @@ class _Follower:
         p, cmd = self.tips[k], np.array(self.ctrl.commanded_twist)
         before = self.fx.filter(p, cmd).twist[:3]
         self.fx.set_surface(surface, c_dot)
+        tissue = self.ctrl.constraints.constraints.get("tissue")
+        if tissue is not None:  # the forbidden tissue follows the registrations too
+            tissue.set_surface(surface)
         self.jump[k] = np.linalg.norm(self.fx.filter(p, cmd).twist[:3] - before)
         self.updated[k] = True
 
@@ -327,6 +349,26 @@ def _result(
         "wall_s": wall,
         "series_contour_mm": (1e3 * along).round(4).tolist(),
         "series_surface_mm": (1e3 * off).round(4).tolist(),
+    }
+
+
+def _clearance(scene: VisionScene, st: _Station, follow: _Follower, margin: float) -> dict:
+    """The true tip's signed distance from the true breathing tissue at every tick: its
+    smallest value, the fraction of ticks inside the margin, and the constraint's counts."""
+    k = follow.k
+    d = np.empty(k)
+    for i in range(k):
+        center, r = scene.tissue_state(float(st.tau[i]))
+        d[i] = np.linalg.norm(follow.tips[i] - center) - r
+    cs = st.ctrl.constraints.status()
+    return {
+        "tissue_margin_mm": 1e3 * margin,
+        "clearance_min_mm": float(1e3 * d.min()),
+        "clearance_mean_mm": float(1e3 * d.mean()),
+        "inside_margin_fraction": float(np.mean(d < margin)),
+        "tissue_bound_fraction": cs["bound_fraction"]["tissue"],
+        "qp_failed": cs["failed"],
+        "series_clearance_mm": (1e3 * d[::20]).round(4).tolist(),  # 50 Hz, as the others
     }
 
 

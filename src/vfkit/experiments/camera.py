@@ -141,6 +141,7 @@ def _run(out: Path, cfg: VisionConfig, scene: VisionScene, moving, seconds, seed
     res["trace"] = traces
     if moving:
         from vfkit.experiments.breathing import UPDATES, breathing_config, draw_contour, run_moving
+        from vfkit.station.tissue import StationTissue
 
         say("drawing on breathing tissue")
         mscene = VisionScene(breathing_config(**_sizes(cfg)))
@@ -150,16 +151,21 @@ def _run(out: Path, cfg: VisionConfig, scene: VisionScene, moving, seconds, seed
             for u in UPDATES:
                 say(f"the curve task on breathing tissue, update {u}")
                 runs[u] = run_moving(u, seconds, seed, drawn=drawn)
+            margin = StationTissue.TISSUE_MARGIN  # the station's
+            say(f"the same, the tissue a forbidden region ({1e3 * margin:g} mm)")
+            tissue = run_moving("smooth", seconds, seed, drawn=drawn, tissue_margin=margin)
         finally:
             mscene.close()
+
+        def numbers(r: dict) -> dict:
+            return {k: v for k, v in r.items() if not k.startswith("series")}
+
         res["moving"] = {
             "drawing_error_mm": list(drawn[-1]),
-            "runs": {
-                u: {k: v for k, v in r.items() if not k.startswith("series")}
-                for u, r in runs.items()
-            },
+            "runs": {u: numbers(r) for u, r in runs.items()},
+            "tissue_constraint": numbers(tissue),
         }
-        _moving_figure(runs, out / "moving.png")
+        _moving_figure(runs, out / "moving.png", tissue)
     _atomic(out / "vision.json", json.dumps(res, indent=1))
     return res
 
@@ -212,8 +218,11 @@ def _contour_figure(scene, contour, trace, path: Path, mean: float, haus: float)
     fig.savefig(path)
 
 
-def _moving_figure(runs: dict, path: Path) -> None:
-    fig = figure(11.0, 3.8)
+def _moving_figure(runs: dict, path: Path, tissue: dict | None = None) -> None:
+    """The breathing runs' distances from the tissue and the contour, and with ``tissue``
+    (the run with the tissue as a forbidden region) the true tip's signed clearance."""
+    panels = 2 if tissue is None else 3
+    fig = figure(5.5 * panels, 3.8)
     colours = {"none": "tab:red", "step": "tab:gray", "smooth": "tab:blue"}
     for i, (key, title) in enumerate(
         (
@@ -221,7 +230,7 @@ def _moving_figure(runs: dict, path: Path) -> None:
             ("series_contour_mm", "distance from the moving contour, along the tissue"),
         )
     ):
-        ax = fig.add_subplot(1, 2, i + 1)
+        ax = fig.add_subplot(1, panels, i + 1)
         for u, r in runs.items():
             y = np.abs(np.asarray(r[key]))
             ax.plot(
@@ -232,6 +241,14 @@ def _moving_figure(runs: dict, path: Path) -> None:
                 label=f"update {u}: mean {np.mean(y):.2f} mm",
             )
         finish_series(ax, title, "mm")
+    if tissue is not None:
+        ax = fig.add_subplot(1, panels, 3)
+        y = np.asarray(tissue["series_clearance_mm"])
+        ax.plot(np.arange(len(y)) / 50.0, y, color="tab:purple", lw=0.9, label="true tip")
+        m = tissue["tissue_margin_mm"]
+        ax.axhline(m, color="k", ls="--", lw=0.8, label=f"margin {m:g} mm")
+        ax.axhline(0.0, color="tab:red", lw=0.8, label="the tissue")
+        finish_series(ax, "the tissue forbidden (update smooth): clearance", "mm")
     fig.tight_layout()
     fig.savefig(path)
 

@@ -1,6 +1,7 @@
 """The page's Constraints folder: one checkbox per constraint the station's scene declares
-(docs/constraints.md), each sending the ``constraint`` command; the boxes show the station's
-state (a refused switch-on, a new scene) whenever it changes."""
+(docs/constraints.md), each sending the ``constraint`` command and labelled with the tool's
+clearance to it while it is on; the boxes show the station's state (a refused switch-on, a
+new scene) whenever it changes."""
 
 from __future__ import annotations
 
@@ -13,15 +14,42 @@ def panel_constraints(p) -> None:
         return
     active = set(c.get("active", ()))
     boxes = {}
-    with p.gui.add_folder("Constraints", expand_by_default=False):
+    with p.gui.add_folder("Constraints", expand_by_default=True):
+        p.gui.add_markdown(EXPLAINED)
         for name in c.get("clearance_mm", {}):
             box = p.gui.add_checkbox(
-                f"{name}", name in active, hint="on: the tool stays out of it (docs/constraints.md)"
+                box_label(name, c), name in active, hint=f"on: the tool stays out of {name}"
             )
             box.on_update(_switch(p, name, box))
             boxes[name] = box
         p.near["constraint"] = p.gui.add_markdown("")
     p.state.update(constraint_boxes=boxes, constraint_shown=frozenset(active))
+
+
+#: The folder's first line: what a ticked box does, and what it does not.
+EXPLAINED = (
+    "Ticked: a hard limit, the tool never enters it (drawn red in the view), whatever the "
+    "fixture. Beside each: the tool's clearance to it. It stays on through an e-stop and any "
+    "mode change until you untick it; where the tool is already inside its margin it only "
+    "stops it going deeper."
+)
+
+
+def box_label(name: str, c: dict) -> str:
+    """A box's label: the constraint's name and, while it is on, the tool's clearance to it
+    (mm, or degrees for an angle) and its push where it pushes (plain text, not markdown)."""
+    if name not in c.get("active", ()):
+        return name
+    mm = (c.get("clearance_mm") or {}).get(name)
+    deg = (c.get("clearance_deg") or {}).get(name)
+    if mm is not None:
+        text = f"{name} · {mm:.1f} mm"
+    elif deg is not None:
+        text = f"{name} · {deg:.1f}°"
+    else:
+        return name
+    f = (c.get("force_n") or {}).get(name) or 0.0
+    return text + (f" · {f:.1f} N" if f >= 0.05 else "")
 
 
 def _switch(p, name: str, box):
@@ -43,6 +71,10 @@ def follow_constraints(state: dict, s: dict) -> None:
     c = s.get("constraints")
     if not boxes or not c:
         return
+    for name, box in boxes.items():  # the clearances beside the boxes (sent when they change)
+        label = box_label(name, c)
+        if box.label != label:
+            box.label = label
     active = frozenset(c.get("active", ()))
     new_refusal = s.get("refused_total") != state.get("constraint_refused_seen")
     state["constraint_refused_seen"] = s.get("refused_total")
