@@ -582,8 +582,9 @@ def test_a_constraints_share_of_the_force_fed_back_is_in_the_status_and_on_the_p
 
 def test_what_the_attack_found_is_refused_with_its_reason(tmp_path):
     """An approach gain the arm cannot honour, a name that is not one line, a string for
-    ``on``, a cone too narrow to state, an inverted or a millimetre mesh: each refused when
-    the scene loads, naming what is wrong."""
+    ``on``, a cone too narrow to state, an inverted or a millimetre mesh, a mesh file too
+    large to read or of another format: each refused when the scene loads, naming what is
+    wrong."""
     import trimesh
 
     def table(body: str) -> str:
@@ -604,7 +605,22 @@ def test_what_the_attack_found_is_refused_with_its_reason(tmp_path):
     box = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
     trimesh.Trimesh(box.vertices, box.faces[:, ::-1], process=False).export(tmp_path / "in.stl")
     trimesh.creation.box(extents=(300.0, 300.0, 300.0)).export(tmp_path / "mm.stl")  # mm
-    for name, why in (("in.stl", "wound inwards"), ("mm.stl", "in metres")):
+    # a binary STL whose header counts 2 million triangles, refused before it is parsed (a
+    # 100 MB file held the station for 6 s and 1.1 GB); a file over the size limit, unread
+    # (sparse: no disk is used); a format outside STL, PLY and OBJ
+    head = bytes(80) + (2_000_000).to_bytes(4, "little")
+    (tmp_path / "huge.stl").write_bytes(head + bytes(50 * 10))
+    with open(tmp_path / "big.obj", "wb") as f:
+        f.truncate(65_000_000)
+    box.export(tmp_path / "box.glb")
+    cases = (
+        ("in.stl", "wound inwards"),
+        ("mm.stl", "in metres"),
+        ("huge.stl", "2000000 triangles, more than 200000"),
+        ("big.obj", "65 MB, more than 64 MB"),
+        ("box.glb", r"read from \.stl, \.ply, \.obj"),
+    )
+    for name, why in cases:
         mesh = f'[constraints.m]\ntype = "forbidden_mesh"\nfile = "{name}"\n'
         with pytest.raises(SceneError, match=why):
             loads_scene(table(mesh), base=tmp_path)

@@ -22,6 +22,11 @@ from vfkit.fixtures.constraints import ETA, MARGIN, ForbiddenMesh
 PROBE = 1e-6
 #: Triangles of a mesh at most (coal's BVH handles more; the tick's budget does not).
 MAX_FACES = 200_000
+#: The mesh file formats read (through trimesh).
+MESH_SUFFIXES = (".stl", ".ply", ".obj")
+#: A mesh file larger than this (bytes) is refused unread: 200,000 triangles take 10 MB as
+#: binary STL, about 50 MB as ASCII STL.
+MAX_MESH_BYTES = 64_000_000
 #: Largest vertex coordinate (m) of a mesh file, as of any scene coordinate.
 COORD_MAX = 100.0
 
@@ -34,6 +39,17 @@ def load_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"mesh file {str(p)!r} does not exist")
+    if p.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(
+            f"mesh file {str(p)!r}: a forbidden mesh is read from {', '.join(MESH_SUFFIXES)}"
+        )
+    size = p.stat().st_size
+    if size > MAX_MESH_BYTES:  # refused before it is read: parsing it would hold the process
+        raise ValueError(
+            f"mesh file {str(p)!r} is {size / 1e6:.0f} MB, more than {MAX_MESH_BYTES / 1e6:.0f} "
+            f"MB (a mesh of at most {MAX_FACES} triangles is far smaller)"
+        )
+    _check_stl_count(p)
     try:
         m = trimesh.load(p, force="mesh", process=True)
     except Exception as e:  # noqa: BLE001 - any reader's error becomes a message
@@ -60,6 +76,19 @@ def load_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             "disagree): flip them so that they point out of the forbidden region"
         )
     return V, np.asarray(m.faces, dtype=np.int64)
+
+
+def _check_stl_count(p: Path) -> None:
+    """A binary STL names its triangle count in its header (bytes 80–84): refuse one over
+    MAX_FACES before it is parsed."""
+    if p.suffix.lower() != ".stl":
+        return
+    with open(p, "rb") as f:
+        head = f.read(84)
+    if len(head) == 84 and not head[:5].lower().startswith(b"solid"):
+        count = int.from_bytes(head[80:84], "little")
+        if count > MAX_FACES:
+            raise ValueError(f"mesh file {str(p)!r} has {count} triangles, more than {MAX_FACES}")
 
 
 class MeshDistance:
