@@ -107,12 +107,12 @@ def test_switching_a_constraint_on_with_the_tool_inside_it_is_refused():
     )
     start_task_space(plant, ctrl, tip)  # the controller knows where its tool is
     d = ctrl.constraint_on("around")
-    assert not d.ok and "inside the forbidden sphere" in d.reason and "move it out" in d.reason
-    assert not ctrl.constraints.active
+    assert not d.ok and "the tool is" in d.reason and "inside the forbidden sphere" in d.reason
+    assert "move it out" in d.reason and not ctrl.constraints.active
     d = ctrl.constraint_on("nope")
     assert not d.ok and "no constraint named 'nope'" in d.reason and "around" in d.reason
     d = ctrl.constraint_on("near")  # the tip is clear; the shaft's base is inside it
-    assert not d.ok and "inside" in d.reason
+    assert not d.ok and "the tool's shaft is" in d.reason and "inside" in d.reason
     assert ctrl.constraint_off("around").ok
 
 
@@ -378,26 +378,43 @@ def test_the_page_draws_each_constraint_and_reads_out_its_clearance():
     geo = constraint_geometry(cons)
     assert sorted(geo) == ["ball", "box", "floor", "port"]  # joint limits are not drawn
     assert len(geo["box"]["faces"]) == 12 and geo["ball"]["radius"] == 0.01
-    drawn = []
+    from types import SimpleNamespace
+
+    from vfkit.station.page_view import OFF_RGB, show_constraints_on
+
+    drawn, labels = {}, {}
 
     class Scene:
         def add_mesh_simple(self, name, V, F, **kw):
-            drawn.append((name, np.asarray(V).shape, kw["opacity"]))
-            return name
-
-        def add_icosphere(self, name, radius, color, position):
-            drawn.append((name, radius, position))
-            return name
+            drawn[name] = SimpleNamespace(V=np.asarray(V), color=kw["color"], opacity=kw["opacity"])
+            return drawn[name]
 
         def add_label(self, name, text, position):
-            labels.append(text)
-            return name
+            labels[name] = SimpleNamespace(text=text, position=np.asarray(position))
+            return labels[name]
 
-    labels = []
-    handles = [h for h in draw_constraints(Scene(), geo) if not h.endswith("/name")]
-    assert handles == [f"/constraints/{n}" for n in ("ball", "box", "floor", "port")]
-    assert labels == ["ball", "box", "floor", "port"]  # each named in the view
-    assert drawn[1][1] == (8, 3) and drawn[3][1] == 2e-3  # the port ball at least 2 mm
+    handles, nodes = draw_constraints(Scene(), geo)
+    assert sorted(drawn) == [f"/constraints/{n}" for n in ("ball", "box", "floor", "port")]
+    assert [x.text for x in labels.values()] == ["ball", "box", "floor", "port"]  # named
+    assert len(handles) == 8 and drawn["/constraints/box"].V.shape == (8, 3)
+    port = drawn["/constraints/port"]  # an amber ball of at least 6 mm at the port
+    assert np.ptp(port.V[:, 0]) == pytest.approx(0.012, rel=0.05)
+    assert port.V.mean(axis=0) == pytest.approx([0.5, 0.0, 0.5], abs=1e-4)
+    # its label just above it, in the world frame (not offset a second time by its parent)
+    assert labels["/constraints/port/name"].position == pytest.approx([0.5, 0, 0.5104], abs=1e-3)
+    show_constraints_on(nodes, {"ball"})  # the others off: grey, faint, said in the label
+    assert (
+        drawn["/constraints/ball"].color != OFF_RGB and drawn["/constraints/box"].color == OFF_RGB
+    )
+    assert drawn["/constraints/box"].opacity < drawn["/constraints/ball"].opacity
+    assert labels["/constraints/box/name"].text == "box (off)"
+    show_constraints_on(nodes, {"ball", "box"})
+    assert labels["/constraints/box/name"].text == "box" and drawn["/constraints/box"].opacity > 0.3
+    kinds = {"port": "remote centre of motion"}
+    room = {"active": ["port"], "clearance_mm": {"port": 0.4}, "kinds": kinds}
+    assert "port 0.4 mm to spare" in _constraint_line(room)[0]
+    room["clearance_mm"]["port"] = -0.1  # the shaft's line past the tolerance
+    assert "port 0.1 mm beyond it" in _constraint_line(room)[0]
     line = _constraint_line(
         {"active": ["ball"], "clearance_mm": {"ball": -0.31, "box": None}, "failed": 2}
     )[0]

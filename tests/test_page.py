@@ -567,7 +567,7 @@ def test_the_constraints_folder_switches_each_constraint_and_shows_a_refusal(bro
         assert st.status()["constraints"]["active"] == ["ball"]
         # open from the start, its first line saying what a box does; beside the box that
         # is on, the tool's clearance to it
-        tab.get_by_text("Ticked: a hard limit, the tool never enters it").wait_for(timeout=10_000)
+        tab.get_by_text("Ticked: a hard limit whatever the fixture").wait_for(timeout=10_000)
         ball = tab.get_by_label(re.compile(r"^ball( · |$)"))
         mm = st.status()["constraints"]["clearance_mm"]["ball"]
         tab.get_by_text(re.compile(r"^ball · \d+\.\d mm$")).wait_for(timeout=10_000)

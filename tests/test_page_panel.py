@@ -79,7 +79,12 @@ def test_the_readouts_say_what_each_number_is_in_mm_and_n():
     assert "False" not in text and "True" not in text  # no Python booleans shown
     near = _readouts(_status(fixture=None), np.zeros(3), None, None, 0.001).replace("**", "")
     assert "Handle at the tool" in near and "Fixture off" in near
-    assert "FAULT:" in _readouts(_status(fault="x"), np.zeros(3), None, None).split("  \n")[0]
+    first = _readouts(_status(fault="x"), np.zeros(3), None, None).split("  \n")[0]
+    assert "FAULT:" in first and "the fixture is switched off by it" in first
+    assert "constraints stay on" not in first  # none is on
+    on = _status(fault="emergency stop requested", constraints={"active": ["ball"]})
+    first = _readouts(on, np.zeros(3), None, None).split("  \n")[0]
+    assert "the constraints stay on (ball)" in first  # an e-stop leaves them as they were
 
 
 def test_the_help_names_the_active_fixture():

@@ -237,6 +237,7 @@ class ConstraintLayer:
             "clearance_deg": {k: _shown(v, cons[k], "rad") for k, v in clear.items()},
             "margin_mm": {k: _shown(c.margin, c, "m") for k, c in cons.items()},
             "margin_deg": {k: _shown(c.margin, c, "rad") for k, c in cons.items()},
+            "kinds": {k: c.kind for k, c in cons.items()},
         }
 
 

@@ -97,6 +97,7 @@ from vfkit.station.page_view import (
     draw_constraints,
     gap_summary,
     library_race,
+    show_constraints_on,
 )
 
 #: What this module gives callers: the page, and its parts' names where they have always
@@ -343,7 +344,11 @@ class StationPage(PageClients, PagePanel, PageDrawing):
                 color=(30, 90, 200),
             )
             self._geometry_nodes.append(h)
-        self._geometry_nodes += draw_constraints(sc, getattr(self.st, "constraint_geometry", {}))
+        handles, self._constraint_nodes = draw_constraints(
+            sc, getattr(self.st, "constraint_geometry", {})
+        )
+        self._geometry_nodes += handles
+        self._constraints_shown = None  # coloured on or off by the next view update
 
     def _redraw_scene(self, path: str | None, contour: dict | None = None) -> None:
         """A new scene went live (a file, or an accepted contour): draw its geometry, rebuild
@@ -426,6 +431,10 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         if sc["version"] != self._scene_version and (sc["path"] or sc.get("contour")):
             self._scene_version = sc["version"]
             self._redraw_scene(sc["path"], sc.get("contour"))
+        active = frozenset((s.get("constraints") or {}).get("active", ()))
+        if active != self._constraints_shown:  # on in their colour, off grey
+            show_constraints_on(self._constraint_nodes, active)
+            self._constraints_shown = active
         T = st.arm.fk(q)
         tip = T[:3, 3]
         self._tip_pos = tip.copy()

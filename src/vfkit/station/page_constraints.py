@@ -5,6 +5,8 @@ new scene) whenever it changes."""
 
 from __future__ import annotations
 
+from vfkit.station.page_text import clearance_text
+
 
 def panel_constraints(p) -> None:
     """The folder, in the controlling client's panel ``p`` (page_panel._Panel); none when
@@ -28,10 +30,12 @@ def panel_constraints(p) -> None:
 
 #: The folder's first line: what a ticked box does, and what it does not.
 EXPLAINED = (
-    "Ticked: a hard limit, the tool never enters it (drawn red in the view), whatever the "
-    "fixture. Beside each: the tool's clearance to it. It stays on through an e-stop and any "
-    "mode change until you untick it; where the tool is already inside its margin it only "
-    "stops it going deeper."
+    "Ticked: a hard limit whatever the fixture — a region the tool never enters (red in the "
+    "view; grey while off), a port its shaft stays through (amber), a cone or joint range it "
+    "stays within. Beside each: the tool's clearance (mm; negative: inside) or room to spare, "
+    "and its push, felt while you move into it. It stays on through an e-stop and any mode "
+    "change until you untick it. It cannot be ticked with the tool (tip or shaft) inside it; "
+    "inside its margin it only stops the tool going deeper."
 )
 
 
@@ -40,14 +44,10 @@ def box_label(name: str, c: dict) -> str:
     (mm, or degrees for an angle) and its push where it pushes (plain text, not markdown)."""
     if name not in c.get("active", ()):
         return name
-    mm = (c.get("clearance_mm") or {}).get(name)
-    deg = (c.get("clearance_deg") or {}).get(name)
-    if mm is not None:
-        text = f"{name} · {mm:.1f} mm"
-    elif deg is not None:
-        text = f"{name} · {deg:.1f}°"
-    else:
+    shown = clearance_text(name, c)
+    if shown is None:
         return name
+    text = f"{name} · {shown}"
     f = (c.get("force_n") or {}).get(name) or 0.0
     return text + (f" · {f:.1f} N" if f >= 0.05 else "")
 

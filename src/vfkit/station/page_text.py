@@ -153,6 +153,11 @@ def _readouts(
     loop = s["loop"]
     mode = s["mode"] + (", motors ready" if s.get("motors_ready") else ", motors not ready")
     lines = [f"**FAULT:** {s['fault']}"] if s["fault"] else []
+    if s["fault"]:  # what a stop leaves as it was, and what it does not
+        cons = (s.get("constraints") or {}).get("active") or []
+        lines[-1] += " · the fixture is switched off by it (switch it on again in task space)" + (
+            f"; the constraints stay on ({', '.join(cons)})" if cons else ""
+        )
     lines += [
         f"**Tool** x {x:.1f} · y {y:.1f} · z {z:.1f} mm (robot base frame)",
         "**Handle** "
@@ -178,6 +183,26 @@ def _readouts(
     return "  \n".join(lines)
 
 
+def clearance_text(name: str, c: dict) -> str | None:
+    """How far the tool is from breaking constraint ``name`` of the status ``c``, in words:
+    a forbidden region's clearance in mm (negative: inside it); a port's, a cone's or the
+    joint limits' room to spare, or how far beyond (None where none is known)."""
+    mm = (c.get("clearance_mm") or {}).get(name)
+    deg = (c.get("clearance_deg") or {}).get(name)
+    kind = (c.get("kinds") or {}).get(name, "")
+    if mm is None and deg is None:
+        return None
+    v, unit = (mm, " mm") if mm is not None else (deg, "°")
+    if kind in ROOM_KINDS:  # a bound to stay within: its room, not a distance to a region
+        return f"{v:.1f}{unit} to spare" if v >= 0.0 else f"{-v:.1f}{unit} beyond it"
+    return f"{v:.1f}{unit}"
+
+
+#: The constraints whose clearance is room within a bound (a port's tolerance, a cone's
+#: angle, the joint limits), read as "to spare" (the kinds of vfkit.fixtures.constraints).
+ROOM_KINDS = frozenset(("remote centre of motion", "tool cone", "joint limits"))
+
+
 def _constraint_line(c: dict | None) -> list[str]:
     """The constraints' readout (markdown, one line or none): each active one's clearance
     (mm; negative: inside) and its share of the force fed back where it pushes, and the
@@ -190,10 +215,8 @@ def _constraint_line(c: dict | None) -> list[str]:
     for name in mm:
         if name not in c.get("active", []):
             continue
-        v, unit = (mm[name], "mm") if deg.get(name) is None else (deg[name], "°")
-        parts.append(
-            f"{name} {v:.1f}{' mm' if unit == 'mm' else unit}" if v is not None else f"{name} -"
-        )
+        parts.append(f"{name} {clearance_text(name, c) or '-'}")
+        v = mm[name] if deg.get(name) is None else deg[name]
         f = (c.get("force_n") or {}).get(name) or 0.0
         if f >= 0.05:  # its share of the force fed back to the master
             parts[-1] += f", pushing back {f:.1f} N"

@@ -359,15 +359,24 @@ def constraint_geometry(constraints: dict) -> dict:
     return out
 
 
-def draw_constraints(scene_api, geometry: dict) -> list:
+#: A switched-off constraint in the view: grey and faint, its label saying so.
+OFF_RGB, OFF_OPACITY = (150, 150, 150), 0.12
+#: A remote centre of motion's port: amber, at least this radius (m), to be seen beside the
+#: shaft that passes through it.
+PORT_RGB, PORT_RADIUS = (240, 180, 0), 6e-3
+
+
+def draw_constraints(scene_api, geometry: dict) -> tuple[list, dict]:
     """The constraints of :func:`constraint_geometry` in the 3D view, translucent red: a
     forbidden sphere as a ball, a mesh as itself, a half-space as a 30 cm square on its
-    plane; a remote centre of motion as a small amber ball (the tolerance's radius, at least
-    2 mm) at the port. Returns the handles (removed when the scene changes)."""
-    out = []
+    plane; a remote centre of motion as an amber ball (the tolerance's radius, at least
+    PORT_RADIUS) at the port; each named in a label above it. Returns the handles (removed
+    when the scene changes) and, by name, (shape, label, colour, opacity) for
+    :func:`show_constraints_on`."""
+    out, by_name = [], {}
     for name, g in geometry.items():
         path, kind = f"/constraints/{name}", g.get("kind")
-        opacity = FORBIDDEN_OPACITY
+        opacity, rgb = FORBIDDEN_OPACITY, FORBIDDEN_RGB
         if kind == "sphere":
             V, F = _icosphere(float(g["radius"]), np.asarray(g["center"], dtype=float))
         elif kind == "mesh":
@@ -376,21 +385,29 @@ def draw_constraints(scene_api, geometry: dict) -> list:
             V, F = _square(np.asarray(g["point"], dtype=float), np.asarray(g["normal"], float))
             opacity = 0.15  # a plane across the view: faint
         elif kind == "rcm":
-            r = max(float(g["tol"]), 2e-3)
-            pos = tuple(float(x) for x in g["port"])
-            out.append(scene_api.add_icosphere(path, radius=r, color=(240, 180, 0), position=pos))
-            out.append(scene_api.add_label(f"{path}/name", name, position=pos))
-            continue
+            r = max(float(g["tol"]), PORT_RADIUS)
+            V, F = _icosphere(r, np.asarray(g["port"], dtype=float))
+            opacity, rgb = 0.7, PORT_RGB
         else:
             continue
-        out.append(
-            scene_api.add_mesh_simple(
-                path, V, F, color=FORBIDDEN_RGB, opacity=opacity, side="double"
-            )
-        )
+        shape = scene_api.add_mesh_simple(path, V, F, color=rgb, opacity=opacity, side="double")
         top = V[np.argmax(V[:, 2])]  # its name above it, as the readout names it
-        out.append(scene_api.add_label(f"{path}/name", name, position=tuple(top + [0, 0, 0.004])))
-    return out
+        # (the shape's vertices are in the world frame, its node at the origin: the label,
+        # its child, is placed in the world frame too)
+        label = scene_api.add_label(f"{path}/name", name, position=tuple(top + [0, 0, 0.004]))
+        out += [shape, label]
+        by_name[name] = (shape, label, rgb, opacity)
+    return out, by_name
+
+
+def show_constraints_on(nodes: dict, active) -> None:
+    """Colour each drawn constraint of ``nodes`` (draw_constraints') as on (its own colour)
+    or off (grey, faint, "off" in its label), as ``active`` (names) says."""
+    for name, (shape, label, rgb, opacity) in nodes.items():
+        on = name in active
+        shape.color = rgb if on else OFF_RGB
+        shape.opacity = opacity if on else OFF_OPACITY
+        label.text = name if on else f"{name} (off)"
 
 
 def _square(p: np.ndarray, n: np.ndarray, half: float = 0.15):
