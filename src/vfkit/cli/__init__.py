@@ -13,6 +13,7 @@ The package holds one module per group of commands, each with its commands' pars
   ``tables``;
 - :mod:`vfkit.cli.specify` -- ``specify``, ``vision``, ``dome``, ``scene``;
 - :mod:`vfkit.cli.tools` -- ``demo``, ``bench``, ``safety``, ``soak``, ``export``;
+- :mod:`vfkit.cli.teleop` -- ``teleop-bench``;
 - :mod:`vfkit.cli._common` -- what they share: limits, argparse types, output paths,
   printing;
 - :mod:`vfkit.cli._page` -- the page's and OpenIGTLink's access checks and start-up, for
@@ -29,7 +30,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import lab, run, specify, study, tools
+from . import lab, run, specify, study, teleop, tools
 from ._common import MAX_DEMO_SECONDS, MAX_RUN_SECONDS, use_plugins
 
 # vfkit export looks the writer up here at call time, so that it can be replaced (tests do)
@@ -56,6 +57,7 @@ COMMANDS = (
     "vision",
     "tables",
     "master-sim",
+    "teleop-bench",
     "scene",
     "check-fixture",
 )
@@ -82,7 +84,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--debug", action="store_true", help="show a Python traceback when a command fails"
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    adders = {**tools.PARSERS, **run.PARSERS, **study.PARSERS, **lab.PARSERS, **specify.PARSERS}
+    adders = {
+        **tools.PARSERS,
+        **run.PARSERS,
+        **study.PARSERS,
+        **lab.PARSERS,
+        **specify.PARSERS,
+        **teleop.PARSERS,
+    }
     assert sorted(adders) == sorted(COMMANDS), "COMMANDS lists every group's command once"
     for name in COMMANDS:
         adders[name](sub)

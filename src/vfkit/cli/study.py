@@ -137,6 +137,8 @@ def _study_config(a: argparse.Namespace) -> Any:
         "--ideal-chain": a.ideal_chain or None,
     }
     given = [k for k, v in chain.items() if v is not None]
+    if a.live and a.delay is not None:
+        raise ValueError("--delay is the simulated link's; a live study runs on the lab's own")
     if a.live and given:
         raise ValueError(
             f"{given[0]} sets the simulated sensing chain; a live study uses the lab's own "
@@ -173,6 +175,7 @@ def _study_config(a: argparse.Namespace) -> Any:
         contour=None if a.contour is None else str(Path(a.contour).resolve()),
         order=a.order or ("counterbalanced" if a.live else "seed"),
         participants=a.participants,
+        delay_ms=a.delay,
         **over,
     )
 
@@ -511,6 +514,15 @@ def _add_study(sub: argparse._SubParsersAction) -> None:
         metavar="F",
         help="in silico, the share (0-1) of the Vicra's 0.25 mm mean-square error that is a "
         "fixed field over its volume, the rest frame-to-frame noise (default 0)",
+    )
+    sy.add_argument(
+        "--delay",
+        type=_bounded(0.0, 2000.0, "ms"),
+        default=None,
+        metavar="MS",
+        help="in silico, the master across a link of this round trip (ms): the operator "
+        "model's intent moves a simulated hand on a simulated master, the passivity layer on "
+        "(docs/teleop.md; default: none, the seed's rig)",
     )
     sy.add_argument(
         "--ideal-chain",

@@ -65,6 +65,10 @@ class StudyConfig(ConfigModel):
     # the share of the Vicra's mean-square error that is a fixed field over its volume (one
     # Vicra per study seed); the rest is frame-to-frame noise (0: all noise)
     tracker_systematic: float = Field(0.0, ge=0.0, le=1.0)
+    # the master across a link of this round trip (ms): the simulated hand on a simulated
+    # master, the passivity layer on (vfkit.teleop.bilateral); None: the seed's rig, the
+    # operator model's hand on the station's master directly
+    delay_ms: float | None = Field(None, ge=0.0, le=2000.0)
 
     @field_validator("marker_mm")
     @classmethod
@@ -182,6 +186,7 @@ def plan(config: StudyConfig, params: list[OperatorParams] | None = None) -> lis
                         text,
                         base,
                         chain=None if chains is None else chains[user - 1][0],
+                        delay_ms=config.delay_ms,
                     )
                 )
     return specs

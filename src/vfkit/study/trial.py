@@ -64,6 +64,10 @@ class TrialSpec:
     # go through, the controller's kinematic error, the marker; None: the tracker sees the
     # tip through the identity and the controller's model is the robot)
     chain: Session | None = None
+    # the master across a link of this round trip (ms), the simulated hand on it and the
+    # passivity layer on (vfkit.teleop.bilateral); None: the operator model's hand on the
+    # station's master directly, as the seed's rig had it
+    delay_ms: float | None = None
 
     @property
     def registration(self) -> tuple[float, ...] | None:
@@ -92,6 +96,8 @@ class TrialSpec:
             base += "".join(f"-{k}={v!r}" for k, v in sorted(self.gains.items()))
         if self.chain is not None:  # a sensing chain of its own: a file of its own
             base += f"-ch{self.chain.key()}"
+        if self.delay_ms is not None:  # across a delayed link: a file of its own
+            base += f"-d{self.delay_ms:g}ms"
         return base
 
 
@@ -249,7 +255,7 @@ def run_trial(
             trk_pts.append(p)
         k_box[0] = k + 1
 
-    run_operator(plant, ctrl, op, spec.seconds, on_tick)
+    extra = _drive(spec, plant, ctrl, op, on_tick, int(seeds[2]))
     fault = ctrl.fault_log[0][1] if ctrl.fault_log else None
     k = k_box[0]
     out = {
@@ -261,6 +267,7 @@ def run_trial(
         "fault": fault,
         "tracker_frames": len(trk_pts),
     }
+    out.update(extra)
     if scene.constraints:  # the true tip's smallest clearance to a forbidden region (mm)
         out["true_min_clearance_mm"] = _min_clearance(scene.constraints, tips[:k])
     if path is not None and fault is None:  # a faulted trial is never kept
@@ -317,6 +324,64 @@ def run_operator(
         on_tick=on_tick,
         stop_on_fault=True,
     ).run(seconds)
+
+
+def _drive(spec: TrialSpec, plant, ctrl, op, on_tick, seed: int) -> dict:
+    """The trial's loop: the operator model's hand on the master, or across the link of
+    ``spec.delay_ms``; returns the link's metrics (the hand's energy, the passivity layer's
+    dissipation) or nothing."""
+    if spec.delay_ms is None:
+        run_operator(plant, ctrl, op, spec.seconds, on_tick)
+        return {}
+    link = run_linked(plant, ctrl, op, spec.seconds, on_tick, spec.delay_ms, seed)
+    return {
+        "hand_energy_min_j": link.hand.energy_min,
+        "passivity_dissipated_j": link.layer.status()["dissipated_j"],
+    }
+
+
+def run_linked(
+    plant: PumaPlant,
+    ctrl: Controller,
+    op: OperatorModel,
+    seconds: float,
+    on_tick: Callable[[float, PumaPlant, Controller], None],
+    delay_ms: float,
+    seed: int,
+    passivity: bool = True,
+):
+    """:func:`run_operator` across a link of ``delay_ms`` round trip: the operator model's
+    intent moves a simulated hand on a simulated master (:mod:`vfkit.teleop.bilateral`),
+    which feels the fixture's force; returns the link (its hand's energy, its passivity
+    layer's counts)."""
+    from vfkit.teleop.bilateral import BilateralLink
+
+    link = BilateralLink(
+        delay_ms, passivity, plant.tip(), operator_intent(op), plant.config.timestep, seed
+    )
+    tip = plant.tip_view
+
+    def tick(t: float, pl: PumaPlant, c: Controller) -> None:
+        link.after_tick(c, tip)
+        on_tick(t, pl, c)
+
+    LoopRunner(plant, ctrl, source=link.source, on_tick=tick, stop_on_fault=True).run(seconds)
+    return link
+
+
+def operator_intent(op: OperatorModel) -> Callable[[int, np.ndarray], tuple]:
+    """The operator model as a hand's intent on a master: the velocity (3,) and turn (3,)
+    it commands from the tip it sees (the link's delay already on it), with no force (the
+    hand model feels the force instead of the model's own yield)."""
+    zero = np.zeros(3)
+    seen = np.zeros(3)
+
+    def intent(k: int, tip_seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        seen[:] = tip_seen
+        tw = op.twist(seen, zero)
+        return tw[:3].copy(), tw[3:].copy()
+
+    return intent
 
 
 def trial_metadata(
