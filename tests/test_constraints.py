@@ -410,6 +410,8 @@ def test_the_page_draws_each_constraint_and_reads_out_its_clearance():
     assert labels["/constraints/box/name"].text == "box (off)"
     show_constraints_on(nodes, {"ball", "box"})
     assert labels["/constraints/box/name"].text == "box" and drawn["/constraints/box"].opacity > 0.3
+    show_constraints_on(nodes, {"ball"}, {"clearance_mm": {"ball": 12.34}})  # its clearance
+    assert labels["/constraints/ball/name"].text == "ball · 12.3 mm"
     kinds = {"port": "remote centre of motion"}
     room = {"active": ["port"], "clearance_mm": {"port": 0.4}, "kinds": kinds}
     assert "port 0.4 mm to spare" in _constraint_line(room)[0]

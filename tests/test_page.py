@@ -570,12 +570,17 @@ def test_the_constraints_folder_switches_each_constraint_and_shows_a_refusal(bro
         tab.get_by_text("Ticked: a hard limit whatever the fixture").wait_for(timeout=10_000)
         ball = tab.get_by_label(re.compile(r"^ball( · |$)"))
         mm = st.status()["constraints"]["clearance_mm"]["ball"]
-        tab.get_by_text(re.compile(r"^ball · \d+\.\d mm$")).wait_for(timeout=10_000)
-        shown = float(tab.get_by_text(re.compile(r"^ball · ")).inner_text().split()[2])
+        box_label = tab.locator("label", has_text=re.compile(r"^ball · \d+\.\d mm$"))
+        box_label.wait_for(timeout=10_000)
+        shown = float(box_label.inner_text().split()[2])
         assert abs(shown - mm) < 1.0  # the tool rests: the clearance hardly changes
+        # the 3D view's label of the sphere says it too
+        view_label = tab.locator("span", has_text=re.compile(r"^ball · \d+\.\d mm$"))
+        view_label.wait_for(timeout=10_000)
         ball.uncheck()
         wait(lambda: st.status()["constraints"]["active"] == [], timeout=10)
-        tab.get_by_text("ball", exact=True).wait_for(timeout=10_000)  # off: the name alone
+        tab.locator("label", has_text=re.compile(r"^ball$")).wait_for(timeout=10_000)  # name
+        tab.locator("span", has_text="ball (off)").wait_for(timeout=10_000)  # grey, "off"
         ball.check()
         wait(lambda: st.status()["constraints"]["active"] == ["ball"], timeout=10)
         around = tab.get_by_label("around", exact=True)

@@ -431,9 +431,10 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         if sc["version"] != self._scene_version and (sc["path"] or sc.get("contour")):
             self._scene_version = sc["version"]
             self._redraw_scene(sc["path"], sc.get("contour"))
-        active = frozenset((s.get("constraints") or {}).get("active", ()))
-        if active != self._constraints_shown:  # on in their colour, off grey
-            show_constraints_on(self._constraint_nodes, active)
+        cons = s.get("constraints") or {}
+        active = frozenset(cons.get("active", ()))
+        if active != self._constraints_shown or plot:  # on in their colour with their
+            show_constraints_on(self._constraint_nodes, active, cons)  # clearance, off grey
             self._constraints_shown = active
         T = st.arm.fk(q)
         tip = T[:3, 3]

@@ -371,8 +371,8 @@ def draw_constraints(scene_api, geometry: dict) -> tuple[list, dict]:
     forbidden sphere as a ball, a mesh as itself, a half-space as a 30 cm square on its
     plane; a remote centre of motion as an amber ball (the tolerance's radius, at least
     PORT_RADIUS) at the port; each named in a label above it. Returns the handles (removed
-    when the scene changes) and, by name, (shape, label, colour, opacity) for
-    :func:`show_constraints_on`."""
+    when the scene changes) and, by name, the shape, label, colour and opacity with what
+    they show, for :func:`show_constraints_on`."""
     out, by_name = [], {}
     for name, g in geometry.items():
         path, kind = f"/constraints/{name}", g.get("kind")
@@ -396,18 +396,27 @@ def draw_constraints(scene_api, geometry: dict) -> tuple[list, dict]:
         # its child, is placed in the world frame too)
         label = scene_api.add_label(f"{path}/name", name, position=tuple(top + [0, 0, 0.004]))
         out += [shape, label]
-        by_name[name] = (shape, label, rgb, opacity)
+        by_name[name] = {"shape": shape, "label": label, "rgb": rgb, "opacity": opacity,
+                         "on": True, "text": name}  # fmt: skip
     return out, by_name
 
 
-def show_constraints_on(nodes: dict, active) -> None:
+def show_constraints_on(nodes: dict, active, status: dict | None = None) -> None:
     """Colour each drawn constraint of ``nodes`` (draw_constraints') as on (its own colour)
-    or off (grey, faint, "off" in its label), as ``active`` (names) says."""
-    for name, (shape, label, rgb, opacity) in nodes.items():
+    or off (grey, faint, "off" in its label), as ``active`` (names) says; with the
+    constraints' ``status``, an active one's label gives the tool's clearance to it too."""
+    from vfkit.station.page_text import clearance_text
+
+    for name, n in nodes.items():
         on = name in active
-        shape.color = rgb if on else OFF_RGB
-        shape.opacity = opacity if on else OFF_OPACITY
-        label.text = name if on else f"{name} (off)"
+        if n["on"] != on:  # a message only when it changes
+            n["shape"].color = n["rgb"] if on else OFF_RGB
+            n["shape"].opacity = n["opacity"] if on else OFF_OPACITY
+            n["on"] = on
+        shown = clearance_text(name, status) if on and status else None
+        text = (f"{name} · {shown}" if shown else name) if on else f"{name} (off)"
+        if n["text"] != text:
+            n["label"].text = n["text"] = text
 
 
 def _square(p: np.ndarray, n: np.ndarray, half: float = 0.15):
