@@ -296,6 +296,45 @@ def test_one_absurd_timestamp_is_dropped_and_never_becomes_the_baseline():
     assert link.engaged and link.watchdog == "ok"
 
 
+def test_the_watchdog_bound_grows_with_jitter_never_with_delay_and_stops_at_its_maximum():
+    """Samples at 250 Hz: delivered 150 ms late but regularly, the bound stays the timeout;
+    delivered with jitter growing to 0-80 ms, in order as TCP does, it grows and holds them
+    where a fixed 50 ms bound trips; a 300 ms stall, beyond the hard maximum
+    (250 ms), trips it as before; wilder jitter meets the maximum, never more."""
+    rng = np.random.default_rng(0)
+    path = lambda t: [0.02 * t, 0.0, 0.0]  # noqa: E731
+    samples = stream(path, 250.0, until=6.0)
+
+    def run(arrival_of, cfg=None):
+        clock = Clock()
+        link = MasterLink(cfg or MasterConfig(timeout=0.05), clock=clock)
+        items, last = [], -1.0
+        for t, smp in samples:
+            a = max(last, arrival_of(t))  # in order: a late one holds up those behind it
+            items.append((a, smp))
+            last = a
+        feed(link, clock, items, 5.9)  # ends while samples still come
+        return link
+
+    # jitter growing from nothing at 1 s to 0-80 ms at 3 s (an abrupt onset trips once: the
+    # bound follows what it has measured, it cannot lead it)
+    def jitter(t):
+        return t + 0.08 * min(max(t - 1.0, 0.0) / 2.0, 1.0) * rng.random()
+
+    steady = run(lambda t: t + 0.15)
+    assert steady.bound == pytest.approx(0.05) and steady.jitter < 1e-6
+    assert "watchdog timeout" not in steady.dropped
+    jittery = run(jitter)
+    assert 0.1 < jittery.bound <= 0.25 and jittery.jitter > 0.03
+    assert "watchdog timeout" not in jittery.dropped  # held through the jitter
+    fixed = run(jitter, MasterConfig(timeout=0.05, adapt_to_jitter=False))
+    assert fixed.bound == 0.05 and fixed.dropped.get("watchdog timeout", 0) >= 1
+    stalled = run(lambda t: t + (0.3 if t >= 3.0 else 0.0))  # one 300 ms stall at 3 s
+    assert stalled.dropped.get("watchdog timeout", 0) == 1 and stalled.watchdog == "tripped"
+    wild = run(lambda t: t + (rng.random() ** 2 if t > 1.0 else 0.0))  # up to a second late
+    assert wild.bound == pytest.approx(0.25)  # never beyond the hard maximum
+
+
 def test_jittered_arrivals_with_regular_timestamps_do_not_trip():
     # 30 Hz samples at 0.5 m/s, delivered in bursts of three (30 ms of network jitter)
     clock = Clock()

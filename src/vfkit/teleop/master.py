@@ -17,13 +17,17 @@ never jumps. Rate devices (keyboard, SpaceMouse, gamepad) integrate their veloci
 virtual handle pose (:class:`RateMaster`) and go through the same path.
 
 Watchdog: when no valid sample has arrived for ``timeout`` s the link trips: zero twist,
-zero force, ``watchdog == "tripped"``; motion resumes only after the operator releases and
-presses engage again (false → true) once samples flow again. With ``hold_after`` set (below
-``timeout``), a shorter silence first *holds*: from ``hold_after`` s after the last sample
-the commanded twist is zero at once (what was left of the last step is dropped, so nothing
-moves afterwards that the operator did not move again), and it resumes by itself when
-samples flow again — the link of a master whose sender can be late without
-its operator being gone (the browser page: its process shares the CPU with the browser).
+zero force, ``watchdog == "tripped"``. The bound grows with the jitter of the arrivals, as a
+network's queues make it (``adapt_to_jitter``): ``timeout`` + 2 × (p99 − median of the
+intervals between arrivals over the last 2 s), never beyond ``timeout_max`` (0.25 s); a
+steady delay leaves the intervals, and so the bound, as they are. After a trip motion
+resumes only after the operator releases and presses engage again (false → true) once
+samples flow again. With ``hold_after`` set (below ``timeout``), a shorter silence first
+*holds*: from ``hold_after`` s after the last sample the commanded twist is zero at once
+(what was left of the last step is dropped, so nothing moves afterwards that the operator
+did not move again), and it resumes by itself when samples flow again — the link of a master
+whose sender can be late without its operator being gone (the browser page: its process
+shares the CPU with the browser).
 
 Samples are screened before use; rejected ones are counted by reason in :attr:`dropped`
 and never move the robot: non-finite or non-rigid poses, translations beyond ``workspace``,
@@ -73,6 +77,12 @@ class MasterConfig(ConfigModel):
         tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]
     ] = R_OMEGA_TO_ROBOT
     timeout: float = Field(0.05, gt=0.0, le=10.0)  # s without a valid sample: watchdog trips
+    # the bound grows with the arrivals' measured jitter (never with a steady delay, which
+    # leaves the intervals as they are): timeout + JITTER_FACTOR × (p99 − median of the
+    # intervals between arrivals over the last JITTER_WINDOW s), never beyond timeout_max
+    # (or the timeout itself, where that is longer)
+    adapt_to_jitter: bool = True
+    timeout_max: float = Field(0.25, gt=0.0, le=10.0)  # s, the hard maximum of the bound
     # s without a valid sample from which the twist holds at zero, not latched (None: no hold
     # stage, the watchdog alone); below timeout
     hold_after: float | None = Field(None, gt=0.0, le=10.0)
@@ -111,6 +121,11 @@ class MasterConfig(ConfigModel):
 
 #: Consistent out-of-skew samples in a row that re-base the sender's clock.
 SKEW_RUN = 5
+#: The adaptive watchdog: the arrivals' jitter is measured over the last this many s ...
+JITTER_WINDOW = 2.0
+#: ... (at least this many intervals), re-estimated this often (s), and the bound is the
+#: timeout plus this many times it (p99 − median of the intervals).
+JITTER_MIN_INTERVALS, JITTER_EVERY, JITTER_FACTOR = 20, 0.25, 2.0
 #: The low-pass's tail after the last step (m/s, rad/s per component) below which the
 #: command is exactly zero: an exponential never reaches it, and a fixture's K_a or a
 #: controller downstream must not turn what is left into motion.
@@ -176,6 +191,11 @@ class MasterLink:
         self._skew_run: list[float] = []  # offsets of consecutive out-of-skew samples
         self._agreed = 0  # samples that agreed with the baseline since it was taken
         self.latency: collections.deque = collections.deque(maxlen=100_000)  # s
+        #: s, the watchdog's bound now: the timeout, grown with the measured jitter
+        self.bound = c.timeout
+        self.jitter = 0.0  # s, the arrivals' p99 − median interval over JITTER_WINDOW
+        self._arrivals: collections.deque = collections.deque(maxlen=4096)
+        self._jitter_at = -math.inf
 
     # ------------------------------------------------------------------ input side
     def push(self, sample: MasterSample, arrival: float | None = None) -> None:
@@ -261,6 +281,26 @@ class MasterLink:
         self._out[:] = 0.0
         self._left = 0.0
 
+    def _measure_jitter(self, arrival: float) -> None:
+        """The watchdog's bound from the arrivals' jitter (MasterConfig.adapt_to_jitter):
+        re-estimated every JITTER_EVERY s over the last JITTER_WINDOW s of arrivals."""
+        c = self.cfg
+        if not c.adapt_to_jitter:
+            return
+        a = self._arrivals
+        a.append(arrival)
+        while a and a[0] < arrival - JITTER_WINDOW:
+            a.popleft()
+        if arrival - self._jitter_at < JITTER_EVERY:
+            return
+        self._jitter_at = arrival
+        if len(a) <= JITTER_MIN_INTERVALS:
+            return
+        d = np.diff(np.fromiter(a, dtype=float, count=len(a)))
+        p50, p99 = np.percentile(d, (50.0, 99.0))
+        self.jitter = max(float(p99 - p50), 0.0)
+        self.bound = min(c.timeout + JITTER_FACTOR * self.jitter, max(c.timeout_max, c.timeout))
+
     def _apply(self, s: MasterSample, arrival: float, now: float) -> None:
         why = self._screen(s, arrival)
         if why is not None:
@@ -271,6 +311,7 @@ class MasterLink:
             return
         self.accepted += 1
         self._last_arrival = arrival
+        self._measure_jitter(arrival)
         rising = s.engage and not self._engage_in
         if (self._tripped or self._held) and rising:  # flowing again, and re-engaged
             self._tripped = self._held = False
@@ -368,7 +409,7 @@ class MasterLink:
             s, arrival = self._inbox.popleft()
             self._apply(s, arrival, now)
         silent = now - self._last_arrival
-        if silent > self.cfg.timeout and not self._tripped:
+        if silent > self.bound and not self._tripped:
             if self._last is not None:
                 self._tripped = True
                 self.trip_reason = "watchdog timeout"
