@@ -46,6 +46,18 @@ def test_jitter_keeps_the_order_and_loss_stalls_everything_behind_it_without_dro
     assert out[-1] < 5000 and set(np.unique(out)).issubset(set(np.arange(5000.0)))
 
 
+def test_the_wall_clock_delay_lets_messages_through_in_order_after_their_delay():
+    from vfkit.teleop.delay import WallDelay
+
+    w = WallDelay(delay=0.05, jitter=0.03, seed=2)
+    times = np.arange(0.0, 2.0, 0.004) + 100.0
+    rel = np.array([w.release_at(t) for t in times])
+    assert np.all(np.diff(rel) >= 0.0) and np.all(rel >= times + 0.02 - 1e-12)
+    lossy = WallDelay(delay=0.01, loss=0.05, seed=3)
+    rel = np.array([lossy.release_at(t) for t in times])
+    assert lossy.stalls > 10 and (rel - times).max() >= 0.2  # a resend holds up the rest
+
+
 def test_a_measured_trace_is_read_and_bad_settings_are_refused(tmp_path):
     f = tmp_path / "rtt.csv"
     f.write_text("time_s,delay_ms\n0,100\n1,300\n")

@@ -343,3 +343,48 @@ def wait_for(pred, timeout=5.0):
     while not pred():
         assert time.monotonic() - t0 < timeout, "condition not reached"
         time.sleep(0.02)
+
+
+def _wait_rtt(st, timeout=20.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        n = st.status().get("network") or {}
+        if n.get("rtt_ms") is not None:
+            return n
+        time.sleep(0.05)
+    raise AssertionError(f"no round trip measured: {st.status().get('network')}")
+
+
+def test_the_round_trip_is_measured_by_echo_and_an_emulated_network_delays_both_ways(station):
+    """The station pings its clients and vfkit's client answers: on loopback the round trip
+    is a few ms; behind `--net-delay 120` (half each way, in the network process) it is the
+    emulated 120 ms, shown in the status that the client itself receives, and a pose sent
+    then moves the tool no sooner than half of it later."""
+    st, port = station
+    cli = IGTLClient(port=port)
+    try:
+        n = _wait_rtt(st)
+        assert n["rtt_ms"] < 60.0 and n["emulated"] is None and n["echoes"] >= 1
+    finally:
+        cli.close()
+    em = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.3))
+    net = em.serve_igtl(port=0, rate=250.0, netem={"round_trip": 0.12, "loss": 0.0})
+    th = threading.Thread(target=em.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    cli = IGTLClient(port=net.port)
+    try:
+        n = _wait_rtt(em)
+        assert 118.0 <= n["rtt_ms"] < 250.0
+        assert n["emulated"]["round_trip"] == 0.12 and n["emulated"]["stalls"] == 0
+        t0 = time.monotonic()
+        while (cli.status() or {}).get("network", {}).get("rtt_ms") is None:
+            assert time.monotonic() - t0 < 10.0
+            time.sleep(0.05)
+        assert cli.status()["network"]["emulated"]["round_trip"] == 0.12
+        with pytest.raises(ValueError, match="loss must be in"):
+            em.serve_igtl(port=0, netem={"loss": 0.9})
+    finally:
+        cli.close()
+        em.stop()
+        th.join(timeout=10)
+        em.close()

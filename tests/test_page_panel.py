@@ -85,6 +85,12 @@ def test_the_readouts_say_what_each_number_is_in_mm_and_n():
     on = _status(fault="emergency stop requested", constraints={"active": ["ball"]})
     first = _readouts(on, np.zeros(3), None, None).split("  \n")[0]
     assert "the constraints stay on (ball)" in first  # an e-stop leaves them as they were
+    assert "Network" not in text  # no OpenIGTLink link served
+    em = {"round_trip": 0.12, "jitter": 0.02, "loss": 0.01, "trace": None, "stalls": 3}
+    net = _status(network={"rtt_ms": 123.4, "emulated": em}, watchdog_bound_ms=71.0)
+    line = _readouts(net, np.zeros(3), None, None).replace("**", "")
+    assert "Network round trip 123 ms · emulated: 120 ms ± 10, loss 1.0 %, 3 stalls" in line
+    assert "watchdog 71 ms" in line
 
 
 def test_the_help_names_the_active_fixture():

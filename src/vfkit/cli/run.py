@@ -71,6 +71,29 @@ def _cmd_run(a: argparse.Namespace) -> int:
     return 0
 
 
+def _netem(a: argparse.Namespace) -> dict:
+    """The emulated network of --net-delay/--net-jitter/--net-loss/--net-trace, as
+    serve_igtl's ``netem`` (none when no flag is given)."""
+    if a.net_delay is None and a.net_jitter is None and a.net_loss is None and not a.net_trace:
+        return {}
+    trace = None
+    if a.net_trace and a.net_delay is not None:
+        raise ValueError(
+            "--net-trace replays a measured round trip instead of --net-delay: give one"
+        )
+    if a.net_trace:
+        from vfkit.teleop.delay import load_trace
+
+        trace = load_trace(a.net_trace).tolist()  # ValueError names the line
+    netem = {
+        "round_trip": 1e-3 * (a.net_delay or 0.0),
+        "jitter": 1e-3 * (a.net_jitter or 0.0),
+        "loss": a.net_loss or 0.0,
+        "trace": trace,
+    }
+    return {"netem": netem}
+
+
 def _serve_both(
     st: Any, a: argparse.Namespace, access: dict, say: Callable[[str], None]
 ) -> tuple[Any, Any]:
@@ -88,6 +111,7 @@ def _serve_both(
                 rate=a.stream_rate,
                 max_clients=a.igtl_max_clients,
                 allow=a.igtl_allow,
+                **_netem(a),
             )
         except BaseException as e:  # noqa: BLE001 - raised below, in the caller's thread
             got["error"] = e
@@ -355,6 +379,36 @@ def _station_igtl_args(st: argparse.ArgumentParser) -> None:
         default=8,
         help="OpenIGTLink connections at once (default 8); a newcomer beyond them displaces "
         "one that has not yet sent a valid message, or is refused",
+    )
+    st.add_argument(
+        "--net-delay",
+        type=_bounded(0.0, 10_000.0, "ms"),
+        default=None,
+        metavar="MS",
+        help="emulate a network on the OpenIGTLink link: this round trip (ms), half each "
+        "way, in the network process (docs/teleop.md)",
+    )
+    st.add_argument(
+        "--net-jitter",
+        type=_bounded(0.0, 10_000.0, "ms"),
+        default=None,
+        metavar="MS",
+        help="the emulated round trip's spread (ms): each way's delay varies uniformly by "
+        "± half of it, samples kept in order",
+    )
+    st.add_argument(
+        "--net-loss",
+        type=_bounded(0.0, 0.49, "(a probability)"),
+        default=None,
+        metavar="P",
+        help="the emulated loss per message each way: TCP resends it 200 ms later and what "
+        "follows waits behind it (nothing is dropped)",
+    )
+    st.add_argument(
+        "--net-trace",
+        default=None,
+        metavar="FILE.csv",
+        help="replay a measured round trip: rows of time_s, delay_ms (instead of --net-delay)",
     )
     st.add_argument(
         "--stream-rate",

@@ -176,11 +176,33 @@ def _readouts(
         f"{1e-3 * loop['period_max_us_1s']:.2f} ms in the last second (nominal "
         f"{1e-3 * loop.get('nominal_us', 1000.0):.2f}) · {loop['missed']} missed deadlines "
         "(ticks that started a whole period late)",
+        *_network_line(s.get("network"), s.get("watchdog_bound_ms")),
         f"**Mode** {mode} · **master** {s['master']}"
         + (f" · **recording** `{s['recording']}`" if s["recording"] else "")
         + (f" · {s['dropped']} master samples dropped" if s["dropped"] else ""),
     ]
     return "  \n".join(lines)
+
+
+def _network_line(n: dict | None, bound_ms: float | None) -> list[str]:
+    """OpenIGTLink's link (markdown, one line or none): the round trip measured by echo, the
+    emulated network if any, and the watchdog's bound."""
+    if not n or (n.get("rtt_ms") is None and n.get("emulated") is None):
+        return []
+    rtt = n.get("rtt_ms")
+    text = "**Network** round trip " + ("- (no echo yet)" if rtt is None else f"{rtt:.0f} ms")
+    em = n.get("emulated")
+    if em:
+        what = (
+            "a replayed trace"
+            if em.get("trace")
+            else f"{1e3 * em.get('round_trip', 0.0):.0f} ms ± {0.5e3 * em.get('jitter', 0.0):.0f}"
+        )
+        text += f" · emulated: {what}, loss {100 * em.get('loss', 0.0):.1f} %"
+        text += f", {em.get('stalls', 0)} stalls"
+    if bound_ms is not None:
+        text += f" · watchdog {bound_ms:.0f} ms"
+    return [text]
 
 
 def clearance_text(name: str, c: dict) -> str | None:

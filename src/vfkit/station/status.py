@@ -79,6 +79,9 @@ class StationStatusReport:
             # the watchdog's bound now (the timeout grown with the arrivals' jitter) and it
             "watchdog_bound_ms": round(1e3 * self.link.bound, 1),
             "jitter_ms": round(1e3 * self.link.jitter, 2),
+            # OpenIGTLink's link: the round trip by echo, the emulated network (None: no
+            # OpenIGTLink served)
+            "network": None if self._net is None else self._net.network(),
             "trip_reason": self.link.trip_reason,  # the last trip's: watchdog timeout, a jump
             # the master went quiet for its hold_after (the page: 0.25 s): the arm holds
             "holding": bool(self.link.holding),

@@ -77,12 +77,10 @@ class DelayLine:
         """Put this tick's ``sample`` (width,) in; the newest sample that has arrived comes
         out (a view, valid until the next step)."""
         k = self._k
-        d = self.delay_at(k * self.dt)
-        if self.jitter > 0.0:
-            d = max(0.0, d + self.jitter * (2.0 * self._rng.random() - 1.0))
-        if self.loss > 0.0 and self._rng.random() < self.loss:
-            d += self.rto
-            self.stalls += 1
+        d, stalled = draw_delay(
+            self._rng, self.delay_at(k * self.dt), self.jitter, self.loss, self.rto
+        )
+        self.stalls += stalled
         arrival = max(self._last_arrival, k + int(round(d / self.dt)))
         self._last_arrival = arrival
         self._queue.append((arrival, k, np.array(sample, dtype=float)))
@@ -94,6 +92,53 @@ class DelayLine:
         self.age = (k - self._sent) * self.dt
         self._k = k + 1
         return self.out
+
+
+def draw_delay(
+    rng: np.random.Generator, delay: float, jitter: float, loss: float, rto: float
+) -> tuple[float, bool]:
+    """One message's delay (s): ``delay`` spread uniformly by ± ``jitter`` (floored at 0),
+    plus ``rto`` where its segment is lost (probability ``loss``); and whether it was."""
+    d = delay
+    if jitter > 0.0:
+        d = max(0.0, d + jitter * (2.0 * rng.random() - 1.0))
+    lost = loss > 0.0 and rng.random() < loss
+    return (d + rto if lost else d), bool(lost)
+
+
+class WallDelay:
+    """One direction of an emulated link in wall-clock time (the live station's network
+    process): :meth:`release_at` gives the time a message that arrives at ``now`` (s,
+    the process's monotonic clock) is let through, in order and with the delay, jitter,
+    loss and trace of :class:`DelayLine` (the trace's times from the first message)."""
+
+    def __init__(
+        self,
+        delay: float = 0.0,
+        jitter: float = 0.0,
+        loss: float = 0.0,
+        trace: np.ndarray | None = None,
+        seed: int = 0,
+        rto: float = RTO_S,
+    ) -> None:
+        self._line = DelayLine(1, 1e-3, delay, jitter, loss, trace, seed, rto=rto)
+        self._t0: float | None = None
+        self._last = -math.inf
+
+    @property
+    def stalls(self) -> int:
+        """Retransmission stalls so far."""
+        return self._line.stalls
+
+    def release_at(self, now: float) -> float:
+        """When the message arriving at ``now`` s is let through (≥ now, ≥ the last one's)."""
+        ln = self._line
+        if self._t0 is None:
+            self._t0 = now
+        d, stalled = draw_delay(ln._rng, ln.delay_at(now - self._t0), ln.jitter, ln.loss, ln.rto)
+        ln.stalls += stalled
+        self._last = max(self._last, now + d)
+        return self._last
 
 
 def _checked_trace(trace) -> np.ndarray:

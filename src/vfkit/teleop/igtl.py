@@ -684,6 +684,8 @@ class IGTLClient:
         try:
             while not self._closed:
                 msg, _ = read_message(self.sock)
+                if msg is not None and msg.device_name == "StationPing":
+                    self._echo(msg)  # the station's round trip (it measures; we answer)
                 if msg is not None:
                     self.latest[msg.device_name] = msg
                     self.received += 1
@@ -691,6 +693,13 @@ class IGTLClient:
                         self.on_message(msg)
         except (ProtocolError, ConnectionError, OSError, ValueError):
             pass  # closed (a closed socket has no descriptor to wait on)
+
+    def _echo(self, msg: MessageBase) -> None:
+        """Answer a ``StationPing`` with a ``StationPong`` of the same JSON at once."""
+        try:
+            self.send(string_message("StationPong", json.loads(msg.string)))
+        except (ValueError, AttributeError, OSError):
+            pass
 
     def send(self, data: bytes) -> None:
         with self._send_lock:  # whole messages, whichever thread sends

@@ -47,8 +47,14 @@ NET_DROPS = (
 )
 _STATUS_BYTES = 16384
 # snapshot layout (float64): seq, t_snap, q (6), force (3), status length, connected,
-# stream frames dropped for newer ones, connections accepted in all
-_SNAP = 15
+# stream frames dropped for newer ones, connections accepted in all, the last round trip
+# measured by echo (s; NaN before one), echoes received, retransmission stalls emulated
+_SNAP = 18
+#: The station pings its OpenIGTLink clients this often (s) for the round trip: a
+#: ``StationPing`` STRING {"n": nonce, "t": send time}; a client answers ``StationPong`` with
+#: the same JSON (vfkit's IGTLClient and master-sim do), and the answer of an unknown nonce
+#: is ignored.
+PING_EVERY = 0.5
 _CMD_SLOTS, _CMD_BYTES = 64, 65536  # the command ring: JSON texts (a contour fits), one per slot
 
 
@@ -248,7 +254,12 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
     ch = Channel(name)
+    ch.snap[15:18] = (np.nan, 0.0, 0.0)
     lock = threading.Lock()
+    opts = dict(options)
+    netem = opts.pop("netem", None)
+    emu = None if netem is None else Emulation(netem)
+    pings: dict[int, float] = {}  # nonce -> send time, the last few
 
     def on_command(command: dict, arrival: float) -> None:  # through the loop's mode machine
         ch.put_command(command)
@@ -269,19 +280,33 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
         on_owner_gone=lambda arrival: ch.put(OWNER_GONE, arrival),
     )
 
-    def on_message(msg, arrival, conn):
+    def handle(msg, arrival, conn):
         with lock:  # one reader thread per connection; one writer into the ring
+            if msg.device_name == "StationPong" and msg.message_type == "STRING":
+                _pong(msg, arrival, pings, ch)
+                return
             protocol.handle(msg, arrival, conn)
 
-    def on_disconnect(conn):
+    def gone(conn, arrival):
         with lock:
-            protocol.disconnect(conn, time.monotonic())
+            protocol.disconnect(conn, arrival)
+
+    def on_message(msg, arrival, conn):
+        if emu is None:
+            handle(msg, arrival, conn)
+        else:  # let through after the emulated delay, in order (the dispatcher thread)
+            emu.inbound(arrival, lambda t, m, c: handle(m, t, c), msg, conn)
+
+    def on_disconnect(conn):
+        if emu is None:
+            gone(conn, time.monotonic())
+        else:  # after what it sent before it went
+            emu.inbound(time.monotonic(), lambda t, c: gone(c, t), conn)
 
     def on_drop(reason):
         with lock:
             ch.drop(reason)
 
-    opts = dict(options)
     if opts.get("allow") is not None:
         opts["allow"] = parse_allow(opts["allow"])
     try:
@@ -295,6 +320,8 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
     nxt = time.perf_counter()
     latency: list[float] = []
     last = -1.0
+    next_ping, nonce = time.monotonic(), 0
+    send = server.send if emu is None else emu.outbound(server.send)
     try:
         while True:
             if select.select([sys.stdin], [], [], 0)[0]:
@@ -312,19 +339,154 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
                     + string_message("MasterForce", {"force": [float(x) for x in f]})
                     + text_message("StationStatus", status)
                 )
-                server.send(data)
+                now = time.monotonic()
+                if now >= next_ping:  # the round trip by echo (PING_EVERY)
+                    nonce += 1
+                    with lock:
+                        pings[nonce] = now
+                        for old in [n for n in pings if n < nonce - 8]:
+                            del pings[old]
+                    data += string_message("StationPing", {"n": nonce, "t": now})
+                    next_ping = now + PING_EVERY
+                send(data)
                 if t != last:
                     latency.append(time.perf_counter() - t)
                     last = t
+            if emu is not None:
+                emu.flush()
+                ch.snap[17] = emu.stalls
             nxt += period
             time.sleep(max(0.0, nxt - time.perf_counter()))
     finally:
+        if emu is not None:
+            emu.close()
         server.close()
         try:
             print(json.dumps(latency[-100_000:]), flush=True)
         except BrokenPipeError:  # the parent is gone already
             pass
         ch.close()
+
+
+def _checked_netem(netem: dict) -> dict:
+    """An emulated network's settings, checked: round trip and jitter in [0, 10] s, loss in
+    [0, 0.5), a trace of (time s, round trip s) rows with increasing times."""
+    import math
+
+    out = {}
+    for k in ("round_trip", "jitter"):
+        v = float(netem.get(k, 0.0))
+        if not (math.isfinite(v) and 0.0 <= v <= 10.0):
+            raise ValueError(f"the emulated network's {k} must be in [0, 10] s, got {v!r}")
+        out[k] = v
+    loss = float(netem.get("loss", 0.0))
+    if not (math.isfinite(loss) and 0.0 <= loss < 0.5):
+        raise ValueError(f"the emulated network's loss must be in [0, 0.5), got {loss!r}")
+    out["loss"] = loss
+    tr = netem.get("trace")
+    if tr is not None:
+        from vfkit.teleop.delay import _checked_trace
+
+        tr = _checked_trace(tr).tolist()
+    out["trace"] = tr
+    out["seed"] = int(netem.get("seed", 0))
+    return out
+
+
+def _pong(msg, arrival: float, pings: dict, ch: Channel) -> None:
+    """A client's answer to a ``StationPing``: the round trip, kept if its nonce is one the
+    station sent (anything else is ignored)."""
+    try:
+        d = json.loads(msg.string)
+        sent = pings.pop(int(d["n"]))
+    except (ValueError, KeyError, TypeError):
+        return
+    rtt = arrival - sent
+    if 0.0 <= rtt < 60.0:
+        ch.snap[15] = rtt
+        ch.snap[16] += 1
+
+
+class Emulation:
+    """The emulated network of ``vfkit station --net-delay/--net-jitter/--net-loss/
+    --net-trace`` in the network process, both directions: what arrives is let through to
+    the protocol after its delay, in order, by a dispatcher thread; what is sent waits in a
+    queue until its time (:class:`~vfkit.teleop.delay.WallDelay`, half the round trip each
+    way). ``netem``: {"round_trip": s, "jitter": s, "loss": p, "trace": [[t s, round trip
+    s], ...] or None, "seed": int}."""
+
+    def __init__(self, netem: dict) -> None:
+        import collections
+        import threading
+
+        from vfkit.teleop.delay import WallDelay
+
+        half = 0.5 * float(netem.get("round_trip", 0.0))
+        jit, loss = 0.5 * float(netem.get("jitter", 0.0)), float(netem.get("loss", 0.0))
+        tr = netem.get("trace")
+        trace = None if tr is None else np.asarray(tr, dtype=float) * [1.0, 0.5]
+        seed = int(netem.get("seed", 0))
+        self._in = WallDelay(half, jit, loss, trace, seed)
+        self._out = WallDelay(half, jit, loss, trace, seed + 1)
+        self._inq: collections.deque = collections.deque()
+        self._outq: collections.deque = collections.deque()
+        self._cv = threading.Condition()
+        self._stop = False
+        self._thread = threading.Thread(target=self._dispatch, name="netem", daemon=True)
+        self._thread.start()
+
+    @property
+    def stalls(self) -> int:
+        """Retransmission stalls emulated, both directions."""
+        return self._in.stalls + self._out.stalls
+
+    def inbound(self, arrival: float, fn, *args) -> None:
+        """``fn(release, *args)`` once the emulated delay of a message arriving at ``arrival``
+        has passed (the message's arrival is then its release)."""
+        with self._cv:
+            self._inq.append((self._in.release_at(arrival), fn, args))
+            self._cv.notify()
+
+    def _dispatch(self) -> None:
+        while True:
+            with self._cv:
+                while not self._inq and not self._stop:
+                    self._cv.wait()
+                if self._stop:
+                    return
+                due = self._inq[0][0]
+                wait = due - time.monotonic()
+                if wait > 0.0:
+                    self._cv.wait(wait)  # a newer message is later still: the head stays
+                    continue
+                release, fn, args = self._inq.popleft()
+            try:
+                fn(release, *args)
+            except Exception:  # noqa: BLE001 - one message never stops the network process
+                pass
+
+    def outbound(self, send):
+        """A ``send(data)`` that queues ``data`` until its emulated delay has passed."""
+
+        def queued(data: bytes) -> None:
+            self._outq.append((self._out.release_at(time.monotonic()), data, send))
+            self.flush()
+
+        return queued
+
+    def flush(self) -> None:
+        """Send what is due."""
+        now = time.monotonic()
+        q = self._outq
+        while q and q[0][0] <= now:
+            _, data, send = q.popleft()
+            send(data)
+
+    def close(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify()
+        self._thread.join(2.0)
 
 
 class NetProcess:
@@ -345,6 +507,10 @@ class NetProcess:
 
             parse_allow(server_options["allow"])  # a bad entry fails here, with its name
             server_options["allow"] = [str(a) for a in server_options["allow"]]
+        self.netem = server_options.get("netem")  # the emulated network, or None
+        if self.netem is not None:
+            self.netem = _checked_netem(self.netem)
+            server_options["netem"] = self.netem
         self.channel = Channel()
         args = [sys.executable, "-m", "vfkit.teleop.netproc", self.channel.name, host, str(port)]
         args += [repr(float(rate)), json.dumps(plant_config), json.dumps(server_options)]
@@ -383,6 +549,26 @@ class NetProcess:
     def accepted(self) -> int:
         """Connections accepted in all."""
         return self._stats[1] if self._closed else int(self.channel.snap[14])
+
+    @property
+    def round_trip(self) -> float | None:
+        """The last round trip (s) measured by echo (``StationPing``/``StationPong``), None
+        before a client has answered one."""
+        v = float("nan") if self._closed else float(self.channel.snap[15])
+        return None if not np.isfinite(v) else v
+
+    def network(self) -> dict:
+        """The link for the status: the round trip by echo (ms), the echoes, and the emulated
+        network (None: not emulated) with its retransmission stalls."""
+        rtt = self.round_trip
+        live = not self._closed
+        return {
+            "rtt_ms": None if rtt is None else round(1e3 * rtt, 1),
+            "echoes": int(self.channel.snap[16]) if live else 0,
+            "emulated": None
+            if self.netem is None
+            else {**self.netem, "stalls": int(self.channel.snap[17]) if live else 0},
+        }
 
     @property
     def drops(self) -> np.ndarray:
