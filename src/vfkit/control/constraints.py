@@ -154,17 +154,12 @@ class ConstraintLayer:
         return qd
 
     def _keep_shares(self, J, P, A, lam, spans) -> None:
-        """Keep what :meth:`shares` needs of this QP: a few µs here, the solve for the
-        shares only when they are read."""
-        if lam is None or not lam.any():
+        """Keep what :meth:`shares` needs of this QP (three small copies: the shares are
+        solved only when they are read)."""
+        if lam is None:
             self._share_in = None
             return
-        g = {}
-        for name, i, j in spans:
-            lk = lam[i:j]
-            if lk.any():  # only a constraint whose rows bind has a share
-                g[name] = A[i:j].T @ lk
-        self._share_in = (P.copy(), J[:3].copy(), g)  # one assignment: read whole or not
+        self._share_in = (P.copy(), J[:3].copy(), A.copy(), lam, spans)  # read whole or not
 
     def shares(self) -> dict[str, np.ndarray]:
         """Each constraint's share (3,) m/s of the tool velocity the last tick's QP took
@@ -176,10 +171,12 @@ class ConstraintLayer:
         out = {name: np.zeros(3) for name in list(self.constraints)}
         kept = self._share_in
         if kept is not None:
-            P, Jv, g = kept
+            P, Jv, A, lam, spans = kept
             M = np.linalg.solve(P, Jv.T)  # (n, 3): P⁻¹ J_vᵀ (P is symmetric)
-            for name, gk in g.items():
-                out[name] = -(gk @ M)
+            for name, i, j in spans:
+                lk = lam[i:j]
+                if j > i and lk.any():  # only a constraint whose rows bind has a share
+                    out[name] = -((A[i:j].T @ lk) @ M)
         return out
 
     def _qp(self, P, q, A, b, warm=None):
