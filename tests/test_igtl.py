@@ -264,6 +264,12 @@ def test_a_plain_pyigtl_client_and_master_sim_drive_the_station(station):
     res = run_master_sim(seconds=2.0, port=port, rate=250.0)
     assert res["poses_sent"] > 300 and res["messages_received"] > 100
     assert res["status"]["mode"] == "task"
+    from vfkit.teleop.hand import HandParams
+
+    # master-sim --hand: a simulated device held by the simulated arm, feeling MasterForce
+    held = run_master_sim(seconds=2.0, port=port, rate=250.0, hand=HandParams())
+    assert held["poses_sent"] > 300 and held["status"]["mode"] == "task"
+    assert held["hand_energy_j"] > 0.0 and held["hand_energy_min_j"] >= -1e-3
 
 
 def test_the_in_process_server_drives_a_station_too():

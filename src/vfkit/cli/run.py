@@ -284,8 +284,19 @@ def _cmd_master_sim(a: argparse.Namespace) -> int:
 
     say = None if a.json else (lambda m: print(f"… {m}", file=sys.stderr, flush=True))
     try:
+        hand = None
+        if a.hand:
+            from vfkit.teleop.hand import HandParams
+
+            hand = HandParams()
         res = run_master_sim(
-            a.seconds, a.host, a.port, a.rate, hand_stiffness=a.hand_stiffness, progress=say
+            a.seconds,
+            a.host,
+            a.port,
+            a.rate,
+            hand_stiffness=a.hand_stiffness,
+            progress=say,
+            hand=hand,
         )
     except ConnectionRefusedError:
         raise OSError(111, f"no station listening on {a.host}:{a.port}") from None
@@ -528,6 +539,13 @@ def _add_master_sim(sub: argparse._SubParsersAction) -> None:
         type=_bounded(1.0, 1e5, "N/m"),
         default=300.0,
         help="the simulated hand's grip on the handle, N/m (300)",
+    )
+    ms.add_argument(
+        "--hand",
+        action="store_true",
+        help="a simulated device (0.2 kg handle) held by a simulated arm (mass-spring-damper, "
+        "van Beek et al. 2015) that feels MasterForce, instead of --hand-stiffness's spring; "
+        "reports the energy the hand put in (docs/teleop.md)",
     )
     ms.add_argument("--json", action="store_true", help="print one JSON object")
     ms.set_defaults(func=_cmd_master_sim)

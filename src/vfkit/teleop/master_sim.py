@@ -46,8 +46,13 @@ def run_master_sim(
     hand_stiffness: float = 300.0,
     engage_after: float = 0.2,
     progress: Callable[[str], None] | None = None,
+    hand=None,
 ) -> dict:
-    """Drive a station for ``seconds``; returns what was sent and felt."""
+    """Drive a station for ``seconds``; returns what was sent and felt. ``hand`` (a
+    :class:`~vfkit.teleop.hand.HandParams`): the handle is a simulated device held by a
+    simulated arm (:mod:`vfkit.teleop.hand`) whose intent traces the path and which feels
+    the ``MasterForce`` (in place of the spring of ``hand_stiffness``); the result then has
+    the energy the hand put into the device, its lowest value over the run."""
     if not (math.isfinite(rate) and 1.0 <= rate <= 2000.0):
         raise ValueError(f"rate must be in [1, 2000] Hz, got {rate!r}")
     if not (math.isfinite(hand_stiffness) and hand_stiffness > 0):
@@ -63,6 +68,11 @@ def run_master_sim(
     engaged = False
     last_say = t0
     give = np.zeros(3)  # m, how far the hand has yielded to the force
+    device = None
+    if hand is not None:
+        from vfkit.teleop.hand import HandDevice
+
+        device = HandDevice(hand, path(0.0))
     last_check, reengaged = t0, 0  # like an operator, the bridge re-engages after a trip
     try:
         cli.buttons(engage=False)
@@ -87,9 +97,12 @@ def run_master_sim(
             # the hand yields to the force through its compliance, smoothly (a first-order
             # lag of HAND_LAG s): the force arrives in steps at the stream rate, a hand
             # does not jump with them (and the station trips on a jump)
-            a = 1.0 - math.exp(-period / HAND_LAG)
-            give += a * (f / hand_stiffness - give)
-            T[:3, 3] = path(max(0.0, t - engage_after)) + give
+            if device is None:
+                a = 1.0 - math.exp(-period / HAND_LAG)
+                give += a * (f / hand_stiffness - give)
+                T[:3, 3] = path(max(0.0, t - engage_after)) + give
+            else:  # the arm moves the handle towards the path; the device renders f
+                T[:3, 3] = _hand_steps(device, path, max(0.0, t - engage_after), period, f)
             cli.pose(T, timestamp=time.time())
             sent += 1
             if progress and now - last_say >= 1.0:
@@ -117,4 +130,27 @@ def run_master_sim(
         "tool_position_m": None if tool is None else tool[:3, 3].tolist(),
         "reengaged": reengaged,
         "status": status,
+        **(
+            {}
+            if device is None
+            else {"hand_energy_min_j": device.energy_min, "hand_energy_j": device.energy}
+        ),
     }
+
+
+#: The simulated hand's integration step (s): a message period is split into steps of at
+#: most this.
+HAND_STEP = 1e-3
+
+
+def _hand_steps(device, path, t: float, period: float, f: np.ndarray) -> np.ndarray:
+    """Advance the hand on the device over one message ``period`` (s) to time ``t`` of the
+    path, the force ``f`` (3,) N held over it: the handle's position (3,) m."""
+    n = max(1, int(math.ceil(period / HAND_STEP)))
+    h = period / n
+    for k in range(n):
+        tk = t - period + (k + 1) * h
+        x_i = path(max(0.0, tk))
+        v_i = (x_i - path(max(0.0, tk - h))) / h
+        device.step(x_i, v_i, f, h)
+    return device.x.copy()
