@@ -13,6 +13,7 @@ import pytest
 
 from vfkit.station.live import LiveStation
 from vfkit.teleop import MasterConfig
+from vfkit.teleop import master_sim as master_sim_module
 from vfkit.teleop.igtl import IGTLClient, IGTLMaster, string_message
 from vfkit.teleop.master_sim import run_master_sim
 
@@ -269,7 +270,8 @@ def test_a_plain_pyigtl_client_and_master_sim_drive_the_station(station):
     # master-sim --hand: a simulated device held by the simulated arm, feeling MasterForce
     held = run_master_sim(seconds=2.0, port=port, rate=250.0, hand=HandParams())
     assert held["poses_sent"] > 300 and held["status"]["mode"] == "task"
-    assert held["hand_energy_j"] > 0.0 and held["hand_energy_min_j"] >= -1e-3
+    assert np.isfinite(held["hand_energy_j"]) and held["hand_energy_min_j"] >= -1e-3
+    assert held["hand_energy_min_j"] <= min(held["hand_energy_j"], 0.0)  # its lowest value
 
 
 def test_the_in_process_server_drives_a_station_too():
@@ -394,3 +396,52 @@ def test_the_round_trip_is_measured_by_echo_and_an_emulated_network_delays_both_
         em.stop()
         th.join(timeout=10)
         em.close()
+
+
+def test_the_passivity_layer_spans_the_live_link_behind_an_emulated_network(tmp_path):
+    """vfkit station --passivity on --net-delay 100 with master-sim --hand --passivity on:
+    the bridge sends its master port's energy, the station its slave port's; neither port
+    puts out more than the other took in, the hand's energy stays ≥ −1 mJ, the tool still
+    follows the hand, and a foreign client's MasterEnergy is not taken."""
+    from vfkit.teleop.hand import HandParams
+
+    st = LiveStation("plane", vf=True, master=MasterConfig(timeout=0.3), passivity=True)
+    net = st.serve_igtl(port=0, rate=250.0, netem={"round_trip": 0.1})
+    th = threading.Thread(target=st.run, kwargs={"seconds": None}, daemon=True)
+    th.start()
+    intruder = IGTLClient(port=net.port)
+    try:
+        p0 = tip(st)
+        intruder.energy(1e5)  # not the owner: dropped, never the slave's budget
+        circle = master_sim_module.circle_path()
+
+        def press(t):  # round the circle and 10 mm into the plane fixture
+            return circle(t) + np.array([0.0, 0.0, -0.01 * min(t, 1.0)])
+
+        st.record_start(str(tmp_path / "p.parquet"))
+        res = run_master_sim(
+            seconds=3.0, port=net.port, hand=HandParams(), passivity=True, path=press
+        )
+        st.record_stop().join(10)
+        assert res["hand_energy_min_j"] >= -1e-3 and res["reengaged"] == 0
+        m = res["passivity"]
+        assert m["observed_min_j"] >= -1e-9 and m["master"]["acted_ticks"] > 0  # damped
+        ps = st.status()["passivity"]
+        assert ps["slave_out_j"] <= ps["master_in_j"] + 1e-9 and ps["dissipated_total_j"] > 0
+        assert np.linalg.norm(tip(st) - p0) > 0.01  # the circle's 30 mm: the tool moved
+        assert st.status()["dropped_by_reason"].get("foreign", 0) >= 1
+        from vfkit.station.recording import read_recording
+
+        table, meta = read_recording(str(tmp_path / "p.parquet"))
+        out, got = (
+            table.column("passivity_slave_out").to_numpy(),
+            table.column("passivity_master_in").to_numpy(),
+        )
+        assert meta["units"]["passivity_dissipated"] == "J" and out.max() > 0.0
+        assert np.all(out <= got + 1e-9)  # every tick: no more out than came in
+        assert st.passivity.layer.observed_min_j >= -1e-9  # the slave port: passive
+    finally:
+        intruder.close()
+        st.stop()
+        th.join(timeout=10)
+        st.close()

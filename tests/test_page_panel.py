@@ -90,7 +90,10 @@ def test_the_readouts_say_what_each_number_is_in_mm_and_n():
     net = _status(network={"rtt_ms": 123.4, "emulated": em}, watchdog_bound_ms=71.0)
     line = _readouts(net, np.zeros(3), None, None).replace("**", "")
     assert "Network round trip 123 ms · emulated: 120 ms ± 10, loss 1.0 %, 3 stalls" in line
-    assert "watchdog 71 ms" in line
+    assert "watchdog 71 ms" in line and "Passivity" not in line
+    ps = {"observed_j": 3e-4, "dissipated_j": 2.8e-3, "dissipated_total_j": 5e-3}
+    line = _readouts(_status(passivity=ps), np.zeros(3), None, None).replace("**", "")
+    assert "Passivity on · observed 0.30 mJ" in line and "5.00 mJ in all" in line
 
 
 def test_the_help_names_the_active_fixture():

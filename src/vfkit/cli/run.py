@@ -236,6 +236,7 @@ def _build_station(a: argparse.Namespace, say: Callable[[str], None]) -> Any:
         master_source=source,
         tissue=a.tissue,
         camera_rate=a.camera_rate,
+        passivity=a.passivity == "on",
     )
     for note in st.start_notes:
         say(f"… {note}")
@@ -297,6 +298,7 @@ def _cmd_master_sim(a: argparse.Namespace) -> int:
             hand_stiffness=a.hand_stiffness,
             progress=say,
             hand=hand,
+            passivity=a.passivity == "on",
         )
     except ConnectionRefusedError:
         raise OSError(111, f"no station listening on {a.host}:{a.port}") from None
@@ -420,6 +422,14 @@ def _station_igtl_args(st: argparse.ArgumentParser) -> None:
         default=None,
         metavar="FILE.csv",
         help="replay a measured round trip: rows of time_s, delay_ms (instead of --net-delay)",
+    )
+    st.add_argument(
+        "--passivity",
+        choices=("on", "off"),
+        default="off",
+        help="the passivity layer's slave port on the OpenIGTLink link (off): for a haptic "
+        "bridge that sends its port's energy (MasterEnergy), as vfkit master-sim --hand "
+        "--passivity on does; a bridge that sends none gets no energy out of the slave",
     )
     st.add_argument(
         "--stream-rate",
@@ -546,6 +556,13 @@ def _add_master_sim(sub: argparse._SubParsersAction) -> None:
         help="a simulated device (0.2 kg handle) held by a simulated arm (mass-spring-damper, "
         "van Beek et al. 2015) that feels MasterForce, instead of --hand-stiffness's spring; "
         "reports the energy the hand put in (docs/teleop.md)",
+    )
+    ms.add_argument(
+        "--passivity",
+        choices=("on", "off"),
+        default="off",
+        help="with --hand, the passivity layer's master port (off): the force damped where "
+        "it would give out more than the station took in (for vfkit station --passivity on)",
     )
     ms.add_argument("--json", action="store_true", help="print one JSON object")
     ms.set_defaults(func=_cmd_master_sim)

@@ -92,6 +92,16 @@ def station_scene() -> Scene:
     return build_scene(data, source="seed_tasks.toml + station_extras.toml")
 
 
+#: A recording's columns with the passivity layer on (J, the session's): the bridge's master
+#: port energy into the link as received, the slave port's in and out, and its dissipation.
+PASSIVITY_COLUMNS = (
+    ("passivity_master_in", "J"),
+    ("passivity_slave_in", "J"),
+    ("passivity_slave_out", "J"),
+    ("passivity_dissipated", "J"),
+)
+
+
 class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatusReport):
     """A station for a person in the loop (see the module docstring)."""
 
@@ -108,6 +118,7 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         master_source: str = "any",
         tissue: str = "plane",
         camera_rate: float = 15.0,
+        passivity: bool = False,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
@@ -211,6 +222,18 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         self._recorder = None
         self._rec_t0: float | None = None
         self.recordings: list = []
+        #: the passivity layer's slave port on the OpenIGTLink link (``passivity``): a
+        #: haptic bridge that owns the master sends its port's energy (``MasterEnergy``) and
+        #: gets the slave port's with its force; None: off
+        self.passivity = None
+        if passivity:
+            from vfkit.teleop.bilateral import SlavePort
+            from vfkit.teleop.passivity import PassivityLayer
+
+            self.passivity = SlavePort(PassivityLayer(True), cc.dt)
+        self._pass_owner = None  # whose session the counts are (a fresh ownership resets)
+        self._energy_rx = 0.0  # J, the owner's master port energy into the link, received
+        self.passivity_dissipated_j = 0.0  # J, over every session so far
 
     def _prepare(self, scene: Scene) -> None:
         R_rm = self.link.R.T  # robot → master, for the fixtures' force output
@@ -266,7 +289,10 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         # the gains as the station runs them (the scene file's, tuned live, and the force
         # feedback's stiffness the station gives a fixture whose file leaves it at 0)
         meta.setdefault("gains", self._read_gains())
-        rec = Recorder(path, meta)
+        # with the passivity layer on: its slave port's energies and what it dissipated (J,
+        # this session's; docs/recording.md)
+        extra = PASSIVITY_COLUMNS if self.passivity is not None else ()
+        rec = Recorder(path, meta, extra=extra)
         self._rec_t0 = None
         self._recorder = rec
 
@@ -357,12 +383,36 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
             self._src_engage[self._owner] = True
             self._owner = None
             self.disengaged_by = "watchdog"  # what the page's banner names
+        port = self.passivity
+        if port is not None and self._owner != self._pass_owner:  # a new session
+            self._new_passivity_session()
         if not self.link.engaged or self.link.holding:
+            if port is not None:  # nothing commanded, nothing held back to give later
+                port.v_cmd[:] = 0.0
+                port.drift[:] = 0.0
             return None  # nobody drives: the arm holds, a fixture's correction included
+        if port is not None and self._owner == "igtl":  # the haptic bridge's link
+            twist = twist.copy()
+            twist[:3] = port.command(twist[:3], self._energy_rx)
         return twist
+
+    def _new_passivity_session(self) -> None:
+        """A new owner of the master (or none): the slave port's counts start again, as the
+        bridge's do at its engage (docs/teleop.md)."""
+        from vfkit.teleop.bilateral import SlavePort
+        from vfkit.teleop.passivity import PassivityLayer
+
+        old = self.passivity
+        self.passivity_dissipated_j += old.layer.slave.dissipated
+        self.passivity = SlavePort(PassivityLayer(True), old.dt)
+        self._energy_rx = 0.0
+        self._pass_owner = self._owner
 
     def _on_tick(self, t: float, plant: PumaPlant, ctrl: Controller) -> None:
         f = self.link.force(ctrl.force_feedback)
+        port = self.passivity
+        if port is not None:
+            port.after(ctrl.force_feedback)
         now = time.perf_counter()
         dt = now - self._last_now
         self._last_now = now
@@ -395,12 +445,21 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
                 "fault" if ctrl.modes.fault is not None else ctrl.modes.mode.value,
                 ctrl.modes.fixture,
                 self.engaged,
+                ()
+                if not rec.extra
+                else (
+                    self._energy_rx,
+                    self.passivity.layer.slave.e_in,
+                    self.passivity.layer.slave.e_out,
+                    self.passivity.layer.slave.dissipated,
+                ),
             )
         out = list(self._channels)
         if self._net is not None and not self._net._closed:
             out.append(self._net.channel)
+        e_in = 0.0 if port is None else port.layer.slave.e_in
         for ch in out:
-            ch.write_snapshot(now, q, f)
+            ch.write_snapshot(now, q, f, e_in)
         self._status_countdown -= 1
         if self._status_countdown <= 0:  # the status text at 50 Hz
             self._win_maxes.append(self._win_max)

@@ -159,7 +159,7 @@ class StationOwnership:
 
     def _poll_net(self) -> None:
         from vfkit.teleop.master import MasterSample
-        from vfkit.teleop.netproc import BUTTONS, OWNER_GONE, POSE
+        from vfkit.teleop.netproc import BUTTONS, ENERGY, OWNER_GONE, POSE
 
         for r in self._net.channel.records():
             kind = r[0]
@@ -171,6 +171,10 @@ class StationOwnership:
                 continue
             if self.master_source not in ("igtl", "any"):
                 self.link.drop("not the selected master")
+                continue
+            if kind == ENERGY:  # the owning bridge's master port energy (the protocol's)
+                if self._owner == "igtl":
+                    self._energy_rx = float(r[2])
                 continue
             if kind == POSE:
                 pose = r[5:21].reshape(4, 4)

@@ -177,6 +177,7 @@ def _readouts(
         f"{1e-3 * loop.get('nominal_us', 1000.0):.2f}) · {loop['missed']} missed deadlines "
         "(ticks that started a whole period late)",
         *_network_line(s.get("network"), s.get("watchdog_bound_ms")),
+        *_passivity_line(s.get("passivity")),
         f"**Mode** {mode} · **master** {s['master']}"
         + (f" · **recording** `{s['recording']}`" if s["recording"] else "")
         + (f" · {s['dropped']} master samples dropped" if s["dropped"] else ""),
@@ -203,6 +204,17 @@ def _network_line(n: dict | None, bound_ms: float | None) -> list[str]:
     if bound_ms is not None:
         text += f" · watchdog {bound_ms:.0f} ms"
     return [text]
+
+
+def _passivity_line(p: dict | None) -> list[str]:
+    """The passivity layer on the OpenIGTLink link (markdown, one line or none)."""
+    if not p:
+        return []
+    return [
+        f"**Passivity** on · observed {1e3 * p['observed_j']:.2f} mJ (the bridge's energy in, "
+        f"less the slave's out) · dissipated {1e3 * p['dissipated_j']:.2f} mJ this session, "
+        f"{1e3 * p['dissipated_total_j']:.2f} mJ in all"
+    ]
 
 
 def clearance_text(name: str, c: dict) -> str | None:

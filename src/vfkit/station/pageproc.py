@@ -304,7 +304,7 @@ class RemoteStation:
         snap = self.ch.read_snapshot()
         if snap is None:
             return
-        _, q, f, text = snap
+        _, q, f, text, _ = snap
         self._q, self._f = q, f
         if text and text != self._text:
             try:

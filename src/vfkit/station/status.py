@@ -64,6 +64,23 @@ class StationStatusReport:
             "force_to_message_us_p99": pct(flat, 99),
         }
 
+    def _passivity_status(self) -> dict | None:
+        """The passivity layer on the OpenIGTLink link: this session's slave port energies
+        (J; the bridge's master port's as received), what it dissipated, and in all."""
+        port = self.passivity
+        if port is None:
+            return None
+        sl = port.layer.slave
+        return {
+            "owner": self._pass_owner,
+            "slave_in_j": sl.e_in,
+            "slave_out_j": sl.e_out,
+            "master_in_j": self._energy_rx,
+            "observed_j": self._energy_rx - sl.e_out,  # ≥ 0 while the link is passive
+            "dissipated_j": sl.dissipated,
+            "dissipated_total_j": self.passivity_dissipated_j + sl.dissipated,
+        }
+
     def status(self) -> dict:
         """The station's status for a client (mode, fixture, engaged, watchdog, counts)."""
         st = self.ctrl.status()
@@ -82,6 +99,7 @@ class StationStatusReport:
             # OpenIGTLink's link: the round trip by echo, the emulated network (None: no
             # OpenIGTLink served)
             "network": None if self._net is None else self._net.network(),
+            "passivity": self._passivity_status(),
             "trip_reason": self.link.trip_reason,  # the last trip's: watchdog timeout, a jump
             # the master went quiet for its hold_after (the page: 0.25 s): the arm holds
             "holding": bool(self.link.holding),

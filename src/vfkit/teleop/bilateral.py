@@ -45,6 +45,42 @@ def _drift_velocity(drift: np.ndarray) -> np.ndarray:
     return v * (DRIFT_SPEED / n) if n > DRIFT_SPEED else v
 
 
+class SlavePort:
+    """The slave's side of the link with its passivity layer: :meth:`command` shapes the
+    velocity received from the master before the controller takes it (the layer's slave
+    controller, with the displacement it held back given back as the energy allows),
+    :meth:`after` counts the port's power after the tick and keeps the force fed back.
+    The simulated link and the live station (``vfkit station --passivity on``) both use it.
+
+    ``layer``: the :class:`~vfkit.teleop.passivity.PassivityLayer` (its master side is the
+    bridge's, at the live station)."""
+
+    def __init__(self, layer: PassivityLayer, dt: float) -> None:
+        self.layer, self.dt = layer, dt
+        self.f = np.zeros(3)  # N, the slave's force fed back at the end of the last tick
+        self.v_cmd = np.zeros(3)  # m/s, this tick's commanded velocity
+        self.e_in_master = 0.0  # J, the master port's E_in as last received
+        #: m, the displacement the slave's passivity controller has held back from what the
+        #: master sent: given back (DRIFT_RATE) as the energy allows, so the slave does not
+        #: drift from the master for good
+        self.drift = np.zeros(3)
+
+    def command(self, v: np.ndarray, e_in_master: float) -> np.ndarray:
+        """The velocity (3,) m/s to command given the master's ``v`` (3,) received and its
+        E_in (J) received with it."""
+        self.e_in_master = e_in_master
+        want = v + _drift_velocity(self.drift)
+        self.v_cmd = self.layer.slave_velocity(want, self.f, e_in_master, self.dt)
+        self.drift += self.dt * (v - self.v_cmd)
+        return self.v_cmd
+
+    def after(self, force: np.ndarray) -> None:
+        """After the tick: count the port's power with the velocity commanded and the force
+        it was shaped against, then keep the tick's ``force`` (3,) N fed back."""
+        self.layer.observe_slave(self.v_cmd, self.f, self.e_in_master, self.dt)
+        self.f = np.array(force, dtype=float)
+
+
 class BilateralLink:
     """The master side, the link and the passivity layer of one run (the module docstring's
     steps 1–4); :meth:`source` is the slave loop's twist source, :meth:`after_tick` its
@@ -78,13 +114,7 @@ class BilateralLink:
         self.dt = dt
         self.x_i = x0.copy()  # the intended hand position (m)
         self.k = 0
-        self._f_slave = np.zeros(3)  # the slave's force fed back at the end of the last tick
-        self._v_cmd = np.zeros(3)
-        #: m, the displacement the slave's passivity controller has held back from what the
-        #: master sent: given back (DRIFT_RATE) as the energy allows, so the slave does not
-        #: drift from the master for good
-        self.drift = np.zeros(3)
-        self._e_in_master = 0.0
+        self.slave = SlavePort(self.layer, dt)
         self._twist = np.zeros(6)
 
     def source(self, t: float, ctrl) -> np.ndarray:
@@ -99,11 +129,7 @@ class BilateralLink:
         v = hand.step(self.x_i, v_i, f, dt)
         layer.observe_master(f, v, e_in_slave, dt)
         out = self.fwd.step(np.concatenate([v, w, [layer.master.e_in]]))
-        self._e_in_master = float(out[6])
-        want = out[:3] + _drift_velocity(self.drift)
-        self._v_cmd = layer.slave_velocity(want, self._f_slave, self._e_in_master, dt)
-        self.drift += dt * (out[:3] - self._v_cmd)
-        self._twist[:3] = self._v_cmd
+        self._twist[:3] = self.slave.command(out[:3], float(out[6]))
         self._twist[3:] = out[3:6]
         self.k += 1
         return self._twist
@@ -111,7 +137,5 @@ class BilateralLink:
     def after_tick(self, ctrl, tip: np.ndarray) -> None:
         """The slave's side after its tick: count its port's power, send its force, energy and
         tool tip back."""
-        layer = self.layer
-        layer.observe_slave(self._v_cmd, self._f_slave, self._e_in_master, self.dt)
-        self._f_slave = np.array(ctrl.force_feedback, dtype=float)
-        self.back.step(np.concatenate([self._f_slave, [layer.slave.e_in], tip]))
+        self.slave.after(ctrl.force_feedback)
+        self.back.step(np.concatenate([self.slave.f, [self.layer.slave.e_in], tip]))

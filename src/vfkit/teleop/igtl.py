@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import ipaddress
 import json
+import math
 import select
 import socket
 import struct
@@ -495,7 +496,9 @@ class MasterProtocol:
     the engage that makes an owner and the disengage that ends one included;
     ``on_command(command, arrival)`` a valid ``StationCommand`` as a station command
     (:func:`station_command`); ``on_owner_gone(arrival)`` the owner's disconnect;
-    ``on_contour(points_m)`` a ``Contour`` POINT/POLYDATA when given; ``on_drop(reason)``
+    ``on_contour(points_m)`` a ``Contour`` POINT/POLYDATA when given; ``on_energy(e_in,
+    arrival)`` the owner's ``MasterEnergy`` {"e_in": J} (the energy its master port has put
+    into the link, for the station's passivity layer) when given; ``on_drop(reason)``
     everything else. Not thread-safe: servers with several readers serialise the calls.
     """
 
@@ -507,9 +510,11 @@ class MasterProtocol:
         on_contour: Callable[[np.ndarray], None] | None = None,
         on_buttons: Callable[[bool, bool, float], None] | None = None,
         on_owner_gone: Callable[[float], None] | None = None,
+        on_energy: Callable[[float, float], None] | None = None,
     ) -> None:
         self.on_pose, self.on_command, self.on_drop = on_pose, on_command, on_drop
         self.on_contour, self.on_buttons, self.on_owner_gone = on_contour, on_buttons, on_owner_gone
+        self.on_energy = on_energy
         self.owner: int | None = None
         self._buttons: dict[int, tuple[bool, bool]] = {}  # per connection: (engage, clutch)
 
@@ -550,6 +555,17 @@ class MasterProtocol:
         elif name == "Contour" and kind in ("POINT", "POLYDATA") and self.on_contour:
             pts = np.asarray(getattr(msg, "positions", getattr(msg, "points", [])), dtype=float)
             self.on_contour(pts * 1e-3)
+        elif name == "MasterEnergy" and kind == "STRING" and self.on_energy is not None:
+            # the owner's master port's energy into the link (J), for the passivity layer
+            d = _json_object(msg.string)
+            e = None if d is None else d.get("e_in")
+            ok = isinstance(e, int | float) and not isinstance(e, bool) and set(d) == {"e_in"}
+            if not ok or not (math.isfinite(e) and 0.0 <= e <= 1e6):
+                self.on_drop("bad MasterEnergy")
+            elif conn != self.owner:
+                self.on_drop("foreign")  # only the owner's energy counts
+            else:
+                self.on_energy(float(e), arrival)
         elif name == "Hello":
             pass  # a listener's keep-alive
         else:
@@ -723,6 +739,20 @@ class IGTLClient:
     def force(self) -> np.ndarray | None:
         m = self.latest.get("MasterForce")
         return None if m is None else np.array(json.loads(m.string)["force"], dtype=float)
+
+    def energy_in(self) -> float:
+        """The station's slave port energy into the link (J) with the newest ``MasterForce``
+        (its passivity layer's, 0 when it has none)."""
+        m = self.latest.get("MasterForce")
+        try:
+            e = float(json.loads(m.string).get("energy_in", 0.0)) if m is not None else 0.0
+        except (ValueError, AttributeError, TypeError):
+            return 0.0
+        return e if math.isfinite(e) and e >= 0.0 else 0.0
+
+    def energy(self, e_in: float) -> None:
+        """Send ``MasterEnergy``: the master port's energy into the link (J) so far."""
+        self.send(string_message("MasterEnergy", {"e_in": float(e_in)}))
 
     def tool(self) -> np.ndarray | None:
         """The newest ``ToolToBase`` (4, 4) in metres."""

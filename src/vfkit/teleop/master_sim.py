@@ -47,12 +47,19 @@ def run_master_sim(
     engage_after: float = 0.2,
     progress: Callable[[str], None] | None = None,
     hand=None,
+    passivity: bool = False,
 ) -> dict:
     """Drive a station for ``seconds``; returns what was sent and felt. ``hand`` (a
     :class:`~vfkit.teleop.hand.HandParams`): the handle is a simulated device held by a
     simulated arm (:mod:`vfkit.teleop.hand`) whose intent traces the path and which feels
     the ``MasterForce`` (in place of the spring of ``hand_stiffness``); the result then has
-    the energy the hand put into the device, its lowest value over the run."""
+    the energy the hand put into the device, its lowest value over the run. ``passivity``
+    (with ``hand``): the passivity layer's master port (:mod:`vfkit.teleop.passivity`):
+    the force rendered is damped where it would give out more than the station's slave port
+    took in (its ``energy_in`` with each ``MasterForce``), and the port's own energy goes to
+    the station (``MasterEnergy``) with each pose; both sides count afresh at each engage."""
+    if passivity and hand is None:
+        raise ValueError("passivity needs the simulated hand (hand=HandParams())")
     if not (math.isfinite(rate) and 1.0 <= rate <= 2000.0):
         raise ValueError(f"rate must be in [1, 2000] Hz, got {rate!r}")
     if not (math.isfinite(hand_stiffness) and hand_stiffness > 0):
@@ -73,7 +80,11 @@ def run_master_sim(
         from vfkit.teleop.hand import HandDevice
 
         device = HandDevice(hand, path(0.0))
+    layer = None
     last_check, reengaged = t0, 0  # like an operator, the bridge re-engages after a trip
+    #: s after an engage before the status is judged: the status it reads left the station
+    #: before the engage arrived (behind a delayed link, up to a round trip before)
+    settle, engaged_at = 0.5, t0
     try:
         cli.buttons(engage=False)
         while True:
@@ -83,14 +94,16 @@ def run_master_sim(
                 break
             if not engaged and t >= engage_after:
                 cli.buttons(engage=True)
-                engaged = True
-            elif engaged and now - last_check >= 0.1:  # tripped: release, engage again
-                last_check = now
+                engaged, engaged_at = True, now
+                layer = _fresh_layer(passivity)
+            elif engaged and now - last_check >= 0.1 and now - engaged_at >= settle:
+                last_check = now  # tripped: release, engage again
                 st = cli.status() or {}
                 if st.get("watchdog") == "tripped" or st.get("owner") is None:
                     cli.buttons(engage=False)
                     cli.buttons(engage=True)
-                    reengaged += 1
+                    reengaged, engaged_at = reengaged + 1, now
+                    layer = _fresh_layer(passivity)  # a new session: both sides count anew
             f = cli.force()
             f = np.zeros(3) if f is None or not np.isfinite(f).all() else f
             forces.append(float(np.linalg.norm(f)))
@@ -102,7 +115,10 @@ def run_master_sim(
                 give += a * (f / hand_stiffness - give)
                 T[:3, 3] = path(max(0.0, t - engage_after)) + give
             else:  # the arm moves the handle towards the path; the device renders f
-                T[:3, 3] = _hand_steps(device, path, max(0.0, t - engage_after), period, f)
+                t_path = max(0.0, t - engage_after)
+                T[:3, 3] = _hand_steps(device, path, t_path, period, f, layer, cli.energy_in())
+                if layer is not None:
+                    cli.energy(layer.master.e_in)
             cli.pose(T, timestamp=time.time())
             sent += 1
             if progress and now - last_say >= 1.0:
@@ -135,7 +151,17 @@ def run_master_sim(
             if device is None
             else {"hand_energy_min_j": device.energy_min, "hand_energy_j": device.energy}
         ),
+        **({} if layer is None else {"passivity": layer.status()}),
     }
+
+
+def _fresh_layer(on: bool):
+    """The master port's passivity layer for a new session (None: off)."""
+    if not on:
+        return None
+    from vfkit.teleop.passivity import PassivityLayer
+
+    return PassivityLayer(True)
 
 
 #: The simulated hand's integration step (s): a message period is split into steps of at
@@ -143,14 +169,22 @@ def run_master_sim(
 HAND_STEP = 1e-3
 
 
-def _hand_steps(device, path, t: float, period: float, f: np.ndarray) -> np.ndarray:
+def _hand_steps(
+    device, path, t: float, period: float, f: np.ndarray, layer=None, e_in_slave: float = 0.0
+) -> np.ndarray:
     """Advance the hand on the device over one message ``period`` (s) to time ``t`` of the
-    path, the force ``f`` (3,) N held over it: the handle's position (3,) m."""
+    path, the force ``f`` (3,) N held over it (through the passivity ``layer``'s master port
+    where one is given, with the slave port's ``e_in_slave`` J): the handle's position (3,)."""
     n = max(1, int(math.ceil(period / HAND_STEP)))
     h = period / n
     for k in range(n):
         tk = t - period + (k + 1) * h
         x_i = path(max(0.0, tk))
         v_i = (x_i - path(max(0.0, tk - h))) / h
-        device.step(x_i, v_i, f, h)
+        fk = f
+        if layer is not None:
+            fk = layer.master_force(f, device.predict(x_i, v_i, f, h), e_in_slave, h)
+        v = device.step(x_i, v_i, fk, h)
+        if layer is not None:
+            layer.observe_master(fk, v, e_in_slave, h)
     return device.x.copy()

@@ -21,7 +21,7 @@ import numpy as np
 
 #: Record kinds in the ring: the owner's pose, a change of its buttons (no pose), its
 #: disconnect.
-POSE, BUTTONS, OWNER_GONE = 1.0, 2.0, 5.0
+POSE, BUTTONS, OWNER_GONE, ENERGY = 1.0, 2.0, 5.0, 6.0
 _REC = 24  # float64 per record: kind, arrival, t_dev, engage, clutch, pose (16), spare
 _CAP = 4096  # records in the ring
 #: Reasons the network process can drop a message for (counted in shared memory).
@@ -33,6 +33,7 @@ NET_DROPS = (
     "malformed JSON",
     "bad MasterButtons",
     "bad StationCommand",
+    "bad MasterEnergy",
     "unknown device name",
     "connection closed",
     "ring overflow",
@@ -48,8 +49,9 @@ NET_DROPS = (
 _STATUS_BYTES = 16384
 # snapshot layout (float64): seq, t_snap, q (6), force (3), status length, connected,
 # stream frames dropped for newer ones, connections accepted in all, the last round trip
-# measured by echo (s; NaN before one), echoes received, retransmission stalls emulated
-_SNAP = 18
+# measured by echo (s; NaN before one), echoes received, retransmission stalls emulated, the
+# slave port's energy into the link (J, for the bridge's passivity controller)
+_SNAP = 19
 #: The station pings its OpenIGTLink clients this often (s) for the round trip: a
 #: ``StationPing`` STRING {"n": nonce, "t": send time}; a client answers ``StationPong`` with
 #: the same JSON (vfkit's IGTLClient and master-sim do), and the answer of an unknown nonce
@@ -162,12 +164,15 @@ class Channel:
             except ValueError:
                 self.drops[NET_DROPS.index("malformed JSON")] += 1
 
-    def write_snapshot(self, t: float, q: np.ndarray, force: np.ndarray) -> None:
+    def write_snapshot(
+        self, t: float, q: np.ndarray, force: np.ndarray, energy_in: float = 0.0
+    ) -> None:
         s = self.snap
         s[0] += 1  # odd: writing
         s[1] = t
         s[2:8] = q
         s[8:11] = force
+        s[18] = energy_in
         s[0] += 1
 
     def write_status(self, status: dict) -> None:
@@ -178,16 +183,17 @@ class Channel:
         s[11] = len(b)
         s[0] += 1
 
-    def read_snapshot(self) -> tuple[float, np.ndarray, np.ndarray, str] | None:
+    def read_snapshot(self) -> tuple[float, np.ndarray, np.ndarray, str, float] | None:
         for _ in range(100):
             seq = self.snap[0]
             if int(seq) % 2:
                 continue
             t, q, f = self.snap[1], self.snap[2:8].copy(), self.snap[8:11].copy()
+            e = float(self.snap[18])
             n = int(self.snap[11])
             text = bytes(self.status[:n]).decode(errors="replace")
             if self.snap[0] == seq:
-                return t, q, f, text
+                return t, q, f, text, e
         return None
 
     def close(self, unlink: bool = False) -> None:
@@ -278,6 +284,7 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
         on_contour,
         on_buttons=lambda e, c, arrival: ch.put(BUTTONS, arrival, arrival, e, c),
         on_owner_gone=lambda arrival: ch.put(OWNER_GONE, arrival),
+        on_energy=lambda e_in, arrival: ch.put(ENERGY, arrival, e_in),
     )
 
     def handle(msg, arrival, conn):
@@ -333,10 +340,11 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
             ch.snap[13] = server.stream_dropped
             ch.snap[14] = server.connections
             if snap is not None and snap[3]:
-                t, q, f, status = snap
+                t, q, f, status, e_in = snap
+                force = {"force": [float(x) for x in f], "energy_in": e_in}
                 data = (
                     transform_message("ToolToBase", arm.fk(q))
-                    + string_message("MasterForce", {"force": [float(x) for x in f]})
+                    + string_message("MasterForce", force)
                     + text_message("StationStatus", status)
                 )
                 now = time.monotonic()
