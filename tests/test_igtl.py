@@ -445,3 +445,28 @@ def test_the_passivity_layer_spans_the_live_link_behind_an_emulated_network(tmp_
         st.stop()
         th.join(timeout=10)
         st.close()
+
+
+def test_the_commanded_pose_is_a_ghost_beside_the_tool_that_the_fixture_holds(station):
+    """A remote master engaged: the status's ghost is where it asks the tool to be, the
+    tool at the engage plus its displacement since (R_mr: master x, y = robot −x, −y).
+    Pressed 20 mm into the plane fixture, the ghost goes 20 mm down while the true tool
+    stays near the plane; disengaged, there is no ghost."""
+    st, port = station
+    hand = Hand(port)
+    try:
+        engage(st, hand)
+        g0 = np.array(st.status()["ghost"])
+        assert np.linalg.norm(g0 - tip(st)) < 0.002  # it starts at the tool
+        hand.move([0.0, 0.0, -0.02], 0.8)  # master z is robot z
+        time.sleep(0.3)
+        g = np.array(st.status()["ghost"])
+        assert g[2] == pytest.approx(g0[2] - 0.02, abs=1e-3)
+        assert tip(st)[2] - g[2] > 0.01  # the fixture held the tool; the ghost shows the ask
+        hand.cli.buttons(engage=False)
+        t0 = time.monotonic()
+        while st.status()["ghost"] is not None:
+            assert time.monotonic() - t0 < 3.0
+            time.sleep(0.02)
+    finally:
+        hand.close()

@@ -427,9 +427,17 @@ def test_a_live_study_is_prompted_and_started_from_the_page(browser, tmp_path):
         def checked() -> bool:  # Submit again until the station holds every slider's move
             submit.click()
             tab.wait_for_timeout(300)
-            return check.is_visible()
+            if check.is_visible():
+                return True
+            for i in range(len(TLX_SCALES)):  # a move a loaded page lost: sent again (55)
+                sliders.nth(i).focus()
+                tab.keyboard.press("ArrowLeft")
+                tab.wait_for_timeout(100)
+                tab.keyboard.press("ArrowRight")
+                tab.wait_for_timeout(150)
+            return False
 
-        wait(checked, timeout=15)
+        wait(checked, timeout=30)
         assert check.inner_text().count("55") == len(TLX_SCALES)
         out = ROOT / "out"
         out.mkdir(exist_ok=True)

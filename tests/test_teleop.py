@@ -335,6 +335,21 @@ def test_the_watchdog_bound_grows_with_jitter_never_with_delay_and_stops_at_its_
     assert wild.bound == pytest.approx(0.25)  # never beyond the hard maximum
 
 
+def test_the_commanded_displacement_counts_engaged_motion_from_the_engage():
+    """What the master has commanded since its engage (the page's ghost): the engaged
+    motion scaled and rotated, not the clutched motion, counted afresh at each engage."""
+    clock = Clock()
+    link = MasterLink(MasterConfig(scale=0.5), clock=clock)
+    clutch = lambda t: 0.5 < t < 0.8  # noqa: E731
+    path = lambda t: [0.02 * min(t, 0.5) + 0.04 * max(0.0, min(t, 0.8) - 0.5), 0.0, 0.0]  # noqa: E731
+    drive(link, clock, stream(path, 200.0, clutch=clutch, until=1.0), 1.0)
+    assert link.commanded == pytest.approx(0.5 * R @ [0.01, 0.0, 0.0], abs=1e-9)
+    link.push(MasterSample(1.01, pose(path(1.0)), False))
+    link.push(MasterSample(1.02, pose(path(1.0)), True))  # a fresh engage
+    link.twist(now=1.02)
+    assert not link.commanded.any()
+
+
 def test_jittered_arrivals_with_regular_timestamps_do_not_trip():
     # 30 Hz samples at 0.5 m/s, delivered in bursts of three (30 ms of network jitter)
     clock = Clock()

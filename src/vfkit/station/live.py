@@ -222,18 +222,7 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         self._recorder = None
         self._rec_t0: float | None = None
         self.recordings: list = []
-        #: the passivity layer's slave port on the OpenIGTLink link (``passivity``): a
-        #: haptic bridge that owns the master sends its port's energy (``MasterEnergy``) and
-        #: gets the slave port's with its force; None: off
-        self.passivity = None
-        if passivity:
-            from vfkit.teleop.bilateral import SlavePort
-            from vfkit.teleop.passivity import PassivityLayer
-
-            self.passivity = SlavePort(PassivityLayer(True), cc.dt)
-        self._pass_owner = None  # whose session the counts are (a fresh ownership resets)
-        self._energy_rx = 0.0  # J, the owner's master port energy into the link, received
-        self.passivity_dissipated_j = 0.0  # J, over every session so far
+        self._init_link_state(passivity, cc.dt)
 
     def _prepare(self, scene: Scene) -> None:
         R_rm = self.link.R.T  # robot → master, for the fixtures' force output
@@ -383,6 +372,9 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
             self._src_engage[self._owner] = True
             self._owner = None
             self.disengaged_by = "watchdog"  # what the page's banner names
+        if self.link.engaged and not self._was_engaged:  # the ghost starts at the tool
+            self._ghost_origin = self.plant.tip() - self.link.commanded
+        self._was_engaged = self.link.engaged
         port = self.passivity
         if port is not None and self._owner != self._pass_owner:  # a new session
             self._new_passivity_session()
@@ -395,6 +387,22 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
             twist = twist.copy()
             twist[:3] = port.command(twist[:3], self._energy_rx)
         return twist
+
+    def _init_link_state(self, passivity: bool, dt: float) -> None:
+        """The passivity layer's slave port on the OpenIGTLink link (``passivity``: a haptic
+        bridge that owns the master sends its port's energy, ``MasterEnergy``, and gets the
+        slave port's with its force; None: off), and the commanded pose's ghost."""
+        self.passivity = None
+        if passivity:
+            from vfkit.teleop.bilateral import SlavePort
+            from vfkit.teleop.passivity import PassivityLayer
+
+            self.passivity = SlavePort(PassivityLayer(True), dt)
+        self._pass_owner = None  # whose session the counts are (a fresh ownership resets)
+        self._energy_rx = 0.0  # J, the owner's master port energy into the link, received
+        self.passivity_dissipated_j = 0.0  # J, over every session so far
+        self._was_engaged = False
+        self._ghost_origin = np.zeros(3)  # m, the tool tip at the engage, less what was then
 
     def _new_passivity_session(self) -> None:
         """A new owner of the master (or none): the slave port's counts start again, as the

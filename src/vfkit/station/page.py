@@ -74,6 +74,7 @@ from vfkit.station.page_view import (
     DRAG_QUIET,
     DRAW_POINTS_MAX,
     DRAW_REACH,
+    GHOST_RGB,
     HAND_OFFSET,
     OBSERVER_BANNER,
     OFFSET_SHOWN,
@@ -85,6 +86,7 @@ from vfkit.station.page_view import (
     VIEW_DISTANCE,
     Plots,
     RobotView,
+    _ghost_ball,
     _moved,
     _nice,
     _no_share,
@@ -304,6 +306,11 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         self._draw_geometry()
         self._tip_colour = TOOL_COLOURS["idle"]
         self._tip = sc.add_icosphere("/tip", radius=0.005, color=self._tip_colour)
+        # the commanded pose beside the tool: where the remote master asks it to be
+        V, F = _ghost_ball()
+        self._ghost = sc.add_mesh_simple("/ghost", V, F, color=GHOST_RGB, opacity=0.45)
+        self._ghost.visible = False
+        self._ghost_shown: tuple | None = None
         self._offset_line = sc.add_line_segments(
             "/handle_offset", np.zeros((1, 2, 3)), colors=(120, 120, 120), line_width=2.0
         )
@@ -436,6 +443,13 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         if active != self._constraints_shown or plot:  # on in their colour with their
             show_constraints_on(self._constraint_nodes, active, cons)  # clearance, off grey
             self._constraints_shown = active
+        g = s.get("ghost")
+        shown = None if g is None else tuple(round(x, 4) for x in g)
+        if shown != self._ghost_shown:  # a message only when it moves (0.1 mm) or goes
+            if shown is not None:
+                self._ghost.position = shown
+            self._ghost.visible = shown is not None
+            self._ghost_shown = shown
         T = st.arm.fk(q)
         tip = T[:3, 3]
         self._tip_pos = tip.copy()

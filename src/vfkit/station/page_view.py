@@ -359,6 +359,15 @@ def constraint_geometry(constraints: dict) -> dict:
     return out
 
 
+#: The commanded pose's ghost: a translucent blue ball of this radius (m) and colour.
+GHOST_RADIUS, GHOST_RGB = 0.006, (90, 140, 255)
+
+
+def _ghost_ball() -> tuple[np.ndarray, np.ndarray]:
+    """The ghost's ball about its node's origin (vertices (V, 3) m, faces)."""
+    return _icosphere(GHOST_RADIUS, np.zeros(3))
+
+
 #: A switched-off constraint in the view: grey and faint, its label saying so.
 OFF_RGB, OFF_OPACITY = (150, 150, 150), 0.12
 #: A remote centre of motion's port: amber, at least this radius (m), to be seen beside the

@@ -64,6 +64,14 @@ class StationStatusReport:
             "force_to_message_us_p99": pct(flat, 99),
         }
 
+    def _ghost(self) -> list[float] | None:
+        """The commanded pose's position (3,) m while an OpenIGTLink or device owner drives
+        (the page's own handle is drawn already), else None."""
+        if not self.link.engaged or self._owner not in ("igtl", "device"):
+            return None
+        g = self._ghost_origin + self.link.commanded
+        return [round(float(x), 6) for x in g]
+
     def _passivity_status(self) -> dict | None:
         """The passivity layer on the OpenIGTLink link: this session's slave port energies
         (J; the bridge's master port's as received), what it dissipated, and in all."""
@@ -100,6 +108,9 @@ class StationStatusReport:
             # OpenIGTLink served)
             "network": None if self._net is None else self._net.network(),
             "passivity": self._passivity_status(),
+            # where the master asks the tool to be (m): the tool at the engage plus what it
+            # has commanded since; beside the tool, the fixture's and the delay's part
+            "ghost": self._ghost(),
             "trip_reason": self.link.trip_reason,  # the last trip's: watchdog timeout, a jump
             # the master went quiet for its hold_after (the page: 0.25 s): the arm holds
             "holding": bool(self.link.holding),

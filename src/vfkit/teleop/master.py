@@ -196,6 +196,10 @@ class MasterLink:
         self.jitter = 0.0  # s, the arrivals' p99 − median interval over JITTER_WINDOW
         self._arrivals: collections.deque = collections.deque(maxlen=4096)
         self._jitter_at = -math.inf
+        #: m, the tool displacement the master has commanded since its engage (robot frame,
+        #: scaled): where the operator asks the tool to be, whatever the fixture and the
+        #: link's delay let it do (the page's ghost)
+        self.commanded = np.zeros(3)
 
     # ------------------------------------------------------------------ input side
     def push(self, sample: MasterSample, arrival: float | None = None) -> None:
@@ -313,6 +317,8 @@ class MasterLink:
         self._last_arrival = arrival
         self._measure_jitter(arrival)
         rising = s.engage and not self._engage_in
+        if rising:  # a fresh engage: what is commanded counts from here
+            self.commanded = np.zeros(3)
         if (self._tripped or self._held) and rising:  # flowing again, and re-engaged
             self._tripped = self._held = False
         self._armed = s.engage and not self._tripped and not self._held
@@ -336,7 +342,9 @@ class MasterLink:
             # its remaining time, so the lag does not build up), so samples that arrive
             # together (network jitter, a starved reader) lose no displacement, and never
             # faster than command_speed, below the controller's saturation
-            self._pending[:3] += self.cfg.scale * (self.R @ dp)
+            step = self.cfg.scale * (self.R @ dp)
+            self._pending[:3] += step
+            self.commanded += step
             self._pending[3:] += self.R @ _log_so3(dR)
             backlog = 0.5 * min(max(self._left, 0.0), self.cfg.max_segment)  # halves each step
             c = self.cfg

@@ -251,7 +251,6 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
     from vfkit.sim.rig import station_arm
     from vfkit.teleop.igtl import (
         IGTLServer,
-        MasterProtocol,
         parse_allow,
         string_message,
         text_message,
@@ -264,28 +263,13 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
     lock = threading.Lock()
     opts = dict(options)
     netem = opts.pop("netem", None)
-    emu = None if netem is None else Emulation(netem)
+    emu = None
+    if netem is not None:
+        from vfkit.teleop.netem import Emulation
+
+        emu = Emulation(netem)
     pings: dict[int, float] = {}  # nonce -> send time, the last few
-
-    def on_command(command: dict, arrival: float) -> None:  # through the loop's mode machine
-        ch.put_command(command)
-
-    def on_contour(points_m: np.ndarray) -> None:  # a drawn contour: proposed, not applied
-        try:
-            pts = [[round(float(v), 7) for v in p] for p in np.asarray(points_m).reshape(-1, 3)]
-            ch.put_command({"cmd": "contour_propose", "points": pts, "source": "OpenIGTLink"})
-        except ValueError:  # too many points for one command, or not numbers
-            ch.drop("malformed body")
-
-    protocol = MasterProtocol(
-        lambda t, T, e, c, arrival: ch.put(POSE, arrival, t, e, c, T),
-        on_command,
-        ch.drop,
-        on_contour,
-        on_buttons=lambda e, c, arrival: ch.put(BUTTONS, arrival, arrival, e, c),
-        on_owner_gone=lambda arrival: ch.put(OWNER_GONE, arrival),
-        on_energy=lambda e_in, arrival: ch.put(ENERGY, arrival, e_in),
-    )
+    protocol = _protocol(ch)
 
     def handle(msg, arrival, conn):
         with lock:  # one reader thread per connection; one writer into the ring
@@ -349,13 +333,8 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
                 )
                 now = time.monotonic()
                 if now >= next_ping:  # the round trip by echo (PING_EVERY)
-                    nonce += 1
-                    with lock:
-                        pings[nonce] = now
-                        for old in [n for n in pings if n < nonce - 8]:
-                            del pings[old]
-                    data += string_message("StationPing", {"n": nonce, "t": now})
-                    next_ping = now + PING_EVERY
+                    nonce, next_ping = nonce + 1, now + PING_EVERY
+                    data += _ping(pings, nonce, now, lock)
                 send(data)
                 if t != last:
                     latency.append(time.perf_counter() - t)
@@ -376,29 +355,41 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
         ch.close()
 
 
-def _checked_netem(netem: dict) -> dict:
-    """An emulated network's settings, checked: round trip and jitter in [0, 10] s, loss in
-    [0, 0.5), a trace of (time s, round trip s) rows with increasing times."""
-    import math
+def _protocol(ch: Channel):
+    """The master protocol of the network process: poses, buttons, the owner's going and
+    its energy into the ring; commands and drawn contours into the command ring."""
+    from vfkit.teleop.igtl import MasterProtocol
 
-    out = {}
-    for k in ("round_trip", "jitter"):
-        v = float(netem.get(k, 0.0))
-        if not (math.isfinite(v) and 0.0 <= v <= 10.0):
-            raise ValueError(f"the emulated network's {k} must be in [0, 10] s, got {v!r}")
-        out[k] = v
-    loss = float(netem.get("loss", 0.0))
-    if not (math.isfinite(loss) and 0.0 <= loss < 0.5):
-        raise ValueError(f"the emulated network's loss must be in [0, 0.5), got {loss!r}")
-    out["loss"] = loss
-    tr = netem.get("trace")
-    if tr is not None:
-        from vfkit.teleop.delay import _checked_trace
+    def on_command(command: dict, arrival: float) -> None:  # through the loop's mode machine
+        ch.put_command(command)
 
-        tr = _checked_trace(tr).tolist()
-    out["trace"] = tr
-    out["seed"] = int(netem.get("seed", 0))
-    return out
+    def on_contour(points_m: np.ndarray) -> None:  # a drawn contour: proposed, not applied
+        try:
+            pts = [[round(float(v), 7) for v in p] for p in np.asarray(points_m).reshape(-1, 3)]
+            ch.put_command({"cmd": "contour_propose", "points": pts, "source": "OpenIGTLink"})
+        except ValueError:  # too many points for one command, or not numbers
+            ch.drop("malformed body")
+
+    return MasterProtocol(
+        lambda t, T, e, c, arrival: ch.put(POSE, arrival, t, e, c, T),
+        on_command,
+        ch.drop,
+        on_contour,
+        on_buttons=lambda e, c, arrival: ch.put(BUTTONS, arrival, arrival, e, c),
+        on_owner_gone=lambda arrival: ch.put(OWNER_GONE, arrival),
+        on_energy=lambda e_in, arrival: ch.put(ENERGY, arrival, e_in),
+    )
+
+
+def _ping(pings: dict, nonce: int, now: float, lock) -> bytes:
+    """A ``StationPing`` of ``nonce`` sent at ``now``, remembered (the last 8) for its pong."""
+    from vfkit.teleop.igtl import string_message
+
+    with lock:
+        pings[nonce] = now
+        for old in [n for n in pings if n < nonce - 8]:
+            del pings[old]
+    return string_message("StationPing", {"n": nonce, "t": now})
 
 
 def _pong(msg, arrival: float, pings: dict, ch: Channel) -> None:
@@ -413,88 +404,6 @@ def _pong(msg, arrival: float, pings: dict, ch: Channel) -> None:
     if 0.0 <= rtt < 60.0:
         ch.snap[15] = rtt
         ch.snap[16] += 1
-
-
-class Emulation:
-    """The emulated network of ``vfkit station --net-delay/--net-jitter/--net-loss/
-    --net-trace`` in the network process, both directions: what arrives is let through to
-    the protocol after its delay, in order, by a dispatcher thread; what is sent waits in a
-    queue until its time (:class:`~vfkit.teleop.delay.WallDelay`, half the round trip each
-    way). ``netem``: {"round_trip": s, "jitter": s, "loss": p, "trace": [[t s, round trip
-    s], ...] or None, "seed": int}."""
-
-    def __init__(self, netem: dict) -> None:
-        import collections
-        import threading
-
-        from vfkit.teleop.delay import WallDelay
-
-        half = 0.5 * float(netem.get("round_trip", 0.0))
-        jit, loss = 0.5 * float(netem.get("jitter", 0.0)), float(netem.get("loss", 0.0))
-        tr = netem.get("trace")
-        trace = None if tr is None else np.asarray(tr, dtype=float) * [1.0, 0.5]
-        seed = int(netem.get("seed", 0))
-        self._in = WallDelay(half, jit, loss, trace, seed)
-        self._out = WallDelay(half, jit, loss, trace, seed + 1)
-        self._inq: collections.deque = collections.deque()
-        self._outq: collections.deque = collections.deque()
-        self._cv = threading.Condition()
-        self._stop = False
-        self._thread = threading.Thread(target=self._dispatch, name="netem", daemon=True)
-        self._thread.start()
-
-    @property
-    def stalls(self) -> int:
-        """Retransmission stalls emulated, both directions."""
-        return self._in.stalls + self._out.stalls
-
-    def inbound(self, arrival: float, fn, *args) -> None:
-        """``fn(release, *args)`` once the emulated delay of a message arriving at ``arrival``
-        has passed (the message's arrival is then its release)."""
-        with self._cv:
-            self._inq.append((self._in.release_at(arrival), fn, args))
-            self._cv.notify()
-
-    def _dispatch(self) -> None:
-        while True:
-            with self._cv:
-                while not self._inq and not self._stop:
-                    self._cv.wait()
-                if self._stop:
-                    return
-                due = self._inq[0][0]
-                wait = due - time.monotonic()
-                if wait > 0.0:
-                    self._cv.wait(wait)  # a newer message is later still: the head stays
-                    continue
-                release, fn, args = self._inq.popleft()
-            try:
-                fn(release, *args)
-            except Exception:  # noqa: BLE001 - one message never stops the network process
-                pass
-
-    def outbound(self, send):
-        """A ``send(data)`` that queues ``data`` until its emulated delay has passed."""
-
-        def queued(data: bytes) -> None:
-            self._outq.append((self._out.release_at(time.monotonic()), data, send))
-            self.flush()
-
-        return queued
-
-    def flush(self) -> None:
-        """Send what is due."""
-        now = time.monotonic()
-        q = self._outq
-        while q and q[0][0] <= now:
-            _, data, send = q.popleft()
-            send(data)
-
-    def close(self) -> None:
-        with self._cv:
-            self._stop = True
-            self._cv.notify()
-        self._thread.join(2.0)
 
 
 class NetProcess:
@@ -517,7 +426,9 @@ class NetProcess:
             server_options["allow"] = [str(a) for a in server_options["allow"]]
         self.netem = server_options.get("netem")  # the emulated network, or None
         if self.netem is not None:
-            self.netem = _checked_netem(self.netem)
+            from vfkit.teleop.netem import checked_netem
+
+            self.netem = checked_netem(self.netem)
             server_options["netem"] = self.netem
         self.channel = Channel()
         args = [sys.executable, "-m", "vfkit.teleop.netproc", self.channel.name, host, str(port)]
