@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -71,6 +72,15 @@ def test_a_measured_trace_is_read_and_bad_settings_are_refused(tmp_path):
     f.write_text("0,100\n1,abc\n")
     with pytest.raises(ValueError, match="line 2"):
         load_trace(str(f))
+    with pytest.raises(ValueError, match="must be a CSV file"):
+        load_trace(str(tmp_path))  # a folder, as a missing file: a usage error (exit 2)
+    from vfkit.teleop.netproc import _ping
+
+    pings: dict = {}
+    for _ in range(20):
+        _ping(pings, 1.0, threading.Lock())
+    assert len(pings) == 8  # the last few, their nonces random: none to guess ahead
+    assert len({n % 1000 for n in pings}) > 2
     bad = (({"delay": -1.0}, "delay"), ({"loss": 0.9}, "loss"), ({"jitter": np.nan}, "jitter"))
     for kw, what in bad:
         with pytest.raises(ValueError, match=what):

@@ -439,6 +439,39 @@ def test_the_passivity_layer_spans_the_live_link_behind_an_emulated_network(tmp_
         )
         assert meta["units"]["passivity_dissipated"] == "J" and out.max() > 0.0
         assert np.all(out <= got + 1e-9)  # every tick: no more out than came in
+        # an owner's energy never carries into the next session: A claims 5 J, then lets go
+        # and engages again in one burst (one tick for the loop): nothing claimed since; then
+        # A lets go and B engages at once, and has claimed nothing
+        a, b = IGTLClient(port=net.port), IGTLClient(port=net.port)
+        try:
+            a.buttons(engage=False)
+            a.buttons(engage=True)
+            t0 = time.monotonic()
+            while (st.status()["passivity"] or {}).get("master_in_j") != 5.0:
+                a.pose(np.eye(4) @ np.diag([1, 1, 1, 1.0]), timestamp=time.time())
+                a.energy(5.0)
+                assert time.monotonic() - t0 < 10.0, st.status()["passivity"]
+                time.sleep(0.02)
+            a.send(
+                string_message("MasterButtons", {"engage": False})
+                + string_message("MasterButtons", {"engage": True})
+            )
+            t0 = time.monotonic()
+            while st.status()["passivity"]["master_in_j"] != 0.0:
+                a.pose(np.eye(4), timestamp=time.time())
+                assert time.monotonic() - t0 < 10.0, st.status()["passivity"]
+                time.sleep(0.02)
+            a.buttons(engage=False)
+            b.buttons(engage=False)
+            b.buttons(engage=True)
+            t0 = time.monotonic()
+            while st.status()["passivity"]["master_in_j"] != 0.0 or not st.engaged:
+                b.pose(np.eye(4), timestamp=time.time())
+                assert time.monotonic() - t0 < 10.0, st.status()["passivity"]
+                time.sleep(0.02)
+        finally:
+            a.close()
+            b.close()
         assert st.passivity.layer.observed_min_j >= -1e-9  # the slave port: passive
     finally:
         intruder.close()

@@ -372,12 +372,13 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
             self._src_engage[self._owner] = True
             self._owner = None
             self.disengaged_by = "watchdog"  # what the page's banner names
-        if self.link.engaged and not self._was_engaged:  # the ghost starts at the tool
-            self._ghost_origin = self.plant.tip() - self.link.commanded
-        self._was_engaged = self.link.engaged
         port = self.passivity
-        if port is not None and self._owner != self._pass_owner:  # a new session
-            self._new_passivity_session()
+        fresh = self.link.engages != self._engages_seen  # an engage edge, even within a tick
+        if fresh:  # a fresh engage: the ghost starts at the tool
+            self._ghost_origin = self.plant.tip() - self.link.commanded
+        self._engages_seen = self.link.engages
+        if port is not None and (fresh or self._owner != self._pass_owner):  # a new session:
+            self._new_passivity_session()  # no energy carries over from before the engage
         if not self.link.engaged or self.link.holding:
             if port is not None:  # nothing commanded, nothing held back to give later
                 port.v_cmd[:] = 0.0
@@ -401,7 +402,7 @@ class LiveStation(StationCommands, StationTissue, StationOwnership, StationStatu
         self._pass_owner = None  # whose session the counts are (a fresh ownership resets)
         self._energy_rx = 0.0  # J, the owner's master port energy into the link, received
         self.passivity_dissipated_j = 0.0  # J, over every session so far
-        self._was_engaged = False
+        self._engages_seen = 0  # the link's engage edges seen
         self._ghost_origin = np.zeros(3)  # m, the tool tip at the engage, less what was then
 
     def _new_passivity_session(self) -> None:

@@ -156,6 +156,10 @@ def _checked_trace(trace) -> np.ndarray:
 def load_trace(path: str) -> np.ndarray:
     """A measured round-trip trace from a CSV file of ``time_s, delay_ms`` rows (a header
     line allowed) → rows (time s, round-trip delay s)."""
+    import os
+
+    if not os.path.isfile(path):
+        raise ValueError(f"a delay trace must be a CSV file of time_s, delay_ms rows: {path!r}")
     rows = []
     with open(path, encoding="utf-8") as f:
         for i, line in enumerate(f):

@@ -200,6 +200,7 @@ class MasterLink:
         #: scaled): where the operator asks the tool to be, whatever the fixture and the
         #: link's delay let it do (the page's ghost)
         self.commanded = np.zeros(3)
+        self.engages = 0  # engage edges (false → true) seen so far, accepted or not
 
     # ------------------------------------------------------------------ input side
     def push(self, sample: MasterSample, arrival: float | None = None) -> None:
@@ -319,6 +320,7 @@ class MasterLink:
         rising = s.engage and not self._engage_in
         if rising:  # a fresh engage: what is commanded counts from here
             self.commanded = np.zeros(3)
+            self.engages += 1
         if (self._tripped or self._held) and rising:  # flowing again, and re-engaged
             self._tripped = self._held = False
         self._armed = s.engage and not self._tripped and not self._held

@@ -53,9 +53,9 @@ _STATUS_BYTES = 16384
 # slave port's energy into the link (J, for the bridge's passivity controller)
 _SNAP = 19
 #: The station pings its OpenIGTLink clients this often (s) for the round trip: a
-#: ``StationPing`` STRING {"n": nonce, "t": send time}; a client answers ``StationPong`` with
-#: the same JSON (vfkit's IGTLClient and master-sim do), and the answer of an unknown nonce
-#: is ignored.
+#: ``StationPing`` STRING {"n": random nonce, "t": send time}; a client answers
+#: ``StationPong`` with the same JSON (vfkit's IGTLClient and master-sim do). Only the owner's
+#: answer counts while the master has one, and an answer to an unknown nonce is ignored.
 PING_EVERY = 0.5
 _CMD_SLOTS, _CMD_BYTES = 64, 65536  # the command ring: JSON texts (a contour fits), one per slot
 
@@ -274,7 +274,8 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
     def handle(msg, arrival, conn):
         with lock:  # one reader thread per connection; one writer into the ring
             if msg.device_name == "StationPong" and msg.message_type == "STRING":
-                _pong(msg, arrival, pings, ch)
+                if protocol.owner is None or conn == protocol.owner:  # the owner's link
+                    _pong(msg, arrival, pings, ch)
                 return
             protocol.handle(msg, arrival, conn)
 
@@ -311,7 +312,7 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
     nxt = time.perf_counter()
     latency: list[float] = []
     last = -1.0
-    next_ping, nonce = time.monotonic(), 0
+    next_ping = time.monotonic()
     send = server.send if emu is None else emu.outbound(server.send)
     try:
         while True:
@@ -333,8 +334,8 @@ def _serve(name: str, host: str, port: int, rate: float, plant_config: dict, opt
                 )
                 now = time.monotonic()
                 if now >= next_ping:  # the round trip by echo (PING_EVERY)
-                    nonce, next_ping = nonce + 1, now + PING_EVERY
-                    data += _ping(pings, nonce, now, lock)
+                    next_ping = now + PING_EVERY
+                    data += _ping(pings, now, lock)
                 send(data)
                 if t != last:
                     latency.append(time.perf_counter() - t)
@@ -381,14 +382,18 @@ def _protocol(ch: Channel):
     )
 
 
-def _ping(pings: dict, nonce: int, now: float, lock) -> bytes:
-    """A ``StationPing`` of ``nonce`` sent at ``now``, remembered (the last 8) for its pong."""
+def _ping(pings: dict, now: float, lock) -> bytes:
+    """A ``StationPing`` sent at ``now`` with a random nonce (none can be answered before it
+    is seen), remembered (the last 8) for its pong."""
+    import secrets
+
     from vfkit.teleop.igtl import string_message
 
+    nonce = secrets.randbits(52)  # an integer JSON carries exactly
     with lock:
         pings[nonce] = now
-        for old in [n for n in pings if n < nonce - 8]:
-            del pings[old]
+        while len(pings) > 8:
+            del pings[next(iter(pings))]  # the oldest (dicts keep their order)
     return string_message("StationPing", {"n": nonce, "t": now})
 
 
