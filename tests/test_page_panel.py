@@ -93,7 +93,10 @@ def test_the_readouts_say_what_each_number_is_in_mm_and_n():
     assert "watchdog 71 ms" in line and "Passivity" not in line
     ps = {"observed_j": 3e-4, "dissipated_j": 2.8e-3, "dissipated_total_j": 5e-3}
     line = _readouts(_status(passivity=ps), np.zeros(3), None, None).replace("**", "")
-    assert "Passivity on · observed 0.30 mJ" in line and "5.00 mJ in all" in line
+    assert "Passivity on · observed 0.300 mJ" in line and "5.000 mJ in all" in line
+    ghost = _readouts(_status(ghost=[0.52, -0.2, 0.4]), np.array([0.52, -0.2, 0.404]), None, None)
+    ghost = ghost.replace("**", "")
+    assert "Commanded pose (the blue ghost" in ghost and "4.0 mm away" in ghost
 
 
 def test_the_help_names_the_active_fixture():

@@ -261,6 +261,20 @@ def _cmd_station(a: argparse.Namespace) -> int:
     st = _build_station(a, say)
     net, _page = _serve_both(st, a, access, say)
     say(f"OpenIGTLink on {net.host}:{net.port}")
+    em = getattr(net, "netem", None)
+    if em:
+        what = "a replayed trace" if em.get("trace") else f"{1e3 * em['round_trip']:.0f} ms"
+        say(
+            f"… OpenIGTLink behind an emulated network: round trip {what}, jitter "
+            f"{1e3 * em['jitter']:.0f} ms, loss {100 * em['loss']:.1f} %"
+        )
+    if a.passivity == "on":
+        say("… passivity layer on the OpenIGTLink link (its bridge sends MasterEnergy)")
+    if em or a.passivity == "on":
+        if st.master_source not in ("igtl", "any"):
+            say(
+                f"… note: the master is {st.master_source!r}: OpenIGTLink drives with --master igtl"
+            )
     if not _is_loopback(a.igtl_host):
         say(
             "warning: OpenIGTLink has no authentication or encryption; connections are "

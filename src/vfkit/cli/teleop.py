@@ -54,15 +54,26 @@ def _cmd_teleop_bench(a: argparse.Namespace) -> int:
                           for r in rows]))  # fmt: skip
         return 0
     print(file=sys.stderr)
-    print(f"{'round trip':>10} {'passivity':>9} {'energy min (mJ)':>15} {'contact p-p (mm)':>16}"
-          f" {'plane dev (mm)':>14} {'curve dev (mm)':>14} {'lap (s)':>8}")  # fmt: skip
+    print(f"{'delay_ms':>8} {'passivity':>9} {'energy_min (mJ)':>15} {'contact_osc_mm':>14}"
+          f" {'contact depth':>13} {'plane_dev_mm':>12} {'curve_dev_mm':>12}"
+          f" {'task_time_s':>11} {'dissipated (mJ)':>15}")  # fmt: skip
     for r in rows:
-        lap = "-" if r["task_time_s"] is None else f"{r['task_time_s']:.1f}"
+        lap = "-" if r["task_time_s"] is None else f"{r['task_time_s']:.2f}"
+        depth = r["runs"]["contact"]["contact_depth_mm"]
         print(
-            f"{r['delay_ms']:>7.0f} ms {r['passivity']:>9} {1e3 * r['energy_min_j']:>15.3f} "
-            f"{r['contact_osc_mm']:>16.3f} {r['plane_dev_mm']:>14.3f} {r['curve_dev_mm']:>14.3f}"
-            f" {lap:>8}"
+            f"{r['delay_ms']:>8.0f} {r['passivity']:>9} {1e3 * r['energy_min_j']:>15.3f} "
+            f"{r['contact_osc_mm']:>14.3f} {depth:>10.2f} mm {r['plane_dev_mm']:>12.3f} "
+            f"{r['curve_dev_mm']:>12.3f} {lap:>11} {1e3 * r['dissipated_j']:>15.2f}"
         )
+    print(
+        "delay_ms: the round trip. energy_min: the lowest energy the hand had put into the "
+        "master (negative: the teleoperator gave the hand energy it never put in; passive "
+        "is >= 0). contact_osc_mm: the true tool's peak to peak pressing into the plane for "
+        "2 s; contact depth its mean depth. plane/curve_dev_mm: the tasks' mean deviations, "
+        "fixture on. task_time_s: one lap's time at the pace the tool kept. Lower is better, "
+        "but for the energy. docs/teleop.md explains each.",
+        file=sys.stderr,
+    )
     print(f"table and figure: {out}/teleop_bench.json, .png", file=sys.stderr)
     return 0
 

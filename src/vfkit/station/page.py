@@ -310,6 +310,10 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         V, F = _ghost_ball()
         self._ghost = sc.add_mesh_simple("/ghost", V, F, color=GHOST_RGB, opacity=0.45)
         self._ghost.visible = False
+        self._ghost_line = sc.add_line_segments(
+            "/ghost_line", np.zeros((1, 2, 3)), colors=GHOST_RGB, line_width=2.0
+        )
+        self._ghost_line.visible = False
         self._ghost_shown: tuple | None = None
         self._offset_line = sc.add_line_segments(
             "/handle_offset", np.zeros((1, 2, 3)), colors=(120, 120, 120), line_width=2.0
@@ -443,16 +447,17 @@ class StationPage(PageClients, PagePanel, PageDrawing):
         if active != self._constraints_shown or plot:  # on in their colour with their
             show_constraints_on(self._constraint_nodes, active, cons)  # clearance, off grey
             self._constraints_shown = active
-        g = s.get("ghost")
-        shown = None if g is None else tuple(round(x, 4) for x in g)
-        if shown != self._ghost_shown:  # a message only when it moves (0.1 mm) or goes
-            if shown is not None:
-                self._ghost.position = shown
-            self._ghost.visible = shown is not None
-            self._ghost_shown = shown
         T = st.arm.fk(q)
         tip = T[:3, 3]
         self._tip_pos = tip.copy()
+        g = s.get("ghost")
+        shown = None if g is None else tuple(round(x, 4) for x in (*g, *tip))
+        if shown != self._ghost_shown:  # a message only when it moves (0.1 mm) or goes
+            if g is not None:  # the ball where the master asks, a line from the tool to it
+                self._ghost.position = tuple(g)
+                self._ghost_line.points = np.array([[tip, np.asarray(g, dtype=float)]])
+            self._ghost.visible = self._ghost_line.visible = g is not None
+            self._ghost_shown = shown
         if self.camera is not None:
             self.camera.overlay = self._camera_overlay(s)
         if self._q_drawn is None or np.abs(q - self._q_drawn).max() > 1e-5:

@@ -178,6 +178,7 @@ def _readouts(
         "(ticks that started a whole period late)",
         *_network_line(s.get("network"), s.get("watchdog_bound_ms")),
         *_passivity_line(s.get("passivity")),
+        *_ghost_line(s.get("ghost"), (x, y, z)),
         f"**Mode** {mode} · **master** {s['master']}"
         + (f" · **recording** `{s['recording']}`" if s["recording"] else "")
         + (f" · {s['dropped']} master samples dropped" if s["dropped"] else ""),
@@ -206,14 +207,22 @@ def _network_line(n: dict | None, bound_ms: float | None) -> list[str]:
     return [text]
 
 
+def _ghost_line(ghost, tool_mm) -> list[str]:
+    """Where the remote master asks the tool to be (the blue ghost), from the tool (mm)."""
+    if ghost is None:
+        return []
+    d = float(np.linalg.norm(1e3 * np.asarray(ghost, dtype=float) - np.asarray(tool_mm)))
+    return [f"**Commanded** pose (the blue ghost, the blue line from the tool) {d:.1f} mm away"]
+
+
 def _passivity_line(p: dict | None) -> list[str]:
     """The passivity layer on the OpenIGTLink link (markdown, one line or none)."""
     if not p:
         return []
     return [
-        f"**Passivity** on · observed {1e3 * p['observed_j']:.2f} mJ (the bridge's energy in, "
-        f"less the slave's out) · dissipated {1e3 * p['dissipated_j']:.2f} mJ this session, "
-        f"{1e3 * p['dissipated_total_j']:.2f} mJ in all"
+        f"**Passivity** on · observed {1e3 * p['observed_j']:.3f} mJ (the bridge's energy in, "
+        f"less the slave's out) · dissipated {1e3 * p['dissipated_j']:.3f} mJ this session, "
+        f"{1e3 * p['dissipated_total_j']:.3f} mJ in all"
     ]
 
 

@@ -85,6 +85,7 @@ def run_master_sim(
     #: s after an engage before the status is judged: the status it reads left the station
     #: before the engage arrived (behind a delayed link, up to a round trip before)
     settle, engaged_at = 0.5, t0
+    told = False  # that the station's master is not OpenIGTLink
     try:
         cli.buttons(engage=False)
         while True:
@@ -122,11 +123,7 @@ def run_master_sim(
             cli.pose(T, timestamp=time.time())
             sent += 1
             if progress and now - last_say >= 1.0:
-                st = cli.status() or {}
-                progress(
-                    f"{t:4.1f} s: |F| {forces[-1]:.2f} N, mode {st.get('mode')}, "
-                    f"watchdog {st.get('watchdog')}, engaged {st.get('engaged')}"
-                )
+                told = _say(progress, cli.status() or {}, t, forces[-1], told)
                 last_say = now
             nxt += period
             time.sleep(max(0.0, nxt - time.perf_counter()))
@@ -153,6 +150,22 @@ def run_master_sim(
         ),
         **({} if layer is None else {"passivity": layer.status()}),
     }
+
+
+def _say(progress: Callable[[str], None], st: dict, t: float, f: float, told: bool) -> bool:
+    """A second's progress line from the station's status ``st``; the first time the
+    station's master is not OpenIGTLink, why nothing moves. Returns whether that was said."""
+    if st.get("master") not in (None, "igtl", "any") and not told:
+        told = True
+        progress(
+            f"the station's master is {st.get('master')!r}: it ignores OpenIGTLink (start it "
+            "with --master igtl or --headless)"
+        )
+    progress(
+        f"{t:4.1f} s: |F| {f:.2f} N, mode {st.get('mode')}, watchdog {st.get('watchdog')}, "
+        f"engaged {st.get('engaged')}"
+    )
+    return told
 
 
 def _fresh_layer(on: bool):
