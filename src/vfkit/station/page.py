@@ -93,6 +93,7 @@ from vfkit.station.page_view import (
     _panel_pose,
     _plane_axes,
     _quat_wxyz,
+    _quiet_shutdown,
     _set,
     describe_error,
     deviation_colours,
@@ -594,20 +595,3 @@ class StationPage(PageClients, PagePanel, PageDrawing):
             self.camera.close()
         _quiet_shutdown(self.server)
         self.server.stop()
-
-
-def _quiet_shutdown(server) -> None:
-    """viser's message producer can end in StopAsyncIteration when its buffer closes between
-    its check and its wait (a race at shutdown, harmless: the connection is going), which
-    asyncio prints as "Task exception was never retrieved" with a traceback. Keep that one
-    quiet on the server's loop; every other error is reported as before."""
-    loop = getattr(getattr(server, "_websock_server", None), "_background_event_loop", None)
-    if loop is None:
-        return
-
-    def handler(lp, context) -> None:
-        if isinstance(context.get("exception"), StopAsyncIteration):
-            return
-        lp.default_exception_handler(context)
-
-    loop.call_soon_threadsafe(loop.set_exception_handler, handler)

@@ -444,3 +444,20 @@ def _icosphere(radius: float, center: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
     m = trimesh.creation.icosphere(subdivisions=2, radius=radius)
     return np.asarray(m.vertices) + center, np.asarray(m.faces)
+
+
+def _quiet_shutdown(server) -> None:
+    """viser's message producer can end in StopAsyncIteration when its buffer closes between
+    its check and its wait (a race at shutdown, harmless: the connection is going), which
+    asyncio prints as "Task exception was never retrieved" with a traceback. Keep that one
+    quiet on the server's loop; every other error is reported as before."""
+    loop = getattr(getattr(server, "_websock_server", None), "_background_event_loop", None)
+    if loop is None:
+        return
+
+    def handler(lp, context) -> None:
+        if isinstance(context.get("exception"), StopAsyncIteration):
+            return
+        lp.default_exception_handler(context)
+
+    loop.call_soon_threadsafe(loop.set_exception_handler, handler)
