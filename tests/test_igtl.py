@@ -492,7 +492,10 @@ def test_the_commanded_pose_is_a_ghost_beside_the_tool_that_the_fixture_holds(st
         g0 = np.array(st.status()["ghost"])
         assert np.linalg.norm(g0 - tip(st)) < 0.002  # it starts at the tool
         hand.move([0.0, 0.0, -0.02], 0.8)  # master z is robot z
-        time.sleep(0.3)
+        t0 = time.monotonic()
+        while abs(st.status()["ghost"][2] - (g0[2] - 0.02)) > 1e-3:  # the last samples land
+            assert time.monotonic() - t0 < 5.0, st.status()["ghost"]
+            time.sleep(0.02)
         g = np.array(st.status()["ghost"])
         assert g[2] == pytest.approx(g0[2] - 0.02, abs=1e-3)
         assert tip(st)[2] - g[2] > 0.01  # the fixture held the tool; the ghost shows the ask

@@ -50,13 +50,16 @@ def _cmd_teleop_bench(a: argparse.Namespace) -> int:
     rows = teleop_bench(a.delays, a.passivity, a.seconds, a.seed, progress)
     write_bench(out, rows)
     if a.json:
-        print(json.dumps([{k: v for k, v in r.items() if k not in ("series", "runs")}
-                          for r in rows]))  # fmt: skip
+        print(
+            json.dumps([{k: v for k, v in r.items() if k not in ("series", "runs")} for r in rows])
+        )
         return 0
     print(file=sys.stderr)
-    print(f"{'delay_ms':>8} {'passivity':>9} {'energy_min (mJ)':>15} {'contact_osc_mm':>14}"
-          f" {'contact depth':>13} {'plane_dev_mm':>12} {'curve_dev_mm':>12}"
-          f" {'task_time_s':>11} {'dissipated (mJ)':>15}")  # fmt: skip
+    print(
+        f"{'delay_ms':>8} {'passivity':>9} {'energy_min (mJ)':>15} {'contact_osc_mm':>14}"
+        f" {'contact depth':>13} {'plane_dev_mm':>12} {'curve_dev_mm':>12}"
+        f" {'task_time_s':>11} {'dissipated (mJ)':>15}"
+    )
     for r in rows:
         lap = "-" if r["task_time_s"] is None else f"{r['task_time_s']:.2f}"
         depth = r["runs"]["contact"]["contact_depth_mm"]
@@ -89,19 +92,29 @@ def _add_teleop_bench(sub: argparse._SubParsersAction) -> None:
         "deviations with their fixtures on and the curve task's lap time (docs/teleop.md).",
     )
     tb.add_argument(
-        "--delays", type=_delays, default=(0.0, 50.0, 100.0, 200.0), metavar="MS,MS,...",
+        "--delays",
+        type=_delays,
+        default=(0.0, 50.0, 100.0, 200.0),
+        metavar="MS,MS,...",
         help="round trips in ms (0,50,100,200)",
-    )  # fmt: skip
+    )
     tb.add_argument(
-        "--passivity", type=_switches, default=(True, False), metavar="on,off",
+        "--passivity",
+        type=_switches,
+        default=(True, False),
+        metavar="on,off",
         help="the passivity layer: on, off or both (on,off)",
-    )  # fmt: skip
+    )
     tb.add_argument(
         "--seconds", type=_seconds(600.0), default=10.0, help="each task's length (10 s)"
     )
     tb.add_argument("--seed", type=_bounded_int(0, 2**32 - 1), default=0, help="the seed (0)")
-    tb.add_argument("--out", default="teleop-bench", metavar="DIR", help="where the table and "
-                    "figure go (teleop-bench)")  # fmt: skip
+    tb.add_argument(
+        "--out",
+        default="teleop-bench",
+        metavar="DIR",
+        help="where the table and figure go (teleop-bench)",
+    )
     tb.add_argument("--json", action="store_true", help="print the table as JSON")
     tb.set_defaults(func=_cmd_teleop_bench)
 

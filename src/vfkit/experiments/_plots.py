@@ -1,5 +1,5 @@
-"""The experiments' figures: a figure that draws without a display, and the axes of a
-series over time."""
+"""The experiments' outputs: a figure that draws without a display, the axes of a series
+over time, and a text file written whole."""
 
 from __future__ import annotations
 
@@ -28,3 +28,11 @@ def finish_series(ax: Axes, title: str, ylabel: str) -> None:
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+
+
+def write_atomic(path, text: str) -> None:
+    """Write ``text`` to ``path`` (a pathlib.Path) whole: to ``.partial`` beside it, then
+    renamed over it, so an interrupted run leaves the old file or the new, never half."""
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text)
+    tmp.replace(path)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vfkit.experiments._plots import figure, finish_series
+from vfkit.experiments._plots import figure, finish_series, write_atomic
 from vfkit.vision.camera import mujoco_camera
 from vfkit.vision.pipeline import (
     calibrate,
@@ -32,12 +32,6 @@ from vfkit.vision.pipeline import (
 from vfkit.vision.scene import VisionConfig, VisionScene
 
 SEMI_AXES = (0.030, 0.020)
-
-
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def _truth(scene: VisionScene) -> np.ndarray:
@@ -136,7 +130,7 @@ def _run(out: Path, cfg: VisionConfig, scene: VisionScene, moving, seconds, seed
             "rate_hz_sim": cfg.rate_hz,
         }
         if name == "clean":
-            _atomic(out / "contour.json", json.dumps(contour.to_json()))
+            write_atomic(out / "contour.json", json.dumps(contour.to_json()))
             _contour_figure(scene, contour.points, tr.points, out / "contour.png", mean, haus)
     res["trace"] = traces
     if moving:
@@ -166,7 +160,7 @@ def _run(out: Path, cfg: VisionConfig, scene: VisionScene, moving, seconds, seed
             "tissue_constraint": numbers(tissue),
         }
         _moving_figure(runs, out / "moving.png", tissue)
-    _atomic(out / "vision.json", json.dumps(res, indent=1))
+    write_atomic(out / "vision.json", json.dumps(res, indent=1))
     return res
 
 

@@ -52,7 +52,7 @@ def run_link(
     the true tip's deviations, the hand's energy and the passivity layer's counts."""
     from vfkit.control import Controller, ControllerConfig
     from vfkit.sim import PlantConfig, PumaPlant
-    from vfkit.station.config import Q_START
+    from vfkit.station.config import Q_START, station_arm
     from vfkit.station.loop import LoopRunner
     from vfkit.station.session import start_task_space
     from vfkit.study.operator import OperatorModel, OperatorParams
@@ -74,15 +74,16 @@ def run_link(
     start = op.start
     intent = _press(plane, dt) if contact else operator_intent(op)
     plant = PumaPlant(pc, q0=Q_START)
-    ctrl = Controller(_arm(pc), cc, fixtures=scene.fixtures)
+    ctrl = Controller(station_arm(plant=pc), cc, fixtures=scene.fixtures)
     start_task_space(plant, ctrl, start)
     fixture = "plane" if contact else task
     if vf:
         d = ctrl.fixture_on(fixture)
         if not d.ok:
             raise RuntimeError(f"fixture {fixture!r} refused: {d.reason}")
-    link = BilateralLink(delay_ms, passivity, plant.tip(), intent, dt, int(ss[2]), hand,
-                         jitter_ms, loss)  # fmt: skip
+    link = BilateralLink(
+        delay_ms, passivity, plant.tip(), intent, dt, int(ss[2]), hand, jitter_ms, loss
+    )
     n = int(round(seconds / dt))
     tips = np.empty((n, 3))
     energy = np.empty(n)
@@ -125,12 +126,6 @@ def run_link(
         out["curve_dev_mm"] = m["mean_dev_curve_mm"]
         out["task_time_s"] = _task_time(tips[:k], op.ref[:k], plane, k * dt)["task_time_s"]
     return out
-
-
-def _arm(pc):
-    from vfkit.station.config import station_arm
-
-    return station_arm(plant=pc)
 
 
 def _press(plane, dt: float) -> Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray]]:
@@ -185,10 +180,10 @@ def _row(delay_ms: float, on: bool, runs: dict) -> dict:
         "runs": {
             k: {kk: v for kk, v in r.items() if not kk.startswith("series")}
             for k, r in runs.items()
-        },  # fmt: skip
+        },
         "series": {
             k: {kk: v for kk, v in r.items() if kk.startswith("series")} for k, r in runs.items()
-        },  # fmt: skip
+        },
     }
 
 
@@ -199,29 +194,28 @@ def write_bench(out, rows: list[dict]) -> None:
     import json
     from pathlib import Path
 
-    from vfkit.experiments._plots import figure, finish_series
+    from vfkit.experiments._plots import figure, finish_series, write_atomic
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table = [{k: v for k, v in r.items() if k != "series"} for r in rows]
-    tmp = out / "teleop_bench.json.partial"
-    tmp.write_text(json.dumps(table, indent=1))
-    tmp.replace(out / "teleop_bench.json")
+    write_atomic(out / "teleop_bench.json", json.dumps(table, indent=1))
     fig = figure(15.0, 4.0)
     depth, energy, cols = (fig.add_subplot(1, 3, i + 1) for i in range(3))
     delays = sorted({r["delay_ms"] for r in rows})
-    colours = dict(zip(delays, ("tab:blue", "tab:green", "tab:orange", "tab:red", "tab:purple",
-                                "tab:brown", "tab:gray"), strict=False))  # fmt: skip
+    colours = {d: f"C{i % 10}" for i, d in enumerate(delays)}  # matplotlib's cycle
     for r in rows:
         c = r["series"]["contact"]
         ls = "-" if r["passivity"] == "on" else "--"
         lab = f"{r['delay_ms']:g} ms, passivity {r['passivity']}"
         y = np.asarray(c["series_depth_mm"])
-        depth.plot(np.arange(len(y)) / 100.0, y, ls, color=colours.get(r["delay_ms"]), lw=1,
-                   label=lab)  # fmt: skip
+        depth.plot(
+            np.arange(len(y)) / 100.0, y, ls, color=colours.get(r["delay_ms"]), lw=1, label=lab
+        )
         e = 1e3 * np.asarray(c["series_energy_j"])
-        energy.plot(np.arange(len(e)) / 50.0, e, ls, color=colours.get(r["delay_ms"]), lw=1,
-                    label=lab)  # fmt: skip
+        energy.plot(
+            np.arange(len(e)) / 50.0, e, ls, color=colours.get(r["delay_ms"]), lw=1, label=lab
+        )
     finish_series(depth, "pressing 10 mm into the plane: the true tip's depth", "mm")
     energy.axhline(0.0, color="k", lw=0.6)
     finish_series(energy, "energy the hand put into the master, ∫F·v dt", "mJ")
@@ -230,10 +224,20 @@ def write_bench(out, rows: list[dict]) -> None:
         if not sel:
             continue
         x = [r["delay_ms"] for r in sel]
-        cols.plot(x, [r["contact_osc_mm"] for r in sel], ls, color="tab:red",
-                  label=f"contact p-p, passivity {on}")  # fmt: skip
-        cols.plot(x, [r["plane_dev_mm"] for r in sel], ls, color="tab:blue",
-                  label=f"plane task deviation, passivity {on}")  # fmt: skip
+        cols.plot(
+            x,
+            [r["contact_osc_mm"] for r in sel],
+            ls,
+            color="tab:red",
+            label=f"contact p-p, passivity {on}",
+        )
+        cols.plot(
+            x,
+            [r["plane_dev_mm"] for r in sel],
+            ls,
+            color="tab:blue",
+            label=f"plane task deviation, passivity {on}",
+        )
     cols.set_xlabel("round trip (ms)")
     cols.set_ylabel("mm")
     cols.set_title("against the round trip", fontsize=9)

@@ -28,10 +28,52 @@ import numpy as np
 RTO_S = 0.2
 
 
-class DelayLine:
-    """One direction of a simulated link (see the module docstring).
+class DelayModel:
+    """A direction's delay (see the module docstring): a constant ``delay`` s with
+    ``jitter`` (± s, uniform), or a measured ``trace`` of (time s, delay s) rows, and
+    ``loss``, a lost segment resent ``rto`` s later; random draws from ``seed``."""
 
-    ``width``: floats per sample; ``dt``: the loop's period (s)."""
+    def __init__(
+        self,
+        delay: float = 0.0,
+        jitter: float = 0.0,
+        loss: float = 0.0,
+        trace: np.ndarray | None = None,
+        seed: int = 0,
+        rto: float = RTO_S,
+    ) -> None:
+        for name, v in (("delay", delay), ("jitter", jitter), ("rto", rto)):
+            if not (math.isfinite(v) and 0.0 <= v <= 10.0):
+                raise ValueError(f"{name} must be in [0, 10] s, got {v!r}")
+        if not (math.isfinite(loss) and 0.0 <= loss < 0.5):
+            raise ValueError(f"loss must be a probability in [0, 0.5), got {loss!r}")
+        self.delay, self.jitter, self.loss, self.rto = delay, jitter, loss, rto
+        self.trace = None if trace is None else _checked_trace(trace)
+        self._rng = np.random.default_rng(seed)
+        self.stalls = 0  # retransmissions (lost segments resent)
+
+    def delay_at(self, t: float) -> float:
+        """The one-way delay (s) a sample sent at time ``t`` s meets, before jitter."""
+        if self.trace is None:
+            return self.delay
+        return float(np.interp(t, self.trace[:, 0], self.trace[:, 1]))
+
+    def draw(self, t: float) -> float:
+        """The delay (s) of one message sent at ``t`` s: :meth:`delay_at` spread uniformly by
+        ± ``jitter`` (floored at 0), plus ``rto`` where its segment is lost (counted)."""
+        d = self.delay_at(t)
+        if self.jitter > 0.0:
+            d = max(0.0, d + self.jitter * (2.0 * self._rng.random() - 1.0))
+        if self.loss > 0.0 and self._rng.random() < self.loss:
+            self.stalls += 1
+            d += self.rto
+        return d
+
+
+class DelayLine(DelayModel):
+    """One direction of a simulated link, in lockstep with the loop (see the module
+    docstring). ``width``: floats per sample; ``dt``: the loop's period (s); the delay's
+    settings as :class:`DelayModel`'s."""
 
     def __init__(
         self,
@@ -45,17 +87,10 @@ class DelayLine:
         initial: np.ndarray | None = None,
         rto: float = RTO_S,
     ) -> None:
-        for name, v in (("delay", delay), ("jitter", jitter), ("rto", rto)):
-            if not (math.isfinite(v) and 0.0 <= v <= 10.0):
-                raise ValueError(f"{name} must be in [0, 10] s, got {v!r}")
-        if not (math.isfinite(loss) and 0.0 <= loss < 0.5):
-            raise ValueError(f"loss must be a probability in [0, 0.5), got {loss!r}")
+        super().__init__(delay, jitter, loss, trace, seed, rto)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
         self.width, self.dt = int(width), float(dt)
-        self.delay, self.jitter, self.loss, self.rto = delay, jitter, loss, rto
-        self.trace = None if trace is None else _checked_trace(trace)
-        self._rng = np.random.default_rng(seed)
         self._queue: collections.deque = collections.deque()
         self._last_arrival = -1
         self._k = 0
@@ -63,25 +98,14 @@ class DelayLine:
         if self.out.shape != (self.width,):
             raise ValueError(f"initial must have {self.width} values, got {self.out.shape}")
         self.delivered = 0  # samples that have come out
-        self.stalls = 0  # retransmissions (lost segments resent)
         self.age = 0.0  # s, how old the sample now coming out is
         self._sent = 0  # the tick the sample now coming out was put in
-
-    def delay_at(self, t: float) -> float:
-        """The one-way delay (s) a sample sent at time ``t`` s meets, before jitter."""
-        if self.trace is None:
-            return self.delay
-        return float(np.interp(t, self.trace[:, 0], self.trace[:, 1]))
 
     def step(self, sample: np.ndarray) -> np.ndarray:
         """Put this tick's ``sample`` (width,) in; the newest sample that has arrived comes
         out (a view, valid until the next step)."""
         k = self._k
-        d, stalled = draw_delay(
-            self._rng, self.delay_at(k * self.dt), self.jitter, self.loss, self.rto
-        )
-        self.stalls += stalled
-        arrival = max(self._last_arrival, k + int(round(d / self.dt)))
+        arrival = max(self._last_arrival, k + int(round(self.draw(k * self.dt) / self.dt)))
         self._last_arrival = arrival
         self._queue.append((arrival, k, np.array(sample, dtype=float)))
         q = self._queue
@@ -94,50 +118,22 @@ class DelayLine:
         return self.out
 
 
-def draw_delay(
-    rng: np.random.Generator, delay: float, jitter: float, loss: float, rto: float
-) -> tuple[float, bool]:
-    """One message's delay (s): ``delay`` spread uniformly by ± ``jitter`` (floored at 0),
-    plus ``rto`` where its segment is lost (probability ``loss``); and whether it was."""
-    d = delay
-    if jitter > 0.0:
-        d = max(0.0, d + jitter * (2.0 * rng.random() - 1.0))
-    lost = loss > 0.0 and rng.random() < loss
-    return (d + rto if lost else d), bool(lost)
-
-
-class WallDelay:
+class WallDelay(DelayModel):
     """One direction of an emulated link in wall-clock time (the live station's network
     process): :meth:`release_at` gives the time a message that arrives at ``now`` (s,
-    the process's monotonic clock) is let through, in order and with the delay, jitter,
-    loss and trace of :class:`DelayLine` (the trace's times from the first message)."""
+    the process's monotonic clock) is let through, in order, with :class:`DelayModel`'s
+    delay (the trace's times from the first message)."""
 
-    def __init__(
-        self,
-        delay: float = 0.0,
-        jitter: float = 0.0,
-        loss: float = 0.0,
-        trace: np.ndarray | None = None,
-        seed: int = 0,
-        rto: float = RTO_S,
-    ) -> None:
-        self._line = DelayLine(1, 1e-3, delay, jitter, loss, trace, seed, rto=rto)
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
         self._t0: float | None = None
         self._last = -math.inf
 
-    @property
-    def stalls(self) -> int:
-        """Retransmission stalls so far."""
-        return self._line.stalls
-
     def release_at(self, now: float) -> float:
         """When the message arriving at ``now`` s is let through (≥ now, ≥ the last one's)."""
-        ln = self._line
         if self._t0 is None:
             self._t0 = now
-        d, stalled = draw_delay(ln._rng, ln.delay_at(now - self._t0), ln.jitter, ln.loss, ln.rto)
-        ln.stalls += stalled
-        self._last = max(self._last, now + d)
+        self._last = max(self._last, now + self.draw(now - self._t0))
         return self._last
 
 
